@@ -1,0 +1,27 @@
+"""hocp: hierarchical, approximately optimal control of redundant systems.
+
+Implements Todorov, Li & Pan, "From task parameters to motor synergies" (2005).
+"""
+from __future__ import annotations
+
+from .analysis import cosine, gain_synergies, gap, ucm_variance
+from .controllers import (HierarchicalController, StateFeedback, design_reduced_lq,
+                          design_state_lq)
+from .derive import CompatibilityReport, Derivation, phi1, phi1_sx
+from .errors import DimensionError, HocpError, SolverError, SpecError
+from .highlevel import AffinePolicy, HighLevelModel
+from .lowlevel import LowLevelController, LowLevelStep
+from .lqr import tvlqr
+from .model import Cost, CostBreakdown, Plant, Problem, Symbols, Task, discretize, symbols
+from .simulate import Rollouts, simulate
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AffinePolicy", "CompatibilityReport", "Cost", "CostBreakdown", "Derivation",
+    "DimensionError", "HierarchicalController", "HighLevelModel", "HocpError",
+    "LowLevelController", "LowLevelStep", "Plant", "Problem", "Rollouts", "SolverError",
+    "SpecError", "StateFeedback", "Symbols", "Task", "cosine", "design_reduced_lq",
+    "design_state_lq", "discretize", "gain_synergies", "gap", "phi1", "phi1_sx", "simulate",
+    "symbols", "tvlqr", "ucm_variance", "__version__",
+]

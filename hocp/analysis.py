@@ -1,0 +1,56 @@
+"""Analysis of rollouts: variance in task vs redundant directions (uncontrolled manifold),
+hierarchical-vs-optimal gaps, synergies (SVD of gains)."""
+from __future__ import annotations
+
+import numpy as np
+
+from .simulate import Rollouts
+
+__all__ = ["ucm_variance", "gap", "gain_synergies", "cosine"]
+
+
+def _row_and_null_bases(H: np.ndarray, rtol: float = 1e-10):
+    _, s, Vt = np.linalg.svd(np.atleast_2d(H))
+    r = int(np.sum(s > rtol * s[0])) if s.size and s[0] > 0 else 0
+    return Vt[:r].T, Vt[r:].T
+
+
+def ucm_variance(ro: Rollouts, H, *, states=None) -> dict[str, np.ndarray]:
+    """Per-dimension state variance across rollouts along task (row space of H) and
+    redundant (null space of H) directions, at every time step.
+
+    ``H`` is a constant (n_y, n_x) matrix or a callable x_mean -> H(x_mean). ``states``
+    restricts the analysis to some state indices (H's columns are restricted alike).
+    Returns arrays ``task`` and ``redundant`` of shape (N+1,).
+    """
+    idx = np.arange(ro.x.shape[2]) if states is None else np.asarray(states)
+    task_v, red_v = [], []
+    for k in range(ro.x.shape[1]):
+        xs = ro.x[:, k, :]
+        Hk = H(xs.mean(axis=0)) if callable(H) else np.asarray(H, float)
+        Hk = np.atleast_2d(Hk)[:, idx]
+        Pt, Pn = _row_and_null_bases(Hk)
+        C = np.atleast_2d(np.cov(xs[:, idx].T, bias=False)) if ro.n_rollouts > 1 else np.zeros((idx.size,) * 2)
+        task_v.append(np.trace(Pt.T @ C @ Pt) / max(Pt.shape[1], 1))
+        red_v.append(np.trace(Pn.T @ C @ Pn) / max(Pn.shape[1], 1) if Pn.shape[1] else 0.0)
+    return {"task": np.array(task_v), "redundant": np.array(red_v)}
+
+
+def gap(cost: float, cost_optimal: float) -> float:
+    """cost / cost_optimal - 1 (the hierarchical-vs-optimal gap)."""
+    if not np.isfinite(cost) or not np.isfinite(cost_optimal) or cost_optimal == 0:
+        return float("nan")
+    return float(cost / cost_optimal - 1.0)
+
+
+def gain_synergies(L: np.ndarray) -> dict[str, np.ndarray]:
+    """SVD of a gain matrix L (n_u, n_x): singular values and the leading left / right
+    singular vectors (K°, H° of eq. 63), each normalised to unit length."""
+    U, s, Vt = np.linalg.svd(np.asarray(L, float))
+    return {"singular_values": s, "K": U[:, 0], "H": Vt[0]}
+
+
+def cosine(a: np.ndarray, b: np.ndarray) -> float:
+    """|cos| of the angle between two vectors (sign of singular vectors is arbitrary)."""
+    a, b = np.ravel(a), np.ravel(b)
+    return float(abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b)))

@@ -1,0 +1,157 @@
+"""What the paper derives from a declaration (Sections 3.1-3.2).
+
+H(x) = dh/dx, A(x) = da/dx, H a, H B, and the predictive dynamics of eq. 25-27:
+
+    T(X) = (exp(X) - I) X^{-1} = sum_k X^k / (k+1)!      (the phi_1 matrix function)
+    a~ = T(dt A) a,   B~ = T(dt A) B
+
+T is computed without inverting X, by scaling and squaring on the pair (exp, phi_1):
+
+    phi_1(2Y) = 1/2 (exp(Y) + I) phi_1(Y),   exp(2Y) = exp(Y)^2,
+
+with a Taylor series at the scaled matrix. The symbolic (CasADi) version is differentiable;
+its number of squarings is fixed when the expression is built.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .model import Task
+
+__all__ = ["phi1", "phi1_sx", "squarings_for", "Derivation", "CompatibilityReport",
+           "PREDICTIVE_MODES", "numeric_rank"]
+
+PREDICTIVE_MODES = ("auto", "always", "never")
+_TAYLOR_ORDER = 14      # |Y| <= 1/2: truncation error < 0.5**15 / 15! ~ 2e-17
+_SCALED_NORM = 0.5
+
+
+def squarings_for(norm: float) -> int:
+    """Number of halvings that bring a matrix of 1-norm ``norm`` below 1/2."""
+    if not np.isfinite(norm):
+        raise ValueError(f"matrix norm is not finite ({norm})")
+    return max(0, int(math.ceil(math.log2(max(norm, 1e-300) / _SCALED_NORM))))
+
+
+def _taylor_pair(Y, eye, matmul, order: int):
+    """exp(Y) and phi_1(Y) from one Horner pass of phi_1: exp(Y) = I + Y phi_1(Y)."""
+    P = eye
+    for k in range(order, 0, -1):
+        P = eye + matmul(Y, P) * (1.0 / (k + 1))
+    return eye + matmul(Y, P), P
+
+
+def phi1(X: np.ndarray) -> np.ndarray:
+    """T(X) = (exp(X) - I) X^{-1}, numerically, for any square X (singular included)."""
+    X = np.asarray(X, dtype=float)
+    n = X.shape[0]
+    if X.shape != (n, n):
+        raise ValueError(f"phi1: expected a square matrix, got shape {X.shape}")
+    s = squarings_for(np.abs(X).sum(axis=0).max() if n else 0.0)
+    eye = np.eye(n)
+    E, P = _taylor_pair(X / 2.0**s, eye, np.matmul, _TAYLOR_ORDER)
+    for _ in range(s):
+        P = 0.5 * (E + eye) @ P
+        E = E @ E
+    return P
+
+
+def phi1_sx(X: ca.SX, squarings: int, order: int = _TAYLOR_ORDER) -> ca.SX:
+    """Symbolic T(X) with a fixed number of squarings (choose with :func:`squarings_for`)."""
+    n = X.shape[0]
+    eye = ca.SX.eye(n)
+    E, P = _taylor_pair(X / 2.0**squarings, eye, ca.mtimes, order)
+    for _ in range(squarings):
+        P = 0.5 * ca.mtimes(E + eye, P)
+        E = ca.mtimes(E, E)
+    return P
+
+
+def numeric_rank(M: np.ndarray, rtol: float = 1e-9) -> int:
+    """Rank by singular values relative to the largest (0 for an all-zero matrix)."""
+    if M.size == 0:
+        return 0
+    s = np.linalg.svd(np.atleast_2d(M), compute_uv=False)
+    if s[0] == 0.0:
+        return 0
+    return int(np.sum(s > rtol * s[0]))
+
+
+@dataclass(frozen=True)
+class CompatibilityReport:
+    """Dynamic compatibility at a state (Section 3.2)."""
+
+    n_y: int
+    rank_HB: int
+    rank_HB_tilde: int
+    mode: str
+    predictive: bool
+
+    @property
+    def compatible(self) -> bool:
+        return (self.rank_HB_tilde if self.predictive else self.rank_HB) == self.n_y
+
+    def as_dict(self) -> dict:
+        return {"n_y": self.n_y, "rank_HB": self.rank_HB, "rank_HB_tilde": self.rank_HB_tilde,
+                "mode": self.mode, "predictive": self.predictive, "compatible": self.compatible}
+
+
+class Derivation:
+    """Symbolic derived quantities of a task on its plant, with a time step ``dt``.
+
+    ``squarings`` fixes the scaling of T(dt A) in the symbolic expression; by default it is
+    chosen from ||dt A(x_ref)||_1 at ``x_ref`` with a safety factor of 16 (4 extra squarings).
+    """
+
+    def __init__(self, task: Task, dt: float, *, x_ref=None, p_ref=None,
+                 squarings: int | None = None):
+        plant = task.plant
+        sym = plant.sym
+        x, p = sym.x, sym.p
+        self.task, self.plant, self.dt = task, plant, float(dt)
+        self.H_expr = ca.jacobian(task.h_expr, x)
+        self.A_expr = ca.jacobian(plant.a_expr, x)
+        self.Ha_expr = ca.mtimes(self.H_expr, plant.a_expr)
+        self.HB_expr = ca.mtimes(self.H_expr, plant.B_expr)
+        A_fn = ca.Function("A", [x, p], [self.A_expr])
+        if squarings is None:
+            xr = np.zeros(plant.n_x) if x_ref is None else np.asarray(x_ref, float)
+            pr = sym.param_vector() if p_ref is None else np.asarray(p_ref, float)
+            An = np.array(A_fn(xr, pr), dtype=float)
+            squarings = squarings_for(16.0 * self.dt * np.abs(An).sum(axis=0).max())
+        self.squarings = int(squarings)
+        self.T_expr = phi1_sx(self.dt * self.A_expr, self.squarings)
+        self.a_tilde_expr = ca.mtimes(self.T_expr, plant.a_expr)
+        self.B_tilde_expr = ca.mtimes(self.T_expr, plant.B_expr)
+        self.Ha_tilde_expr = ca.mtimes(self.H_expr, self.a_tilde_expr)
+        self.HB_tilde_expr = ca.mtimes(self.H_expr, self.B_tilde_expr)
+        names = ["H", "A", "Ha", "HB", "T", "a_tilde", "B_tilde", "Ha_tilde", "HB_tilde"]
+        exprs = [self.H_expr, self.A_expr, self.Ha_expr, self.HB_expr, self.T_expr,
+                 self.a_tilde_expr, self.B_tilde_expr, self.Ha_tilde_expr, self.HB_tilde_expr]
+        self.all = ca.Function("derived", [x, p], exprs, ["x", "p"], names)
+        self.H = ca.Function("H", [x, p], [self.H_expr])
+        self.A = A_fn
+        self.T = ca.Function("T", [x, p], [self.T_expr])
+
+    def at(self, x, p=None) -> dict[str, np.ndarray]:
+        """All derived quantities at a state, as numpy arrays."""
+        p = self.plant.sym.param_vector() if p is None else p
+        out = self.all(x=np.asarray(x, float), p=np.asarray(p, float))
+        return {k: np.array(v, dtype=float) for k, v in out.items()}
+
+    def compatibility(self, x, p=None, mode: str = "auto") -> CompatibilityReport:
+        """Ranks of H B and H B~ at ``x`` and whether the predictive form is used.
+
+        ``auto`` uses a~, B~ exactly when H B is rank deficient at ``x`` (Section 3.2).
+        """
+        if mode not in PREDICTIVE_MODES:
+            raise ValueError(f"predictive: expected one of {PREDICTIVE_MODES}, got {mode!r}")
+        d = self.at(x, p)
+        n_y = self.task.n_y
+        r, rt = numeric_rank(d["HB"]), numeric_rank(d["HB_tilde"])
+        use = mode == "always" or (mode == "auto" and r < n_y)
+        return CompatibilityReport(n_y, r, rt, mode, use)

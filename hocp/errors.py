@@ -1,0 +1,25 @@
+"""The hocp exception hierarchy (DESIGN.md, house style 5)."""
+from __future__ import annotations
+
+__all__ = ["HocpError", "SpecError", "DimensionError", "SolverError"]
+
+
+class HocpError(Exception):
+    """Base class of every error hocp raises on purpose."""
+
+
+class DimensionError(HocpError, ValueError):
+    """A declared object has the wrong shape; the message names it and both shapes."""
+
+
+class SpecError(HocpError, ValueError):
+    """A problem spec is malformed. ``path`` is the YAML key path, e.g. ``plant.B[1][0]``."""
+
+    def __init__(self, path: str, message: str):
+        self.path = path
+        self.detail = message
+        super().__init__(f"{path}: {message}" if path else message)
+
+
+class SolverError(HocpError, RuntimeError):
+    """A numerical solver failed and no documented fallback applies."""

@@ -1,0 +1,28 @@
+"""The plant library. Each builtin is a factory ``name(extra_params=None, **params) -> Plant``;
+``extra_params`` adds study parameters (targets, weights) to the plant's symbols so that
+tasks and costs can use them."""
+from __future__ import annotations
+
+from typing import Callable
+
+from ..model import Plant
+from .basic import point_mass, redundant_sum
+
+__all__ = ["PLANTS", "make_plant", "register", "point_mass", "redundant_sum"]
+
+PLANTS: dict[str, Callable[..., Plant]] = {
+    "point_mass": point_mass,
+    "redundant_sum": redundant_sum,
+}
+
+
+def register(name: str, factory: Callable[..., Plant]) -> None:
+    """Add a builtin plant factory under ``name``."""
+    PLANTS[name] = factory
+
+
+def make_plant(name: str, params: dict | None = None, extra_params: dict | None = None) -> Plant:
+    """Build a builtin plant by name; unknown names and parameters raise KeyError."""
+    if name not in PLANTS:
+        raise KeyError(f"unknown builtin plant {name!r}; available: {', '.join(sorted(PLANTS))}")
+    return PLANTS[name](extra_params=extra_params, **(params or {}))

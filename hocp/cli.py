@@ -1,0 +1,201 @@
+"""The ``hocp`` command: run, show, validate, list.
+
+Exit codes: 0 success, 2 bad spec or usage, 3 solver failure (results are still written,
+marked ``"failed": true``), 1 unexpected internal error. No traceback unless ``--debug``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import HocpError, SpecError
+
+__all__ = ["main"]
+
+EXIT_OK, EXIT_INTERNAL, EXIT_SPEC, EXIT_SOLVER = 0, 1, 2, 3
+PROBLEMS_DIR = Path(__file__).resolve().parent.parent / "problems"
+
+
+def _versions() -> dict:
+    import casadi
+    import clarabel
+    from . import __version__
+    return {"hocp": __version__, "casadi": casadi.__version__, "clarabel": clarabel.__version__,
+            "numpy": np.__version__}
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hocp", description="Hierarchical, approximately optimal control "
+                                 "of redundant systems (Todorov, Li & Pan 2005).")
+    ap.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = ap.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a study and write DIR/summary.json, trajectories.npz, figures")
+    run.add_argument("spec")
+    run.add_argument("--out", required=True, help="output directory (written whole or not at all)")
+    run.add_argument("--force", action="store_true", help="replace an existing output directory")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    show = sub.add_parser("show", help="derived quantities at the initial state")
+    show.add_argument("spec")
+    show.add_argument("--json", action="store_true", help="print JSON")
+    val = sub.add_parser("validate", help="check a spec without running it")
+    val.add_argument("spec")
+    for p in (run, show, val):
+        p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                       help="override a spec field (value parsed as YAML); repeatable")
+    sub.add_parser("list", help="list the bundled problems")
+    return ap
+
+
+def _load(args):
+    from .spec import load_study
+    return load_study(args.spec, args.set)
+
+
+def _show(args) -> int:
+    from .derive import Derivation
+    study = _load(args)
+    prob = study.problems[0]
+    der = Derivation(prob.task, prob.dt, x_ref=prob.x0, p_ref=prob.p)
+    d = der.at(prob.x0, prob.p)
+    mode = study.lowlevel.get("predictive", "auto")
+    rep = der.compatibility(prob.x0, prob.p, mode)
+    from .lowlevel import FORMS  # noqa: F401 (documented forms)
+    form = study.lowlevel.get("form") or ("qp" if prob.plant.bounded else "explicit")
+    out = {"problem": study.name, "n_x": prob.plant.n_x, "n_u": prob.plant.n_u, "n_y": prob.task.n_y,
+           "states": list(prob.plant.sym.states), "controls": list(prob.plant.sym.controls),
+           "outputs": list(prob.task.outputs), "x0": prob.x0.tolist(), "dt": prob.dt,
+           **{k: d[k].tolist() for k in ("H", "HB", "T", "B_tilde", "HB_tilde")},
+           "compatibility": rep.as_dict(), "lowlevel_form": form,
+           "highlevel_model": study.models[0].name, "T_squarings": der.squarings}
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for k, v in out.items():
+            print(f"{k:>16}: {v}")
+    return EXIT_OK
+
+
+def _list(_args) -> int:
+    import yaml
+    for f in sorted(PROBLEMS_DIR.glob("*.yaml")):
+        try:
+            desc = (yaml.safe_load(f.read_text()) or {}).get("description", "")
+        except yaml.YAMLError:
+            desc = "(unreadable)"
+        print(f"{f.name:<28} {str(desc).strip().splitlines()[0] if desc else ''}")
+    return EXIT_OK
+
+
+def _write_outputs(tmp: Path, study, result) -> None:
+    from .spec.loader import apply_overrides  # noqa: F401 (the spec in summary is already resolved)
+    with open(tmp / "summary.json", "w", encoding="utf-8") as fh:
+        json.dump(result.summary, fh, indent=2, allow_nan=False)
+    if study.outputs["trajectories"]:
+        np.savez_compressed(tmp / "trajectories.npz", **result.arrays)
+    if study.outputs["figures"]:
+        from .plotting import plot_comparison, plot_ucm
+        import matplotlib.pyplot as plt
+        first = study.problems[0]
+        dets = result.noisy[0] or result.rollouts[0]
+        fig = plot_comparison(dets, list(first.task.outputs) + list(first.plant.sym.controls))
+        fig.savefig(tmp / "comparison.png", dpi=100)
+        plt.close(fig)
+        if study.analysis["ucm"] and result.noisy[0] and first.plant.n_x >= 2:
+            yt = study.y_target[0]
+            fig = plot_ucm(result.noisy[0], target_line=float(yt[0]) if yt is not None and yt.size == 1 else None)
+            fig.savefig(tmp / "ucm.png", dpi=100)
+            plt.close(fig)
+
+
+def _run(args) -> int:
+    from .runner import run_study
+    study = _load(args)
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise SpecError("--out", f"{out} exists; pass --force to replace it")
+    total = sum(study.noise["rollouts"] for _ in study.controllers) * len(study.problems)
+    bar = None
+    if not args.quiet and sys.stderr.isatty() and total > 0:
+        from tqdm import tqdm
+        bar = tqdm(total=total, desc=study.name, unit="rollout", file=sys.stderr)
+    try:
+        result = run_study(study, progress=bar.update if bar else None)
+    finally:
+        if bar:
+            bar.close()
+    result.summary.update({"versions": _versions(), "seed": study.noise["seed"],
+                           "spec": json.loads(json.dumps(study.spec, default=str))})
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        _write_outputs(tmp, study, result)
+        if out.exists():
+            trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
+            os.replace(out, trash / out.name)
+            os.replace(tmp, out)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if not args.quiet:
+        _print_table(result.summary)
+    if result.failed:
+        print(f"hocp: a solver failed; results written to {out} marked failed", file=sys.stderr)
+        return EXIT_SOLVER
+    return EXIT_OK
+
+
+def _print_table(summary: dict) -> None:
+    rows = summary["controllers"]
+    print(f"{'controller':<18}{'status':<12}{'cost':>12}{'noisy cost':>14}{'gap':>9}{'time [s]':>10}")
+    for label, e in rows.items():
+        noisy = e.get("noisy", {}).get("cost_total") if isinstance(e.get("noisy"), dict) else None
+        g = e.get("gap")
+        fmt = lambda v, w, f: f"{v:>{w}{f}}" if isinstance(v, (int, float)) else f"{'-':>{w}}"  # noqa: E731
+        print(f"{label:<18}{str(e.get('status')):<12}{fmt(e.get('cost_total'), 12, '.5g')}"
+              f"{fmt(noisy, 14, '.5g')}{fmt(g, 9, '.3f')}{fmt(e.get('solve_time_s'), 10, '.3f')}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
+    args = ap.parse_args(argv)
+    handlers = {"run": _run, "show": _show, "validate": None, "list": _list}
+    try:
+        if args.command == "validate":
+            study = _load(args)
+            print(f"{args.spec}: ok ({study.name}: {len(study.problems)} target(s), "
+                  f"{len(study.controllers)} controller(s))")
+            return EXIT_OK
+        return handlers[args.command](args)
+    except SpecError as exc:
+        if args.debug:
+            raise
+        print(f"hocp: spec error: {exc}", file=sys.stderr)
+        return EXIT_SPEC
+    except HocpError as exc:
+        if args.debug:
+            raise
+        print(f"hocp: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_SOLVER
+    except KeyboardInterrupt:
+        print("hocp: interrupted; no output written", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - last resort: one line, no traceback
+        if args.debug:
+            raise
+        print(f"hocp: internal error ({type(exc).__name__}: {exc}); rerun with --debug for a traceback",
+              file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,186 @@
+"""Run a loaded :class:`~hocp.spec.Study`: design each controller, simulate it without and
+with noise, analyse, and collect the numbers of summary.json (keys in docs/outputs.md)."""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .analysis import gap, ucm_variance
+from .controllers import design_reduced_lq, design_state_lq
+from .errors import SpecError
+from .lowlevel import LowLevelController
+from .model import Problem
+from .simulate import Rollouts, simulate
+from .spec.loader import ControllerSpec, Study
+
+__all__ = ["run_study", "StudyResult", "FAILED_STATUSES"]
+
+FAILED_STATUSES = ("infeasible", "max-iterations", "error")
+
+
+@dataclass
+class StudyResult:
+    summary: dict
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    rollouts: list[dict[str, Rollouts]] = field(default_factory=list)   # per target: label -> deterministic
+    noisy: list[dict[str, Rollouts]] = field(default_factory=list)
+    failed: bool = False
+
+
+def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict):
+    """Build one controller; returns (controller, status, message, design_time_s)."""
+    t0 = time.perf_counter()
+    o = spec.options
+    if spec.type == "hierarchical":
+        model = o.get("_model", study.models[0])
+        ll_opts = dict(o.get("_lowlevel", {}))
+        ll = LowLevelController(problem, model, **ll_opts)
+        design = o.get("design", "lq")
+        if design != "lq":
+            raise SpecError(f"{spec.path}.design", f"expected 'lq', found {design!r}")
+        ctrl = design_reduced_lq(ll, R_v=o.get("R_v"), label=spec.label)
+        return ctrl, "optimal", "", time.perf_counter() - t0
+    if spec.type == "state_lq":
+        ctrl = design_state_lq(problem, Q=o.get("Q"), QN=o.get("QN"), x_target=o.get("x_target"),
+                               label=spec.label)
+        return ctrl, "optimal", "", time.perf_counter() - t0
+    return _design_optimal(spec, problem, done, t0)
+
+
+def _design_optimal(spec: ControllerSpec, problem: Problem, done: dict, t0: float):
+    from .optimal import OptimalControl, optimal_feedback
+    o = spec.options
+    ocp = OptimalControl(problem, expand=o.get("expand", True), ipopt=o.get("ipopt"),
+                         x_lb=o.get("x_lb"), x_ub=o.get("x_ub"))
+    init = o.get("init", "zero")
+    if init != "zero":
+        if init not in done:
+            raise SpecError(f"{spec.path}.init", f"'zero' or the label of a controller listed before "
+                            f"this one; found {init!r} (have {', '.join(done) or 'none'})")
+        init = done[init]
+    res = ocp.solve(init=init)
+    sigma = o.get("noise_aware", 0.0)
+    sigma = float(sigma) if not isinstance(sigma, bool) else (1.0 if sigma else 0.0)
+    ctrl = optimal_feedback(problem, res, noise_sigma=sigma, label=spec.label)
+    return ctrl, res.status, res.message, time.perf_counter() - t0
+
+
+def _final_error(ro: Rollouts, y_target) -> float | None:
+    if y_target is None:
+        return None
+    return float(np.linalg.norm(ro.y[:, -1, :] - y_target, axis=1).mean())
+
+
+def _clean(obj):
+    """JSON-safe copy: numpy -> Python, non-finite floats -> None."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    return obj
+
+
+def _one_controller(spec, problem, study, ti, done, progress):
+    ctrl, status, message, t_design = _design(spec, problem, study, done)
+    det = simulate(problem, ctrl, label=spec.label)
+    done[spec.label] = det
+    d = det.summary()
+    entry = {k: d[k] for k in ("cost_total", "cost_state", "cost_control", "cost_terminal")}
+    entry.update(final_error=_final_error(det, study.y_target[ti]), status=status, message=message,
+                 design_time_s=t_design, rollout_time_s=det.wall_time_s,
+                 solve_time_s=t_design + det.wall_time_s,
+                 lowlevel={k: d[k] for k in ("statuses", "fallbacks", "max_constraint_residual",
+                                             "mean_step_time_s")})
+    noisy = None
+    nz = study.noise
+    if nz["sigma"] > 0 and nz["rollouts"] > 0:
+        rng = np.random.default_rng(nz["seed"] + 7919 * ti)   # common random numbers across controllers
+        noisy = simulate(problem, ctrl, sigma=nz["sigma"], rollouts=nz["rollouts"], rng=rng,
+                         clip=nz["clip"], label=spec.label, progress=progress)
+        s = noisy.summary()
+        entry["noisy"] = {k: s[k] for k in ("cost_total", "cost_state", "cost_control", "cost_terminal",
+                                            "cost_total_std", "rollouts", "sigma")}
+        entry["noisy"]["final_error"] = _final_error(noisy, study.y_target[ti])
+        if study.analysis["ucm"]:
+            H = _H_function(problem)
+            var = ucm_variance(noisy, H)
+            entry["var_task"] = float(var["task"][-1])
+            entry["var_redundant"] = float(var["redundant"][-1])
+            entry["var_task_mean"] = float(var["task"].mean())
+            entry["var_redundant_mean"] = float(var["redundant"].mean())
+    return entry, det, noisy
+
+
+def _H_function(problem: Problem):
+    from .derive import Derivation
+    der = Derivation(problem.task, problem.dt, x_ref=problem.x0, p_ref=problem.p)
+    return lambda x: np.array(der.H(x, problem.p), float)
+
+
+def _gaps(entries: dict, study: Study) -> None:
+    opt = [c.label for c in study.controllers if c.type == "optimal"]
+    if not opt:
+        return
+    ref = entries[opt[0]]
+    for label, e in entries.items():
+        if label == opt[0]:
+            continue
+        e["gap"] = gap(e["cost_total"], ref["cost_total"])
+        if "noisy" in e and "noisy" in ref:
+            e["gap_noisy"] = gap(e["noisy"]["cost_total"], ref["noisy"]["cost_total"])
+
+
+def _mean_entries(per_target: list[dict]) -> dict:
+    """Mean over targets of every numeric field, per controller."""
+    def mean(vals):
+        if all(isinstance(v, dict) for v in vals):
+            return {k: mean([v.get(k) for v in vals]) for k in vals[0]}
+        nums = [v for v in vals if isinstance(v, (int, float)) and not isinstance(v, bool) and v is not None]
+        if len(nums) == len(vals) and nums:
+            return float(np.mean(nums))
+        return vals[0] if all(v == vals[0] for v in vals) else vals
+    return {label: mean([t[label] for t in per_target]) for label in per_target[0]}
+
+
+def run_study(study: Study, *, progress=None) -> StudyResult:
+    """Design, simulate and analyse every controller for every target."""
+    per_target, dets, noisies, arrays = [], [], [], {}
+    for ti, problem in enumerate(study.problems):
+        done: dict[str, Rollouts] = {}
+        entries, det_t, noisy_t = {}, {}, {}
+        for spec in study.controllers:
+            entry, det, noisy = _one_controller(spec, problem, study, ti, done, progress)
+            entries[spec.label], det_t[spec.label] = entry, det
+            prefix = f"target{ti}/{spec.label}" if len(study.problems) > 1 else spec.label
+            arrays.update({f"{prefix}/x": det.x[0], f"{prefix}/u": det.u[0], f"{prefix}/y": det.y[0]})
+            if noisy is not None:
+                noisy_t[spec.label] = noisy
+                arrays.update({f"{prefix}/x_noisy": noisy.x, f"{prefix}/u_noisy": noisy.u,
+                               f"{prefix}/y_noisy": noisy.y})
+        _gaps(entries, study)
+        per_target.append(entries)
+        dets.append(det_t)
+        noisies.append(noisy_t)
+    first = study.problems[0]
+    arrays["t"] = first.times
+    arrays["state_names"] = np.array(first.plant.sym.states)
+    arrays["control_names"] = np.array(first.plant.sym.controls)
+    arrays["output_names"] = np.array(first.task.outputs)
+    failed = any(e["status"] in FAILED_STATUSES for t in per_target for e in t.values())
+    summary = {"problem": study.name, "description": study.description,
+               "controllers": per_target[0] if len(per_target) == 1 else _mean_entries(per_target),
+               "failed": failed}
+    if len(per_target) > 1:
+        summary["targets"] = [{"params": tp, "controllers": e} for tp, e in zip(study.target_params, per_target)]
+    return StudyResult(summary=_clean(summary), arrays=arrays, rollouts=dets, noisy=noisies, failed=failed)

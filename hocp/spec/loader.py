@@ -1,0 +1,527 @@
+"""Load a YAML problem spec into hocp objects, validating every key (docs/spec.md).
+
+Errors are :class:`~hocp.errors.SpecError` with the YAML key path, e.g.
+``plant.B[1][0]: unknown name 'vv'; declared: p, v, mass``.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import yaml
+
+from ..errors import DimensionError, HocpError, SpecError
+from ..highlevel import HighLevelModel
+from ..model import INTEGRATORS, Cost, Plant, Problem, Task, symbols
+from ..plants import PLANTS, make_plant
+from .expr import parse_expr
+
+__all__ = ["Study", "ControllerSpec", "load_spec", "load_study", "build_study", "apply_overrides",
+           "CONTROLLER_TYPES"]
+
+TOP_KEYS = {"name", "description", "plant", "parameters", "targets", "task", "cost", "horizon",
+            "integrator", "x0", "controllers", "noise", "outputs", "analysis"}
+CONTROLLER_TYPES = ("hierarchical", "state_lq", "optimal")
+_CONTROLLER_KEYS = {
+    "hierarchical": {"type", "label", "design", "R_v", "model", "lowlevel"},
+    "state_lq": {"type", "label", "x_target", "Q", "QN"},
+    "optimal": {"type", "label", "feedback", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub"},
+}
+
+
+def _need(d: Any, kind: type | tuple, path: str, what: str):
+    if not isinstance(d, kind):
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        names = " or ".join({dict: "a mapping", list: "a list", str: "a string", int: "an integer",
+                             float: "a number"}.get(k, k.__name__) for k in kinds)
+        raise SpecError(path, f"{what}: expected {names}, found {type(d).__name__} {d!r}"[:200])
+    return d
+
+
+def _keys(d: dict, allowed: set, path: str, required: set = frozenset()) -> None:
+    _need(d, dict, path or "(top level)", "section")
+    for k in d:
+        if k not in allowed:
+            raise SpecError(f"{path}.{k}" if path else str(k),
+                            f"unknown key; allowed here: {', '.join(sorted(allowed))}")
+    for k in required:
+        if k not in d:
+            raise SpecError(f"{path}.{k}" if path else k, "required key is missing")
+
+
+def _number(v, path: str, *, positive=False, integer=False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise SpecError(path, f"expected a number, found {type(v).__name__} {v!r}"[:200])
+    if integer and not isinstance(v, int):
+        raise SpecError(path, f"expected an integer, found {v!r}")
+    if not np.isfinite(v) or abs(v) > 1e300:
+        raise SpecError(path, f"expected a finite number, found {v!r}")
+    if positive and not v > 0:
+        raise SpecError(path, f"must be > 0, found {v!r}")
+    return v
+
+
+def _number_map(d, path: str) -> dict[str, float]:
+    _need(d, dict, path, "parameters")
+    out = {}
+    for k, v in d.items():
+        if not isinstance(k, str) or not k.isidentifier() or k.startswith("__"):
+            raise SpecError(f"{path}.{k}", "parameter names must be identifiers")
+        out[k] = float(_number(v, f"{path}.{k}"))
+    return out
+
+
+@dataclass
+class ControllerSpec:
+    type: str
+    label: str
+    options: dict
+    path: str
+
+
+@dataclass
+class Study:
+    """A loaded spec: one Problem per target, the high-level model, controllers, settings."""
+
+    name: str
+    description: str
+    spec: dict
+    problems: list[Problem]
+    target_params: list[dict]
+    models: list[HighLevelModel]
+    lowlevel: dict
+    controllers: list[ControllerSpec]
+    noise: dict
+    outputs: dict
+    analysis: dict
+    y_target: list[np.ndarray | None] = field(default_factory=list)
+
+
+def load_spec(path: str | Path) -> dict:
+    """Read a YAML file with ``yaml.safe_load``; errors become SpecError."""
+    p = Path(path)
+    if not p.is_file():
+        raise SpecError("", f"spec file not found: {p}")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpecError("", f"cannot read {p}: {exc}") from None
+    if len(text) > 2_000_000:
+        raise SpecError("", f"{p}: spec larger than 2 MB")
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+        raise SpecError("", f"{p}: malformed YAML{where}: {getattr(exc, 'problem', exc)}") from None
+    except RecursionError:
+        raise SpecError("", f"{p}: YAML nested too deeply") from None
+    if not isinstance(doc, dict):
+        raise SpecError("", f"{p}: the spec must be a YAML mapping at the top level")
+    return doc
+
+
+def _split_path(path: str) -> list:
+    parts: list = []
+    for chunk in path.split("."):
+        while "[" in chunk:
+            head, rest = chunk.split("[", 1)
+            if head:
+                parts.append(head)
+            idx, chunk = rest.split("]", 1)
+            if not idx.isdigit():
+                raise SpecError(path, f"--set: index {idx!r} is not a non-negative integer")
+            parts.append(int(idx))
+        if chunk:
+            parts.append(chunk)
+    if not parts:
+        raise SpecError(path, "--set: empty key path")
+    return parts
+
+
+def apply_overrides(doc: dict, overrides: list[str]) -> dict:
+    """Apply ``key.path=value`` overrides (value parsed as YAML) to a copy of ``doc``."""
+    doc = copy.deepcopy(doc)
+    for item in overrides or []:
+        if "=" not in item:
+            raise SpecError(item, "--set expects key.path=value")
+        key, raw = item.split("=", 1)
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            raise SpecError(key, f"--set: cannot parse value {raw!r} as YAML") from None
+        parts = _split_path(key.strip())
+        node = doc
+        for i, part in enumerate(parts[:-1]):
+            nxt = parts[i + 1]
+            if isinstance(part, int):
+                if not isinstance(node, list) or part >= len(node):
+                    raise SpecError(key, f"--set: no list element [{part}]")
+                node = node[part]
+            else:
+                if not isinstance(node, dict):
+                    raise SpecError(key, f"--set: {part!r} is not inside a mapping")
+                node = node.setdefault(part, [] if isinstance(nxt, int) else {})
+        last = parts[-1]
+        if isinstance(last, int):
+            if not isinstance(node, list) or last >= len(node):
+                raise SpecError(key, f"--set: no list element [{last}]")
+        elif not isinstance(node, dict):
+            raise SpecError(key, f"--set: {last!r} is not inside a mapping")
+        node[last] = value
+    return doc
+
+
+def _vector_of_exprs(v, n: int | None, names, path: str) -> list[ca.SX]:
+    _need(v, list, path, "vector")
+    if n is not None and len(v) != n:
+        raise SpecError(path, f"expected {n} entries, found {len(v)}")
+    return [parse_expr(e, names, f"{path}[{i}]") for i, e in enumerate(v)]
+
+
+def _matrix_of_exprs(v, shape: tuple[int, int], names, path: str) -> ca.SX:
+    _need(v, list, path, "matrix")
+    if len(v) != shape[0]:
+        raise SpecError(path, f"expected {shape[0]} rows (a {shape[0]} x {shape[1]} matrix), found {len(v)}")
+    rows = []
+    for i, row in enumerate(v):
+        _need(row, list, f"{path}[{i}]", "matrix row")
+        if len(row) != shape[1]:
+            raise SpecError(f"{path}[{i}]", f"expected {shape[1]} columns, found {len(row)}")
+        rows.append(ca.horzcat(*[parse_expr(e, names, f"{path}[{i}][{j}]") for j, e in enumerate(row)]))
+    return ca.vertcat(*rows)
+
+
+def _build_plant(d: dict, extra: dict) -> Plant:
+    path = "plant"
+    _need(d, dict, path, "plant")
+    if "builtin" in d:
+        _keys(d, {"builtin", "params"}, path, {"builtin"})
+        name = _need(d["builtin"], str, "plant.builtin", "builtin plant name")
+        if name not in PLANTS:
+            raise SpecError("plant.builtin", f"unknown builtin plant {name!r}; available: {', '.join(sorted(PLANTS))}")
+        params = _number_map(d.get("params", {}) or {}, "plant.params")
+        try:
+            return make_plant(name, params, extra)
+        except KeyError as exc:
+            raise SpecError("plant.params", str(exc.args[0])) from None
+        except TypeError as exc:
+            raise SpecError("plant.params", str(exc)) from None
+    _keys(d, {"states", "controls", "params", "a", "B", "u_lb", "u_ub", "name"}, path,
+          {"states", "controls", "a", "B"})
+    states = [_need(s, str, f"plant.states[{i}]", "state name") for i, s in enumerate(_need(d["states"], list, "plant.states", "states"))]
+    controls = [_need(s, str, f"plant.controls[{i}]", "control name") for i, s in enumerate(_need(d["controls"], list, "plant.controls", "controls"))]
+    params = _number_map(d.get("params", {}) or {}, "plant.params")
+    clash = set(params) & set(extra)
+    if clash:
+        raise SpecError("parameters", f"{sorted(clash)[0]!r} is already a plant parameter")
+    try:
+        S = symbols(states, controls, {**params, **extra})
+    except DimensionError as exc:
+        raise SpecError("plant", str(exc)) from None
+    names = {n: S[n] for n in S.states + S.params}
+    a = ca.vertcat(*_vector_of_exprs(d["a"], S.n_x, names, "plant.a"))
+    B = _matrix_of_exprs(d["B"], (S.n_x, S.n_u), names, "plant.B")
+    lb = _bound(d.get("u_lb"), S.n_u, "plant.u_lb")
+    ub = _bound(d.get("u_ub"), S.n_u, "plant.u_ub")
+    for i in range(S.n_u):
+        if lb is not None and ub is not None and lb[i] > ub[i]:
+            raise SpecError(f"plant.u_lb[{i}]", f"lower bound {lb[i]} > upper bound {ub[i]} for control {controls[i]!r}")
+    return Plant(S, a, B, u_lb=lb, u_ub=ub, name=str(d.get("name", "custom")))
+
+
+def _bound(v, n: int, path: str):
+    if v is None:
+        return None
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return [float(v)] * n
+    _need(v, list, path, "bounds")
+    if len(v) != n:
+        raise SpecError(path, f"expected {n} entries (one per control), found {len(v)}")
+    out = []
+    for i, e in enumerate(v):
+        if isinstance(e, str) and e.strip() in ("inf", "-inf", ".inf", "-.inf"):
+            out.append(float(e.replace(".", "")))
+        elif isinstance(e, float) and np.isinf(e):
+            out.append(e)
+        else:
+            out.append(float(_number(e, f"{path}[{i}]")))
+    return out
+
+
+def _x_names(plant: Plant) -> dict[str, ca.SX]:
+    S = plant.sym
+    return {**{n: S[n] for n in S.states + S.params}, **plant.signals}
+
+
+def _build_task(d: dict, plant: Plant) -> tuple[Task, list | None]:
+    _keys(d, {"h", "outputs", "model", "lowlevel", "g", "target"}, "task", {"h"})
+    names = _x_names(plant)
+    h = d["h"]
+    if isinstance(h, dict):
+        outs = list(h)
+        exprs = [parse_expr(e, names, f"task.h.{k}") for k, e in h.items()]
+    elif isinstance(h, list):
+        outs = d.get("outputs") or [f"y{i}" for i in range(len(h))]
+        exprs = _vector_of_exprs(h, None, names, "task.h")
+    else:
+        exprs, outs = [parse_expr(h, names, "task.h")], d.get("outputs") or ["y"]
+    if not exprs:
+        raise SpecError("task.h", "the task needs at least one output")
+    for o in outs:
+        if not isinstance(o, str) or not o.isidentifier() or o in names or o == "t":
+            raise SpecError("task.h", f"output name {o!r} must be a new identifier (not a state, parameter or signal)")
+    g = parse_expr(d["g"], names, "task.g") if d.get("g") is not None else None
+    try:
+        task = Task(plant, ca.vertcat(*exprs), outputs=outs, g=g)
+    except DimensionError as exc:
+        raise SpecError("task", str(exc)) from None
+    target = None
+    if d.get("target") is not None:
+        pnames = {n: plant.sym[n] for n in plant.sym.params}
+        target = _vector_of_exprs(d["target"], task.n_y, pnames, "task.target")
+    return task, target
+
+
+def _build_model(d, task: Task, path: str) -> HighLevelModel:
+    if d is None or d == "integrator":
+        return HighLevelModel.integrator(task)
+    if d == "point_mass":
+        try:
+            return HighLevelModel.point_mass(task)
+        except DimensionError as exc:
+            raise SpecError(path, str(exc)) from None
+    if d == "implicit":
+        return HighLevelModel.implicit_model(task)
+    if isinstance(d, dict) and set(d) == {"prescribed"}:
+        pd_ = d["prescribed"]
+        _keys(pd_, {"f", "G"}, f"{path}.prescribed", {"f", "G"})
+        names = {**{n: task.y[i] for i, n in enumerate(task.outputs)},
+                 **{n: task.plant.sym[n] for n in task.plant.sym.params}}
+        f = ca.vertcat(*_vector_of_exprs(pd_["f"], task.n_y, names, f"{path}.prescribed.f"))
+        G_raw = _need(pd_["G"], list, f"{path}.prescribed.G", "matrix")
+        n_v = len(G_raw[0]) if G_raw and isinstance(G_raw[0], list) else 0
+        if n_v == 0:
+            raise SpecError(f"{path}.prescribed.G", "expected a non-empty matrix (list of rows)")
+        G = _matrix_of_exprs(G_raw, (task.n_y, n_v), names, f"{path}.prescribed.G")
+        return HighLevelModel(task, f, G)
+    raise SpecError(path, f"expected integrator, point_mass, implicit or {{prescribed: {{f, G}}}}, found {d!r}"[:200])
+
+
+def _cost_expr(v, task: Task, path: str, time_ok: bool):
+    """(expr, on_y): try the expression on y (+ params, t) first, then on x."""
+    S = task.plant.sym
+    pn = {n: S[n] for n in S.params}
+    tn = {"t": S.t} if time_ok else {}
+    y_names = {**{n: task.y[i] for i, n in enumerate(task.outputs)}, **pn, **tn}
+    try:
+        return parse_expr(v, y_names, path), True
+    except SpecError as exc_y:
+        if "unknown name" not in exc_y.detail:
+            raise
+    try:
+        return parse_expr(v, {**_x_names(task.plant), **tn}, path), False
+    except SpecError as exc:
+        if "unknown name" in exc.detail:
+            allowed = sorted(set(y_names) | set(_x_names(task.plant)))
+            raise SpecError(path, exc.detail.split(";")[0] + "; use outputs or states (not both), "
+                            f"parameters{' and t' if time_ok else ''}; declared: {', '.join(allowed)}") from None
+        raise
+
+
+def _build_R(v, plant: Plant, path: str):
+    S = plant.sym
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return float(_number(v, path, positive=True))
+    if isinstance(v, list) and v and all(isinstance(e, list) for e in v):
+        return _matrix_of_exprs(v, (S.n_u, S.n_u), _x_names(plant), path)
+    if isinstance(v, list):
+        return ca.diag(ca.vertcat(*_vector_of_exprs(v, S.n_u, _x_names(plant), path)))
+    if isinstance(v, str):
+        return parse_expr(v, _x_names(plant), path)
+    raise SpecError(path, f"expected a number, a diagonal list, a matrix or an expression, found {v!r}"[:200])
+
+
+def _build_cost(d: dict, task: Task) -> Cost:
+    _keys(d or {}, {"q", "R", "terminal"}, "cost")
+    d = d or {}
+    kw: dict = {"R": _build_R(d.get("R", 1.0), task.plant, "cost.R")}
+    for key, time_ok in (("q", True), ("terminal", False)):
+        if d.get(key) is not None:
+            e, on_y = _cost_expr(d[key], task, f"cost.{key}", time_ok)
+            kw[f"{key}_y" if on_y else key] = e
+    try:
+        cost = Cost(task.plant.sym, task=task, **kw)
+    except DimensionError as exc:
+        raise SpecError("cost", str(exc)) from None
+    return cost
+
+
+def _x0(v, plant: Plant, p: np.ndarray, path: str = "x0") -> list[float]:
+    S = plant.sym
+    if isinstance(v, dict):
+        missing = [s for s in S.states if s not in v]
+        extra = [k for k in v if k not in S.states]
+        if extra:
+            raise SpecError(f"{path}.{extra[0]}", f"unknown state; states: {', '.join(S.states)}")
+        if missing:
+            raise SpecError(f"{path}.{missing[0]}", "initial value missing")
+        v = [v[s] for s in S.states]
+    pn = {n: S[n] for n in S.params}
+    exprs = _vector_of_exprs(v, S.n_x, pn, path)
+    f = ca.Function("x0", [S.p], [ca.vertcat(*exprs)])
+    return np.array(f(p), float).ravel().tolist()
+
+
+def _controllers(v) -> list[ControllerSpec]:
+    if v is None:
+        v = ["hierarchical"]
+    _need(v, list, "controllers", "controllers")
+    if not v:
+        raise SpecError("controllers", "at least one controller is required")
+    out, labels = [], set()
+    for i, c in enumerate(v):
+        path = f"controllers[{i}]"
+        if isinstance(c, str):
+            c = {"type": c}
+        _need(c, dict, path, "controller")
+        typ = c.get("type")
+        if typ not in CONTROLLER_TYPES:
+            raise SpecError(f"{path}.type", f"expected one of {', '.join(CONTROLLER_TYPES)}, found {typ!r}")
+        _keys(c, _CONTROLLER_KEYS[typ], path)
+        label = c.get("label", typ)
+        if not isinstance(label, str) or not label or not all(ch.isalnum() or ch in "_-" for ch in label):
+            raise SpecError(f"{path}.label", f"labels are non-empty and use letters, digits, _ and -; found {label!r}")
+        if label in labels:
+            raise SpecError(f"{path}.label", f"label {label!r} used twice; give each controller its own label")
+        labels.add(label)
+        out.append(ControllerSpec(typ, label, {k: val for k, val in c.items() if k not in ("type", "label")}, path))
+    return out
+
+
+def _noise(v) -> dict:
+    v = {} if v is None else v
+    _keys(v, {"sigma", "rollouts", "seed", "clip"}, "noise")
+    sigma = float(_number(v.get("sigma", 0.0), "noise.sigma"))
+    if sigma < 0:
+        raise SpecError("noise.sigma", f"must be >= 0, found {sigma}")
+    rollouts = int(_number(v.get("rollouts", 100 if sigma > 0 else 0), "noise.rollouts", integer=True))
+    if rollouts < 0 or rollouts > 1_000_000:
+        raise SpecError("noise.rollouts", f"must be between 0 and 1e6, found {rollouts}")
+    seed = int(_number(v.get("seed", 0), "noise.seed", integer=True))
+    if seed < 0:
+        raise SpecError("noise.seed", "must be >= 0")
+    clip = v.get("clip", True)
+    if not isinstance(clip, bool):
+        raise SpecError("noise.clip", f"expected true or false, found {clip!r}")
+    return {"sigma": sigma, "rollouts": rollouts, "seed": seed, "clip": clip}
+
+
+def _flags(v, path: str, allowed: dict) -> dict:
+    v = {} if v is None else v
+    _keys(v, set(allowed), path)
+    out = dict(allowed)
+    for k, val in v.items():
+        if not isinstance(val, type(allowed[k])) or isinstance(val, bool) != isinstance(allowed[k], bool):
+            raise SpecError(f"{path}.{k}", f"expected {type(allowed[k]).__name__}, found {val!r}"[:200])
+        out[k] = val
+    return out
+
+
+def _lowlevel(v, path: str = "task.lowlevel") -> dict:
+    v = {} if v is None else v
+    _keys(v, {"form", "predictive", "lambda1", "lambda2", "clarabel"}, path)
+    from ..lowlevel import FORMS
+    from ..derive import PREDICTIVE_MODES
+    if v.get("form") is not None and v["form"] not in FORMS:
+        raise SpecError(f"{path}.form", f"expected one of {', '.join(FORMS)}, found {v['form']!r}")
+    if v.get("predictive", "auto") not in PREDICTIVE_MODES:
+        raise SpecError(f"{path}.predictive", f"expected one of {', '.join(PREDICTIVE_MODES)}, found {v['predictive']!r}")
+    for k in ("lambda1", "lambda2"):
+        if v.get(k) is not None:
+            _number(v[k], f"{path}.{k}", positive=True)
+    if v.get("clarabel") is not None:
+        _need(v["clarabel"], dict, f"{path}.clarabel", "Clarabel settings")
+    return dict(v)
+
+
+def _targets(doc: dict, params: dict) -> list[dict]:
+    t = doc.get("targets")
+    if t is None:
+        return [dict(params)]
+    _need(t, list, "targets", "targets")
+    if not t:
+        raise SpecError("targets", "the list of targets is empty")
+    out = []
+    for i, entry in enumerate(t):
+        m = _number_map(entry, f"targets[{i}]")
+        unknown = set(m) - set(params)
+        if unknown:
+            raise SpecError(f"targets[{i}].{sorted(unknown)[0]}", f"not a declared study parameter; "
+                            f"declare it under parameters (declared: {', '.join(params) or '(none)'})")
+        out.append({**params, **m})
+    return out
+
+
+def build_study(doc: dict) -> Study:
+    """Validate a spec document and build its objects. Raises SpecError on any problem."""
+    _keys(doc, TOP_KEYS, "", {"plant", "task", "horizon", "x0"})
+    name = doc.get("name", "problem")
+    if not isinstance(name, str):
+        raise SpecError("name", f"expected a string, found {name!r}")
+    params = _number_map(doc.get("parameters", {}) or {}, "parameters")
+    plant = _build_plant(doc["plant"], params)
+    task, target = _build_task(_need(doc["task"], dict, "task", "task"), plant)
+    model_spec = doc["task"].get("model")
+    lowlevel = _lowlevel(doc["task"].get("lowlevel"))
+    cost = _build_cost(doc.get("cost"), task)
+    hz = doc["horizon"]
+    _keys(hz, {"steps", "dt"}, "horizon", {"steps", "dt"})
+    steps = int(_number(hz["steps"], "horizon.steps", integer=True))
+    if not 1 <= steps <= 10_000_000:
+        raise SpecError("horizon.steps", f"must be an integer between 1 and 1e7, found {steps}")
+    dt = float(_number(hz["dt"], "horizon.dt", positive=True))
+    integ = doc.get("integrator", "euler")
+    if integ not in INTEGRATORS:
+        raise SpecError("integrator", f"expected one of {', '.join(INTEGRATORS)}, found {integ!r}")
+    controllers = _controllers(doc.get("controllers"))
+    plant_params = {k: v for k, v in zip(plant.sym.params, plant.sym.defaults)}
+    problems, models, y_targets, tparams = [], [], [], _targets(doc, params)
+    for i, tp in enumerate(tparams):
+        p = plant.sym.param_vector({**plant_params, **tp})
+        try:
+            prob = Problem(plant, task, cost, dt=dt, steps=steps, x0=_x0(doc["x0"], plant, p),
+                           params=tp, integrator=integ, name=name)
+        except DimensionError as exc:
+            raise SpecError("cost.R" if "cost R" in str(exc) else "x0", str(exc)) from None
+        problems.append(prob)
+        yt = (np.array(ca.Function("yt", [plant.sym.p], [ca.vertcat(*target)])(p), float).ravel()
+              if target is not None else None)
+        y_targets.append(yt)
+    models = [_build_model(model_spec, task, "task.model")]
+    for c in controllers:
+        if c.type == "hierarchical" and c.options.get("model") is not None:
+            c.options["_model"] = _build_model(c.options["model"], task, f"{c.path}.model")
+        if c.type == "hierarchical":
+            c.options["_lowlevel"] = {**lowlevel, **_lowlevel(c.options.get("lowlevel"), f"{c.path}.lowlevel")}
+    return Study(name=name, description=str(doc.get("description", "")), spec=doc,
+                 problems=problems, target_params=tparams, models=models, lowlevel=lowlevel,
+                 controllers=controllers, noise=_noise(doc.get("noise")),
+                 outputs=_flags(doc.get("outputs"), "outputs", {"figures": True, "trajectories": True}),
+                 analysis=_flags(doc.get("analysis"), "analysis", {"ucm": False}),
+                 y_target=y_targets)
+
+
+def load_study(path: str | Path, overrides: list[str] | None = None) -> Study:
+    """Read, override (``--set``) and build a spec."""
+    doc = apply_overrides(load_spec(path), overrides or [])
+    try:
+        return build_study(doc)
+    except SpecError:
+        raise
+    except HocpError as exc:
+        raise SpecError("", str(exc)) from None

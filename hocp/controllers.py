@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from ._fast import FastFunction
 from .errors import DimensionError, HocpError
 from .highlevel import AffinePolicy, HighLevelModel
 from .lowlevel import LowLevelController
@@ -32,14 +33,14 @@ class HierarchicalController:
     def __init__(self, lowlevel: LowLevelController, policy, *, label: str = "hierarchical"):
         self.lowlevel, self.policy, self.label = lowlevel, policy, label
         task = lowlevel.problem.task
-        self._h = task.h
+        self._h = FastFunction(task.h)
         self.p = lowlevel.p
 
     def reset(self) -> None:
         return None
 
     def step(self, x: np.ndarray, k: int):
-        y = np.array(self._h(x, self.p), float).reshape(-1)
+        y = self._h(x, self.p)[0].ravel()
         v = np.atleast_1d(self.policy(k, y))
         res = self.lowlevel.step(v, x)
         return res.u, res

@@ -146,12 +146,15 @@ class Derivation:
     def compatibility(self, x, p=None, mode: str = "auto") -> CompatibilityReport:
         """Ranks of H B and H B~ at ``x`` and whether the predictive form is used.
 
-        ``auto`` uses a~, B~ exactly when H B is rank deficient at ``x`` (Section 3.2).
+        ``auto`` uses a~, B~ when H B is rank deficient at ``x`` (Section 3.2) and H B~ has
+        a higher rank; when prediction does not raise the rank (y = [p; pd] of a second-order
+        plant, where the rows of H B that vanish are satisfied identically, eq. 52) the
+        instantaneous a, B are kept.
         """
         if mode not in PREDICTIVE_MODES:
             raise ValueError(f"predictive: expected one of {PREDICTIVE_MODES}, got {mode!r}")
         d = self.at(x, p)
         n_y = self.task.n_y
         r, rt = numeric_rank(d["HB"]), numeric_rank(d["HB_tilde"])
-        use = mode == "always" or (mode == "auto" and r < n_y)
+        use = mode == "always" or (mode == "auto" and r < n_y and rt > r)
         return CompatibilityReport(n_y, r, rt, mode, use)

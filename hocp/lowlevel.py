@@ -78,12 +78,24 @@ def _chol_rank_ok(S: np.ndarray) -> np.ndarray | None:
 
 def weighted_pinv_solve(X: np.ndarray, c: np.ndarray, W: np.ndarray,
                         W_inv: np.ndarray | None = None) -> np.ndarray | None:
-    """u = W^-1 X^T (X W^-1 X^T)^-1 c (eq. 10-11); None when X is rank deficient."""
+    """u = W^-1 X^T (X W^-1 X^T)^-1 c (eq. 10-11).
+
+    When X is rank deficient but the constraint is consistent (c in the range of X, as for
+    y = [p; pd] whose first rows are identically satisfied, eq. 52) the weighted minimum-norm
+    solution W^-1 X^T (X W^-1 X^T)^+ c is exact and returned; None when inconsistent.
+    """
+    return _explicit(X, c, W, W_inv)[0]
+
+
+def _explicit(X, c, W, W_inv=None) -> tuple[np.ndarray | None, bool]:
+    """(u, full_rank) for eq. 11; u None when rank deficient and inconsistent."""
     WiXt = np.linalg.solve(W, X.T) if W_inv is None else W_inv @ X.T
     S = X @ WiXt
-    if _chol_rank_ok(S) is None:
-        return None
-    return WiXt @ np.linalg.solve(S, c)
+    if _chol_rank_ok(S) is not None:
+        return WiXt @ np.linalg.solve(S, c), True
+    u = WiXt @ (np.linalg.pinv(S, rcond=_RANK_RTOL, hermitian=True) @ c)
+    scale = np.abs(c).max() + np.abs(X).max() * np.abs(u).max() + 1e-300
+    return (u if np.abs(X @ u - c).max() <= 1e-9 * scale else None), False
 
 
 def potential_solve(X: np.ndarray, c: np.ndarray, W: np.ndarray, d: np.ndarray) -> np.ndarray | None:
@@ -284,14 +296,15 @@ class LowLevelController:
     def solve(self, X, c, W, d, t0: float | None = None) -> LowLevelStep:
         """Solve the low-level problem for given data (used by ``step`` and by tests)."""
         t0 = time.perf_counter() if t0 is None else t0
-        u, status, fallback, duals = None, "optimal", None, None
+        u, status, fallback, duals, full = None, "optimal", None, None, False
         form = self.form
         if form == "explicit":
-            u = weighted_pinv_solve(X, c, W, self.W_inv)
-            fallback = None if u is not None else "rank-deficient X"
+            u, full = _explicit(X, c, W, self.W_inv)
+            fallback = None if u is not None else "inconsistent rank-deficient X"
         elif form == "potential":
             u = potential_solve(X, c, W, d)
-            fallback = None if u is not None else "rank-deficient X"
+            full = u is not None
+            fallback = None if full else "rank-deficient X"
         elif form == "qp":
             u, duals, status = self._qp.solve(X, c, W, d)
             if status not in ("optimal", "inaccurate") or not np.isfinite(u).all():
@@ -301,6 +314,7 @@ class LowLevelController:
         if u is None:
             l1, l2 = self._lambdas(X, W)
             u, _ = penalty_solve(X, c, W, d, self.lb, self.ub, l1, l2)
+            u = np.clip(u, self.lb, self.ub)
             form = "penalty"
             if fallback is None:
                 status = "optimal"
@@ -311,8 +325,7 @@ class LowLevelController:
         return LowLevelStep(u=u, residual=float(np.abs(X @ u - c).max()) if c.size else 0.0,
                             active_lower=u <= self.lb + tol, active_upper=u >= self.ub - tol,
                             status=status, form=form, fallback=fallback,
-                            rank=X.shape[0] if fallback is None and form in ("explicit", "potential")
-                            else _rank(X), time_s=time.perf_counter() - t0, duals=duals)
+                            rank=X.shape[0] if full else _rank(X), time_s=time.perf_counter() - t0, duals=duals)
 
     def __repr__(self) -> str:
         return (f"LowLevelController(form={self.form!r}, predictive={self.report.predictive}, "

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._fast import FastFunction
 from .errors import DimensionError, SolverError
 from .model import Problem
 
@@ -97,7 +98,7 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
     UA = np.zeros((rollouts, N, n_u))
     statuses, fallbacks = Counter(), Counter()
     max_residual, step_time = 0.0, 0.0
-    F = problem.F
+    F = FastFunction(problem.F)
     t_start = time.perf_counter()
     for r in range(rollouts):
         controller.reset()
@@ -115,7 +116,7 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
             ua = u * (1.0 + sigma * rng.standard_normal(n_u)) if sigma > 0 else u
             if clip:
                 ua = np.clip(ua, plant.u_lb, plant.u_ub)
-            x = np.array(F(x, ua, p), float).reshape(n_x)
+            x = F(x, ua, p)[0].ravel()
             if not np.isfinite(x).all():
                 raise SolverError(f"simulation of {label or controller.label!r} diverged at step {k} "
                                   f"of rollout {r} (non-finite state)")

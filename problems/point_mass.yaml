@@ -16,5 +16,8 @@ cost:
 horizon: {steps: 100, dt: 0.01}
 x0: [0.0, 0.0]
 controllers:
-  - {type: hierarchical, label: hierarchical}
+  # R_v prices the high-level velocity command. The default (eq. 34 at x0) prices a velocity
+  # *change* made within one step, G^T (H B~ R^-1 B~^T H^T)^-1 G = R / (dt/2)^2, which is
+  # far too expensive for y = p and makes the reach fall short; 1.0 reaches the target.
+  - {type: hierarchical, label: hierarchical, R_v: [[1.0]]}
 noise: {sigma: 0.1, rollouts: 100, seed: 0}

@@ -19,8 +19,8 @@ from ..errors import SpecError
 
 __all__ = ["parse_expr", "FUNCTIONS", "MAX_LENGTH", "MAX_DEPTH"]
 
-MAX_LENGTH = 4000     # characters in one expression
-MAX_DEPTH = 60        # nesting depth of the syntax tree
+MAX_LENGTH = 20000    # characters in one expression
+MAX_DEPTH = 200       # nesting depth of the syntax tree (a sum of n terms has depth n)
 MAX_ABS_CONSTANT = 1e300
 
 _UNARY = {"sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "asin": ca.asin, "acos": ca.acos,

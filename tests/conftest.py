@@ -1,0 +1,60 @@
+"""Shared builders for tests: small plants declared through the public API."""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import hocp
+from hocp.plants import make_plant
+
+
+def point_mass_problem(target=1.0, steps=100, dt=0.01, R=0.01, w=100.0):
+    pl = make_plant("point_mass", extra_params={"target": target})
+    S = pl.sym
+    task = hocp.Task(pl, S["p"], outputs=["pos"])
+    cost = hocp.Cost(S, task=task, terminal_y=w * (task.y[0] - S["target"]) ** 2, R=R)
+    return hocp.Problem(pl, task, cost, dt=dt, steps=steps, x0=[0.0, 0.0])
+
+
+def redundant_sum_problem(target=1.0, x0=(0.8, -0.4), steps=100, dt=0.01, w=100.0, decay=0.0):
+    pl = make_plant("redundant_sum", {"decay": decay}, extra_params={"target": target})
+    S = pl.sym
+    task = hocp.Task(pl, S["x1"] + S["x2"], outputs=["s"])
+    cost = hocp.Cost(S, task=task, terminal_y=w * (task.y[0] - S["target"]) ** 2, R=1.0)
+    return hocp.Problem(pl, task, cost, dt=dt, steps=steps, x0=list(x0))
+
+
+def random_linear_plant(n_x=6, n_u=4, n_y=2, seed=0, lb=None, ub=None, R=None):
+    """x' = A x + B u with a random (state-dependent-free) B, y = C x; returns (plant, task, cost)."""
+    rng = np.random.default_rng(seed)
+    S = hocp.symbols([f"x{i}" for i in range(n_x)], [f"u{i}" for i in range(n_u)])
+    A = rng.standard_normal((n_x, n_x)) * 0.5
+    B = rng.standard_normal((n_x, n_u))
+    C = rng.standard_normal((n_y, n_x))
+    pl = hocp.Plant(S, ca.mtimes(ca.DM(A), S.x), ca.DM(B), u_lb=lb, u_ub=ub)
+    task = hocp.Task(pl, ca.mtimes(ca.DM(C), S.x))
+    Rm = np.diag(rng.uniform(0.5, 2.0, n_u)) if R is None else R
+    cost = hocp.Cost(S, task=task, terminal_y=ca.sumsqr(task.y), R=Rm)
+    return pl, task, cost
+
+
+def nonlinear_plant(n_x=10, n_u=6, n_y=2, seed=1, bounded=False):
+    """A 10-state, 6-control, 2-output nonlinear control-affine plant (for timing and QP tests)."""
+    rng = np.random.default_rng(seed)
+    S = hocp.symbols([f"x{i}" for i in range(n_x)], [f"u{i}" for i in range(n_u)])
+    A = ca.DM(rng.standard_normal((n_x, n_x)) * 0.3)
+    B0 = rng.standard_normal((n_x, n_u))
+    a = ca.mtimes(A, S.x) - 0.1 * S.x ** 3 + 0.2 * ca.sin(ca.vertcat(S.x[1:], S.x[0]))
+    B = ca.DM(B0) * (1 + 0.1 * ca.cos(S.x[0]))
+    lb, ub = ([0.0] * n_u, [1.0] * n_u) if bounded else (None, None)
+    pl = hocp.Plant(S, a, B, u_lb=lb, u_ub=ub)
+    C = ca.DM(rng.standard_normal((n_y, n_x)))
+    task = hocp.Task(pl, ca.mtimes(C, S.x) + 0.1 * ca.sin(S.x[:n_y]))
+    cost = hocp.Cost(S, task=task, terminal_y=ca.sumsqr(task.y), R=np.diag(rng.uniform(0.5, 2, n_u)))
+    return pl, task, cost
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)

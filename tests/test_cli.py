@@ -1,0 +1,85 @@
+"""The hocp command: end-to-end runs of bundled problems, exit codes, atomic outputs."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hocp.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+PROBLEMS = ROOT / "problems"
+
+
+def run(args, capsys=None):
+    code = main([str(a) for a in args])
+    out = capsys.readouterr() if capsys else None
+    return code, out
+
+
+def test_run_minimal_intervention_end_to_end(tmp_path, capsys):
+    out = tmp_path / "mi"
+    code, io = run(["run", PROBLEMS / "minimal_intervention.yaml", "--out", out, "--quiet",
+                    "--set", "noise.rollouts=150"], capsys)
+    assert code == 0, io.err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["problem"] == "minimal_intervention" and s["failed"] is False
+    assert s["spec"]["noise"]["rollouts"] == 150            # resolved spec with the override
+    assert {"hocp", "casadi", "clarabel"} <= set(s["versions"]) and s["seed"] == 1
+    h, half = s["controllers"]["hierarchical"], s["controllers"]["drive_to_half"]
+    for e in (h, half):
+        for k in ("cost_total", "cost_state", "cost_control", "final_error", "status", "solve_time_s",
+                  "var_task", "var_redundant"):
+            assert k in e, k
+    assert h["var_redundant"] > h["var_task"]
+    assert h["cost_control"] < half["cost_control"]
+    z = np.load(out / "trajectories.npz")
+    assert z["hierarchical/x"].shape == (101, 2) and z["hierarchical/x_noisy"].shape == (150, 101, 2)
+    assert list(z["state_names"]) == ["x1", "x2"]
+    assert (out / "comparison.png").stat().st_size > 1000 and (out / "ucm.png").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]   # no temp dirs left
+
+
+def test_run_point_mass_and_refuse_existing_dir(tmp_path, capsys):
+    out = tmp_path / "pm"
+    assert run(["run", PROBLEMS / "point_mass.yaml", "--out", out, "--quiet"], capsys)[0] == 0
+    before = (out / "summary.json").read_text()
+    code, io = run(["run", PROBLEMS / "point_mass.yaml", "--out", out, "--quiet"], capsys)
+    assert code == 2 and "--force" in io.err and (out / "summary.json").read_text() == before
+    assert run(["run", PROBLEMS / "point_mass.yaml", "--out", out, "--quiet", "--force",
+                "--set", "parameters.target=2.0"], capsys)[0] == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["spec"]["parameters"]["target"] == 2.0
+    assert abs(s["controllers"]["hierarchical"]["final_error"]) < 0.1
+
+
+def test_show_json_point_mass(capsys):
+    code, io = run(["show", PROBLEMS / "point_mass.yaml", "--json"], capsys)
+    assert code == 0
+    d = json.loads(io.out)
+    np.testing.assert_allclose(d["T"], [[1, 0.005], [0, 1]])
+    np.testing.assert_allclose(d["HB_tilde"], [[0.005]])
+    assert d["compatibility"]["rank_HB"] == 0 and d["compatibility"]["rank_HB_tilde"] == 1
+    assert d["compatibility"]["predictive"] is True and d["lowlevel_form"] == "explicit"
+
+
+def test_validate_list_and_bad_spec(tmp_path, capsys):
+    assert run(["validate", PROBLEMS / "minimal_intervention.yaml"], capsys)[0] == 0
+    code, io = run(["list"], capsys)
+    assert code == 0 and "minimal_intervention.yaml" in io.out and "point_mass.yaml" in io.out
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((PROBLEMS / "point_mass.yaml").read_text().replace("h: {pos: p}", "h: {pos: pp}"))
+    code, io = run(["validate", bad], capsys)
+    assert code == 2 and "task.h.pos: unknown name 'pp'" in io.err and "Traceback" not in io.err
+    out = tmp_path / "never"
+    code, io = run(["run", bad, "--out", out], capsys)
+    assert code == 2 and not out.exists()
+
+
+def test_console_script_subprocess(tmp_path):
+    """The installed entry point: exit code 2 and one line on stderr for a missing file."""
+    r = subprocess.run([sys.executable, "-m", "hocp.cli", "validate", str(tmp_path / "nope.yaml")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "not found" in r.stderr and "Traceback" not in r.stderr

@@ -109,7 +109,8 @@ def design_reduced_lq(lowlevel: LowLevelController, *, R_v=None,
     The high-level model must be explicit (not implicit) and is linearised at y(x0)
     (exact for a linear model). ``R_v`` is the high-level control-cost Hessian; by default
     G^T (X W^-1 X^T)^-1 G at x0, i.e. the true control cost 1/2 u^T R u of the low-level
-    solution u = X_W^dagger G v (eq. 34 at the initial state).
+    solution u = X_W^dagger G v (eq. 34 at the initial state; a pseudo-inverse when rows of
+    X vanish identically, as for y = [p; pd]).
     """
     problem, model = lowlevel.problem, lowlevel.model
     if model.implicit:
@@ -125,10 +126,10 @@ def design_reduced_lq(lowlevel: LowLevelController, *, R_v=None,
     if R_v is None:
         X, _, W, _, _, _ = lowlevel.evaluate(np.zeros(model.n_v), problem.x0)
         S = X @ np.linalg.solve(W, X.T)
-        try:
-            R_v = G.T @ np.linalg.solve(S, G)
-        except np.linalg.LinAlgError:
-            raise HocpError("design_reduced_lq: X W^-1 X^T is singular at x0; give R_v") from None
+        R_v = G.T @ np.linalg.pinv(S, rcond=1e-10, hermitian=True) @ G   # rows of S that vanish: eq. 52
+        if np.linalg.eigvalsh(0.5 * (R_v + R_v.T)).min() <= 0:
+            raise HocpError("design_reduced_lq: the low level cannot realise every direction of "
+                            "G v at x0 (G^T (X W^-1 X^T)^+ G is singular); give R_v explicitly")
     R_v = np.atleast_2d(np.asarray(R_v, float))
     if R_v.shape != (model.n_v, model.n_v):
         raise DimensionError(f"R_v: expected shape ({model.n_v}, {model.n_v}), got {R_v.shape}")

@@ -26,6 +26,7 @@ import casadi as ca
 import clarabel
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 from ._fast import FastFunction
 from .derive import Derivation
@@ -67,13 +68,15 @@ class LowLevelStep:
 
 
 def _chol_rank_ok(S: np.ndarray) -> np.ndarray | None:
-    """Cholesky factor of S if S is numerically positive definite, else None."""
-    try:
-        L = np.linalg.cholesky(S)
-    except np.linalg.LinAlgError:
+    """Lower Cholesky factor of S if S is numerically positive definite, else None.
+
+    LAPACK's dpotrf directly: numpy.linalg.cholesky costs ~8 us per small matrix."""
+    L, info = dpotrf(S, lower=1, clean=0)
+    if info != 0:
         return None
-    dg = np.diag(L) ** 2
-    return L if dg.min() > _RANK_RTOL * max(dg.max(), np.abs(S).max()) else None
+    dg = L.diagonal()
+    d2min, d2max = float(dg.min()) ** 2, float(dg.max()) ** 2
+    return L if d2min > _RANK_RTOL * max(d2max, float(np.abs(S).max())) else None
 
 
 def weighted_pinv_solve(X: np.ndarray, c: np.ndarray, W: np.ndarray,
@@ -91,8 +94,9 @@ def _explicit(X, c, W, W_inv=None) -> tuple[np.ndarray | None, bool]:
     """(u, full_rank) for eq. 11; u None when rank deficient and inconsistent."""
     WiXt = np.linalg.solve(W, X.T) if W_inv is None else W_inv @ X.T
     S = X @ WiXt
-    if _chol_rank_ok(S) is not None:
-        return WiXt @ np.linalg.solve(S, c), True
+    L = _chol_rank_ok(S)
+    if L is not None:
+        return WiXt @ dpotrs(L, c, lower=1)[0], True
     u = WiXt @ (np.linalg.pinv(S, rcond=_RANK_RTOL, hermitian=True) @ c)
     scale = np.abs(c).max() + np.abs(X).max() * np.abs(u).max() + 1e-300
     return (u if np.abs(X @ u - c).max() <= 1e-9 * scale else None), False
@@ -240,6 +244,9 @@ class LowLevelController:
             raise DimensionError("low-level form 'potential' needs a task potential g(x)")
         self.problem, self.model, self.form = problem, model, form
         self.lb, self.ub = plant.u_lb, plant.u_ub
+        self._bounded = plant.bounded
+        self._no_active = np.zeros(plant.n_u, dtype=bool)
+        self._no_active.flags.writeable = False
         self.lambda1, self.lambda2 = lambda1, lambda2
         self.p = problem.p
         x_ref = problem.x0 if x_ref is None else np.asarray(x_ref, float)
@@ -321,9 +328,13 @@ class LowLevelController:
         if not np.isfinite(u).all():
             raise SolverError(f"low-level step produced a non-finite control (form {form}); "
                               "check the plant and task at this state")
-        tol = 1e-7 * (1.0 + np.abs(u))
-        return LowLevelStep(u=u, residual=float(np.abs(X @ u - c).max()) if c.size else 0.0,
-                            active_lower=u <= self.lb + tol, active_upper=u >= self.ub - tol,
+        if self._bounded:
+            tol = 1e-7 * (1.0 + np.abs(u))
+            act_lo, act_hi = u <= self.lb + tol, u >= self.ub - tol
+        else:
+            act_lo = act_hi = self._no_active
+        return LowLevelStep(u=u, residual=float(np.abs(X @ u - c).max()),
+                            active_lower=act_lo, active_upper=act_hi,
                             status=status, form=form, fallback=fallback,
                             rank=X.shape[0] if full else _rank(X), time_s=time.perf_counter() - t0, duals=duals)
 

@@ -121,7 +121,7 @@ def load_spec(path: str | Path) -> dict:
     except RecursionError:
         raise SpecError("", f"{p}: YAML nested too deeply") from None
     if not isinstance(doc, dict):
-        raise SpecError("", f"{p}: the spec must be a YAML mapping at the top level")
+        raise SpecError("(top level)", f"{p}: the spec must be a YAML mapping, found {type(doc).__name__}")
     return doc
 
 
@@ -398,6 +398,9 @@ def _controllers(v) -> list[ControllerSpec]:
             raise SpecError(f"{path}.label", f"labels are non-empty and use letters, digits, _ and -; found {label!r}")
         if label in labels:
             raise SpecError(f"{path}.label", f"label {label!r} used twice; give each controller its own label")
+        if typ == "optimal" and c.get("init", "zero") not in {"zero", *labels}:
+            raise SpecError(f"{path}.init", f"expected 'zero' or the label of a controller listed "
+                            f"before this one ({', '.join(sorted(labels)) or 'none'}), found {c.get('init')!r}")
         labels.add(label)
         out.append(ControllerSpec(typ, label, {k: val for k, val in c.items() if k not in ("type", "label")}, path))
     return out

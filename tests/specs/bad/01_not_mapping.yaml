@@ -1,0 +1,3 @@
+# expect: 2 (top level)
+- just
+- a list

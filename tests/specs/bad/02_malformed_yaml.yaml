@@ -1,0 +1,3 @@
+# expect: 2 malformed YAML
+plant: {builtin: point_mass
+task: [

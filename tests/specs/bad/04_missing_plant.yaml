@@ -1,0 +1,4 @@
+# expect: 2 plant
+task: {h: {pos: p}}
+horizon: {steps: 10, dt: 0.1}
+x0: [0, 0]

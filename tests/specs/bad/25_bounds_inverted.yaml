@@ -1,0 +1,11 @@
+# expect: 2 plant.u_lb[0]
+plant:
+  states: [p, v]
+  controls: [f]
+  a: [v, 0]
+  B: [[0], [1]]
+  u_lb: [1]
+  u_ub: [-1]
+task: {h: {pos: p}}
+horizon: {steps: 10, dt: 0.1}
+x0: [0, 0]

@@ -1,0 +1,6 @@
+# expect: 2 outputs.figures
+plant: {builtin: point_mass}
+task: {h: {pos: p}}
+horizon: {steps: 10, dt: 0.1}
+x0: [0, 0]
+outputs: {figures: "yes"}

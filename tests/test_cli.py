@@ -83,3 +83,17 @@ def test_console_script_subprocess(tmp_path):
     r = subprocess.run([sys.executable, "-m", "hocp.cli", "validate", str(tmp_path / "nope.yaml")],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "not found" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_targets_list_runs_once_per_target_and_reports_mean(tmp_path, capsys):
+    out = tmp_path / "t"
+    code, io = run(["run", PROBLEMS / "point_mass.yaml", "--out", out, "--set", "targets=[{target: 0.5}, {target: 1.5}]",
+                    "--set", "noise.rollouts=10"], capsys)
+    assert code == 0 and io.err == ""            # stderr is not a terminal: no progress bar
+    s = json.loads((out / "summary.json").read_text())
+    per = [t["controllers"]["hierarchical"]["cost_total"] for t in s["targets"]]
+    assert [t["params"]["target"] for t in s["targets"]] == [0.5, 1.5]
+    assert per[0] < per[1]                        # the farther target costs more
+    np.testing.assert_allclose(s["controllers"]["hierarchical"]["cost_total"], np.mean(per))
+    z = np.load(out / "trajectories.npz")
+    np.testing.assert_allclose(z["target1/hierarchical/y"][-1, 0], 1.5, atol=0.02)

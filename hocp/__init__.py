@@ -12,6 +12,7 @@ from .errors import DimensionError, HocpError, SolverError, SpecError
 from .highlevel import AffinePolicy, HighLevelModel
 from .lowlevel import LowLevelController, LowLevelStep
 from .lqr import tvlqr
+from .optimal import OptimalControl, OptimalResult, optimal_feedback, solve_optimal
 from .model import Cost, CostBreakdown, Plant, Problem, Symbols, Task, discretize, symbols
 from .simulate import Rollouts, simulate
 
@@ -20,8 +21,8 @@ __version__ = "0.1.0"
 __all__ = [
     "AffinePolicy", "CompatibilityReport", "Cost", "CostBreakdown", "Derivation",
     "DimensionError", "HierarchicalController", "HighLevelModel", "HocpError",
-    "LowLevelController", "LowLevelStep", "Plant", "Problem", "Rollouts", "SolverError",
+    "LowLevelController", "LowLevelStep", "OptimalControl", "OptimalResult", "Plant", "Problem", "Rollouts", "SolverError",
     "SpecError", "StateFeedback", "Symbols", "Task", "cosine", "design_reduced_lq",
-    "design_state_lq", "discretize", "gain_synergies", "gap", "phi1", "phi1_sx", "simulate",
+    "design_state_lq", "discretize", "optimal_feedback", "solve_optimal", "gain_synergies", "gap", "phi1", "phi1_sx", "simulate",
     "symbols", "tvlqr", "ucm_variance", "__version__",
 ]

@@ -62,16 +62,21 @@ def _design_optimal(spec: ControllerSpec, problem: Problem, done: dict, t0: floa
                             f"this one; found {init!r} (have {', '.join(done) or 'none'})")
         init = done[init]
     res = ocp.solve(init=init)
+    if not np.isfinite(res.x).all() or not np.isfinite(res.u).all():
+        return None, res.status, res.message, time.perf_counter() - t0
     sigma = o.get("noise_aware", 0.0)
     sigma = float(sigma) if not isinstance(sigma, bool) else (1.0 if sigma else 0.0)
     ctrl = optimal_feedback(problem, res, noise_sigma=sigma, label=spec.label)
     return ctrl, res.status, res.message, time.perf_counter() - t0
 
 
-def _final_error(ro: Rollouts, y_target) -> float | None:
+def _final_error(ro: Rollouts, y_target, problem: Problem) -> float | None:
+    """Mean |h(x_N) - y*| with the spec's main task h (comparable across y maps)."""
     if y_target is None:
         return None
-    return float(np.linalg.norm(ro.y[:, -1, :] - y_target, axis=1).mean())
+    h = problem.task.h
+    yN = np.array([np.array(h(x, problem.p), float).ravel() for x in ro.x[:, -1, :]])
+    return float(np.linalg.norm(yN - y_target, axis=1).mean())
 
 
 def _clean(obj):
@@ -91,13 +96,22 @@ def _clean(obj):
     return obj
 
 
-def _one_controller(spec, problem, study, ti, done, progress):
+def _failed_entry(status: str, message: str, t_design: float) -> dict:
+    keys = ("cost_total", "cost_state", "cost_control", "cost_terminal", "final_error", "rollout_time_s")
+    return {**{k: None for k in keys}, "status": status, "message": message,
+            "design_time_s": t_design, "solve_time_s": t_design}
+
+
+def _one_controller(spec, main_problem, study, ti, done, progress):
+    problem = spec.options.get("_problems", study.problems)[ti]
     ctrl, status, message, t_design = _design(spec, problem, study, done)
+    if ctrl is None:
+        return _failed_entry(status, message, t_design), None, None
     det = simulate(problem, ctrl, label=spec.label)
     done[spec.label] = det
     d = det.summary()
     entry = {k: d[k] for k in ("cost_total", "cost_state", "cost_control", "cost_terminal")}
-    entry.update(final_error=_final_error(det, study.y_target[ti]), status=status, message=message,
+    entry.update(final_error=_final_error(det, study.y_target[ti], main_problem), status=status, message=message,
                  design_time_s=t_design, rollout_time_s=det.wall_time_s,
                  solve_time_s=t_design + det.wall_time_s,
                  lowlevel={k: d[k] for k in ("statuses", "fallbacks", "max_constraint_residual",
@@ -111,9 +125,9 @@ def _one_controller(spec, problem, study, ti, done, progress):
         s = noisy.summary()
         entry["noisy"] = {k: s[k] for k in ("cost_total", "cost_state", "cost_control", "cost_terminal",
                                             "cost_total_std", "rollouts", "sigma")}
-        entry["noisy"]["final_error"] = _final_error(noisy, study.y_target[ti])
+        entry["noisy"]["final_error"] = _final_error(noisy, study.y_target[ti], main_problem)
         if study.analysis["ucm"]:
-            H = _H_function(problem)
+            H = _H_function(main_problem)
             var = ucm_variance(noisy, H)
             entry["var_task"] = float(var["task"][-1])
             entry["var_redundant"] = float(var["redundant"][-1])
@@ -133,8 +147,10 @@ def _gaps(entries: dict, study: Study) -> None:
     if not opt:
         return
     ref = entries[opt[0]]
+    if ref["cost_total"] is None:
+        return
     for label, e in entries.items():
-        if label == opt[0]:
+        if label == opt[0] or e["cost_total"] is None:
             continue
         e["gap"] = gap(e["cost_total"], ref["cost_total"])
         if "noisy" in e and "noisy" in ref:
@@ -161,7 +177,10 @@ def run_study(study: Study, *, progress=None) -> StudyResult:
         entries, det_t, noisy_t = {}, {}, {}
         for spec in study.controllers:
             entry, det, noisy = _one_controller(spec, problem, study, ti, done, progress)
-            entries[spec.label], det_t[spec.label] = entry, det
+            entries[spec.label] = entry
+            if det is None:
+                continue
+            det_t[spec.label] = det
             prefix = f"target{ti}/{spec.label}" if len(study.problems) > 1 else spec.label
             arrays.update({f"{prefix}/x": det.x[0], f"{prefix}/u": det.u[0], f"{prefix}/y": det.y[0]})
             if noisy is not None:

@@ -22,5 +22,6 @@ controllers:
     x_target: [0.5, 0.5]
     Q: [[0, 0], [0, 0]]
     QN: [[200, 0], [0, 200]]
+  - {type: optimal, label: optimal, noise_aware: false}
 noise: {sigma: 1.0, rollouts: 400, seed: 1}
 analysis: {ucm: true}

@@ -52,7 +52,13 @@ def test_run_point_mass_and_refuse_existing_dir(tmp_path, capsys):
                 "--set", "parameters.target=2.0"], capsys)[0] == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["spec"]["parameters"]["target"] == 2.0
-    assert abs(s["controllers"]["hierarchical"]["final_error"]) < 0.1
+    c = s["controllers"]
+    assert set(c) == {"hier_p", "hier_p_pd", "optimal"} and c["optimal"]["status"] == "optimal"
+    assert abs(c["hier_p_pd"]["final_error"]) < 0.1 and abs(c["hier_p"]["final_error"]) < 0.1
+    # no redundancy and y = [p; pd] with pdd = v: the hierarchy is the optimum (issue 4)
+    assert abs(c["hier_p_pd"]["gap"]) < 1e-6
+    # y = p is far from optimal on the point mass (its velocity oscillates, see the spec)
+    assert c["hier_p"]["gap"] > 10
 
 
 def test_show_json_point_mass(capsys):
@@ -91,9 +97,9 @@ def test_targets_list_runs_once_per_target_and_reports_mean(tmp_path, capsys):
                     "--set", "noise.rollouts=10"], capsys)
     assert code == 0 and io.err == ""            # stderr is not a terminal: no progress bar
     s = json.loads((out / "summary.json").read_text())
-    per = [t["controllers"]["hierarchical"]["cost_total"] for t in s["targets"]]
+    per = [t["controllers"]["hier_p_pd"]["cost_total"] for t in s["targets"]]
     assert [t["params"]["target"] for t in s["targets"]] == [0.5, 1.5]
     assert per[0] < per[1]                        # the farther target costs more
-    np.testing.assert_allclose(s["controllers"]["hierarchical"]["cost_total"], np.mean(per))
+    np.testing.assert_allclose(s["controllers"]["hier_p_pd"]["cost_total"], np.mean(per))
     z = np.load(out / "trajectories.npz")
-    np.testing.assert_allclose(z["target1/hierarchical/y"][-1, 0], 1.5, atol=0.02)
+    np.testing.assert_allclose(z["target1/hier_p_pd/y"][-1, 0], 1.5, atol=0.02)

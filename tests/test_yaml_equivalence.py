@@ -63,4 +63,4 @@ def test_point_mass_custom_yaml_equals_builtin_and_python():
     rc, rb = run_study(custom), run_study(builtin)
     for k in ("cost_total", "cost_control", "final_error"):
         np.testing.assert_allclose(rc.summary["controllers"]["hierarchical"][k],
-                                   rb.summary["controllers"]["hierarchical"][k], rtol=1e-12)
+                                   rb.summary["controllers"]["hier_p"][k], rtol=1e-12)

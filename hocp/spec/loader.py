@@ -27,7 +27,7 @@ TOP_KEYS = {"name", "description", "plant", "parameters", "targets", "task", "co
             "integrator", "x0", "controllers", "noise", "outputs", "analysis"}
 CONTROLLER_TYPES = ("hierarchical", "state_lq", "optimal")
 _CONTROLLER_KEYS = {
-    "hierarchical": {"type", "label", "design", "R_v", "model", "lowlevel"},
+    "hierarchical": {"type", "label", "design", "R_v", "model", "lowlevel", "task"},
     "state_lq": {"type", "label", "x_target", "Q", "QN"},
     "optimal": {"type", "label", "feedback", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub"},
 }
@@ -258,32 +258,32 @@ def _x_names(plant: Plant) -> dict[str, ca.SX]:
     return {**{n: S[n] for n in S.states + S.params}, **plant.signals}
 
 
-def _build_task(d: dict, plant: Plant) -> tuple[Task, list | None]:
-    _keys(d, {"h", "outputs", "model", "lowlevel", "g", "target"}, "task", {"h"})
+def _build_task(d: dict, plant: Plant, path: str = "task") -> tuple[Task, list | None]:
+    _keys(d, {"h", "outputs", "model", "lowlevel", "g", "target"}, path, {"h"})
     names = _x_names(plant)
     h = d["h"]
     if isinstance(h, dict):
         outs = list(h)
-        exprs = [parse_expr(e, names, f"task.h.{k}") for k, e in h.items()]
+        exprs = [parse_expr(e, names, f"{path}.h.{k}") for k, e in h.items()]
     elif isinstance(h, list):
         outs = d.get("outputs") or [f"y{i}" for i in range(len(h))]
-        exprs = _vector_of_exprs(h, None, names, "task.h")
+        exprs = _vector_of_exprs(h, None, names, f"{path}.h")
     else:
-        exprs, outs = [parse_expr(h, names, "task.h")], d.get("outputs") or ["y"]
+        exprs, outs = [parse_expr(h, names, f"{path}.h")], d.get("outputs") or ["y"]
     if not exprs:
-        raise SpecError("task.h", "the task needs at least one output")
+        raise SpecError(f"{path}.h", "the task needs at least one output")
     for o in outs:
         if not isinstance(o, str) or not o.isidentifier() or o in names or o == "t":
-            raise SpecError("task.h", f"output name {o!r} must be a new identifier (not a state, parameter or signal)")
-    g = parse_expr(d["g"], names, "task.g") if d.get("g") is not None else None
+            raise SpecError(f"{path}.h", f"output name {o!r} must be a new identifier (not a state, parameter or signal)")
+    g = parse_expr(d["g"], names, f"{path}.g") if d.get("g") is not None else None
     try:
         task = Task(plant, ca.vertcat(*exprs), outputs=outs, g=g)
     except DimensionError as exc:
-        raise SpecError("task", str(exc)) from None
+        raise SpecError(path, str(exc)) from None
     target = None
     if d.get("target") is not None:
         pnames = {n: plant.sym[n] for n in plant.sym.params}
-        target = _vector_of_exprs(d["target"], task.n_y, pnames, "task.target")
+        target = _vector_of_exprs(d["target"], task.n_y, pnames, f"{path}.target")
     return task, target
 
 
@@ -507,16 +507,41 @@ def build_study(doc: dict) -> Study:
         y_targets.append(yt)
     models = [_build_model(model_spec, task, "task.model")]
     for c in controllers:
-        if c.type == "hierarchical" and c.options.get("model") is not None:
-            c.options["_model"] = _build_model(c.options["model"], task, f"{c.path}.model")
         if c.type == "hierarchical":
-            c.options["_lowlevel"] = {**lowlevel, **_lowlevel(c.options.get("lowlevel"), f"{c.path}.lowlevel")}
+            _hierarchical_variant(c, doc, plant, task, problems, model_spec, lowlevel)
     return Study(name=name, description=str(doc.get("description", "")), spec=doc,
                  problems=problems, target_params=tparams, models=models, lowlevel=lowlevel,
                  controllers=controllers, noise=_noise(doc.get("noise")),
                  outputs=_flags(doc.get("outputs"), "outputs", {"figures": True, "trajectories": True}),
                  analysis=_flags(doc.get("analysis"), "analysis", {"ucm": False}),
                  y_target=y_targets)
+
+
+def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task,
+                          problems: list[Problem], model_spec, lowlevel: dict) -> None:
+    """A hierarchical controller may bring its own y map (``task:``), model and low level.
+
+    Its cost is the spec's cost section parsed again on its outputs (eq. 4), so the same
+    q(t, x) is charged; its problems are stored in ``options['_problems']``."""
+    o = c.options
+    own = o.get("task")
+    if own is not None:
+        _need(own, dict, f"{c.path}.task", "task")
+        vtask, _ = _build_task(own, plant, f"{c.path}.task")
+        try:
+            vcost = _build_cost(doc.get("cost"), vtask)
+        except SpecError as exc:
+            raise SpecError(exc.path, f"{exc.detail} (cost parsed on the outputs of {c.path}.task)") from None
+        o["_problems"] = [Problem(plant, vtask, vcost, dt=pr.dt, steps=pr.steps, x0=pr.x0, params=pr.params,
+                                  integrator=pr.integrator, name=pr.name) for pr in problems]
+        task = vtask
+        model_spec = own.get("model", model_spec)
+        lowlevel = {**lowlevel, **_lowlevel(own.get("lowlevel"), f"{c.path}.task.lowlevel")}
+    if o.get("model") is not None:
+        model_spec = o["model"]
+    o["_model"] = _build_model(model_spec, task, f"{c.path}.model" if o.get("model") is not None else
+                               (f"{c.path}.task.model" if own is not None else "task.model"))
+    o["_lowlevel"] = {**lowlevel, **_lowlevel(o.get("lowlevel"), f"{c.path}.lowlevel")}
 
 
 def load_study(path: str | Path, overrides: list[str] | None = None) -> Study:

@@ -103,3 +103,24 @@ def test_targets_list_runs_once_per_target_and_reports_mean(tmp_path, capsys):
     np.testing.assert_allclose(s["controllers"]["hier_p_pd"]["cost_total"], np.mean(per))
     z = np.load(out / "trajectories.npz")
     np.testing.assert_allclose(z["target1/hier_p_pd/y"][-1, 0], 1.5, atol=0.02)
+
+
+def test_solver_failure_exits_3_and_writes_marked_results(tmp_path, capsys):
+    out = tmp_path / "fail"
+    code, io = run(["run", ROOT / "tests" / "specs" / "good" / "cart_pendulum.yaml", "--out", out, "--quiet",
+                    "--set", "controllers=[{type: hierarchical, label: h}, "
+                             "{type: optimal, label: optimal, ipopt: {max_iter: 2}}]"], capsys)
+    assert code == 3 and "failed" in io.err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["failed"] is True and s["controllers"]["optimal"]["status"] == "max-iterations"
+    assert "Maximum_Iterations_Exceeded" in s["controllers"]["optimal"]["message"]
+    assert s["controllers"]["h"]["status"] == "optimal"      # the others are still reported
+
+
+@pytest.mark.parametrize("spec", sorted(PROBLEMS.glob("*.yaml")) + sorted((ROOT / "tests" / "specs" / "good").glob("*.yaml")),
+                         ids=lambda p: p.stem)
+def test_show_works_for_every_spec(spec, capsys):
+    code, io = run(["show", spec, "--json"], capsys)
+    assert code == 0, io.err
+    d = json.loads(io.out)
+    assert d["n_y"] == len(d["outputs"]) and len(d["H"]) == d["n_y"] and len(d["H"][0]) == d["n_x"]

@@ -6,13 +6,21 @@ from __future__ import annotations
 from typing import Callable
 
 from ..model import Plant
+from .arm import human_arm
 from .basic import point_mass, redundant_sum
+from .manipulator import manipulator_functions, planar_manipulator
+from .telescopic import telescopic_arm, telescopic_task_row
 
-__all__ = ["PLANTS", "make_plant", "register", "point_mass", "redundant_sum"]
+__all__ = ["PLANTS", "make_plant", "register", "point_mass", "redundant_sum",
+           "planar_manipulator", "manipulator_functions", "human_arm", "telescopic_arm",
+           "telescopic_task_row"]
 
 PLANTS: dict[str, Callable[..., Plant]] = {
     "point_mass": point_mass,
     "redundant_sum": redundant_sum,
+    "planar_manipulator": planar_manipulator,
+    "human_arm": human_arm,
+    "telescopic_arm": telescopic_arm,
 }
 
 

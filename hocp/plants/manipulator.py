@@ -33,7 +33,7 @@ from ..model import Plant, symbols
 from .basic import merge_params
 
 __all__ = ["planar_manipulator", "manipulator_functions", "manipulator_expressions",
-           "ManipulatorFunctions", "MANIPULATOR_DEFAULTS", "N_MIN", "N_MAX"]
+           "ManipulatorFunctions", "evaluate_batch", "MANIPULATOR_DEFAULTS", "N_MIN", "N_MAX"]
 
 N_MIN, N_MAX = 2, 10
 
@@ -62,30 +62,76 @@ def _link_geometry(n: int, prm: Mapping) -> tuple:
     return L, m, m * (3 * r2 + L**2) / 12
 
 
+def _cross(a, b) -> ca.SX:
+    """z component of the planar cross product a x b."""
+    return a[0] * b[1] - a[1] * b[0]
+
+
+def _chain_points(n: int, q: ca.SX, L) -> tuple[list, list]:
+    """Unit link directions u_i and joint positions o_1..o_{n+1} (o_{n+1} is the hand)."""
+    phi = ca.cumsum(q)
+    axes = [ca.vertcat(ca.cos(phi[i]), ca.sin(phi[i])) for i in range(n)]
+    joints = [ca.SX.zeros(2, 1)]
+    for u in axes:
+        joints.append(joints[-1] + L * u)
+    return axes, joints
+
+
+def _mass_matrix(n: int, coms: list, joints: list, m, Ic) -> ca.SX:
+    """M_jk = sum_{i >= max(j,k)} m (c_i - o_j).(c_i - o_k) + I_c, from suffix sums."""
+    M = ca.SX.zeros(n, n)
+    S1, S2 = ca.SX.zeros(2, 1), ca.SX(0)
+    for K in range(n - 1, -1, -1):          # suffix sums over links K..n-1
+        S1, S2 = S1 + coms[K], S2 + ca.dot(coms[K], coms[K])
+        cnt = n - K
+        for j in range(K + 1):
+            oj, oK = joints[j], joints[K]
+            val = m * (S2 - ca.dot(S1, oj + oK) + cnt * ca.dot(oj, oK)) + cnt * Ic
+            M[j, K] = val
+            M[K, j] = val
+    return M
+
+
+def _bias_rnea(n: int, axes: list, qd: ca.SX, L, m, g, viscosity) -> ca.SX:
+    """n(q, qd) by the planar recursive Newton-Euler algorithm with qdd = 0.
+
+    Gravity enters as an upward acceleration g of the base; with qdd = 0 the angular
+    accelerations vanish, so the links' rotational inertia does not appear.
+    """
+    omega = ca.cumsum(qd)
+    acc = ca.vertcat(0, g)                  # acceleration of joint i's origin
+    acc_com = []
+    for i in range(n):
+        centripetal = -omega[i] ** 2 * axes[i]
+        acc_com.append(acc + L / 2 * centripetal)
+        acc = acc + L * centripetal
+    force, torque = ca.SX.zeros(2, 1), ca.SX(0)   # exerted on link i+1 by link i
+    tau = [None] * n
+    for i in range(n - 1, -1, -1):
+        torque = (torque + _cross(L / 2 * axes[i], m * acc_com[i])
+                  + _cross(L * axes[i], force))
+        force = force + m * acc_com[i]
+        tau[i] = torque
+    return ca.vertcat(*tau) + viscosity * qd
+
+
 def manipulator_expressions(n: int, q: ca.SX, qd: ca.SX, prm: Mapping) -> dict[str, ca.SX]:
-    """Symbolic M(q), bias n(q, qd), fk k(q), J(q), Jdot qd; ``prm`` values may be SX."""
+    """Symbolic M(q), bias n(q, qd), fk k(q), J(q), Jdot qd; ``prm`` values may be SX.
+
+    Closed forms: J[:, j] = perp(p - o_j) and Jdot qd = -L sum_i omega_i^2 u_i with
+    omega_i = qd_1 + ... + qd_i the absolute angular velocity of link i.
+    """
     n = _check_n(n)
     L, m, Ic = _link_geometry(n, prm)
-    phi = ca.cumsum(q)
-    c, s = ca.cos(phi), ca.sin(phi)
-    joint = ca.SX.zeros(2, 1)
-    M = ca.SX.zeros(n, n)
-    V = ca.SX(0)
-    for i in range(n):
-        axis = ca.vertcat(c[i], s[i])
-        com = joint + L / 2 * axis
-        Jc = ca.jacobian(com, q)
-        Jw = ca.horzcat(ca.SX.ones(1, i + 1), ca.SX.zeros(1, n - i - 1))
-        M += m * ca.mtimes(Jc.T, Jc) + Ic * ca.mtimes(Jw.T, Jw)
-        V += m * prm["gravity"] * com[1]
-        joint = joint + L * axis
-    Mqd = ca.mtimes(M, qd)
-    kinetic = 0.5 * ca.dot(qd, Mqd)
-    bias = (ca.mtimes(ca.jacobian(Mqd, q), qd) - ca.gradient(kinetic, q)
-            + ca.gradient(V, q) + prm["viscosity"] * qd)
-    J = ca.jacobian(joint, q)
-    Jdot_qd = ca.mtimes(ca.jacobian(ca.mtimes(J, qd), q), qd)
-    return {"M": M, "bias": bias, "fk": joint, "J": J, "Jdot_qd": Jdot_qd}
+    axes, joints = _chain_points(n, q, L)
+    coms = [joints[i] + L / 2 * axes[i] for i in range(n)]
+    hand = joints[n]
+    J = ca.horzcat(*[ca.vertcat(-(hand[1] - o[1]), hand[0] - o[0]) for o in joints[:n]])
+    omega = ca.cumsum(qd)
+    Jdot_qd = -L * sum((omega[i] ** 2 * axes[i] for i in range(n)), ca.SX.zeros(2, 1))
+    return {"M": _mass_matrix(n, coms, joints, m, Ic),
+            "bias": _bias_rnea(n, axes, qd, L, m, prm["gravity"], prm["viscosity"]),
+            "fk": hand, "J": J, "Jdot_qd": Jdot_qd}
 
 
 def _state_names(n: int) -> tuple[list[str], list[str]]:
@@ -116,13 +162,57 @@ def planar_manipulator(n: int = 2, extra_params: dict | None = None, **params) -
     return Plant(S, a, B, name=name, signals=signals)
 
 
+#: columns per mapped evaluation; casadi's map construction cost grows with its width
+CHUNK = 1024
+
+
+def evaluate_batch(fn: ca.Function, inputs: list, chunk: int = CHUNK) -> list[np.ndarray]:
+    """Evaluate ``fn`` (column-vector inputs) on a batch without DM conversions.
+
+    ``inputs`` are arrays of shape (batch, n_i). Output k of shape (r, c) comes back as an
+    array of shape (batch, c, r) (column-major blocks, i.e. the transpose of each sample's
+    matrix; (batch, r) when c == 1). Evaluation uses a 2-thread map over ``chunk`` columns
+    and casadi's buffer interface writing straight into numpy memory.
+    """
+    arrs = [np.ascontiguousarray(np.atleast_2d(np.asarray(a, dtype=float))) for a in inputs]
+    N = arrs[0].shape[0]
+    for i, a in enumerate(arrs):
+        if a.shape != (N, fn.size1_in(i)) or fn.size2_in(i) != 1:
+            raise DimensionError(f"{fn.name()}: input {i} expected shape (batch, "
+                                 f"{fn.size1_in(i)}), got {a.shape}")
+    shapes = [(fn.size2_out(k), fn.size1_out(k)) for k in range(fn.n_out())]
+    outs = [np.empty((N,) + (sh if sh[0] > 1 else sh[1:])) for sh in shapes]
+    fmap = fn.map(min(chunk, N), "thread", 2)
+    buf, trigger = fmap.buffer()
+    C = min(chunk, N)
+    for start in range(0, N, C):
+        stop = min(start + C, N)
+        if stop - start == C:
+            ins = [a[start:stop] for a in arrs]
+            res = [o[start:stop] for o in outs]
+        else:   # last, partial chunk: pad
+            ins = [np.zeros((C,) + a.shape[1:]) for a in arrs]
+            for a, b in zip(arrs, ins):
+                b[:stop - start] = a[start:stop]
+            res = [np.empty((C,) + o.shape[1:]) for o in outs]
+        for i, a in enumerate(ins):
+            buf.set_arg(i, memoryview(a))
+        for k, o in enumerate(res):
+            buf.set_res(k, memoryview(o))
+        trigger()
+        if stop - start != C:
+            for o, r in zip(outs, res):
+                o[start:stop] = r[:stop - start]
+    return outs
+
+
 @dataclass(frozen=True)
 class ManipulatorFunctions:
     """Numeric CasADi Functions of one manipulator, parameters fixed at ``params``.
 
     ``M(q)``, ``bias(q, qd)``, ``fk(q)`` (2x1), ``J(q)`` (2xn), ``Jdot_qd(q, qd)`` (2x1) and
-    ``all(q, qd) -> (M, bias, fk, J, Jdot_qd)``; use ``.map(N)`` (or :meth:`batch`) to
-    evaluate on N columns at once.
+    ``all(q, qd) -> (M, bias, fk, J, Jdot_qd)``; use ``.map(N)`` for symbolic or numeric
+    batch evaluation, or :meth:`batch` for numpy arrays with a leading batch axis.
     """
 
     n: int
@@ -134,7 +224,7 @@ class ManipulatorFunctions:
     Jdot_qd: ca.Function
     all: ca.Function
 
-    def batch(self, q, qd) -> dict:
+    def batch(self, q, qd) -> dict[str, np.ndarray]:
         """All quantities on a batch: q, qd of shape (batch, n) -> arrays with leading batch.
 
         Returns M (batch, n, n), bias (batch, n), fk (batch, 2), J (batch, 2, n) and
@@ -145,12 +235,9 @@ class ManipulatorFunctions:
         if q.shape != qd.shape or q.shape[1] != self.n:
             raise DimensionError(f"ManipulatorFunctions.batch: expected q and qd of shape "
                                  f"(batch, {self.n}), got {q.shape} and {qd.shape}")
-        N, n = q.shape[0], self.n
-        out = self.all.map(N, "thread", 2)(q.T, qd.T)
-        M, bias, fk, J, jd = (np.array(o, dtype=float) for o in out)
-        return {"M": M.reshape(n, N, n, order="F").transpose(1, 0, 2),
-                "bias": bias.T, "fk": fk.T, "Jdot_qd": jd.T,
-                "J": J.reshape(2, N, n, order="F").transpose(1, 0, 2)}
+        M, bias, fk, J, jd = evaluate_batch(self.all, [q, qd])
+        return {"M": M.transpose(0, 2, 1), "bias": bias, "fk": fk,
+                "J": J.transpose(0, 2, 1), "Jdot_qd": jd}
 
 
 def manipulator_functions(n: int = 2, **params) -> ManipulatorFunctions:

@@ -61,6 +61,13 @@ def _load(args):
 def _show(args) -> int:
     from .derive import Derivation
     study = _load(args)
+    if study.paper_study is not None:
+        from .studies import STUDIES
+        typ, opts = study.paper_study
+        out = {"problem": study.name, "study_type": typ, "description": STUDIES[typ].description,
+               "options": opts}
+        print(json.dumps(out, indent=2) if args.json else "\n".join(f"{k:>12}: {v}" for k, v in out.items()))
+        return EXIT_OK
     prob = study.problems[0]
     der = Derivation(prob.task, prob.dt, x_ref=prob.x0, p_ref=prob.p)
     d = der.at(prob.x0, prob.p)
@@ -99,7 +106,12 @@ def _write_outputs(tmp: Path, study, result) -> None:
         json.dump(result.summary, fh, indent=2, allow_nan=False)
     if study.outputs["trajectories"]:
         np.savez_compressed(tmp / "trajectories.npz", **result.arrays)
-    if study.outputs["figures"]:
+    if study.outputs["figures"] and result.figures:
+        import matplotlib.pyplot as plt
+        for name, fig in result.figures.items():
+            fig.savefig(tmp / f"{name}.png", dpi=100)
+            plt.close(fig)
+    if study.outputs["figures"] and study.problems:
         from .plotting import plot_comparison, plot_ucm
         import matplotlib.pyplot as plt
         first = study.problems[0]
@@ -156,6 +168,10 @@ def _run(args) -> int:
 
 def _print_table(summary: dict) -> None:
     rows = summary["controllers"]
+    if not rows:
+        study = summary.get("study", {})
+        print(f"study {summary.get('study_type')}: " + ", ".join(f"{k}" for k in study))
+        return
     print(f"{'controller':<18}{'status':<12}{'cost':>12}{'noisy cost':>14}{'gap':>9}{'time [s]':>10}")
     for label, e in rows.items():
         noisy = e.get("noisy", {}).get("cost_total") if isinstance(e.get("noisy"), dict) else None
@@ -172,8 +188,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "validate":
             study = _load(args)
-            print(f"{args.spec}: ok ({study.name}: {len(study.problems)} target(s), "
-                  f"{len(study.controllers)} controller(s))")
+            what = (f"study {study.paper_study[0]}" if study.paper_study else
+                    f"{len(study.problems)} target(s), {len(study.controllers)} controller(s)")
+            print(f"{args.spec}: ok ({study.name}: {what})")
             return EXIT_OK
         return handlers[args.command](args)
     except SpecError as exc:

@@ -28,6 +28,7 @@ class StudyResult:
     rollouts: list[dict[str, Rollouts]] = field(default_factory=list)   # per target: label -> deterministic
     noisy: list[dict[str, Rollouts]] = field(default_factory=list)
     failed: bool = False
+    figures: dict = field(default_factory=dict)     # name -> matplotlib Figure (paper studies)
 
 
 def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict):
@@ -169,8 +170,21 @@ def _mean_entries(per_target: list[dict]) -> dict:
     return {label: mean([t[label] for t in per_target]) for label in per_target[0]}
 
 
+def _run_paper_study(study: Study, progress) -> StudyResult:
+    from .studies import STUDIES
+    typ, opts = study.paper_study
+    out = STUDIES[typ].run(opts, progress)
+    summary = {"problem": study.name, "description": study.description, "study_type": typ,
+               "controllers": out.controllers, "study": out.study, "failed": out.failed}
+    res = StudyResult(summary=_clean(summary), arrays=out.arrays, failed=out.failed)
+    res.figures = out.figures
+    return res
+
+
 def run_study(study: Study, *, progress=None) -> StudyResult:
     """Design, simulate and analyse every controller for every target."""
+    if study.paper_study is not None:
+        return _run_paper_study(study, progress)
     per_target, dets, noisies, arrays = [], [], [], {}
     for ti, problem in enumerate(study.problems):
         done: dict[str, Rollouts] = {}

@@ -123,4 +123,7 @@ def test_show_works_for_every_spec(spec, capsys):
     code, io = run(["show", spec, "--json"], capsys)
     assert code == 0, io.err
     d = json.loads(io.out)
+    if "study_type" in d:
+        assert d["options"] and d["description"]
+        return
     assert d["n_y"] == len(d["outputs"]) and len(d["H"]) == d["n_y"] and len(d["H"][0]) == d["n_x"]

@@ -99,6 +99,7 @@ class Study:
     outputs: dict
     analysis: dict
     y_target: list[np.ndarray | None] = field(default_factory=list)
+    paper_study: tuple[str, dict] | None = None     # (study type, validated options)
 
 
 def load_spec(path: str | Path) -> dict:
@@ -470,9 +471,54 @@ def _targets(doc: dict, params: dict) -> list[dict]:
     return out
 
 
+def _check_option(value, default, path: str):
+    if default is None:
+        return value
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise SpecError(path, f"expected true or false, found {value!r}"[:200])
+    elif isinstance(default, (int, float)):
+        kind = int if isinstance(default, int) else (int, float)
+        if isinstance(value, bool) or not isinstance(value, kind):
+            raise SpecError(path, f"expected {'an integer' if kind is int else 'a number'}, found {value!r}"[:200])
+        _number(value, path)
+    elif isinstance(default, list):
+        _need(value, list, path, "list")
+        if default:
+            for i, v in enumerate(value):
+                _check_option(v, default[0], f"{path}[{i}]")
+    elif isinstance(default, str):
+        _need(value, str, path, "string")
+    elif isinstance(default, dict):
+        _need(value, dict, path, "mapping")
+    return value
+
+
+def _build_paper_study(doc: dict) -> Study:
+    from ..studies import STUDIES
+    _keys(doc, {"name", "description", "study", "outputs"}, "", {"study"})
+    st = _need(doc["study"], dict, "study", "study")
+    typ = st.get("type")
+    if typ not in STUDIES:
+        raise SpecError("study.type", f"expected one of {', '.join(sorted(STUDIES))}, found {typ!r}")
+    spec_t = STUDIES[typ]
+    _keys(st, {"type", *spec_t.defaults}, "study")
+    opts = {k: _check_option(st.get(k, d), d, f"study.{k}") for k, d in spec_t.defaults.items()}
+    if spec_t.validate is not None:
+        spec_t.validate(opts)
+    name = doc.get("name", typ)
+    return Study(name=str(name), description=str(doc.get("description", "")), spec=doc, problems=[],
+                 target_params=[], models=[], lowlevel={}, controllers=[], noise={"seed": opts.get("seed"),
+                 "rollouts": 0, "sigma": 0.0, "clip": True},
+                 outputs=_flags(doc.get("outputs"), "outputs", {"figures": True, "trajectories": True}),
+                 analysis={"ucm": False}, paper_study=(typ, opts))
+
+
 def build_study(doc: dict) -> Study:
     """Validate a spec document and build its objects. Raises SpecError on any problem."""
-    _keys(doc, TOP_KEYS, "", {"plant", "task", "horizon", "x0"})
+    if isinstance(doc, dict) and "study" in doc:
+        return _build_paper_study(doc)
+    _keys(doc, TOP_KEYS | {"study"}, "", {"plant", "task", "horizon", "x0"})
     name = doc.get("name", "problem")
     if not isinstance(name, str):
         raise SpecError("name", f"expected a string, found {name!r}")

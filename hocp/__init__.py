@@ -15,6 +15,8 @@ from .lqr import tvlqr
 from .optimal import OptimalControl, OptimalResult, optimal_feedback, solve_optimal
 from .model import Cost, CostBreakdown, Plant, Problem, Symbols, Task, discretize, symbols
 from .simulate import Rollouts, simulate
+from .spec import load_study
+from .runner import run_study
 
 __version__ = "0.1.0"
 
@@ -24,5 +26,5 @@ __all__ = [
     "LowLevelController", "LowLevelStep", "OptimalControl", "OptimalResult", "Plant", "Problem", "Rollouts", "SolverError",
     "SpecError", "StateFeedback", "Symbols", "Task", "cosine", "design_reduced_lq",
     "design_state_lq", "discretize", "optimal_feedback", "solve_optimal", "gain_synergies", "gap", "phi1", "phi1_sx", "simulate",
-    "symbols", "tvlqr", "ucm_variance", "__version__",
+    "symbols", "tvlqr", "ucm_variance", "load_study", "run_study", "__version__",
 ]

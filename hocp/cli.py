@@ -101,6 +101,8 @@ def _list(_args) -> int:
 
 
 def _write_outputs(tmp: Path, study, result) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
     from .spec.loader import apply_overrides  # noqa: F401 (the spec in summary is already resolved)
     with open(tmp / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(result.summary, fh, indent=2, allow_nan=False)
@@ -127,6 +129,8 @@ def _write_outputs(tmp: Path, study, result) -> None:
 
 
 def _run(args) -> int:
+    import matplotlib
+    matplotlib.use("Agg")      # figures go to files; no screen needed
     from .runner import run_study
     study = _load(args)
     out = Path(args.out)

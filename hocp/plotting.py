@@ -1,11 +1,9 @@
-"""Matplotlib figures behind the results' ``.plot()`` (Agg backend, no screen needed)."""
+"""Matplotlib figures behind the results' ``.plot()``. The backend is left to the caller
+(inline in notebooks; the CLI selects Agg; matplotlib picks Agg itself without a screen)."""
 from __future__ import annotations
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 __all__ = ["plot_rollouts", "plot_comparison", "plot_ucm"]
 

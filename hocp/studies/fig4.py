@@ -32,8 +32,6 @@ def _validate(o: dict) -> None:
 
 
 def _figures(res):
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for m in res.energy:

@@ -21,32 +21,18 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import casadi as ca  # noqa: E402
 
 import hocp  # noqa: E402
 from hocp.optimal import OptimalControl, optimal_feedback  # noqa: E402
-from hocp.plants import point_mass, redundant_sum  # noqa: E402
 
 STEPS, DT = 100, 0.01
 
 
-def point_mass_problem(bound=None) -> hocp.Problem:
-    pl = point_mass(extra_params={"target": 0.3})
-    if bound is not None:
-        pl = hocp.Plant(pl.sym, pl.a_expr, pl.B_expr, u_lb=-bound, u_ub=bound, name="point_mass")
-    S = pl.sym
-    task = hocp.Task(pl, S["p"], outputs=["pos"])
-    cost = hocp.Cost(S, task=task, R=1e-2, terminal_y=10.0 * (task.y[0] - S["target"]) ** 2)
-    return hocp.Problem(pl, task, cost, dt=DT, steps=STEPS, x0=[0.0, 0.0], name="point_mass")
-
-
-def redundant_sum_problem(decay=0.0) -> hocp.Problem:
-    pl = redundant_sum(extra_params={"target": 1.0}, decay=decay)
-    S = pl.sym
-    task = hocp.Task(pl, S["x1"] + S["x2"], outputs=["sum"])
-    cost = hocp.Cost(S, task=task, R=[1e-2, 2e-2], terminal_y=5.0 * (task.y[0] - S["target"]) ** 2)
-    return hocp.Problem(pl, task, cost, dt=DT, steps=STEPS, x0=[0.2, -0.1], name="redundant_sum")
+# the very problems of tests/test_optimal.py (horizon 100, dt 0.01)
+from test_optimal import point_mass_problem, redundant_sum_problem  # noqa: E402
 
 
 PROBLEMS = {

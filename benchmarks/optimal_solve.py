@@ -25,7 +25,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import casadi as ca  # noqa: E402
 
-import hocp  # noqa: E402
 from hocp.optimal import OptimalControl, optimal_feedback  # noqa: E402
 
 STEPS, DT = 100, 0.01

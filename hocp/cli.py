@@ -73,7 +73,6 @@ def _show(args) -> int:
     d = der.at(prob.x0, prob.p)
     mode = study.lowlevel.get("predictive", "auto")
     rep = der.compatibility(prob.x0, prob.p, mode)
-    from .lowlevel import FORMS  # noqa: F401 (documented forms)
     form = study.lowlevel.get("form") or ("qp" if prob.plant.bounded else "explicit")
     out = {"problem": study.name, "n_x": prob.plant.n_x, "n_u": prob.plant.n_u, "n_y": prob.task.n_y,
            "states": list(prob.plant.sym.states), "controls": list(prob.plant.sym.controls),
@@ -103,7 +102,6 @@ def _list(_args) -> int:
 def _write_outputs(tmp: Path, study, result) -> None:
     import matplotlib
     matplotlib.use("Agg")
-    from .spec.loader import apply_overrides  # noqa: F401 (the spec in summary is already resolved)
     with open(tmp / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(result.summary, fh, indent=2, allow_nan=False)
     if study.outputs["trajectories"]:

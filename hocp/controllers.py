@@ -18,7 +18,7 @@ import numpy as np
 
 from ._fast import FastFunction
 from .errors import DimensionError, HocpError
-from .highlevel import AffinePolicy, HighLevelModel
+from .highlevel import AffinePolicy
 from .lowlevel import LowLevelController
 from .lqr import tvlqr
 from .model import Problem

@@ -3,7 +3,6 @@ import math
 import os
 
 import casadi as ca
-import numpy as np
 import pytest
 
 from hocp.errors import SpecError

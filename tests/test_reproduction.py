@@ -46,3 +46,11 @@ def test_fig4_numbers():
         np.testing.assert_allclose(s["energy"][m]["10"], v, rtol=5e-3, err_msg=m)
     for m, v in ref["accel_error_n10"].items():
         np.testing.assert_allclose(s["accel_error"][m]["10"], v, rtol=5e-3, err_msg=m)
+
+
+def test_fig7_numbers():
+    ref = VALUES["fig7_synergies"]
+    s = run("fig7_synergies.yaml")["study"]
+    np.testing.assert_allclose(s["singular_values"][:2], ref["singular_values"][:2], rtol=1e-3)
+    assert s["singular_values"][2] < 1e-9 * s["singular_values"][0]
+    np.testing.assert_allclose([s["cos_H"], s["cos_K"]], [ref["cos_H"], ref["cos_K"]], atol=1e-4)

@@ -43,6 +43,6 @@ def test_notebook_runs_top_to_bottom(path, tmp_path):
     client.execute()
     # ends with a figure and a table of numbers that the text interprets
     code = [c for c in nb.cells if c.cell_type == "code"]
-    assert any(o.get("output_type") == "display_data" and "image/png" in o.get("data", {})
+    assert any(o.get("output_type") in ("display_data", "execute_result") and "image/png" in o.get("data", {})
                for c in code for o in c.outputs), "no figure was shown"
     assert nb.cells[-1].cell_type == "markdown"

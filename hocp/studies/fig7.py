@@ -393,8 +393,6 @@ def _study_dict(o: dict, res: dict) -> dict:
 
 
 def _figures(study: dict, arrays: dict, target: np.ndarray, n_plot: int) -> dict:
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig = plt.figure(figsize=(12, 8))
     gs = fig.add_gridspec(2, 10)

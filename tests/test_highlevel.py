@@ -1,0 +1,416 @@
+"""The high level (Sections 3.3-3.4): fitted models, condition 35/36, QP sensitivity, trajectory
+optimisation of v, each against an independent reference."""
+import casadi as ca
+import control
+import numpy as np
+import pytest
+import scipy.linalg
+
+import hocp
+from hocp.fitting import fit_highlevel, iterate_fit, passive_compatibility
+from hocp.hltrajopt import HighLevelTrajOpt, design_trajopt, solve_trajopt
+from hocp.optimal import OptimalControl
+from hocp.plants import make_plant
+from hocp.sensitivity import LowLevelSensitivity
+from conftest import nonlinear_plant, point_mass_problem, random_linear_plant
+
+TIGHT_QP = {"tol_gap_abs": 1e-13, "tol_gap_rel": 1e-13, "tol_feas": 1e-13, "tol_ktratio": 1e-10}
+
+
+def compatible_linear(seed=3, steps=60, dt=0.01, q_y=None, terminal_y=None):
+    """x' = A x + B u, y = H x with H A = M H (condition 36 holds exactly, Section 3.3)."""
+    rng = np.random.default_rng(seed)
+    n_x, n_u, n_y = 6, 4, 2
+    H = rng.standard_normal((n_y, n_x))
+    M = 0.8 * rng.standard_normal((n_y, n_y))
+    Hp = np.linalg.pinv(H)
+    A = Hp @ M @ H + (np.eye(n_x) - Hp @ H) @ (0.5 * rng.standard_normal((n_x, n_x)))
+    B = rng.standard_normal((n_x, n_u))
+    S = hocp.symbols([f"x{i}" for i in range(n_x)], [f"u{i}" for i in range(n_u)])
+    pl = hocp.Plant(S, ca.mtimes(ca.DM(A), S.x), ca.DM(B))
+    task = hocp.Task(pl, ca.mtimes(ca.DM(H), S.x), outputs=["ya", "yb"])
+    target = ca.DM([1.0, -0.5])
+    ty = 10 * ca.sumsqr(task.y - target) if terminal_y is None else terminal_y(task.y)
+    cost = hocp.Cost(S, task=task, q_y=None if q_y is None else q_y(task.y), terminal_y=ty,
+                     R=np.diag(rng.uniform(0.5, 2.0, n_u)))
+    prob = hocp.Problem(pl, task, cost, dt=dt, steps=steps, x0=rng.uniform(-1, 1, n_x))
+    return prob, dict(A=A, B=B, H=H, M=M)
+
+
+def excitation_rollouts(prob, rng, n=3):
+    """Noise-free rollouts of a two-level controller driven by random v (integrator model)."""
+    ll = hocp.LowLevelController(prob, hocp.HighLevelModel.integrator(prob.task))
+    N, n_y = prob.steps, prob.task.n_y
+    xs, us = [], []
+    for _ in range(n):
+        pol = hocp.AffinePolicy(rng.standard_normal((N, n_y)), np.zeros((N, n_y, n_y)), np.zeros((N, n_y)))
+        ro = hocp.simulate(prob, hocp.HierarchicalController(ll, pol))
+        xs.append(ro.x[0])
+        us.append(ro.u[0])
+    return np.array(xs), np.array(us)
+
+
+def test_exact_condition35_fit_recovers_f_G_and_implicit_equals_explicit(rng):
+    """H A = M H: eq. 32-34 hold exactly, so the fit recovers F = M, f0 = 0, G = P^-1 (v~ =
+    P H B u) and R_v = G^T (X R^-1 X^T)^-1 G with variance explained 1 (1e-8); the explicit
+    reduced LQ (eq. 59) and the implicit method (eq. 37, trajopt) give the same trajectory."""
+    prob, m = compatible_linear()
+    P = np.array([[2.0, 0.5], [-0.3, 1.5]])
+    sym = prob.plant.sym
+    v_tilde = ca.mtimes(ca.DM(P @ m["H"] @ m["B"]), sym.u)
+    x, u = excitation_rollouts(prob, rng)
+    model, rep = fit_highlevel(prob, x, u, v_tilde)
+    assert model.name == "fitted" and model.linear and not model.implicit
+    np.testing.assert_allclose(rep.variance_explained, 1.0, atol=1e-8)
+    assert abs(rep.variance_explained_cost - 1.0) < 1e-8 and rep.identifiable
+    np.testing.assert_allclose(rep.F, m["M"], atol=1e-8)
+    np.testing.assert_allclose(rep.f0, 0.0, atol=1e-8)
+    G = np.linalg.inv(P)
+    np.testing.assert_allclose(rep.G, G, atol=1e-8)
+    X, R = m["H"] @ m["B"], np.array(prob.cost.R(prob.x0, prob.p))
+    np.testing.assert_allclose(rep.R_v, G.T @ np.linalg.inv(X @ np.linalg.solve(R, X.T)) @ G, rtol=1e-8)
+    assert passive_compatibility(prob)["holds"]
+    _, sep = fit_highlevel(prob, x, u, v_tilde, method="separate")      # eq. 32 and 33 one by one
+    for key in ("F", "f0", "G", "R_v"):
+        np.testing.assert_allclose(getattr(sep, key), getattr(rep, key), atol=1e-8)
+
+    explicit = hocp.design_reduced_lq(hocp.LowLevelController(prob, model), R_v=rep.R_v)
+    implicit = design_trajopt(hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(prob.task)))
+    assert implicit.trajopt.status == "optimal"
+    traj_explicit = design_trajopt(hocp.LowLevelController(prob, model))
+    ro = [hocp.simulate(prob, c) for c in (explicit, implicit, traj_explicit)]
+    for r in ro[1:]:
+        np.testing.assert_allclose(r.x, ro[0].x, atol=1e-8)
+        np.testing.assert_allclose(r.u, ro[0].u, atol=1e-7)
+
+
+def test_reduced_lq_matches_discrete_riccati():
+    """design_reduced_lq vs (i) scipy's DARE and python-control's dlqr with the terminal cost
+    set to the stationary P (every finite-horizon gain is then the stationary one), and (ii) an
+    independently written affine recursion on z = [y; 1] for a target y* != 0."""
+    prob0, m = compatible_linear()
+    dt, G, R_v = prob0.dt, np.array([[1.0, 0.3], [0.0, 2.0]]), np.array([[0.5, 0.1], [0.1, 0.8]])
+    Q = np.diag([3.0, 1.0])
+    Ad, Bd, Qd, Rd = np.eye(2) + dt * m["M"], dt * G, dt * Q, dt * R_v
+    Pinf = scipy.linalg.solve_discrete_are(Ad, Bd, Qd, Rd)
+    K_inf = np.linalg.solve(Rd + Bd.T @ Pinf @ Bd, Bd.T @ Pinf @ Ad)
+    K_ctrl, _, _ = control.dlqr(Ad, Bd, Qd, Rd)
+    np.testing.assert_allclose(K_ctrl, K_inf, rtol=1e-8)
+    prob, _ = compatible_linear(q_y=lambda y: 0.5 * ca.bilin(ca.DM(Q), y, y),
+                                terminal_y=lambda y: 0.5 * ca.bilin(ca.DM(Pinf), y, y))
+    model = hocp.HighLevelModel(prob.task, ca.mtimes(ca.DM(m["M"]), prob.task.y), ca.DM(G))
+    pol = hocp.design_reduced_lq(hocp.LowLevelController(prob, model), R_v=R_v).policy
+    np.testing.assert_allclose(pol.K, np.broadcast_to(K_inf, pol.K.shape), rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(pol.v_bar, 0.0, atol=1e-12)
+    # (ii) target t, running 1/2 (y-t)^T Q (y-t), terminal 5 |y - t|^2, N = 40
+    t, N = np.array([0.7, -0.2]), 40
+    prob, _ = compatible_linear(steps=N, q_y=lambda y: 0.5 * ca.bilin(ca.DM(Q), y - ca.DM(t), y - ca.DM(t)),
+                                terminal_y=lambda y: 5 * ca.sumsqr(y - ca.DM(t)))
+    model = hocp.HighLevelModel(prob.task, ca.mtimes(ca.DM(m["M"]), prob.task.y), ca.DM(G))
+    pol = hocp.design_reduced_lq(hocp.LowLevelController(prob, model), R_v=R_v).policy
+    Az = np.block([[Ad, np.zeros((2, 1))], [np.zeros((1, 2)), np.ones((1, 1))]])
+    Bz = np.vstack([Bd, np.zeros((1, 2))])
+    quad = lambda W: np.block([[W, -(W @ t)[:, None]], [-(W @ t)[None], np.array([[t @ W @ t]])]])  # noqa: E731
+    Pz = quad(10 * np.eye(2))
+    for k in range(N - 1, -1, -1):
+        L = np.linalg.solve(Rd + Bz.T @ Pz @ Bz, Bz.T @ Pz @ Az)         # v_k = -L z_k
+        Pz = quad(Qd) + Az.T @ Pz @ (Az - Bz @ L)
+        np.testing.assert_allclose(pol.K[k], L[:, :2], rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(pol.v_bar[k], -L[:, 2], rtol=1e-8, atol=1e-10)
+
+
+def point_mass_pd(mass=2.0, steps=100):
+    pl = make_plant("point_mass", {"mass": mass}, extra_params={"target": 1.0})
+    S = pl.sym
+    task = hocp.Task(pl, ca.vertcat(S["p"], S["v"]), outputs=["pos", "vel"])
+    cost = hocp.Cost(S, task=task, R=0.01,
+                     terminal_y=100 * (task.y[0] - S["target"]) ** 2 + 10 * task.y[1] ** 2)
+    return hocp.Problem(pl, task, cost, dt=0.01, steps=steps, x0=[0.0, 0.0])
+
+
+def test_point_mass_hierarchy_equals_optimum():
+    """No redundancy, y = [p; pd] (eq. 51-52): the reduced LQ and trajopt hierarchies and the
+    full NLP optimum (IPOPT, hocp.optimal) coincide to solver tolerance; the trajopt y-gains
+    equal the reduced LQ gains (H = I, so K_y = K_x)."""
+    prob = point_mass_pd()
+    opt = OptimalControl(prob).solve()
+    assert opt.status == "optimal"
+    red = hocp.design_reduced_lq(hocp.LowLevelController(prob, hocp.HighLevelModel.point_mass(prob.task)))
+    implicit = hocp.HighLevelModel.implicit_model(prob.task, G=ca.DM([[0.0], [1.0]]))
+    trj = design_trajopt(hocp.LowLevelController(prob, implicit))
+    assert trj.trajopt.status == "optimal" and trj.trajopt.iterations <= 2
+    for ctrl in (red, trj):
+        ro = hocp.simulate(prob, ctrl)
+        np.testing.assert_allclose(ro.u[0], opt.u, atol=1e-6 * np.abs(opt.u).max())
+        np.testing.assert_allclose(ro.x[0], opt.x, atol=1e-8)
+        assert abs(ro.cost_total[0] - opt.cost.total) < 1e-8 * opt.cost.total
+    np.testing.assert_allclose(trj.policy.K, red.policy.K, rtol=1e-6, atol=1e-8)
+
+
+def central_fd(ll, v, x, h=1e-6):
+    dv = np.column_stack([(ll.step(v + h * e, x).u - ll.step(v - h * e, x).u) / (2 * h) for e in np.eye(v.size)])
+    dx = np.column_stack([(ll.step(v, x + h * e).u - ll.step(v, x - h * e).u) / (2 * h) for e in np.eye(x.size)])
+    return dv, dx
+
+
+def test_qp_sensitivity_matches_finite_differences(rng):
+    """du/dv, du/dx from the KKT system on the active set vs central differences: explicit
+    form (no bounds), QP with bounds that are not active, QP with active bounds ([0, 1],
+    conftest bounded=True), where the active rows of du are exactly zero."""
+    pl, task, cost = nonlinear_plant()
+    wide = hocp.Plant(pl.sym, pl.a_expr, pl.B_expr, u_lb=-1e3, u_ub=1e3)
+    wtask = hocp.Task(wide, task.h_expr)
+    wcost = hocp.Cost(wide.sym, task=wtask, terminal_y=ca.sumsqr(wtask.y), R=cost.R_expr)
+    cases = [("explicit", (pl, task, cost), None, False), ("qp", (wide, wtask, wcost), TIGHT_QP, False),
+             ("qp", nonlinear_plant(bounded=True), TIGHT_QP, True)]
+    n_active = 0
+    for form, (p_, t_, c_), settings, may_be_active in cases:
+        prob = hocp.Problem(p_, t_, c_, dt=0.01, steps=10, x0=np.full(10, 0.1))
+        ll = hocp.LowLevelController(prob, hocp.HighLevelModel.integrator(t_), form=form, clarabel=settings)
+        sens = LowLevelSensitivity(ll)
+        for _ in range(6):
+            x = rng.uniform(-1, 1, 10)
+            X, c0, *_ = ll.evaluate(np.zeros(2), x)
+            v = X @ rng.uniform(0.1, 0.9, 6) - c0          # realisable with u in [0, 1]
+            s = sens(v, x)
+            assert s.step.status == "optimal" and not s.approximate
+            dv, dx = central_fd(ll, v, x)
+            scale = 1 + np.abs(dx).max()
+            np.testing.assert_allclose(s.du_dv, dv, atol=1e-6 * scale)
+            np.testing.assert_allclose(s.du_dx, dx, atol=1e-6 * scale)
+            assert np.all(s.du_dv[s.active] == 0) and np.all(s.du_dx[s.active] == 0)
+            n_active += int(s.active.any())
+            assert may_be_active or not s.active.any()
+            if form == "qp":     # lam is Clarabel's equality dual (same sign convention)
+                np.testing.assert_allclose(s.multipliers, s.step.duals[:2], atol=1e-6 * (1 + np.abs(s.step.duals).max()))
+    assert n_active >= 4
+
+
+def test_sensitivity_analytic_predictive_point_mass():
+    """y = p on the point mass (Section 3.2): u = (v - v_state) / (H B~), H B~ = dt / 2 / mass."""
+    prob = point_mass_problem()
+    ll = hocp.LowLevelController(prob, hocp.HighLevelModel.integrator(prob.task))
+    s = LowLevelSensitivity(ll)([0.3], np.array([0.2, -0.1]))
+    np.testing.assert_allclose(s.du_dv, [[2 / prob.dt]], rtol=1e-10)
+    np.testing.assert_allclose(s.du_dx, [[0.0, -2 / prob.dt]], rtol=1e-10, atol=1e-10)
+
+
+def augmented_lq_reference(prob, C, A, B):
+    """Independent LQ optimum of the implicit augmented plant u = X_R^+ v (eq. 37):
+    x+ = (I + dt A) x + dt B Mv v, cost x_N^T C^T C x_N + dt sum 1/2 v^T Mv^T R Mv v."""
+    dt, N = prob.dt, prob.steps
+    R = np.array(prob.cost.R(prob.x0, prob.p))
+    X = C @ B
+    Mv = np.linalg.solve(R, X.T) @ np.linalg.inv(X @ np.linalg.solve(R, X.T))
+    Ad, Bd, Rd = np.eye(A.shape[0]) + dt * A, dt * B @ Mv, dt * Mv.T @ R @ Mv
+    P, Ls = 2 * C.T @ C, []
+    for _ in range(N):
+        L = np.linalg.solve(Rd + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+        P = Ad.T @ P @ (Ad - Bd @ L)
+        Ls.append(L)
+    x, vs = prob.x0.copy(), []
+    for L in Ls[::-1]:
+        vs.append(-L @ x)
+        x = Ad @ x + Bd @ vs[-1]
+    return np.array(vs), 0.5 * prob.x0 @ P @ prob.x0
+
+
+def test_trajopt_converges_to_lq_optimum():
+    """Linear plant, linear low level: iLQR on v is exact, one step reaches the LQ optimum of
+    the augmented plant (reference: a Riccati recursion written here). With the integrator
+    model (c = v - H a) the augmented plant is a re-parametrisation: the same x, u optimum."""
+    pl, task, cost = random_linear_plant(seed=4)
+    prob = hocp.Problem(pl, task, cost, dt=0.02, steps=50, x0=np.linspace(-1, 1, 6))
+    sym = pl.sym
+    A = np.array(ca.Function("A", [sym.x], [ca.jacobian(pl.a_expr, sym.x)])(prob.x0))
+    B, C = np.array(pl.B(prob.x0, prob.p)), np.array(ca.Function("C", [sym.x], [ca.jacobian(task.h_expr, sym.x)])(prob.x0))
+    v_ref, J_ref = augmented_lq_reference(prob, C, A, B)
+    res = solve_trajopt(hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task)))
+    assert res.status == "optimal" and res.iterations == 1
+    np.testing.assert_allclose(res.v, v_ref, atol=1e-8 * np.abs(v_ref).max())
+    assert abs(res.cost.total - J_ref) < 1e-10 * J_ref
+    res2 = solve_trajopt(hocp.LowLevelController(prob, hocp.HighLevelModel.integrator(task)))
+    assert res2.status == "optimal" and res2.iterations == 1
+    np.testing.assert_allclose(res2.x, res.x, atol=1e-8)
+    assert abs(res2.cost.total - J_ref) < 1e-10 * J_ref
+
+
+def test_trajopt_decreases_cost_monotonically_through_bounded_qp():
+    """Nonlinear plant, muscle-like bounds u in [0, 1], QP low level, implicit method (the
+    set-up of Section 5.2): every accepted iLQR step lowers the true cost, and the closed-loop
+    replay of the returned policy reproduces the optimised trajectory."""
+    pl, task, cost = nonlinear_plant(bounded=True)
+    prob = hocp.Problem(pl, task, cost, dt=0.01, steps=50, x0=np.full(10, 0.5))
+    ll = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task))
+    res = HighLevelTrajOpt(ll, max_iter=15).solve()
+    J = res.cost_history
+    assert res.status in ("optimal", "max-iterations") and res.iterations >= 3
+    assert np.all(np.diff(J) < 0) and J[-1] < 0.2 * J[0]
+    assert abs(res.cost.total - J[-1]) < 1e-12 * J[0]
+    ro = hocp.simulate(prob, hocp.HierarchicalController(ll, res.policy))
+    np.testing.assert_allclose(ro.x[0], res.x, atol=1e-6)
+
+
+def plane_plant(a_of):
+    S = hocp.symbols(["x1", "x2"], ["u1"])
+    pl = hocp.Plant(S, a_of(S.x), ca.DM([[1.0], [0.5]]))
+    task = hocp.Task(pl, S.x[0] ** 2 + S.x[1] ** 2)
+    cost = hocp.Cost(S, task=task, terminal_y=task.y[0] ** 2)
+    return hocp.Problem(pl, task, cost, dt=0.01, steps=5, x0=[0.5, 0.2])
+
+
+def test_passive_compatibility_condition_35_36():
+    """Eq. 36 on linear h: exact for H A = M H, violated by a random A. Eq. 35 on the
+    nonlinear h = |x|^2: a rotation (a tangent to the circles, H a = 0) and the radial field
+    a = x (H a = 2 y) satisfy it, a = [x1; 0] (H a = 2 x1^2) does not."""
+    prob, _ = compatible_linear()
+    rep = passive_compatibility(prob, samples=50)
+    assert rep["condition"] == "36" and rep["holds"] and rep["max_violation"] < 1e-10
+    assert set(rep) >= {"condition", "h", "samples", "max_violation", "relative_violation", "holds"}
+    pl, task, cost = random_linear_plant(seed=2)
+    rep = passive_compatibility(hocp.Problem(pl, task, cost, dt=0.01, steps=5, x0=np.zeros(6)), samples=50)
+    assert not rep["holds"] and rep["relative_violation"] > 1e-2
+    for a_of, holds in ((lambda x: ca.vertcat(-x[1], x[0]), True), (lambda x: x, True),
+                        (lambda x: ca.vertcat(x[0], 0), False)):
+        rep = passive_compatibility(plane_plant(a_of), samples=50)
+        assert rep["condition"] == "35" and rep["h"] == "nonlinear"
+        assert rep["holds"] is holds, rep
+        assert (rep["relative_violation"] < 1e-12) if holds else (rep["relative_violation"] > 0.1)
+
+
+def test_fit_eq58_fits_acceleration_rows_and_keeps_kinematic_rows(rng):
+    """Eq. 58 on a spring-damper mass with gravity: y = [p; pd], v~ = force; pdd = F [p; pd]
+    + f0 + G v~ is fitted, p' = pd is kept from the point-mass model (eq. 51). Exact:
+    F = [[0, 1], [-k/m, -b/m]], f0 = [0, -g], G = [0; 1/m], R_v = R (r = 1/2 R f^2)."""
+    k, b, m, g, R = 3.0, 0.4, 2.0, 9.81, 0.05
+    S = hocp.symbols(["p", "v"], ["f"])
+    pl = hocp.Plant(S, ca.vertcat(S["v"], (-k * S["p"] - b * S["v"]) / m - g), ca.vertcat(0, 1 / m))
+    task = hocp.Task(pl, S.x, outputs=["pos", "vel"])
+    prob = hocp.Problem(pl, task, hocp.Cost(S, task=task, terminal_y=ca.sumsqr(task.y), R=R),
+                        dt=0.01, steps=5, x0=[0.0, 0.0])
+    x, u = rng.standard_normal((200, 2)), rng.standard_normal((200, 1))
+    model, rep = fit_highlevel(prob, x, u, S["f"], rows=["vel"],
+                               base=hocp.HighLevelModel.point_mass(task))
+    np.testing.assert_allclose(rep.F, [[0, 1], [-k / m, -b / m]], atol=1e-10)
+    np.testing.assert_allclose(rep.f0, [0, -g], atol=1e-10)
+    np.testing.assert_allclose(rep.G, [[0], [1 / m]], atol=1e-12)
+    np.testing.assert_allclose(rep.R_v, [[R]], rtol=1e-10)
+    np.testing.assert_allclose(rep.variance_explained, 1.0, atol=1e-10)
+    assert list(rep.fitted) == [False, True] and rep.as_dict()["fitted_outputs"] == ["vel"]
+    F, f0, G = model.linearization(np.zeros(2), prob.p)
+    np.testing.assert_allclose(F, rep.F)
+    np.testing.assert_allclose(G, rep.G)
+
+
+def test_fit_rejects_bad_input_with_clear_errors(rng):
+    prob, m = compatible_linear()
+    x, u = rng.standard_normal((50, 6)), rng.standard_normal((50, 4))
+    vt = prob.plant.sym.u[:2]
+    with pytest.raises(hocp.DimensionError, match="base="):
+        fit_highlevel(prob, x, u, vt, rows=["ya"])
+    with pytest.raises(hocp.DimensionError, match="unknown output"):
+        fit_highlevel(prob, x, u, vt, rows=["nope"])
+    with pytest.raises(hocp.DimensionError, match="not allowed"):
+        fit_highlevel(prob, x, u, ca.SX.sym("w"))
+    with pytest.raises(hocp.DimensionError, match="matching"):
+        fit_highlevel(prob, x, u[:10], vt)
+    with pytest.raises(hocp.DimensionError, match="collect more"):
+        fit_highlevel(prob, x[:3], u[:3], vt)
+    with pytest.raises(hocp.DimensionError, match="fit r"):
+        fit_highlevel(prob, x, u, vt, r=np.ones(3))
+    with pytest.raises(ValueError, match="max_iter"):
+        HighLevelTrajOpt(hocp.LowLevelController(prob, hocp.HighLevelModel.integrator(prob.task)), max_iter=0)
+
+
+class StateFeedbackOnV:
+    """Reference: the same trajopt result with the full-state feedback dv = K_x dx."""
+
+    label = "x-feedback"
+
+    def __init__(self, ll, res):
+        self.ll, self.res = ll, res
+
+    def reset(self):
+        return None
+
+    def step(self, x, k):
+        s = self.ll.step(self.res.v[k] + self.res.K_x[k] @ (x - self.res.x[k]), x)
+        return s.u, s
+
+
+def test_trajopt_policy_under_noise_feedback_helps():
+    """The composition HierarchicalController(lowlevel, trajopt policy) under 100%
+    control-multiplicative noise (as in Section 5.2): the y-feedback K = -K_x H^+ cuts the
+    terminal error of the feed-forward v and performs like the full-state feedback K_x it was
+    derived from (common random numbers)."""
+    pl, task, cost = nonlinear_plant()
+    prob = hocp.Problem(pl, task, cost, dt=0.01, steps=50, x0=np.full(10, 0.5))
+    ll = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task))
+    ctrl = design_trajopt(ll)
+    pol = ctrl.policy
+    ff = hocp.HierarchicalController(ll, hocp.AffinePolicy(pol.v_bar, np.zeros_like(pol.K), pol.y_bar))
+    runs = [hocp.simulate(prob, c, sigma=1.0, rollouts=20, rng=np.random.default_rng(7))
+            for c in (ctrl, ff, StateFeedbackOnV(ll, ctrl.trajopt))]
+    assert all(np.isfinite(r.cost_total).all() for r in runs)
+    assert runs[0].diagnostics["statuses"] == {"optimal": 20 * 50} and not runs[0].diagnostics["fallbacks"]
+    assert runs[0].cost_terminal.mean() < 0.7 * runs[1].cost_terminal.mean()
+    assert runs[0].cost_total.mean() < runs[1].cost_total.mean()
+    assert abs(runs[0].cost_total.mean() - runs[2].cost_total.mean()) < 0.02 * runs[2].cost_total.mean()
+
+
+def test_iterate_fit_section_34():
+    """Fit -> redesign -> collect -> refit (Section 3.4) from the integrator model on the
+    compatible plant: every refit is exact (noisy data, applied controls) and the adapted
+    model lowers the true cost."""
+    prob, m = compatible_linear()
+    vt = ca.mtimes(ca.DM(m["H"] @ m["B"]), prob.plant.sym.u)
+
+    def design_and_simulate(model, report):
+        ll = hocp.LowLevelController(prob, model)
+        ctrl = hocp.design_reduced_lq(ll, R_v=None if report is None else report.R_v)
+        return hocp.simulate(prob, ctrl, sigma=0.3, rollouts=4, rng=np.random.default_rng(1))
+
+    hist = iterate_fit(prob, hocp.HighLevelModel.integrator(prob.task), design_and_simulate, vt, iterations=2)
+    assert len(hist.models) == 3 and len(hist.rollouts) == 3 and hist.reports[0] is None
+    for rep in hist.reports[1:]:
+        np.testing.assert_allclose(rep.variance_explained, 1.0, atol=1e-8)
+        np.testing.assert_allclose(rep.F, m["M"], atol=1e-7)
+    assert hist.costs[1] < hist.costs[0] and hist.best > 0
+
+
+def test_section51_fitted_manipulator_dynamics_paper_numbers():
+    """Section 5.1, eq. 57-59: 2-link manipulator with gravity, y = [p; pd], 8 reaches of
+    0.3 m, T = 500 steps of 1 ms, w = 1e-4 (hocp R = 2 w). Data from the trivial dynamics
+    (eq. 51) + reduced LQ; eq. 58 fitted with v~ = (J J^T)^-1 J tau. Paper: 87% of the
+    variance of pdd, 95% of r, total cost -23% after adaptation. The start posture is not
+    given in the paper; q0 = (pi/4, 2 pi/3) is ours (hand 0.5 m from the shoulder), so the
+    numbers are compared loosely: pdd 0.75-0.95, r 0.85-1.0, cost reduction 10-35%."""
+    pl = make_plant("planar_manipulator", {"gravity": 9.81}, extra_params={"tx": 0.0, "ty": 0.0})
+    S, sig = pl.sym, pl.signals
+    task = hocp.Task(pl, ca.vertcat(sig["hand_x"], sig["hand_y"], sig["hand_vx"], sig["hand_vy"]),
+                     outputs=["px", "py", "vx", "vy"])
+    cost = hocp.Cost(S, task=task, terminal_y=ca.sumsqr(task.y[:2] - ca.vertcat(S["tx"], S["ty"])), R=2e-4)
+    x0 = np.array([np.pi / 4, 2 * np.pi / 3, 0.0, 0.0])
+    p0 = np.array(task.h(x0, S.param_vector())).ravel()[:2]
+    J = ca.jacobian(ca.vertcat(sig["hand_x"], sig["hand_y"]), S.x[:2])
+    v_tilde = ca.solve(ca.mtimes(J, J.T), ca.mtimes(J, S.u))
+
+    def reaches(model, R_v=None):
+        out = []
+        for ang in np.arange(8) * np.pi / 4:
+            tx, ty = p0 + 0.3 * np.array([np.cos(ang), np.sin(ang)])
+            prob = hocp.Problem(pl, task, cost, dt=0.001, steps=500, x0=x0, params={"tx": tx, "ty": ty})
+            out.append(hocp.simulate(prob, hocp.design_reduced_lq(hocp.LowLevelController(prob, model), R_v=R_v)))
+        return prob, out
+
+    trivial = hocp.HighLevelModel.point_mass(task)
+    prob, before = reaches(trivial)
+    model, rep = fit_highlevel(prob, np.concatenate([r.x for r in before]), np.concatenate([r.u for r in before]),
+                               v_tilde, rows=["vx", "vy"], base=trivial)
+    assert rep.samples == 4000 and list(rep.fitted) == [False, False, True, True]
+    np.testing.assert_allclose(rep.variance_explained[:2], 1.0, atol=1e-12)    # p' = pd kept, exact
+    assert 0.75 < rep.variance_explained_pooled < 0.95, rep.as_dict()
+    assert 0.85 < rep.variance_explained_cost <= 1.0, rep.as_dict()
+    _, after = reaches(model, R_v=rep.R_v)
+    J0, J1 = (sum(r.cost_total[0] for r in rs) for rs in (before, after))
+    assert 0.10 < 1 - J1 / J0 < 0.35, (J0, J1)

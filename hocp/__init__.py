@@ -14,6 +14,9 @@ from .lowlevel import LowLevelController, LowLevelStep
 from .lqr import tvlqr
 from .optimal import OptimalControl, OptimalResult, optimal_feedback, solve_optimal
 from .model import Cost, CostBreakdown, Plant, Problem, Symbols, Task, discretize, symbols
+from .fitting import FitHistory, FitReport, fit_highlevel, fit_rollouts, iterate_fit, passive_compatibility
+from .hltrajopt import HighLevelTrajOpt, TrajOptResult, design_trajopt, solve_trajopt
+from .sensitivity import LowLevelSensitivity, Sensitivity, lowlevel_sensitivity
 from .simulate import Rollouts, simulate
 from .spec import load_study
 from .runner import run_study
@@ -27,4 +30,7 @@ __all__ = [
     "SpecError", "StateFeedback", "Symbols", "Task", "cosine", "design_reduced_lq",
     "design_state_lq", "discretize", "optimal_feedback", "solve_optimal", "gain_synergies", "gap", "phi1", "phi1_sx", "simulate",
     "symbols", "tvlqr", "ucm_variance", "load_study", "run_study", "__version__",
+    "FitHistory", "FitReport", "fit_highlevel", "fit_rollouts", "iterate_fit", "passive_compatibility",
+    "HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
+    "LowLevelSensitivity", "Sensitivity", "lowlevel_sensitivity",
 ]

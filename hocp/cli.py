@@ -79,6 +79,7 @@ def _show(args) -> int:
            "outputs": list(prob.task.outputs), "x0": prob.x0.tolist(), "dt": prob.dt,
            **{k: d[k].tolist() for k in ("H", "HB", "T", "B_tilde", "HB_tilde")},
            "compatibility": rep.as_dict(), "lowlevel_form": form,
+           "condition_35": _condition_35(prob),
            "highlevel_model": study.models[0].name, "T_squarings": der.squarings}
     if args.json:
         print(json.dumps(out, indent=2))
@@ -86,6 +87,15 @@ def _show(args) -> int:
         for k, v in out.items():
             print(f"{k:>16}: {v}")
     return EXIT_OK
+
+
+def _condition_35(prob) -> dict:
+    """Condition 35/36 (does an exact f(y) = H a exist?) on states sampled around x0."""
+    from .fitting import passive_compatibility
+    try:
+        return passive_compatibility(prob, samples=50, rng=np.random.default_rng(0))
+    except HocpError as exc:
+        return {"error": str(exc)}
 
 
 def _list(_args) -> int:

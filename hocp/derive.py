@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -103,8 +104,11 @@ class CompatibilityReport:
 class Derivation:
     """Symbolic derived quantities of a task on its plant, with a time step ``dt``.
 
-    ``squarings`` fixes the scaling of T(dt A) in the symbolic expression; by default it is
-    chosen from ||dt A(x_ref)||_1 at ``x_ref`` with a safety factor of 16 (4 extra squarings).
+    H, A, H a, H B are built at construction; the predictive T(dt A), a~, B~, H a~, H B~ are
+    built on first use (their symbolic scaling-and-squaring is the expensive part), and the
+    compatibility report evaluates T numerically. ``squarings`` fixes the scaling of the
+    symbolic T; by default it is chosen from ||dt A(x_ref)||_1 at ``x_ref`` with a safety
+    factor of 16 (4 extra squarings).
     """
 
     def __init__(self, task: Task, dt: float, *, x_ref=None, p_ref=None,
@@ -117,31 +121,63 @@ class Derivation:
         self.A_expr = ca.jacobian(plant.a_expr, x)
         self.Ha_expr = ca.mtimes(self.H_expr, plant.a_expr)
         self.HB_expr = ca.mtimes(self.H_expr, plant.B_expr)
-        A_fn = ca.Function("A", [x, p], [self.A_expr])
+        self.H = ca.Function("H", [x, p], [self.H_expr])
+        self.A = ca.Function("A", [x, p], [self.A_expr])
+        self._basic = ca.Function("basic", [x, p], [self.H_expr, self.A_expr, plant.a_expr, plant.B_expr])
         if squarings is None:
             xr = np.zeros(plant.n_x) if x_ref is None else np.asarray(x_ref, float)
             pr = sym.param_vector() if p_ref is None else np.asarray(p_ref, float)
-            An = np.array(A_fn(xr, pr), dtype=float)
+            An = np.array(self.A(xr, pr), dtype=float)
             squarings = squarings_for(16.0 * self.dt * np.abs(An).sum(axis=0).max())
         self.squarings = int(squarings)
-        self.T_expr = phi1_sx(self.dt * self.A_expr, self.squarings)
-        self.a_tilde_expr = ca.mtimes(self.T_expr, plant.a_expr)
-        self.B_tilde_expr = ca.mtimes(self.T_expr, plant.B_expr)
-        self.Ha_tilde_expr = ca.mtimes(self.H_expr, self.a_tilde_expr)
-        self.HB_tilde_expr = ca.mtimes(self.H_expr, self.B_tilde_expr)
+
+    @cached_property
+    def T_expr(self) -> ca.SX:
+        return phi1_sx(self.dt * self.A_expr, self.squarings)
+
+    @cached_property
+    def a_tilde_expr(self) -> ca.SX:
+        return ca.mtimes(self.T_expr, self.plant.a_expr)
+
+    @cached_property
+    def B_tilde_expr(self) -> ca.SX:
+        return ca.mtimes(self.T_expr, self.plant.B_expr)
+
+    @cached_property
+    def Ha_tilde_expr(self) -> ca.SX:
+        return ca.mtimes(self.H_expr, self.a_tilde_expr)
+
+    @cached_property
+    def HB_tilde_expr(self) -> ca.SX:
+        return ca.mtimes(self.H_expr, self.B_tilde_expr)
+
+    @cached_property
+    def T(self) -> ca.Function:
+        sym = self.plant.sym
+        return ca.Function("T", [sym.x, sym.p], [self.T_expr])
+
+    def numeric(self, x, p=None) -> dict[str, np.ndarray]:
+        """All derived quantities at a state, T by the numeric :func:`phi1` (no symbolic T)."""
+        p = self.plant.sym.param_vector() if p is None else np.asarray(p, float)
+        H, A, a, B = (np.array(v, float) for v in self._basic(np.asarray(x, float), p))
+        T = phi1(self.dt * A)
+        at, Bt = T @ a, T @ B
+        return {"H": H, "A": A, "Ha": H @ a, "HB": H @ B, "T": T, "a_tilde": at, "B_tilde": Bt,
+                "Ha_tilde": H @ at, "HB_tilde": H @ Bt}
+
+    def at(self, x, p=None) -> dict[str, np.ndarray]:
+        """All derived quantities at a state from the symbolic (differentiable) expressions."""
+        p = self.plant.sym.param_vector() if p is None else p
+        out = self._all(x=np.asarray(x, float), p=np.asarray(p, float))
+        return {k: np.array(v, dtype=float) for k, v in out.items()}
+
+    @cached_property
+    def _all(self) -> ca.Function:
+        sym = self.plant.sym
         names = ["H", "A", "Ha", "HB", "T", "a_tilde", "B_tilde", "Ha_tilde", "HB_tilde"]
         exprs = [self.H_expr, self.A_expr, self.Ha_expr, self.HB_expr, self.T_expr,
                  self.a_tilde_expr, self.B_tilde_expr, self.Ha_tilde_expr, self.HB_tilde_expr]
-        self.all = ca.Function("derived", [x, p], exprs, ["x", "p"], names)
-        self.H = ca.Function("H", [x, p], [self.H_expr])
-        self.A = A_fn
-        self.T = ca.Function("T", [x, p], [self.T_expr])
-
-    def at(self, x, p=None) -> dict[str, np.ndarray]:
-        """All derived quantities at a state, as numpy arrays."""
-        p = self.plant.sym.param_vector() if p is None else p
-        out = self.all(x=np.asarray(x, float), p=np.asarray(p, float))
-        return {k: np.array(v, dtype=float) for k, v in out.items()}
+        return ca.Function("derived", [sym.x, sym.p], exprs, ["x", "p"], names)
 
     def compatibility(self, x, p=None, mode: str = "auto") -> CompatibilityReport:
         """Ranks of H B and H B~ at ``x`` and whether the predictive form is used.
@@ -153,7 +189,7 @@ class Derivation:
         """
         if mode not in PREDICTIVE_MODES:
             raise ValueError(f"predictive: expected one of {PREDICTIVE_MODES}, got {mode!r}")
-        d = self.at(x, p)
+        d = self.numeric(x, p)
         n_y = self.task.n_y
         r, rt = numeric_rank(d["HB"]), numeric_rank(d["HB_tilde"])
         use = mode == "always" or (mode == "auto" and r < n_y and rt > r)

@@ -200,6 +200,20 @@ class _ClarabelQP:
         self.solver = None
         self.rebuilds = 0
 
+    def snap_active(self, u: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Clip to the box and put controls whose bound is active (dual > slack: an interior
+        point stops ~1e-7 inside an active bound) exactly on that bound."""
+        u = u.copy()
+        zb = z[self.n_y:]
+        n_up = int(self.iu.sum())
+        up_idx, lo_idx = np.nonzero(self.iu)[0], np.nonzero(self.il)[0]
+        ub_b, lb_b = self.b_bounds[:n_up], -self.b_bounds[n_up:]
+        act_up = zb[:n_up] > ub_b - u[up_idx]
+        act_lo = zb[n_up:] > u[lo_idx] - lb_b
+        u[up_idx[act_up]] = ub_b[act_up]
+        u[lo_idx[act_lo]] = lb_b[act_lo]
+        return u
+
     def _data(self, X, W):
         P = W[self.P_rows, self.P_cols]
         A = self.A_fixed.copy()
@@ -317,7 +331,7 @@ class LowLevelController:
             if status not in ("optimal", "inaccurate") or not np.isfinite(u).all():
                 fallback, u = f"qp {status}", None
             else:
-                u = np.clip(u, self.lb, self.ub)
+                u = np.clip(self._qp.snap_active(u, duals), self.lb, self.ub)
         if u is None:
             l1, l2 = self._lambdas(X, W)
             u, _ = penalty_solve(X, c, W, d, self.lb, self.ub, l1, l2)

@@ -69,6 +69,10 @@ def test_show_json_point_mass(capsys):
     np.testing.assert_allclose(d["HB_tilde"], [[0.005]])
     assert d["compatibility"]["rank_HB"] == 0 and d["compatibility"]["rank_HB_tilde"] == 1
     assert d["compatibility"]["predictive"] is True and d["lowlevel_form"] == "explicit"
+    # condition 36 (linear h): a = [v; 0] with y = p violates it (H a = v varies along null(H))
+    assert d["condition_35"]["condition"] == "36" and d["condition_35"]["holds"] is False
+    code, io = run(["show", PROBLEMS / "minimal_intervention.yaml", "--json"], capsys)
+    assert json.loads(io.out)["condition_35"]["holds"] is True      # H a = 0 for the redundant sum
 
 
 def test_validate_list_and_bad_spec(tmp_path, capsys):

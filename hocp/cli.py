@@ -49,7 +49,9 @@ def _parser() -> argparse.ArgumentParser:
     for p in (run, show, val):
         p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
                        help="override a spec field (value parsed as YAML); repeatable")
-    sub.add_parser("list", help="list the bundled problems")
+    lst = sub.add_parser("list", help="list the bundled problems")
+    for p in (run, show, val, lst):
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     return ap
 
 

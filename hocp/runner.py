@@ -10,7 +10,7 @@ import numpy as np
 
 from .analysis import gap, ucm_variance
 from .controllers import design_reduced_lq, design_state_lq
-from .errors import SpecError
+from .errors import DimensionError, SolverError, SpecError
 from .lowlevel import LowLevelController
 from .model import Problem
 from .simulate import Rollouts, simulate
@@ -31,24 +31,44 @@ class StudyResult:
     figures: dict = field(default_factory=dict)     # name -> matplotlib Figure (paper studies)
 
 
-def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict):
+def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fitted=None):
     """Build one controller; returns (controller, status, message, design_time_s)."""
     t0 = time.perf_counter()
     o = spec.options
     if spec.type == "hierarchical":
-        model = o.get("_model", study.models[0])
-        ll_opts = dict(o.get("_lowlevel", {}))
-        ll = LowLevelController(problem, model, **ll_opts)
-        design = o.get("design", "lq")
-        if design != "lq":
-            raise SpecError(f"{spec.path}.design", f"expected 'lq', found {design!r}")
-        ctrl = design_reduced_lq(ll, R_v=o.get("R_v"), label=spec.label)
+        model, R_v = (fitted[0], o.get("R_v", fitted[1].R_v)) if fitted else (o.get("_model", study.models[0]), o.get("R_v"))
+        ll = LowLevelController(problem, model, **dict(o.get("_lowlevel", {})))
+        if o.get("design", "lq") == "trajopt":
+            from .hltrajopt import design_trajopt
+            ctrl = design_trajopt(ll, label=spec.label, **dict(o.get("trajopt") or {}))
+            res = ctrl.trajopt
+            return ctrl, res.status, res.message, time.perf_counter() - t0
+        ctrl = design_reduced_lq(ll, R_v=R_v, label=spec.label)
         return ctrl, "optimal", "", time.perf_counter() - t0
     if spec.type == "state_lq":
         ctrl = design_state_lq(problem, Q=o.get("Q"), QN=o.get("QN"), x_target=o.get("x_target"),
                                label=spec.label)
         return ctrl, "optimal", "", time.perf_counter() - t0
     return _design_optimal(spec, problem, done, t0)
+
+
+def _fit(spec: ControllerSpec, study: Study, done_all: dict, noisy_all: dict):
+    """Fit the model of a ``model: {fitted: ...}`` controller (eq. 32-34, 58) on the
+    deterministic (or noisy) rollouts of the controller named in ``data``, pooled over all
+    targets."""
+    fs = spec.options.get("_fitted")
+    if fs is None:
+        return None
+    from .fitting import fit_highlevel
+    pool = noisy_all if fs.source == "noisy" else done_all
+    runs = [ro for ro in pool.get(fs.data, []) if ro is not None]
+    if not runs:
+        raise SpecError(f"{spec.path}.model.fitted.data", f"controller {fs.data!r} produced no rollouts to fit on")
+    problem = spec.options.get("_problems", study.problems)[0]
+    x = np.concatenate([ro.x[:, :-1].reshape(-1, ro.x.shape[2]) for ro in runs])
+    u = np.concatenate([(ro.u_applied if fs.controls == "applied" else ro.u).reshape(-1, ro.u.shape[2]) for ro in runs])
+    base = fs.base_model(problem.task) if fs.base_model is not None else None
+    return fit_highlevel(problem, x, u, fs.v_tilde, rows=fs.rows, base=base, affine=fs.affine)
 
 
 def _design_optimal(spec: ControllerSpec, problem: Problem, done: dict, t0: float):
@@ -103,9 +123,9 @@ def _failed_entry(status: str, message: str, t_design: float) -> dict:
             "design_time_s": t_design, "solve_time_s": t_design}
 
 
-def _one_controller(spec, main_problem, study, ti, done, progress):
+def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None):
     problem = spec.options.get("_problems", study.problems)[ti]
-    ctrl, status, message, t_design = _design(spec, problem, study, done)
+    ctrl, status, message, t_design = _design(spec, problem, study, done, fitted)
     if ctrl is None:
         return _failed_entry(status, message, t_design), None, None
     det = simulate(problem, ctrl, label=spec.label)
@@ -117,6 +137,8 @@ def _one_controller(spec, main_problem, study, ti, done, progress):
                  solve_time_s=t_design + det.wall_time_s,
                  lowlevel={k: d[k] for k in ("statuses", "fallbacks", "max_constraint_residual",
                                              "mean_step_time_s")})
+    if fitted is not None:
+        entry["fit"] = fitted[1].as_dict()
     noisy = None
     nz = study.noise
     if nz["sigma"] > 0 and nz["rollouts"] > 0:
@@ -158,16 +180,30 @@ def _gaps(entries: dict, study: Study) -> None:
             e["gap_noisy"] = gap(e["noisy"]["cost_total"], ref["noisy"]["cost_total"])
 
 
+_SEVERITY = ("optimal", "inaccurate", "max-iterations", "infeasible", "error")
+
+
 def _mean_entries(per_target: list[dict]) -> dict:
-    """Mean over targets of every numeric field, per controller."""
-    def mean(vals):
-        if all(isinstance(v, dict) for v in vals):
-            return {k: mean([v.get(k) for v in vals]) for k in vals[0]}
-        nums = [v for v in vals if isinstance(v, (int, float)) and not isinstance(v, bool) and v is not None]
-        if len(nums) == len(vals) and nums:
-            return float(np.mean(nums))
-        return vals[0] if all(v == vals[0] for v in vals) else vals
-    return {label: mean([t[label] for t in per_target]) for label in per_target[0]}
+    """Mean over targets of every numeric field, per controller; the worst status; a cost
+    is null when any target's is (no mean over a partial set)."""
+    out = {label: _mean_of([t[label] for t in per_target]) for label in per_target[0]}
+    for label, e in out.items():
+        sts = [t[label]["status"] for t in per_target]
+        e["status"] = max(sts, key=lambda st: _SEVERITY.index(st) if st in _SEVERITY else len(_SEVERITY))
+        e["message"] = "; ".join(sorted({t[label]["message"] for t in per_target if t[label]["message"]}))
+    return out
+
+
+def _mean_of(vals):
+    """Mean of numbers, recursively through dicts; equal values kept; None if any is None."""
+    if all(isinstance(v, dict) for v in vals):
+        keys = {k for v in vals for k in v}
+        return {k: _mean_of([v.get(k) for v in vals]) for k in keys}
+    if any(v is None for v in vals):
+        return None
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        return float(np.mean(vals))
+    return vals[0] if all(v == vals[0] for v in vals) else vals
 
 
 def _run_paper_study(study: Study, progress) -> StudyResult:
@@ -185,26 +221,37 @@ def run_study(study: Study, *, progress=None) -> StudyResult:
     """Design, simulate and analyse every controller for every target."""
     if study.paper_study is not None:
         return _run_paper_study(study, progress)
-    per_target, dets, noisies, arrays = [], [], [], {}
-    for ti, problem in enumerate(study.problems):
-        done: dict[str, Rollouts] = {}
-        entries, det_t, noisy_t = {}, {}, {}
-        for spec in study.controllers:
-            entry, det, noisy = _one_controller(spec, problem, study, ti, done, progress)
-            entries[spec.label] = entry
+    n_t = len(study.problems)
+    per_target = [dict() for _ in range(n_t)]
+    dets = [dict() for _ in range(n_t)]
+    noisies = [dict() for _ in range(n_t)]
+    arrays: dict = {}
+    done_all: dict[str, list] = {}
+    noisy_all: dict[str, list] = {}
+    for spec in study.controllers:
+        fitted = _fit(spec, study, done_all, noisy_all)
+        mine, mine_noisy = [], []
+        for ti, problem in enumerate(study.problems):
+            done = {label: runs[ti] for label, runs in done_all.items() if runs[ti] is not None}
+            try:
+                entry, det, noisy = _one_controller(spec, problem, study, ti, done, progress, fitted)
+            except (SolverError, DimensionError) as exc:     # a diverging rollout, a singular design
+                entry, det, noisy = _failed_entry("error", f"{type(exc).__name__}: {exc}", 0.0), None, None
+            per_target[ti][spec.label] = entry
+            mine.append(det)
+            mine_noisy.append(noisy)
             if det is None:
                 continue
-            det_t[spec.label] = det
-            prefix = f"target{ti}/{spec.label}" if len(study.problems) > 1 else spec.label
+            dets[ti][spec.label] = det
+            prefix = f"target{ti}/{spec.label}" if n_t > 1 else spec.label
             arrays.update({f"{prefix}/x": det.x[0], f"{prefix}/u": det.u[0], f"{prefix}/y": det.y[0]})
             if noisy is not None:
-                noisy_t[spec.label] = noisy
+                noisies[ti][spec.label] = noisy
                 arrays.update({f"{prefix}/x_noisy": noisy.x, f"{prefix}/u_noisy": noisy.u,
                                f"{prefix}/y_noisy": noisy.y})
+        done_all[spec.label], noisy_all[spec.label] = mine, mine_noisy
+    for entries in per_target:
         _gaps(entries, study)
-        per_target.append(entries)
-        dets.append(det_t)
-        noisies.append(noisy_t)
     first = study.problems[0]
     arrays["t"] = first.times
     arrays["state_names"] = np.array(first.plant.sym.states)

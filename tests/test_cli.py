@@ -131,3 +131,27 @@ def test_show_works_for_every_spec(spec, capsys):
         assert d["options"] and d["description"]
         return
     assert d["n_y"] == len(d["outputs"]) and len(d["H"]) == d["n_y"] and len(d["H"][0]) == d["n_x"]
+
+
+def test_fitted_model_and_trajopt_from_yaml(tmp_path, capsys):
+    """model: {fitted: ...} fits eq. 58 on an earlier controller's rollouts; design: trajopt
+    optimises v through the augmented plant (eq. 37); with y = [p; pd] on a non-redundant
+    2-link arm the implicit hierarchy reaches the NLP optimum."""
+    out = tmp_path / "fit"
+    code, io = run(["run", ROOT / "tests" / "specs" / "good" / "manipulator_fit_trajopt.yaml", "--out", out,
+                    "--quiet", "--debug"], capsys)
+    assert code == 0, io.err
+    c = json.loads((out / "summary.json").read_text())["controllers"]
+    assert all(e["status"] == "optimal" for e in c.values())
+    fit = c["adapted"]["fit"]
+    assert fit["fitted_outputs"] == ["vx", "vy"] and fit["variance_explained"]["px"] == 1.0
+    assert fit["samples"] == 20 * 100 and 0.5 < fit["variance_explained_pooled"] <= 1.0
+    assert abs(c["implicit"]["gap"]) < 1e-3
+    assert c["trivial"]["gap"] > 1.0          # the trivial point-mass high level is far from optimal here
+
+
+def test_debug_flag_after_the_subcommand(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("plant: {builtin: nope}\ntask: {h: {y: 1}}\nhorizon: {steps: 1, dt: 1}\nx0: [0]\n")
+    with pytest.raises(Exception, match="nope"):
+        main(["validate", str(bad), "--debug"])

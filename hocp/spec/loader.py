@@ -16,7 +16,7 @@ import yaml
 from ..errors import DimensionError, HocpError, SpecError
 from ..highlevel import HighLevelModel
 from ..model import INTEGRATORS, Plant, Problem, Task
-from .sections import _build_cost, _build_model, _build_plant, _build_task, _x0
+from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
 from .validate import _keys, _need, _number, _number_map
 
 __all__ = ["Study", "ControllerSpec", "load_spec", "load_study", "build_study", "apply_overrides",
@@ -26,10 +26,26 @@ TOP_KEYS = {"name", "description", "plant", "parameters", "targets", "task", "co
             "integrator", "x0", "controllers", "noise", "outputs", "analysis"}
 CONTROLLER_TYPES = ("hierarchical", "state_lq", "optimal")
 _CONTROLLER_KEYS = {
-    "hierarchical": {"type", "label", "design", "R_v", "model", "lowlevel", "task"},
+    "hierarchical": {"type", "label", "design", "R_v", "model", "lowlevel", "task", "trajopt"},
     "state_lq": {"type", "label", "x_target", "Q", "QN"},
     "optimal": {"type", "label", "feedback", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub"},
 }
+
+
+TRAJOPT_KEYS = {"max_iter": int, "tol": float, "ftol": float, "mu0": float, "mu_max": float}
+
+
+@dataclass(frozen=True)
+class FittedSpec:
+    """``model: {fitted: ...}``: fit eq. 32-34 / 58 on an earlier controller's rollouts."""
+
+    v_tilde: ca.SX            # meaning of v, in the plant's (u, x, p)
+    rows: tuple | None        # outputs whose dynamics are fitted (others: base model)
+    base_model: object        # HighLevelModel constructor (task -> model) or None
+    data: str                 # label of the controller whose rollouts are used
+    controls: str
+    affine: bool
+    source: str = "deterministic"   # or "noisy": the Monte Carlo rollouts (richer excitation)
 
 
 @dataclass
@@ -155,12 +171,61 @@ def _controllers(v) -> list[ControllerSpec]:
             raise SpecError(f"{path}.label", f"labels are non-empty and use letters, digits, _ and -; found {label!r}")
         if label in labels:
             raise SpecError(f"{path}.label", f"label {label!r} used twice; give each controller its own label")
+        if typ == "hierarchical":
+            _check_hierarchical(c, path, labels)
         if typ == "optimal" and c.get("init", "zero") not in {"zero", *labels}:
             raise SpecError(f"{path}.init", f"expected 'zero' or the label of a controller listed "
                             f"before this one ({', '.join(sorted(labels)) or 'none'}), found {c.get('init')!r}")
         labels.add(label)
         out.append(ControllerSpec(typ, label, {k: val for k, val in c.items() if k not in ("type", "label")}, path))
     return out
+
+
+def _check_hierarchical(c: dict, path: str, labels: set) -> None:
+    if c.get("design", "lq") not in ("lq", "trajopt"):
+        raise SpecError(f"{path}.design", f"expected lq or trajopt, found {c.get('design')!r}")
+    tro = c.get("trajopt")
+    if tro is not None:
+        _need(tro, dict, f"{path}.trajopt", "trajectory-optimisation options")
+        _keys(tro, set(TRAJOPT_KEYS), f"{path}.trajopt")
+        for k, v in tro.items():
+            _number(v, f"{path}.trajopt.{k}", positive=True, integer=TRAJOPT_KEYS[k] is int)
+    for where in (c.get("model"), (c.get("task") or {}).get("model") if isinstance(c.get("task"), dict) else None):
+        if isinstance(where, dict) and "fitted" in where:
+            data = where["fitted"].get("data") if isinstance(where["fitted"], dict) else None
+            if data not in labels:
+                raise SpecError(f"{path}.model.fitted.data", f"expected the label of a controller listed before "
+                                f"this one ({', '.join(sorted(labels)) or 'none'}), found {data!r}")
+
+
+def _fitted_spec(d, task: Task, path: str) -> FittedSpec:
+    _keys(d, {"v_tilde", "rows", "base", "data", "controls", "affine", "source"}, path, {"v_tilde", "data"})
+    source = d.get("source", "deterministic")
+    if source not in ("deterministic", "noisy"):
+        raise SpecError(f"{path}.source", f"expected deterministic or noisy, found {source!r}")
+    S = task.plant.sym
+    names = {**{n: S[n] for n in S.states + S.controls + S.params}, **task.plant.signals}
+    v = ca.vertcat(*_vector_of_exprs(d["v_tilde"], None, names, f"{path}.v_tilde"))
+    rows = d.get("rows")
+    if rows is not None:
+        _need(rows, list, f"{path}.rows", "list of output names")
+        bad = [r for r in rows if r not in task.outputs]
+        if bad:
+            raise SpecError(f"{path}.rows", f"unknown output {bad[0]!r}; outputs: {', '.join(task.outputs)}")
+        rows = tuple(rows)
+    base = d.get("base")
+    bases = {None: None, "point_mass": HighLevelModel.point_mass, "integrator": HighLevelModel.integrator}
+    if base not in bases:
+        raise SpecError(f"{path}.base", f"expected point_mass or integrator, found {base!r}")
+    if rows is not None and base is None:
+        raise SpecError(f"{path}.base", "fitting only some rows needs a base model for the others")
+    controls = d.get("controls", "applied")
+    if controls not in ("applied", "commanded"):
+        raise SpecError(f"{path}.controls", f"expected applied or commanded, found {controls!r}")
+    affine = d.get("affine", True)
+    if not isinstance(affine, bool):
+        raise SpecError(f"{path}.affine", f"expected true or false, found {affine!r}")
+    return FittedSpec(v, rows, bases[base], d["data"], controls, affine, source)
 
 
 def _noise(v) -> dict:
@@ -341,8 +406,12 @@ def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task
         lowlevel = {**lowlevel, **_lowlevel(own.get("lowlevel"), f"{c.path}.task.lowlevel")}
     if o.get("model") is not None:
         model_spec = o["model"]
-    o["_model"] = _build_model(model_spec, task, f"{c.path}.model" if o.get("model") is not None else
-                               (f"{c.path}.task.model" if own is not None else "task.model"))
+    mpath = f"{c.path}.model" if o.get("model") is not None else (f"{c.path}.task.model" if own is not None else "task.model")
+    if isinstance(model_spec, dict) and set(model_spec) == {"fitted"}:
+        o["_fitted"] = _fitted_spec(_need(model_spec["fitted"], dict, f"{mpath}.fitted", "fitted model"),
+                                    task, f"{mpath}.fitted")
+        model_spec = None        # placeholder until the fit replaces it
+    o["_model"] = _build_model(model_spec, task, mpath)
     o["_lowlevel"] = {**lowlevel, **_lowlevel(o.get("lowlevel"), f"{c.path}.lowlevel")}
 
 

@@ -43,12 +43,15 @@ def _build_plant(d: dict, extra: dict) -> Plant:
         name = _need(d["builtin"], str, "plant.builtin", "builtin plant name")
         if name not in PLANTS:
             raise SpecError("plant.builtin", f"unknown builtin plant {name!r}; available: {', '.join(sorted(PLANTS))}")
-        params = _number_map(d.get("params", {}) or {}, "plant.params")
+        raw = d.get("params", {}) or {}
+        params = _number_map(raw, "plant.params")
+        params = {k: (raw[k] if isinstance(raw[k], int) and not isinstance(raw[k], bool) else v)
+                  for k, v in params.items()}          # structural integers (e.g. links n) stay int
         try:
             return make_plant(name, params, extra)
         except KeyError as exc:
             raise SpecError("plant.params", str(exc.args[0])) from None
-        except TypeError as exc:
+        except (TypeError, ValueError) as exc:
             raise SpecError("plant.params", str(exc)) from None
     _keys(d, {"states", "controls", "params", "a", "B", "u_lb", "u_ub", "name"}, path,
           {"states", "controls", "a", "B"})
@@ -136,19 +139,30 @@ def _build_model(d, task: Task, path: str) -> HighLevelModel:
             raise SpecError(path, str(exc)) from None
     if d == "implicit":
         return HighLevelModel.implicit_model(task)
+    if isinstance(d, dict) and set(d) == {"implicit"}:
+        imp = d["implicit"]
+        _keys(imp, {"G"}, f"{path}.implicit", {"G"})
+        return HighLevelModel.implicit_model(task, _model_G(imp["G"], task, f"{path}.implicit.G"))
     if isinstance(d, dict) and set(d) == {"prescribed"}:
         pd_ = d["prescribed"]
         _keys(pd_, {"f", "G"}, f"{path}.prescribed", {"f", "G"})
         names = {**{n: task.y[i] for i, n in enumerate(task.outputs)},
                  **{n: task.plant.sym[n] for n in task.plant.sym.params}}
         f = ca.vertcat(*_vector_of_exprs(pd_["f"], task.n_y, names, f"{path}.prescribed.f"))
-        G_raw = _need(pd_["G"], list, f"{path}.prescribed.G", "matrix")
-        n_v = len(G_raw[0]) if G_raw and isinstance(G_raw[0], list) else 0
-        if n_v == 0:
-            raise SpecError(f"{path}.prescribed.G", "expected a non-empty matrix (list of rows)")
-        G = _matrix_of_exprs(G_raw, (task.n_y, n_v), names, f"{path}.prescribed.G")
-        return HighLevelModel(task, f, G)
-    raise SpecError(path, f"expected integrator, point_mass, implicit or {{prescribed: {{f, G}}}}, found {d!r}"[:200])
+        return HighLevelModel(task, f, _model_G(pd_["G"], task, f"{path}.prescribed.G"))
+    raise SpecError(path, f"expected integrator, point_mass, implicit, {{implicit: {{G}}}} or "
+                    f"{{prescribed: {{f, G}}}}, found {d!r}"[:200])
+
+
+def _model_G(G_raw, task: Task, path: str) -> ca.SX:
+    """G(y): n_y rows of n_v expressions in the outputs and parameters."""
+    names = {**{n: task.y[i] for i, n in enumerate(task.outputs)},
+             **{n: task.plant.sym[n] for n in task.plant.sym.params}}
+    _need(G_raw, list, path, "matrix")
+    n_v = len(G_raw[0]) if G_raw and isinstance(G_raw[0], list) else 0
+    if n_v == 0:
+        raise SpecError(path, "expected a non-empty matrix (list of rows)")
+    return _matrix_of_exprs(G_raw, (task.n_y, n_v), names, path)
 
 
 def _cost_expr(v, task: Task, path: str, time_ok: bool):

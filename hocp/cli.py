@@ -9,7 +9,9 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import sys
+import threading
 import tempfile
 from pathlib import Path
 
@@ -195,9 +197,15 @@ def _print_table(summary: dict) -> None:
               f"{fmt(noisy, 14, '.5g')}{fmt(g, 9, '.3f')}{fmt(e.get('solve_time_s'), 10, '.3f')}")
 
 
+def _terminate(signum, frame):    # SIGTERM -> the same clean-up as Ctrl-C: no partial output
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = _parser()
     args = ap.parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
     handlers = {"run": _run, "show": _show, "validate": None, "list": _list}
     try:
         if args.command == "validate":

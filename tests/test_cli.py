@@ -155,3 +155,25 @@ def test_debug_flag_after_the_subcommand(tmp_path):
     bad.write_text("plant: {builtin: nope}\ntask: {h: {y: 1}}\nhorizon: {steps: 1, dt: 1}\nx0: [0]\n")
     with pytest.raises(Exception, match="nope"):
         main(["validate", str(bad), "--debug"])
+
+
+def test_killed_run_leaves_no_output_dir(tmp_path):
+    """hocp run writes into a temporary directory and renames it at the end (issue 5)."""
+    import signal
+    import time
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "hocp.cli", "run", str(PROBLEMS / "fig4_manipulators.yaml"),
+                             "--out", str(out), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    time.sleep(3.0)
+    assert proc.poll() is None, "the study finished too early for this test"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert not out.exists()
+    # SIGTERM: same result, a one-line message, exit 130
+    proc = subprocess.Popen([sys.executable, "-m", "hocp.cli", "run", str(PROBLEMS / "fig4_manipulators.yaml"),
+                             "--out", str(out), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and "interrupted" in err and not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]

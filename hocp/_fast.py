@@ -15,13 +15,15 @@ class FastFunction:
     """Wrap a Function of dense vector inputs; calls return dense 2-D numpy outputs (copies)."""
 
     def __init__(self, fn: ca.Function):
-        ins = [ca.SX.sym(f"i{k}", fn.size1_in(k), fn.size2_in(k)) for k in range(fn.n_in())]
-        outs = fn.call(ins)
-        outs = [ca.densify(o) for o in outs]
-        self.fn = ca.Function(fn.name() + "_dense", ins, outs)
-        self.shapes = [o.shape for o in outs]
-        self._in = [np.zeros(i.numel()) for i in ins]
-        self._out = [np.zeros(o.numel()) for o in outs]
+        dense = all(fn.sparsity_out(k).is_dense() for k in range(fn.n_out())) and \
+            all(fn.sparsity_in(k).is_dense() for k in range(fn.n_in()))
+        if not dense:    # wrap once so that every input and output is dense
+            ins = [ca.SX.sym(f"i{k}", fn.size1_in(k), fn.size2_in(k)) for k in range(fn.n_in())]
+            fn = ca.Function(fn.name() + "_dense", ins, [ca.densify(o) for o in fn.call(ins)])
+        self.fn = fn
+        self.shapes = [fn.size_out(k) for k in range(fn.n_out())]
+        self._in = [np.zeros(fn.numel_in(k)) for k in range(fn.n_in())]
+        self._out = [np.zeros(fn.numel_out(k)) for k in range(fn.n_out())]
         self._buf, self._eval = self.fn.buffer()
         for k, a in enumerate(self._in):
             self._buf.set_arg(k, memoryview(a))

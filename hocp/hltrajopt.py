@@ -56,7 +56,7 @@ from .errors import DimensionError, HocpError
 from .highlevel import AffinePolicy
 from .lowlevel import LowLevelController
 from .model import CostBreakdown
-from .sensitivity import LowLevelSensitivity, _Buffered
+from .sensitivity import LowLevelSensitivity
 
 __all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt"]
 
@@ -97,7 +97,6 @@ class TrajOptResult:
 
     def plot(self, ax=None):
         """Cost history (left) and v over time (right); returns the figure."""
-        from . import plotting  # noqa: F401  (selects the Agg backend)
         import matplotlib.pyplot as plt
 
         fig, axes = plt.subplots(1, 2, figsize=(8, 3)) if ax is None else (ax[0].figure, ax)
@@ -141,7 +140,7 @@ class HighLevelTrajOpt:
         self._h = pr.task.h.map(self.N + 1)
         self._H = lowlevel.derivation.H.map(self.N)
 
-    def _cost_functions(self) -> tuple[_Buffered, _Buffered, _Buffered]:
+    def _cost_functions(self) -> tuple[FastFunction, FastFunction, FastFunction]:
         """Stage derivatives (mapped over N), terminal derivatives, and the true cost J."""
         pr = self.problem
         sym, c = pr.plant.sym, pr.cost
@@ -161,7 +160,7 @@ class HighLevelTrajOpt:
         U, P = ca.MX.sym("U", self.n_u, self.N), ca.MX.sym("P", p.numel())
         J = ca.sum2(lmap(T, Xs[:, :-1], U, ca.repmat(P, 1, self.N))) + pr.cost.terminal(Xs[:, -1], P)
         cost = ca.Function("J", [T, Xs, U, P], [ca.densify(J)])
-        return _Buffered(stage), _Buffered(terminal), _Buffered(cost)
+        return FastFunction(stage), FastFunction(terminal), FastFunction(cost)
 
     # -- rollouts --------------------------------------------------------------------------
     def rollout(self, v_bar, x_bar=None, k_ff=None, K=None, alpha: float = 1.0):

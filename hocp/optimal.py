@@ -125,7 +125,6 @@ class OptimalResult:
 
     def plot(self) -> Any:
         """States (top) and controls (bottom, zero-order hold) over time; returns the figure."""
-        from . import plotting  # noqa: F401  (selects the Agg backend)
         import matplotlib.pyplot as plt
 
         fig, axes = plt.subplots(2, 1, figsize=(6, 4), sharex=True)

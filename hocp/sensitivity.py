@@ -43,37 +43,13 @@ import casadi as ca
 import numpy as np
 
 from .errors import DimensionError
+from ._fast import FastFunction
 from .lowlevel import LowLevelController, LowLevelStep
 
 __all__ = ["Sensitivity", "LowLevelSensitivity", "lowlevel_sensitivity"]
 
 _EPS_DUAL = 1e-12
 _EPS_FLOOR = 1e-30    # X = 0 (no compatible direction): finite, never inf * 0
-
-
-class _Buffered:
-    """Evaluate a Function of dense inputs and outputs (e.g. a ``map``) into preallocated
-    arrays with ``Function.buffer()``: no per-call DM conversion of large outputs."""
-
-    def __init__(self, fn: ca.Function):
-        for i in range(fn.n_out()):
-            if not fn.sparsity_out(i).is_dense():
-                raise ValueError(f"_Buffered: output {i} of {fn.name()} is not dense")
-        self.fn = fn
-        self._in = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
-        self._out = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
-        self.shapes = [fn.size_out(i) for i in range(fn.n_out())]
-        self._buf, self._eval = fn.buffer()
-        for k, a in enumerate(self._in):
-            self._buf.set_arg(k, memoryview(a))
-        for k, a in enumerate(self._out):
-            self._buf.set_res(k, memoryview(a))
-
-    def __call__(self, *args) -> list[np.ndarray]:
-        for dst, src in zip(self._in, args):
-            dst[:] = np.ravel(src, order="F")
-        self._eval()
-        return [o.reshape(sh, order="F").copy() for o, sh in zip(self._out, self.shapes)]
 
 
 @dataclass(frozen=True)
@@ -107,7 +83,7 @@ class LowLevelSensitivity:
         self.use_d = lowlevel.form != "explicit"
         self.use_bounds = lowlevel.form in ("qp", "penalty")
         self.jac = self._build()
-        self._mapped: dict[int, _Buffered] = {}
+        self._mapped: dict[int, FastFunction] = {}
 
     def _build(self) -> ca.Function:
         """(x, v, p) -> X, c, W, d and their Jacobians (vec column-major) in x and v."""
@@ -128,7 +104,7 @@ class LowLevelSensitivity:
         N = Xs.shape[0]
         fn = self._mapped.get(N)
         if fn is None:
-            fn = self._mapped[N] = _Buffered(self.jac.map(N))
+            fn = self._mapped[N] = FastFunction(self.jac.map(N))
         P = np.repeat(self.lowlevel.p.reshape(-1, 1), N, axis=1)
         out = fn(Xs.T, V.T, P)
         n_x, n_u, n_y, n_v = self.n_x, self.n_u, self.n_y, self.n_v

@@ -54,3 +54,11 @@ def test_fig7_numbers():
     np.testing.assert_allclose(s["singular_values"][:2], ref["singular_values"][:2], rtol=1e-3)
     assert s["singular_values"][2] < 1e-9 * s["singular_values"][0]
     np.testing.assert_allclose([s["cos_H"], s["cos_K"]], [ref["cos_H"], ref["cos_K"]], atol=1e-4)
+
+
+def test_fig5_numbers():
+    ref = VALUES["fig5_adaptation"]
+    s = run("fig5_adaptation.yaml")["study"]
+    for k, v in ref.items():
+        np.testing.assert_allclose(s[k], v, rtol=5e-3, err_msg=k)
+    assert s["path_curvature"]["trivial"] < 1e-3 < s["path_curvature"]["adapted"]

@@ -1,0 +1,375 @@
+"""Figure 5 / Section 5.1 (second half, eq. 57-59): adapting the high-level dynamics.
+
+The 2-link member of the Section 5.1 family (:func:`hocp.plants.planar_manipulator`, n = 2,
+equal uniform cylinders, 1 m, 1 kg; models.md section 1) moves in a vertical plane with
+gravity ``gravity`` along -y. Task y = [p; pd] = (hand_x, hand_y, hand_vx, hand_vy).
+
+**Total cost, eq. 57**, ||p(T) - p*||^2 + w Delta sum_t ||tau(t)||^2. In hocp's convention
+(cost = terminal + dt sum_k [q + 1/2 u^T R u], :mod:`hocp.model`) this is the terminal
+cost (p_N - p*)^T (p_N - p*), q = 0 and R = 2 w I on the torques: dt 1/2 tau^T (2w) tau =
+w dt ||tau||^2. hocp sums over the N = ``steps`` controls u_0..u_{N-1} that move the arm
+through N steps (the paper writes t = 1..T-1); the paper's T = 500 steps of 1 ms is
+``steps`` 500, ``dt`` 0.001.
+
+**Before learning (trivial dynamics, eq. 51)**: f = [pd; 0], G = [0; I]
+(:meth:`HighLevelModel.point_mass`), high-level cost v^T R v with the paper's R = w Delta I
+(eq. 59). hocp's reduced LQ charges dt 1/2 v^T R_v v per step, so R_v = 2 w I (in general
+the paper's R = dt R_v / 2). The low level is the explicit form of eq. 11 (eq. 52-54: the 2x2
+J M^-1 is invertible, so every high-level command is realised exactly), the high level the
+finite-horizon LQ of eq. 59 (:func:`hocp.controllers.design_reduced_lq`); the ``targets``
+reaches are simulated deterministically (``steps`` x ``targets`` samples (x, tau): 4000).
+
+**Fit, eq. 58** (:func:`hocp.fitting.iterate_fit` / :func:`~hocp.fitting.fit_rollouts`,
+``rows`` = the velocity rows, the kinematic rows p' = pd kept from eq. 51):
+pdd = F [p; pd] + f0 + G v~ with v~ = (J J^T)^-1 J tau, the end-effector force, and
+r ~ 1/2 v~^T R_v v~ with r = 1/2 tau^T R tau = w ||tau||^2 (the paper's r = w Delta ||tau||^2 =
+dt r; variance explained is scale free). The paper's eq. 58 has no constant f0; with
+gravity the accelerations are offset (p is not measured from an equilibrium), so ``affine``
+(default true) keeps f0; false fits the literal eq. 58. **After learning**: the low level is
+redesigned with the fitted f, G (it now realises pdd = F y + f0 + G v) and the high-level
+LQ with the fitted R_v; the reaches are rerun. ``iterations`` > 1 repeats fit -> redesign ->
+collect (Section 3.4), refitting on the newest data; "adapted" is the last model.
+
+**Optimum**: the full NLP (:class:`hocp.optimal.OptimalControl`: multiple shooting over
+states and torques, IPOPT, the same Euler step and cost) for each target, started from the
+adapted rollout, so each controller's gap J / J_opt - 1 can be read off.
+
+Start posture: the paper does not give it. The default (q1, q2) = (pi/4, 2 pi/3) puts the
+hand 0.5 m from the shoulder at (-0.129, 0.483) m, so every target (0.3 m away) lies well
+inside the 1 m workspace; it is the posture of tests/test_highlevel.py. Targets are at
+angles 2 pi i / ``targets`` (i = 0 .. targets-1, 0 = +x) from the start hand position.
+
+summary.json ``study`` keys:
+
+- options: ``steps``, ``dt``, ``w``, ``gravity``, ``targets``, ``target_distance``,
+  ``start_posture`` [q1, q2], ``start_hand`` [x, y] (m), ``iterations``, ``affine``,
+  ``compute_optimum``, ``seed`` (the study draws no random numbers; kept for the spec
+  interface), ``samples`` (fitted samples, steps x targets)
+- ``R_torque`` (hocp's R = 2 w), ``R_v_trivial`` (2 w I), ``R_paper_trivial`` (w dt I)
+- ``r2_accel``: variance explained of pdd by the first fit, pooled over both outputs
+  (1 - sum SS_res / sum SS_tot; paper 0.87); ``r2_accel_per_output`` {vx, vy};
+  ``r2_cost``: of r (paper 0.95)
+- ``fit``: F (4x4), f0 (4), G (4x2), R_v (2x2, hocp: r~ = 1/2 v^T R_v v) and R_paper
+  (= dt R_v / 2, the R of eq. 58-59) of the model used by the adapted controller;
+  ``R_v_projected`` (the fitted R_v was not positive definite and was projected)
+- ``cost_trivial``, ``cost_adapted``, ``cost_optimal``: mean over targets of the total cost
+  eq. 57 (``cost_optimal`` null without the optimum); ``cost_reduction`` = 1 - adapted /
+  trivial (paper 0.23); ``gap_trivial``, ``gap_adapted`` = mean J / mean J_opt - 1
+- ``cost_terminal`` {trivial, adapted, optimal}: mean ||p(T) - p*||^2
+- ``gravity_cost`` {trivial, adapted, optimal}: mean w dt sum_k ||g(q_k)||^2, the part of
+  eq. 57 that gravity compensation alone would charge along each path (g = the gravity
+  torques); ``hold_cost`` = w dt steps ||g(q0)||^2, the cost of holding the start posture
+- ``path_curvature`` {trivial, adapted, optimal}: max perpendicular distance (m) of the
+  hand path from the straight start-target line, mean over targets
+- ``per_target`` {direction_deg, cost_trivial, cost_adapted, cost_optimal, gap_trivial,
+  gap_adapted, curvature_trivial, curvature_adapted, curvature_optimal,
+  deviation_adapted, deviation_optimal, final_error_trivial, final_error_adapted}: lists
+  over targets; ``deviation_*`` is the signed perpendicular distance of largest magnitude,
+  positive on the upper side of the line (for a vertical reach: the +x side)
+- ``iteration_costs``: mean total cost of the model used for each round of data (trivial
+  first); ``r2_accel_by_iteration``, ``r2_cost_by_iteration``: of every fit
+- ``optimal_status`` (per target), ``optimal_iterations``, ``seconds``
+
+trajectories.npz: ``t``, ``targets`` (targets, 2), ``start_hand``, and per controller
+``trivial/x``, ``adapted/x``, ``optimal/x`` (targets, steps+1, 4), ``.../u``
+(targets, steps, 2), ``.../hand`` (targets, steps+1, 2). Figure ``fig5``: hand paths.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..errors import SpecError
+from . import StudyOutput, StudyType, register_study
+
+__all__ = ["DEFAULTS", "reaching_setup", "end_effector_force", "trivial_R_v", "reach",
+           "combine_rollouts", "path_deviation", "gravity_cost", "run"]
+
+DEFAULTS = {"steps": 500, "dt": 0.001, "w": 1e-4, "gravity": 9.81, "targets": 8,
+            "target_distance": 0.3, "start_posture": [math.pi / 4, 2 * math.pi / 3],
+            "iterations": 1, "affine": True, "compute_optimum": True, "seed": 2005}
+PAPER = {"r2_accel": 0.87, "r2_cost": 0.95, "cost_reduction": 0.23}
+CONTROLLERS = ("trivial", "adapted", "optimal")
+
+
+def end_effector_force(plant):
+    """v~ = (J J^T)^-1 J tau (Section 5.1) as an SX expression in the plant's symbols."""
+    import casadi as ca
+    S, sig = plant.sym, plant.signals
+    J = ca.jacobian(ca.vertcat(sig["hand_x"], sig["hand_y"]), S.x[:2])
+    return ca.solve(ca.mtimes(J, J.T), ca.mtimes(J, S.u))
+
+
+def trivial_R_v(w: float) -> np.ndarray:
+    """hocp's R_v of the paper's trivial cost model R = w dt I (eq. 59): 2 w I."""
+    return 2.0 * w * np.eye(2)
+
+
+def reaching_setup(o: dict) -> dict:
+    """Plant, task, cost (eq. 57), start state and one Problem per target."""
+    import casadi as ca
+    import hocp
+    from ..plants import make_plant, manipulator_functions
+    pl = make_plant("planar_manipulator", {"gravity": float(o["gravity"])},
+                    extra_params={"target_x": 0.0, "target_y": 0.0})
+    S, sig = pl.sym, pl.signals
+    task = hocp.Task(pl, ca.vertcat(sig["hand_x"], sig["hand_y"], sig["hand_vx"], sig["hand_vy"]),
+                     outputs=["px", "py", "vx", "vy"], name="hand")
+    target = ca.vertcat(S["target_x"], S["target_y"])
+    cost = hocp.Cost(S, task=task, terminal_y=ca.sumsqr(task.y[:2] - target), R=2.0 * o["w"])
+    x0 = np.array([*map(float, o["start_posture"]), 0.0, 0.0])
+    start = np.array(task.h(x0, S.param_vector()), float).ravel()[:2]
+    angles = 2 * np.pi * np.arange(o["targets"]) / o["targets"]
+    targets = start + o["target_distance"] * np.column_stack([np.cos(angles), np.sin(angles)])
+    problems = [hocp.Problem(pl, task, cost, dt=o["dt"], steps=o["steps"], x0=x0,
+                             params={"target_x": tx, "target_y": ty}, name=f"reach{i}")
+                for i, (tx, ty) in enumerate(targets)]
+    return {"plant": pl, "task": task, "cost": cost, "x0": x0, "start": start, "angles": angles,
+            "targets": targets, "problems": problems, "v_tilde": end_effector_force(pl),
+            "fns": manipulator_functions(2, gravity=float(o["gravity"]))}
+
+
+def reach(problems, model, R_v, label: str):
+    """Design the two-level controller (eq. 11 + reduced LQ of eq. 59) and run each reach."""
+    import hocp
+    out = []
+    for pr in problems:
+        ctrl = hocp.design_reduced_lq(hocp.LowLevelController(pr, model), R_v=R_v, label=label)
+        out.append(hocp.simulate(pr, ctrl))
+    return out
+
+
+def combine_rollouts(rollouts, label: str):
+    """One :class:`~hocp.simulate.Rollouts` holding rollout 0 of each (one per target)."""
+    from ..simulate import Rollouts
+    first = rollouts[0]
+    cat = lambda name: np.concatenate([getattr(r, name)[:1] for r in rollouts])  # noqa: E731
+    return Rollouts(label=label, t=first.t, x=cat("x"), u=cat("u"), u_applied=cat("u_applied"),
+                    y=cat("y"), state_names=first.state_names, control_names=first.control_names,
+                    output_names=first.output_names, cost_state=cat("cost_state"),
+                    cost_control=cat("cost_control"), cost_terminal=cat("cost_terminal"),
+                    sigma=first.sigma, wall_time_s=sum(r.wall_time_s for r in rollouts))
+
+
+def path_deviation(path: np.ndarray, start: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+    """(max |perpendicular distance|, the signed one of largest magnitude) of a hand path
+    (K, 2) from the line start -> target; sign + on the upper side (+x for a vertical line)."""
+    d = (target - start) / np.linalg.norm(target - start)
+    n = np.array([-d[1], d[0]])
+    if n[1] < -1e-12 or (abs(n[1]) <= 1e-12 and n[0] < 0):
+        n = -n
+    dev = (path - start) @ n
+    k = int(np.argmax(np.abs(dev)))
+    return float(abs(dev[k])), float(dev[k])
+
+
+def gravity_cost(fns, q: np.ndarray, w: float, dt: float) -> float:
+    """w dt sum_k ||g(q_k)||^2 over q (K, 2): the cost of the gravity torques along a path
+    (``fns``: :func:`hocp.plants.manipulator_functions` of the plant, g = bias(q, 0))."""
+    g = fns.batch(q, np.zeros_like(q))["bias"]
+    return float(w * dt * np.sum(g ** 2))
+
+
+def _hand(setup: dict, x: np.ndarray) -> np.ndarray:
+    """Hand positions (..., 2) of states (..., 4)."""
+    q = x.reshape(-1, 4)[:, :2]
+    return setup["fns"].batch(q, np.zeros_like(q))["fk"].reshape(x.shape[:-1] + (2,))
+
+
+def _adapt(o: dict, setup: dict):
+    """Trivial design, then ``iterations`` rounds of fit -> redesign -> rerun (Section 3.4)."""
+    from ..fitting import iterate_fit
+    from ..highlevel import HighLevelModel
+    task, problems = setup["task"], setup["problems"]
+    runs = []
+
+    def design_and_simulate(model, report):
+        R_v = trivial_R_v(o["w"]) if report is None else report.R_v
+        runs.append(reach(problems, model, R_v, "trivial" if report is None else model.name))
+        return combine_rollouts(runs[-1], runs[-1][0].label)
+
+    trivial = HighLevelModel.point_mass(task)
+    hist = iterate_fit(problems[0], trivial, design_and_simulate, setup["v_tilde"],
+                       iterations=int(o["iterations"]), rows=["vx", "vy"], base=trivial,
+                       affine=bool(o["affine"]))
+    return hist, runs
+
+
+def _optimum(setup: dict, init_runs) -> list:
+    from ..optimal import OptimalControl
+    return [OptimalControl(pr).solve(init=ro) for pr, ro in zip(setup["problems"], init_runs)]
+
+
+def _validate(o: dict) -> None:
+    if not 2 <= o["steps"] <= 100_000:
+        raise SpecError("study.steps", f"must be between 2 and 100000, found {o['steps']}")
+    for key in ("dt", "w", "target_distance"):
+        if not o[key] > 0:
+            raise SpecError(f"study.{key}", f"must be > 0, found {o[key]}")
+    if not 1 <= o["targets"] <= 64:
+        raise SpecError("study.targets", f"must be between 1 and 64, found {o['targets']}")
+    if not 1 <= o["iterations"] <= 20:
+        raise SpecError("study.iterations", f"must be between 1 and 20, found {o['iterations']}")
+    if len(o["start_posture"]) != 2:
+        raise SpecError("study.start_posture", f"expected [q1, q2] (rad), found {o['start_posture']}")
+    q1, q2 = map(float, o["start_posture"])
+    hand = math.hypot(0.5 * math.cos(q1) + 0.5 * math.cos(q1 + q2), 0.5 * math.sin(q1) + 0.5 * math.sin(q1 + q2))
+    if hand + o["target_distance"] > 0.98:
+        raise SpecError("study.start_posture", f"the hand is {hand:.3f} m from the shoulder: targets "
+                        f"{o['target_distance']} m away leave the 1 m workspace (keep hand + distance <= 0.98)")
+    if hand - o["target_distance"] < 0.1:
+        raise SpecError("study.start_posture", f"the hand is {hand:.3f} m from the shoulder: targets "
+                        f"{o['target_distance']} m away come within 0.1 m of the shoulder (the folded singularity)")
+    if o["steps"] * o["targets"] < 20:
+        raise SpecError("study.steps", "steps x targets must give at least 20 samples for the fit")
+
+
+def run(o: dict, progress=None) -> StudyOutput:
+    t0 = time.perf_counter()
+    setup = reaching_setup(o)
+    hist, runs = _adapt(o, setup)
+    res = {"trivial": runs[0], "adapted": runs[-1]}
+    opt = _optimum(setup, runs[-1]) if o["compute_optimum"] else None
+    if progress is not None:
+        progress(1)
+    study = _study_dict(o, setup, hist, res, opt)
+    study["seconds"] = time.perf_counter() - t0
+    arrays = _arrays(setup, res, opt)
+    failed = opt is not None and any(not r.success for r in opt)
+    return StudyOutput(study=study, arrays=arrays, figures={"fig5": figure(study, arrays)}, failed=failed)
+
+
+def _arrays(setup: dict, res: dict, opt) -> dict:
+    arrays = {"t": setup["problems"][0].times, "targets": setup["targets"], "start_hand": setup["start"]}
+    trajs = {k: (np.array([r.x[0] for r in v]), np.array([r.u[0] for r in v])) for k, v in res.items()}
+    if opt is not None:
+        trajs["optimal"] = (np.array([r.x for r in opt]), np.array([r.u for r in opt]))
+    for k, (x, u) in trajs.items():
+        arrays[f"{k}/x"], arrays[f"{k}/u"], arrays[f"{k}/hand"] = x, u, _hand(setup, x)
+    return arrays
+
+
+def _per_controller(o: dict, setup: dict, res: dict, opt) -> dict:
+    """Costs, terminal costs, gravity costs and path deviations per controller and target."""
+    data = {k: [(r.cost_total[0], r.cost_terminal[0], r.x[0]) for r in v] for k, v in res.items()}
+    if opt is not None:
+        data["optimal"] = [(r.cost.total, r.cost.terminal, r.x) for r in opt]
+    out = {}
+    for k, rows in data.items():
+        hands = _hand(setup, np.array([x for _, _, x in rows]))
+        devs = [path_deviation(h, setup["start"], tg) for h, tg in zip(hands, setup["targets"])]
+        out[k] = {"cost": np.array([c for c, _, _ in rows]), "terminal": np.array([t for _, t, _ in rows]),
+                  "gravity": np.array([gravity_cost(setup["fns"], x[:-1, :2], o["w"], o["dt"]) for _, _, x in rows]),
+                  "curv": np.array([a for a, _ in devs]), "dev": np.array([s for _, s in devs]),
+                  "final_error": np.linalg.norm(hands[:, -1] - setup["targets"], axis=1)}
+    return out
+
+
+def _study_dict(o: dict, setup: dict, hist, res: dict, opt) -> dict:
+    first, last = hist.reports[1], hist.reports[-1]
+    pc = _per_controller(o, setup, res, opt)
+    mean = {k: float(v["cost"].mean()) for k, v in pc.items()}
+    J_opt = mean.get("optimal")
+    gap = (lambda k: float(mean[k] / J_opt - 1.0)) if J_opt else (lambda k: None)  # noqa: E731
+    ctrl = [k for k in CONTROLLERS if k in pc]
+    per_target = {"direction_deg": np.degrees(setup["angles"]).tolist(),
+                  **{f"cost_{k}": pc[k]["cost"].tolist() for k in ctrl},
+                  **{f"curvature_{k}": pc[k]["curv"].tolist() for k in ctrl},
+                  **{f"deviation_{k}": pc[k]["dev"].tolist() for k in ctrl if k != "trivial"},
+                  **{f"final_error_{k}": pc[k]["final_error"].tolist() for k in ("trivial", "adapted")}}
+    if J_opt:
+        for k in ("trivial", "adapted"):
+            per_target[f"gap_{k}"] = (pc[k]["cost"] / pc["optimal"]["cost"] - 1.0).tolist()
+    g0 = gravity_cost(setup["fns"], setup["x0"][None, :2], o["w"], o["dt"]) * o["steps"]
+    return {
+        **{k: o[k] for k in ("steps", "dt", "w", "gravity", "targets", "target_distance", "iterations",
+                             "affine", "compute_optimum", "seed")},
+        "start_posture": [float(v) for v in o["start_posture"]], "start_hand": setup["start"].tolist(),
+        "samples": int(first.samples), "R_torque": 2.0 * o["w"],
+        "R_v_trivial": trivial_R_v(o["w"]).tolist(), "R_paper_trivial": (o["w"] * o["dt"] * np.eye(2)).tolist(),
+        "r2_accel": float(first.variance_explained_pooled),
+        "r2_accel_per_output": {n: float(v) for n, v, f in zip(first.output_names, first.variance_explained,
+                                                                first.fitted) if f},
+        "r2_cost": float(first.variance_explained_cost),
+        "fit": {"F": last.F.tolist(), "f0": last.f0.tolist(), "G": last.G.tolist(), "R_v": last.R_v.tolist(),
+                "R_paper": (o["dt"] * last.R_v / 2).tolist(), "R_v_projected": bool(last.R_v_projected)},
+        "cost_trivial": mean["trivial"], "cost_adapted": mean["adapted"], "cost_optimal": J_opt,
+        "cost_reduction": float(1.0 - mean["adapted"] / mean["trivial"]),
+        "gap_trivial": gap("trivial"), "gap_adapted": gap("adapted"),
+        "cost_terminal": {k: float(pc[k]["terminal"].mean()) for k in ctrl},
+        "gravity_cost": {k: float(pc[k]["gravity"].mean()) for k in ctrl}, "hold_cost": g0,
+        "path_curvature": {k: float(pc[k]["curv"].mean()) for k in ctrl},
+        "per_target": per_target,
+        "iteration_costs": hist.costs.tolist(),
+        "r2_accel_by_iteration": [float(r.variance_explained_pooled) for r in hist.reports[1:]],
+        "r2_cost_by_iteration": [float(r.variance_explained_cost) for r in hist.reports[1:]],
+        "optimal_status": None if opt is None else [r.status for r in opt],
+        "optimal_iterations": None if opt is None else [int(r.iterations) for r in opt],
+        "paper": PAPER,
+    }
+
+
+def figure(study: dict, arrays: dict):
+    """Figure 5: hand paths of the reaches, (a) trivial, (b) adapted, optimum dashed; (c) costs."""
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 3, figsize=(15, 5.4), gridspec_kw={"width_ratios": [1, 1, 1.05]})
+    start, targets = np.asarray(arrays["start_hand"]), np.asarray(arrays["targets"])
+    colours = {"trivial": "tab:blue", "adapted": "tab:red"}
+    titles = {"trivial": "(a) trivial dynamics, eq. 51 (before learning)",
+              "adapted": "(b) adapted dynamics, eq. 58 (after learning)"}
+    q1, q2 = study["start_posture"]
+    elbow = 0.5 * np.array([math.cos(q1), math.sin(q1)])
+    arm = np.array([[0.0, 0.0], elbow, elbow + 0.5 * np.array([math.cos(q1 + q2), math.sin(q1 + q2)])])
+    paths = np.concatenate([arrays[k].reshape(-1, 2) for k in arrays if k.endswith("/hand")] + [arm])
+    lo, hi = paths.min(axis=0) - 0.05, paths.max(axis=0) + 0.05
+    for ax, key in zip(axes[:2], ("trivial", "adapted")):
+        ax.plot(*arm.T, "-o", color="0.75", lw=6, ms=9, solid_capstyle="round", zorder=0,
+                label="arm at the start")
+        if "optimal/hand" in arrays:
+            for i, h in enumerate(arrays["optimal/hand"]):
+                ax.plot(h[:, 0], h[:, 1], "--", color="0.3", lw=1.2, label="optimal (NLP)" if i == 0 else None)
+        for i, h in enumerate(arrays[f"{key}/hand"]):
+            ax.plot(h[:, 0], h[:, 1], color=colours[key], lw=2.0, label=key if i == 0 else None)
+        ax.plot(*targets.T, "o", ms=9, mfc="none", mec="k", mew=1.5, label="targets")
+        ax.plot(*start, "k+", ms=12, mew=2)
+        ax.annotate("", xy=(0.93, 0.05), xytext=(0.93, 0.2), xycoords="axes fraction",
+                    arrowprops={"arrowstyle": "-|>", "color": "0.3", "lw": 1.5})
+        ax.text(0.91, 0.12, "g", transform=ax.transAxes, color="0.3", fontsize=12, ha="right")
+        ax.set_aspect("equal")
+        ax.set(xlabel="hand x (m), shoulder at 0", ylabel="hand y (m)", xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]))
+        ax.set_title(f"{titles[key]}\nJ = {study[f'cost_{key}']:.3e}, max path deviation "
+                     f"{1e3 * study['path_curvature'][key]:.1f} mm", fontsize=10)
+        ax.legend(fontsize=8, loc="lower left")
+        ax.grid(alpha=0.3)
+    _cost_bars(axes[2], study)
+    fig.suptitle(f"Figure 5 (Section 5.1): 2-link arm with gravity, {study['targets']} reaches of "
+                 f"{study['target_distance']} m in {study['steps'] * study['dt']:g} s; fit explains "
+                 f"{100 * study['r2_accel']:.0f}% of pdd and {100 * study['r2_cost']:.0f}% of r "
+                 f"(paper 87%, 95%); total cost -{100 * study['cost_reduction']:.1f}% (paper -23%)", fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
+def _cost_bars(ax, study: dict) -> None:
+    pt = study["per_target"]
+    keys = [k for k in CONTROLLERS if f"cost_{k}" in pt]
+    x = np.arange(len(pt["direction_deg"]))
+    width = 0.8 / len(keys)
+    colours = {"trivial": "tab:blue", "adapted": "tab:red", "optimal": "0.45"}
+    for j, k in enumerate(keys):
+        ax.bar(x + (j - (len(keys) - 1) / 2) * width, 1e4 * np.asarray(pt[f"cost_{k}"]), width,
+               color=colours[k], label=f"{k} (mean {1e4 * study[f'cost_{k}']:.2f})")
+    ax.set_xticks(x, [f"{d:.0f}" for d in pt["direction_deg"]])
+    ax.set(xlabel="reach direction (deg, 0 = +x, 90 = up)", ylabel="total cost eq. 57 (x 1e-4)",
+           title="(c) total cost per reach")
+    ax.title.set_fontsize(10)
+    ax.legend(fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
+
+
+register_study(StudyType(
+    name="fig5_adaptation",
+    description="Section 5.1 / Figure 5: trivial vs fitted high-level dynamics, 2-link arm reaching under gravity",
+    defaults=dict(DEFAULTS), run=run, validate=_validate))

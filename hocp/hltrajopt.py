@@ -342,6 +342,11 @@ class HighLevelTrajOpt:
                 status, message = "optimal", (f"cost decrease below ftol = {self.ftol:g} twice "
                                               "(the local model stops at active-set changes)")
                 break
+        if bw is not None and status != "error":
+            # feedback gains at the final trajectory with the least regularisation: a large
+            # line-search mu would shrink them toward zero (it is a step-size device, not a model)
+            bw_fb, _ = self._backward_regularized(D, self.mu0)
+            bw = bw_fb if bw_fb is not None else bw
         K_x = bw[1] if bw is not None else np.zeros((self.N, self.n_v, self.n_x))
         return self._result(traj, K_x, history, status, message, it, mu, time.perf_counter() - t0)
 

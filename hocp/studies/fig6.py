@@ -1,0 +1,533 @@
+"""Figure 6 / Section 5.2: hierarchical (y = p, y = [p; pd]) vs optimal reaching with the
+six-muscle arm (:func:`hocp.plants.arm.human_arm`, models.md section 2).
+
+Task (paper eq. 60): start at rest at (q1, q2) = ``q_start``, reach one of ``n_targets``
+targets on a ``radius`` circle around the start hand position in ``duration`` s, per-step
+cost s(t) ||p - p*||^2 + u^T R u with s(t) = 1 for t > ``s_start`` and R = ``r`` diag(PCSA)
+(PCSA in cm^2; the paper gives no scale). In hocp's convention (hocp.model) the running cost
+is dt [q + 1/2 u^T R_h u], so the spec maps to q = s(t) ||p - p*||^2, R_h = 2 r diag(PCSA),
+and the terminal cost dt ||p(T) - p*||^2 (the state at t = T lies in the last 0.1 s too):
+J = dt sum_{k=0}^{N} [s(t_k) ||p_k - p*||^2 + u_k^T R u_k] (no u_N), i.e. dt times the sum
+of the paper's per-step costs. Targets are numbered counter-clockwise from +x (direction
+360 i / n_targets degrees). Euler steps of ``dt`` (0.01 s, 1/5 of tau_act).
+
+Initial state: the paper's "at rest" with a = 0 is a dead end for the hierarchy (dA/da = 0
+at a = 0, so H B~ = 0 and the low level returns u = 0 forever). x0 holds the arm at rest
+with a small co-contraction: a0 = argmin ||a - ``rest_activation``||^2 s.t. joint torque
+m(q) T(a, l(q), 0) = 0 (IPOPT), so x0 = [q_start, 0, 0, a0] is an equilibrium of
+u = a0. Every controller starts from this x0.
+
+Controllers (per target):
+
+- ``y_p``: y = p (hand position), implicit model (eq. 37) y' = H a~ + v (G = I, v: the
+  control-induced hand velocity of one step), predictive a~, B~ (H B = 0 for this
+  third-order plant), low level ``lowlevel_p`` (default ``qp``: eq. 7 with u in [0, 1] by
+  Clarabel, falling back to the penalty form eq. 15 where infeasible; counts reported).
+- ``y_p_pd``: y = [p; pd]. With one activation time constant H B~ = L(x) D(x) with D the
+  2 x 6 map dqdd/da, so rank 2 < 4: with ``G_p_pd`` = ``acceleration`` (default, G = [0; I],
+  v a 2-D hand-acceleration ("force") command, eq. 51; n_v = 2 = rank H B~) the QP is
+  infeasible at (almost) every step (``qp_infeasible_steps`` reports the check), so the
+  default low level ``lowlevel_p_pd`` is the penalty form eq. 15, which the paper prescribes
+  for a rank-deficient H B (it equals the QP-with-fallback to 1e-5 relative, without a
+  failed QP per step). ``identity`` gives G = I (4 high-level controls, 2 without effect).
+  Since the row spaces of H B~ for y = p and y = [p; pd] coincide, both hierarchies can
+  realise the same controls u = argmin u^T R u s.t. D u = w; they differ in what the high
+  level sees (feedback on p only, or on p and pd) and in the optimiser's path.
+- Both high levels: trajectory optimisation of v through the augmented plant
+  (:class:`hocp.hltrajopt.HighLevelTrajOpt`, iLQR with KKT sensitivities), started from the
+  v that reproduces the rest activation a0 (the "hold" command; the penalty form has zero
+  gradient at u = 0), at most ``trajopt_max_iter`` steps, ftol = ``trajopt_ftol`` times the
+  optimum's cost (J is O(1e-5): hocp's default absolute ftol would stop at once). Feedback
+  v = v_bar + K_y (y - y_bar), K_y = K_x H^+ (hocp.hltrajopt), with K_x recomputed by one
+  backward pass at the least regularisation that keeps Q_vv positive definite (the result's
+  own gains use the last Levenberg-Marquardt mu, up to 1e6 after a stalled line search).
+- ``optimal``: the full NLP (:class:`hocp.optimal.OptimalControl`, IPOPT, objective scaled
+  by 0.1 / r) solved from u = 0 and re-solved from each hierarchy's trajectory; the lowest
+  cost is the optimum (the NLP has local minima). Feedback: time-varying LQR around it,
+  iLQG-style noise-aware gains with sigma = ``noise_sigma`` when ``noise_aware`` (the paper's
+  optimum is iLQG under 100% noise).
+- ``warm_start_check``: each hierarchy is also optimised from the v that reproduces the
+  optimum's u (``cost_warm``): how close the hierarchical family can get to the optimum.
+
+Noise: ``rollouts`` rollouts per controller and target, u (1 + ``noise_sigma`` eps) clipped
+to [0, 1], common random numbers across controllers (seed ``[seed, target]``).
+
+summary.json ``study`` keys (costs in hocp's convention, J above; lengths in m):
+
+- ``cost``, ``cost_noisy`` {y_p, y_p_pd, optimal}: means over targets (deterministic; noisy
+  means over rollouts and targets); ``cost_per_target``, ``cost_noisy_per_target`` (lists)
+- ``gap``, ``gap_noisy`` {y_p, y_p_pd}: mean cost / mean optimal cost - 1;
+  ``gap_per_target``, ``gap_noisy_per_target``
+- ``cost_warm``, ``gap_warm`` {y_p, y_p_pd} (with ``warm_start_check``)
+- ``activation_similarity`` {y_p, y_p_pd}: Pearson correlation of the deterministic
+  (open-loop) control maps u (targets x time x muscles, flattened) with the optimum's;
+  ``activation_similarity_temporal``: mean over muscles and targets of the correlation of the
+  time courses (where both vary); ``activation_similarity_muscle`` {c: {muscle: r}}
+- ``final_error``, ``final_error_noisy`` {c}: mean |p(T) - p*|; ``final_error_per_target``
+- ``lowlevel`` {y_p, y_p_pd}: form, G, statuses and fallbacks of the deterministic and
+  noisy rollouts (counts of steps), ``qp_infeasible_steps`` / ``steps`` (QP check along the
+  deterministic y_p_pd trajectories)
+- ``u_range`` {c}: [min, max] of the commanded and applied controls over all rollouts
+- ``cost_y_p_penalty``, ``gap_y_p_penalty`` (with ``y_p_penalty_check``): y = p with the
+  penalty low level, the form y = [p; pd] uses (isolates the choice of y from the form)
+- ``trajopt`` {y_p, y_p_pd}: statuses (counts), iterations, final_mu (the optimiser's last
+  regularisation) and feedback_mu (the one of the gains used) per target, seconds
+- ``optimal_nlp``: statuses of the zero start, ``best_start`` per target, seconds
+- ``targets`` (n x 2), ``start_hand``, ``x0``, ``rest_activation``, ``R_hocp`` (diag of
+  R_h), ``dt``, ``steps``, ``r``, ``noise_sigma``, ``rollouts``, ``seed``, ``seconds``
+"""
+from __future__ import annotations
+
+import time
+from collections import Counter
+
+import casadi as ca
+import numpy as np
+
+from ..errors import SpecError
+from . import StudyOutput, StudyType, register_study
+
+__all__ = ["CONTROLLERS", "rest_activation", "reaching_setup", "eq60_cost", "reach_target",
+           "activation_similarity", "run"]
+
+CONTROLLERS = ("y_p", "y_p_pd", "optimal")
+LABELS = {"y_p": "hierarchical y = p", "y_p_pd": "hierarchical y = [p; pd]", "optimal": "optimal"}
+HIERARCHIES = ("y_p", "y_p_pd")
+_OK = ("optimal", "inaccurate")
+
+
+def rest_activation(q, base: float) -> np.ndarray:
+    """a0 = argmin ||a - base||^2 s.t. m(q) T(a, l(q), 0) = 0, 0 <= a <= 1 (IPOPT, tol 1e-12)."""
+    from ..plants.arm import arm_functions
+    af = arm_functions()
+    a = ca.SX.sym("a", 6)
+    tau = af.torque(np.asarray(q, float), np.zeros(2), a)
+    opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-12, "print_time": False}
+    solver = ca.nlpsol("rest_activation", "ipopt", {"x": a, "f": ca.sumsqr(a - base), "g": tau}, opts)
+    sol = solver(x0=np.full(6, float(base)), lbx=0.0, ubx=1.0, lbg=0.0, ubg=0.0)
+    ak, t = np.array(sol["x"], float).ravel(), np.array(sol["g"], float).ravel()
+    if not solver.stats()["success"] or np.abs(t).max() > 1e-9 or ak.min() <= 1e-6:
+        raise SpecError("study.rest_activation", f"no positive rest co-contraction near {base} "
+                        f"(found a = {np.round(ak, 4).tolist()}, torque {t.tolist()})")
+    return ak
+
+
+def reaching_setup(o: dict) -> dict:
+    """Plant, tasks y = p and y = [p; pd], eq. 60 cost, x0 and targets (module docstring)."""
+    import hocp
+    from ..plants.arm import ARM_DEFAULTS, MUSCLES, human_arm
+    pl = human_arm(extra_params={"px_star": 0.0, "py_star": 0.0})
+    S, sig = pl.sym, pl.signals
+    p = ca.vertcat(sig["hand_x"], sig["hand_y"])
+    a0 = rest_activation(o["q_start"], o["rest_activation"])
+    x0 = np.concatenate([o["q_start"], [0.0, 0.0], a0])
+    p0 = np.array(ca.Function("p", [S.x, S.p], [p])(x0, S.param_vector()), float).ravel()
+    err = ca.sumsqr(p - ca.vertcat(S["px_star"], S["py_star"]))
+    s = ca.if_else(S.t > o["s_start"] + 1e-9, 1.0, 0.0)
+    pcsa = np.array([ARM_DEFAULTS[f"pcsa_{m}"] for m in MUSCLES])
+    dt = float(o["dt"])
+    cost = hocp.Cost(S, q=s * err, R=2.0 * o["r"] * pcsa, terminal=dt * err)
+    tasks = {"y_p": hocp.Task(pl, p, outputs=["px", "py"], name="y_p"),
+             "y_p_pd": hocp.Task(pl, ca.vertcat(p, sig["hand_vx"], sig["hand_vy"]),
+                                 outputs=["px", "py", "vx", "vy"], name="y_p_pd")}
+    ang = 2 * np.pi * np.arange(o["n_targets"]) / o["n_targets"]
+    targets = p0 + o["radius"] * np.column_stack([np.cos(ang), np.sin(ang)])
+    steps = int(round(o["duration"] / dt))
+    return {"plant": pl, "tasks": tasks, "cost": cost, "x0": x0, "a0": a0, "p0": p0,
+            "targets": targets, "steps": steps, "dt": dt, "pcsa": pcsa}
+
+
+def _problem(setup: dict, key: str, target):
+    import hocp
+    return hocp.Problem(setup["plant"], setup["tasks"][key], setup["cost"], dt=setup["dt"],
+                        steps=setup["steps"], x0=setup["x0"], name=f"fig6_{key}",
+                        params={"px_star": float(target[0]), "py_star": float(target[1])})
+
+
+def eq60_cost(t, p, u, target, r: float, pcsa, dt: float, s_start: float) -> float:
+    """dt sum_k [s(t_k) ||p_k - p*||^2 + u_k^T (r diag PCSA) u_k] over k = 0..N (u to N-1),
+    computed directly from a hand path p (N+1, 2) and controls u (N, 6) (for tests)."""
+    s = (np.asarray(t) > s_start + 1e-9).astype(float)
+    e = np.sum((np.asarray(p) - np.asarray(target)) ** 2, axis=1)
+    return float(dt * (np.sum(s * e) + np.sum((np.asarray(u) ** 2) @ (r * np.asarray(pcsa)))))
+
+
+def _G(key: str, o: dict):
+    if key == "y_p" or o["G_p_pd"] == "identity":
+        return None
+    return ca.vertcat(ca.SX.zeros(2, 2), ca.SX.eye(2))
+
+
+def _v_reproducing(ll, problem, U) -> np.ndarray:
+    """v_k = G^+ X(x_k) U_k along the low level's own rollout: the high-level command whose
+    constraint the reference controls U (N, 6) satisfy (U constant: one row)."""
+    from .._fast import FastFunction
+    F, x = FastFunction(problem.F), problem.x0.copy()
+    G = np.array(ca.DM(ca.evalf(ll.model.G_expr)), float)
+    Gp = np.linalg.pinv(G)
+    vs = np.zeros((problem.steps, ll.n_v))
+    for k in range(problem.steps):
+        X = ll.evaluate(np.zeros(ll.n_v), x)[0]
+        vs[k] = Gp @ (X @ np.asarray(U)[min(k, len(U) - 1)])
+        x = F(x, ll.step(vs[k], x).u, problem.p)[0].ravel()
+    return vs
+
+
+def _form(key: str, o: dict) -> str:
+    return o["lowlevel_p"] if key == "y_p" else o["lowlevel_p_pd"]
+
+
+def _hierarchy(setup, key, target, o, J_ref, U_init, form: str | None = None):
+    """Low level + trajectory-optimised high level for one task; (controller, result, ll)."""
+    import hocp
+    from ..hltrajopt import HighLevelTrajOpt
+    pr = _problem(setup, key, target)
+    model = hocp.HighLevelModel.implicit_model(pr.task, _G(key, o))
+    form = form or _form(key, o)
+    ll = hocp.LowLevelController(pr, model, form=form, predictive="always")
+    ftol = o["trajopt_ftol"] * J_ref
+    opt = HighLevelTrajOpt(ll, max_iter=o["trajopt_max_iter"], ftol=ftol, tol=1e-2 * ftol)
+    res = opt.solve(_v_reproducing(ll, pr, U_init))
+    policy, mu = _feedback(opt, res)
+    ctrl = hocp.HierarchicalController(ll, policy, label=LABELS[key])
+    ctrl.feedback_mu = mu
+    return ctrl, res, ll
+
+
+def _feedback(opt, res):
+    """The iLQR feedback around the final trajectory with the least regularisation that
+    keeps Q_vv positive definite (0 when possible). ``res.policy`` carries the gains of the
+    last Levenberg-Marquardt mu, which after a stalled line search (bounded QP) can be
+    1e4-1e6 and shrinks the gains towards zero. Returns (AffinePolicy, mu)."""
+    from ..highlevel import AffinePolicy
+    active = np.array([opt.sens.active_set(opt.lowlevel.step(res.v[k], res.x[k])) for k in range(opt.N)])
+    D = opt.derivatives(res.x, res.u, res.v, active)
+    floor = max(1e-6 * float(np.mean(np.diagonal(D["lvv"], axis1=1, axis2=2))), 1e-12)
+    mu, bw = 0.0, opt.backward(D, 0.0)
+    while bw is None and mu < 1e12:
+        mu = max(10 * mu, floor)
+        bw = opt.backward(D, mu)
+    K = res.K_x if bw is None else bw[1]
+    return AffinePolicy(v_bar=res.v.copy(), K=opt.feedback_on_y(res.x, K), y_bar=res.y[:-1].copy()), mu
+
+
+def _best(sols: dict) -> str:
+    """Name of the lowest-cost successful NLP solution (any solution if none succeeded)."""
+    ok = {n: r for n, r in sols.items() if r.status in _OK} or sols
+    return min(ok, key=lambda n: ok[n].cost.total if np.isfinite(ok[n].cost.total) else np.inf)
+
+
+def _qp_infeasible_steps(setup, target, o, res) -> int:
+    """Along the y_p_pd trajectory: steps at which the bounded QP of eq. 7 has no solution."""
+    import hocp
+    pr = _problem(setup, "y_p_pd", target)
+    ll = hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(pr.task, _G("y_p_pd", o)),
+                                 form="qp", predictive="always")
+    return sum(ll.step(res.v[k], res.x[k]).fallback is not None for k in range(pr.steps))
+
+
+def _rollouts(pr, ctrl, o, i):
+    import hocp
+    det = hocp.simulate(pr, ctrl)
+    rng = np.random.default_rng([o["seed"], i])      # common random numbers per target
+    noisy = hocp.simulate(pr, ctrl, sigma=o["noise_sigma"], rollouts=o["rollouts"], rng=rng)
+    return det, noisy
+
+
+def _record(det, noisy, target) -> dict:
+    hand = lambda ro: ro.y[..., :2]   # noqa: E731  (both tasks start with px, py)
+    return {"x": det.x[0], "u": det.u[0], "hand": hand(det)[0], "hand_noisy": hand(noisy),
+            "cost": float(det.cost_total[0]), "cost_noisy": noisy.cost_total.copy(),
+            "final_error": float(np.linalg.norm(hand(det)[0, -1] - target)),
+            "final_error_noisy": np.linalg.norm(hand(noisy)[:, -1] - target, axis=1),
+            "u_range": [float(min(det.u.min(), noisy.u.min(), noisy.u_applied.min())),
+                        float(max(det.u.max(), noisy.u.max(), noisy.u_applied.max()))],
+            "diag": {"deterministic": det.diagnostics, "noisy": noisy.diagnostics}}
+
+
+def reach_target(o: dict, i: int, setup: dict | None = None) -> dict:
+    """Everything for target i: the three controllers, their rollouts and diagnostics."""
+    from ..optimal import OptimalControl, optimal_feedback
+    setup = reaching_setup(o) if setup is None else setup
+    target, out = setup["targets"][i], {"hier": {}}
+    t0 = time.perf_counter()
+    pr = _problem(setup, "y_p", target)
+    ocp = OptimalControl(pr, ipopt={"obj_scaling_factor": 0.1 / o["r"]})
+    sols = {"zero": ocp.solve(None)}
+    t_nlp = time.perf_counter() - t0
+    J_ref = sols["zero"].cost.total if sols["zero"].status in _OK else 1e-5
+    for key in HIERARCHIES:
+        t1 = time.perf_counter()
+        ctrl, res, _ = _hierarchy(setup, key, target, o, J_ref, setup["a0"][None])
+        out["hier"][key] = {"ctrl": ctrl, "res": res, "seconds": time.perf_counter() - t1}
+    starts = {k: h["res"] for k, h in out["hier"].items()}
+    if o["y_p_penalty_check"]:
+        starts["y_p_penalty"] = _hierarchy(setup, "y_p", target, o, J_ref, setup["a0"][None], "penalty")[1]
+        out["y_p_penalty"] = starts["y_p_penalty"].cost.total
+    t1 = time.perf_counter()
+    if o["optimum_restarts"]:
+        sols.update({k: ocp.solve((r.x, r.u)) for k, r in starts.items()})
+    name = _best(sols)
+    best = sols[name]
+    out.update(best_start=name, nlp_status=sols["zero"].status, best_status=best.status,
+               nlp_seconds=t_nlp + time.perf_counter() - t1)
+    ctrls = {k: h["ctrl"] for k, h in out["hier"].items()}
+    ctrls["optimal"] = optimal_feedback(pr, best, noise_sigma=o["noise_sigma"] if o["noise_aware"] else 0.0,
+                                        label=LABELS["optimal"])
+    for key, ctrl in ctrls.items():
+        prk = pr if key == "optimal" else ctrl.lowlevel.problem
+        out[key] = _record(*_rollouts(prk, ctrl, o, i), target)
+    if o["warm_start_check"]:
+        out["warm"] = {k: _hierarchy(setup, k, target, o, J_ref, best.u)[1].cost.total for k in HIERARCHIES}
+    out["qp_infeasible_steps"] = _qp_infeasible_steps(setup, target, o, out["hier"]["y_p_pd"]["res"])
+    return out
+
+
+def _corr(a, b, min_std: float = 1e-3) -> float:
+    """Pearson r; NaN when either signal is constant to ``min_std`` (e.g. an unused muscle)."""
+    if np.std(a) < min_std or np.std(b) < min_std:
+        return float("nan")
+    a, b = np.ravel(a) - np.mean(a), np.ravel(b) - np.mean(b)
+    return float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+
+
+def activation_similarity(U: np.ndarray, U_opt: np.ndarray) -> dict:
+    """Similarity of control maps U, U_opt (targets, N, 6): overall Pearson r of the flattened
+    maps, the mean r of single time courses (muscle, target) where both vary (s.d. >= 1e-3),
+    per-muscle r (NaN for a muscle one controller does not use)."""
+    from ..plants.arm import MUSCLES
+    tc = [r for r in (_corr(U[t, :, m], U_opt[t, :, m]) for t in range(U.shape[0]) for m in range(6))
+          if np.isfinite(r)]
+    return {"overall": _corr(U, U_opt), "temporal": float(np.mean(tc)) if tc else float("nan"),
+            "muscle": {m: _corr(U[:, :, j], U_opt[:, :, j]) for j, m in enumerate(MUSCLES)}}
+
+
+def _merge_counts(dicts) -> dict:
+    c = Counter()
+    for d in dicts:
+        c.update(d)
+    return dict(c)
+
+
+def _lowlevel_summary(per, o) -> dict:
+    out = {}
+    for key in HIERARCHIES:
+        diag = [p[key]["diag"] for p in per]
+        out[key] = {"form": _form(key, o),
+                    "G": "identity" if _G(key, o) is None else "[0; I]",
+                    **{f"{m}_{what}": _merge_counts(d[m][what] for d in diag)
+                       for m in ("deterministic", "noisy") for what in ("statuses", "fallbacks")}}
+    out["y_p_pd"]["qp_infeasible_steps"] = int(sum(p["qp_infeasible_steps"] for p in per))
+    out["y_p_pd"]["steps"] = int(len(per) * per[0]["y_p"]["u"].shape[0])
+    return out
+
+
+def _gap(c, c_opt) -> float:
+    from ..analysis import gap
+    return gap(float(c), float(c_opt))
+
+
+def _study_dict(o: dict, setup: dict, per: list, seconds_trajopt: dict) -> dict:
+    C = CONTROLLERS
+    cost = {c: [p[c]["cost"] for p in per] for c in C}
+    noisy = {c: [float(np.mean(p[c]["cost_noisy"])) for p in per] for c in C}
+    mean = lambda d: {c: float(np.mean(v)) for c, v in d.items()}  # noqa: E731
+    m, mn = mean(cost), mean(noisy)
+    U = {c: np.array([p[c]["u"] for p in per]) for c in C}
+    sim = {c: activation_similarity(U[c], U["optimal"]) for c in HIERARCHIES}
+    s = {"cost": m, "cost_noisy": mn, "cost_per_target": cost, "cost_noisy_per_target": noisy,
+         "gap": {c: _gap(m[c], m["optimal"]) for c in HIERARCHIES},
+         "gap_noisy": {c: _gap(mn[c], mn["optimal"]) for c in HIERARCHIES},
+         "gap_per_target": {c: [_gap(a, b) for a, b in zip(cost[c], cost["optimal"])] for c in HIERARCHIES},
+         "gap_noisy_per_target": {c: [_gap(a, b) for a, b in zip(noisy[c], noisy["optimal"])]
+                                  for c in HIERARCHIES},
+         "activation_similarity": {c: sim[c]["overall"] for c in HIERARCHIES},
+         "activation_similarity_temporal": {c: sim[c]["temporal"] for c in HIERARCHIES},
+         "activation_similarity_muscle": {c: sim[c]["muscle"] for c in HIERARCHIES},
+         "final_error": {c: float(np.mean([p[c]["final_error"] for p in per])) for c in C},
+         "final_error_noisy": {c: float(np.mean([np.mean(p[c]["final_error_noisy"]) for p in per])) for c in C},
+         "final_error_per_target": {c: [p[c]["final_error"] for p in per] for c in C},
+         "lowlevel": _lowlevel_summary(per, o),
+         "u_range": {c: [min(p[c]["u_range"][0] for p in per), max(p[c]["u_range"][1] for p in per)] for c in C},
+         "trajopt": {k: {"statuses": dict(Counter(p["hier"][k]["res"].status for p in per)),
+                         "iterations": [int(p["hier"][k]["res"].iterations) for p in per],
+                         "final_mu": [float(p["hier"][k]["res"].regularization) for p in per],
+                         "feedback_mu": [float(p["hier"][k]["ctrl"].feedback_mu) for p in per],
+                         "seconds": seconds_trajopt[k]} for k in HIERARCHIES},
+         "optimal_nlp": {"zero_start_statuses": dict(Counter(p["nlp_status"] for p in per)),
+                         "best_statuses": dict(Counter(p["best_status"] for p in per)),
+                         "best_start": [p["best_start"] for p in per],
+                         "seconds": float(sum(p["nlp_seconds"] for p in per))}}
+    if o["warm_start_check"]:
+        warm = {c: [p["warm"][c] for p in per] for c in HIERARCHIES}
+        s["cost_warm"] = mean(warm)
+        s["gap_warm"] = {c: _gap(s["cost_warm"][c], m["optimal"]) for c in HIERARCHIES}
+        s["cost_warm_per_target"] = warm
+    if o["y_p_penalty_check"]:
+        pen = [p["y_p_penalty"] for p in per]
+        s["cost_y_p_penalty"], s["cost_y_p_penalty_per_target"] = float(np.mean(pen)), pen
+        s["gap_y_p_penalty"] = _gap(s["cost_y_p_penalty"], m["optimal"])
+    s.update(targets=setup["targets"].tolist(), start_hand=setup["p0"].tolist(), x0=setup["x0"].tolist(),
+             rest_activation=setup["a0"].tolist(), R_hocp=(2 * o["r"] * setup["pcsa"]).tolist(),
+             dt=setup["dt"], steps=setup["steps"], r=o["r"], noise_sigma=o["noise_sigma"],
+             rollouts=o["rollouts"], seed=o["seed"], n_targets=o["n_targets"])
+    return s
+
+
+def _arrays(setup, per) -> dict:
+    a = {"t": setup["dt"] * np.arange(setup["steps"] + 1), "targets": setup["targets"],
+         "start_hand": setup["p0"], "x0": setup["x0"]}
+    for c in CONTROLLERS:
+        for k in ("x", "u", "hand", "hand_noisy", "cost_noisy", "final_error_noisy"):
+            a[f"{c}/{k}"] = np.array([p[c][k] for p in per])
+    return a
+
+
+def run(o: dict, progress=None) -> StudyOutput:
+    t0 = time.perf_counter()
+    setup = reaching_setup(o)
+    per = []
+    for i in range(o["n_targets"]):
+        per.append(reach_target(o, i, setup))
+        if progress is not None:
+            progress(1)
+    secs = {k: float(sum(p["hier"][k]["seconds"] for p in per)) for k in HIERARCHIES}
+    study = _study_dict(o, setup, per, secs)
+    study["seconds"] = time.perf_counter() - t0
+    failed = (any(p["best_status"] not in _OK for p in per)
+              or any(p["hier"][k]["res"].status == "error" for p in per for k in HIERARCHIES))
+    arrays = _arrays(setup, per)
+    figs = _figures(study, arrays, o["plot_rollouts"]) if o["figures"] else {}
+    return StudyOutput(study=study, arrays=arrays, figures=figs, failed=failed)
+
+
+# -- figures ---------------------------------------------------------------------------------
+
+def _paths(ax, arrays, study, c, n_plot):
+    p0 = np.asarray(study["start_hand"])
+    T = (arrays["targets"] - p0) * 100
+    colors = ["C0", "C1", "C2", "C3", "C4", "C5", "C6", "C7", "C8", "C9"]
+    for i in range(T.shape[0]):
+        col = colors[i % len(colors)]
+        for r in range(min(n_plot, arrays[f"{c}/hand_noisy"].shape[1])):
+            h = (arrays[f"{c}/hand_noisy"][i, r] - p0) * 100
+            ax.plot(h[:, 0], h[:, 1], color=col, lw=0.5, alpha=0.45)
+        h = (arrays[f"{c}/hand"][i] - p0) * 100
+        ax.plot(h[:, 0], h[:, 1], color="k", lw=1.6)
+        ax.add_patch(__import__("matplotlib").patches.Circle(T[i], 1.0, fill=False, color=col, lw=1.2))
+    ax.plot(0, 0, "ko", ms=4)
+    ax.set_aspect("equal")
+    lim = 100 * np.abs(arrays["targets"] - p0).max() + 4
+    ax.set(xlim=(-lim, lim), ylim=(-lim, lim), xlabel="hand x - start (cm)")
+    gd = f"gap {100 * study['gap'][c]:+.0f}% / noisy {100 * study['gap_noisy'][c]:+.0f}%" if c in study["gap"] else \
+        f"cost {1e6 * study['cost'][c]:.2f}e-6 / noisy {1e6 * study['cost_noisy'][c]:.2f}e-6"
+    ax.set_title(f"(b) {LABELS[c]}\n{gd}", fontsize=9)
+
+
+def _maps(fig, gs, arrays, study):
+    from ..plants.arm import MUSCLES
+    n_t, N = arrays["optimal/u"].shape[:2]
+    dirs = 360.0 * np.arange(n_t) / n_t
+    step = 360.0 / n_t
+    extent = (dirs[0] - step / 2, dirs[-1] + step / 2, N * study["dt"], 0.0)
+    for j, m in enumerate(MUSCLES):
+        vmax = max(float(arrays["optimal/u"][:, :, j].max()), 0.05)
+        for col, c in enumerate(CONTROLLERS):
+            ax = fig.add_subplot(gs[2 + j, col])
+            ax.imshow(arrays[f"{c}/u"][:, :, j].T, cmap="gray_r", vmin=0, vmax=vmax, aspect="auto",
+                      extent=extent, interpolation="nearest")
+            ax.set_xticks(dirs[:: max(1, n_t // 4)])
+            ax.tick_params(labelsize=7, labelbottom=(j == 5))
+            ax.set_yticks([0, 0.25, 0.5][: 3])
+            if col == 0:
+                ax.set_ylabel(f"{m}\n(black >= {vmax:.2f})\nt (s)", fontsize=8)
+            if j == 0:
+                sim = study["activation_similarity"].get(c)
+                ax.set_title(f"(c) {LABELS[c]}\n" + (f"r = {sim:.2f} vs optimal" if sim is not None else
+                                                      "reference"), fontsize=9)
+            if j == 5:
+                ax.set_xlabel("movement direction (deg)", fontsize=8)
+
+
+def _figures(study: dict, arrays: dict, n_plot: int) -> dict:
+    import matplotlib.pyplot as plt
+    fig = plt.figure(figsize=(12, 14.5))
+    gs = fig.add_gridspec(8, 3, height_ratios=[2.4, 0.3] + [1] * 6, hspace=0.35, wspace=0.25,
+                          top=0.915, bottom=0.04, left=0.09, right=0.98)
+    for col, c in enumerate(CONTROLLERS):
+        ax = fig.add_subplot(gs[0, col])
+        _paths(ax, arrays, study, c, n_plot)
+        if col == 0:
+            ax.set_ylabel("hand y - start (cm)")
+    _maps(fig, gs, arrays, study)
+    fig.suptitle(f"Figure 6 (Section 5.2): six-muscle arm, {study['n_targets']} targets at "
+                 f"{100 * np.linalg.norm(arrays['targets'][0] - arrays['start_hand']):.0f} cm, "
+                 f"dt = {study['dt']:g} s, r = {study['r']:g}; black: deterministic, colour: "
+                 f"{100 * study['noise_sigma']:.0f}% noise\n(c) open-loop controls u "
+                 "(rows: muscles, columns: controllers; dark = high; grey scale per row from 0 to the optimum's maximum)", fontsize=10)
+    return {"fig6": fig, "fig6_costs": _cost_figure(study)}
+
+
+def _cost_figure(study: dict):
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    n = study["n_targets"]
+    x = np.arange(n)
+    for ax, key, title in ((axes[0], "cost_per_target", "deterministic"),
+                           (axes[1], "cost_noisy_per_target", f"{100 * study['noise_sigma']:.0f}% noise, mean")):
+        for j, c in enumerate(CONTROLLERS):
+            ax.bar(x + (j - 1) * 0.27, 1e6 * np.asarray(study[key][c]), 0.27, label=LABELS[c])
+        ax.set_xticks(x, [f"{360 * i / n:.0f}" for i in range(n)])
+        if key == "cost_per_target":
+            _diagnostic_markers(ax, study, x)
+        ax.set(xlabel="movement direction (deg)", ylabel="cost J (x 1e-6)", title=f"cost per target, {title}")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _diagnostic_markers(ax, study: dict, x) -> None:
+    """y = p with the penalty low level (x) and both hierarchies warm-started from the optimum (^)."""
+    if "cost_y_p_penalty_per_target" in study:
+        ax.plot(x - 0.27, 1e6 * np.asarray(study["cost_y_p_penalty_per_target"]), "kx", ms=7,
+                label="y = p, penalty low level")
+    if "cost_warm_per_target" in study:
+        for j, c in enumerate(HIERARCHIES):
+            ax.plot(x + (j - 1) * 0.27, 1e6 * np.asarray(study["cost_warm_per_target"][c]), "k^", ms=5,
+                    mfc="none", label="warm-started from the optimum" if j == 0 else None)
+
+
+def _validate(o: dict) -> None:
+    checks = [("n_targets", 1 <= o["n_targets"] <= 64, "must be between 1 and 64"),
+              ("radius", 0 < o["radius"] <= 0.3, "must lie in (0, 0.3] m"),
+              ("q_start", len(o["q_start"]) == 2, "needs two joint angles"),
+              ("duration", o["duration"] > 0, "must be > 0"),
+              ("dt", 0 < o["dt"] <= 0.025, "must lie in (0, 0.025] s (Euler with tau_act = 0.05 s)"),
+              ("s_start", 0 <= o["s_start"] < o["duration"], "must lie in [0, duration)"),
+              ("r", o["r"] > 0, "must be > 0"),
+              ("rest_activation", 0 < o["rest_activation"] < 1, "must lie in (0, 1)"),
+              ("noise_sigma", o["noise_sigma"] >= 0, "must be >= 0"),
+              ("rollouts", 1 <= o["rollouts"] <= 10_000, "must be between 1 and 10000"),
+              ("lowlevel_p", o["lowlevel_p"] in ("qp", "penalty"), "expected qp or penalty"),
+              ("lowlevel_p_pd", o["lowlevel_p_pd"] in ("qp", "penalty"), "expected qp or penalty"),
+              ("G_p_pd", o["G_p_pd"] in ("acceleration", "identity"), "expected acceleration or identity"),
+              ("trajopt_max_iter", o["trajopt_max_iter"] >= 1, "must be >= 1"),
+              ("trajopt_ftol", 0 < o["trajopt_ftol"] < 1, "must lie in (0, 1)"),
+              ("plot_rollouts", o["plot_rollouts"] >= 0, "must be >= 0")]
+    for key, ok, msg in checks:
+        if not ok:
+            raise SpecError(f"study.{key}", f"{msg}, found {o[key]!r}")
+    steps = o["duration"] / o["dt"]
+    if abs(steps - round(steps)) > 1e-6 or not 2 <= round(steps) <= 2000:
+        raise SpecError("study.dt", f"duration / dt must be an integer number of steps in 2..2000, found {steps:g}")
+
+
+register_study(StudyType(
+    name="fig6_arm_reaching",
+    description="Section 5.2 / Figure 6: hierarchical (y = p, y = [p; pd]) vs optimal reaching with the six-muscle arm",
+    defaults={"n_targets": 8, "radius": 0.15, "q_start": [float(np.pi / 4), float(np.pi / 2)], "duration": 0.5,
+              "dt": 0.01, "s_start": 0.4, "r": 1e-5, "rest_activation": 0.05, "noise_sigma": 1.0,
+              "rollouts": 40, "seed": 2005, "noise_aware": True, "lowlevel_p": "qp", "lowlevel_p_pd": "penalty",
+              "G_p_pd": "acceleration", "trajopt_max_iter": 100, "trajopt_ftol": 1e-4,
+              "optimum_restarts": True, "warm_start_check": True, "y_p_penalty_check": True, "plot_rollouts": 5, "figures": True},
+    run=run, validate=_validate))

@@ -1,0 +1,26 @@
+name: fig6_arm_reaching
+description: Figure 6 - hierarchical (y = p, y = [p; pd]) vs optimal reaching with the six-muscle human arm (Section 5.2)
+study:
+  type: fig6_arm_reaching
+  n_targets: 8            # targets on a circle around the start hand position, 0 deg = +x, counter-clockwise
+  radius: 0.15            # m
+  q_start: [0.7853981633974483, 1.5707963267948966]   # (q1, q2) = (pi/4, pi/2), at rest
+  rest_activation: 0.05   # x0 holds the arm at rest with the co-contraction nearest 0.05 of zero torque (a = 0 gives H B~ = 0)
+  duration: 0.5           # s
+  dt: 0.01                # s, Euler (eq. 16); 1/5 of the activation time constant
+  s_start: 0.4            # s(t) = 1 for t > 0.4 s (eq. 60)
+  r: 1.0e-5               # paper's R = r diag(PCSA [cm^2]); hocp's R_h = 2 r diag(PCSA) (running cost dt [q + 1/2 u^T R_h u])
+  noise_sigma: 1.0        # 100% control-multiplicative noise, applied controls clipped to [0, 1]
+  rollouts: 40            # noisy rollouts per controller and target (common random numbers)
+  seed: 2005
+  noise_aware: true       # optimum's feedback: iLQG-style gains for sigma = noise_sigma
+  lowlevel_p: qp          # y = p: bounded QP (eq. 7), penalty fallback where infeasible
+  lowlevel_p_pd: penalty  # y = [p; pd]: H B~ has rank 2 < 4, the QP is infeasible at every step: eq. 15
+  G_p_pd: acceleration    # G = [0; I]: v is a 2-D hand-acceleration command (eq. 51); identity: G = I (4 v)
+  trajopt_max_iter: 100   # iLQR steps on v through the augmented plant (hocp.hltrajopt)
+  trajopt_ftol: 1.0e-4    # stop after two steps decreasing J by less than 1e-4 of the optimum's cost
+  optimum_restarts: true  # re-solve the NLP from each hierarchy's trajectory, keep the lowest cost
+  warm_start_check: true  # also optimise each hierarchy from the optimum's controls (cost_warm)
+  y_p_penalty_check: true # also run y = p with the penalty low level (cost_y_p_penalty)
+  plot_rollouts: 5        # noisy paths drawn per target
+  figures: true

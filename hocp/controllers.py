@@ -80,7 +80,7 @@ def quadratic_cost_on_y(problem: Problem, times: np.ndarray, y0: np.ndarray):
     represented exactly, any other is replaced by its second-order expansion at y0.
     """
     cost, task = problem.cost, problem.task
-    if cost.q_y_expr is None and cost.q_expr.is_zero() is False:
+    if cost.q_y_expr is None and not ca.SX(cost.q_expr).is_zero():
         raise HocpError("reduced LQ design needs the running state cost declared on y (q_y, eq. 4)")
     y, p, t = task.y, task.plant.sym.p, task.plant.sym.t
     qy = cost.q_y_expr if cost.q_y_expr is not None else ca.SX(0)
@@ -154,7 +154,7 @@ def design_state_lq(problem: Problem, *, Q=None, QN=None, x_target=None,
                        ca.jacobian(problem.F(sym.x, sym.u, sym.p), sym.u),
                        problem.F(sym.x, sym.u, sym.p)])
     A, B, Fx = (np.array(v, float) for v in jac(xt, np.zeros(plant.n_u), p))
-    c = Fx.reshape(-1) - A @ xt - 0.0
+    c = Fx.reshape(-1) - A @ xt
     R = dt * np.array(problem.cost.R(xt, p), float)
     if Q is None or QN is None:
         Hq = ca.Function("Hq", [sym.t, sym.x, sym.p], [ca.hessian(problem.cost.q_expr, sym.x)[0]])

@@ -28,7 +28,7 @@ CONTROLLER_TYPES = ("hierarchical", "state_lq", "optimal")
 _CONTROLLER_KEYS = {
     "hierarchical": {"type", "label", "design", "R_v", "model", "lowlevel", "task", "trajopt"},
     "state_lq": {"type", "label", "x_target", "Q", "QN"},
-    "optimal": {"type", "label", "feedback", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub"},
+    "optimal": {"type", "label", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub"},
 }
 
 
@@ -173,6 +173,8 @@ def _controllers(v) -> list[ControllerSpec]:
             raise SpecError(f"{path}.label", f"label {label!r} used twice; give each controller its own label")
         if typ == "hierarchical":
             _check_hierarchical(c, path, labels)
+        if typ == "optimal":
+            _check_optimal(c, path)
         if typ == "optimal" and c.get("init", "zero") not in {"zero", *labels}:
             raise SpecError(f"{path}.init", f"expected 'zero' or the label of a controller listed "
                             f"before this one ({', '.join(sorted(labels)) or 'none'}), found {c.get('init')!r}")
@@ -196,6 +198,26 @@ def _check_hierarchical(c: dict, path: str, labels: set) -> None:
             if data not in labels:
                 raise SpecError(f"{path}.model.fitted.data", f"expected the label of a controller listed before "
                                 f"this one ({', '.join(sorted(labels)) or 'none'}), found {data!r}")
+
+
+def _check_optimal(c: dict, path: str) -> None:
+    if c.get("ipopt") is not None:
+        _need(c["ipopt"], dict, f"{path}.ipopt", "IPOPT options")
+    if not isinstance(c.get("expand", True), bool):
+        raise SpecError(f"{path}.expand", f"expected true or false, found {c['expand']!r}")
+    na = c.get("noise_aware", False)
+    if not isinstance(na, bool):
+        _number(na, f"{path}.noise_aware")
+        if na < 0:
+            raise SpecError(f"{path}.noise_aware", f"expected true, false or a sigma >= 0, found {na!r}")
+    for k in ("x_lb", "x_ub"):
+        if c.get(k) is not None:
+            v = c[k]
+            if isinstance(v, list):
+                for i, e in enumerate(v):
+                    _number(e, f"{path}.{k}[{i}]")
+            else:
+                _number(v, f"{path}.{k}")
 
 
 def _fitted_spec(d, task: Task, path: str) -> FittedSpec:

@@ -121,17 +121,20 @@ class HighLevelTrajOpt:
     """
 
     def __init__(self, lowlevel: LowLevelController, *, max_iter: int = 100, tol: float = 1e-9,
-                 ftol: float = 1e-6, mu0: float = 0.0, mu_max: float = 1e10):
+                 ftol: float = 1e-6, mu0: float = 0.0, mu_max: float = 1e10,
+                 cost_scale: float = 1.0):
         if not isinstance(lowlevel, LowLevelController):
             raise TypeError(f"HighLevelTrajOpt: expected a LowLevelController, got {type(lowlevel).__name__}")
         if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
             raise ValueError(f"max_iter: must be an integer >= 1, got {max_iter!r}")
-        if not (tol > 0 and ftol >= 0 and 0 <= mu0 < mu_max):
+        if not (tol > 0 and ftol >= 0 and 0 <= mu0 < mu_max and cost_scale > 0):
             raise ValueError(f"trajopt: need tol > 0, ftol >= 0 and 0 <= mu0 < mu_max, got tol={tol}, "
-                             f"ftol={ftol}, mu0={mu0}, mu_max={mu_max}")
+                             f"ftol={ftol}, mu0={mu0}, mu_max={mu_max}, cost_scale={cost_scale}")
         self.lowlevel, self.problem = lowlevel, lowlevel.problem
         self.max_iter, self.tol, self.ftol = int(max_iter), float(tol), float(ftol)
         self.mu0, self.mu_max = float(mu0), float(mu_max)
+        #: tol and ftol are relative to max(cost_scale, |J|): give the cost's magnitude when it is << 1
+        self.cost_scale = float(cost_scale)
         self.sens = LowLevelSensitivity(lowlevel)
         pr = self.problem
         self.N, self.n_x, self.n_u, self.n_v = pr.steps, pr.plant.n_x, pr.plant.n_u, lowlevel.n_v
@@ -319,7 +322,7 @@ class HighLevelTrajOpt:
             if bw is None:
                 status, message = "inaccurate", "Q_vv not positive definite up to mu_max"
                 break
-            if -(bw[2][0] + bw[2][1]) <= self.tol * max(1.0, abs(J)):
+            if -(bw[2][0] + bw[2][1]) <= self.tol * max(self.cost_scale, abs(J)):
                 status, message = "optimal", "expected decrease below tolerance"
                 break
             if it >= self.max_iter:
@@ -332,7 +335,7 @@ class HighLevelTrajOpt:
                     bw, mu = self._backward_regularized(D, self.mu0)
                     break
                 continue
-            small = small + 1 if (J - Jn) <= self.ftol * max(1.0, abs(J)) else 0
+            small = small + 1 if (J - Jn) <= self.ftol * max(self.cost_scale, abs(J)) else 0
             traj, J, it = new, Jn, it + 1
             history.append(J)
             D = self.derivatives(*traj)

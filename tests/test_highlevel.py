@@ -414,3 +414,28 @@ def test_section51_fitted_manipulator_dynamics_paper_numbers():
     _, after = reaches(model, R_v=rep.R_v)
     J0, J1 = (sum(r.cost_total[0] for r in rs) for rs in (before, after))
     assert 0.10 < 1 - J1 / J0 < 0.35, (J0, J1)
+
+
+def test_trajopt_cost_scale_makes_tolerances_relative_for_small_costs():
+    """With |J| << 1 the default tolerances (relative to max(1, |J|)) are absolute and stop
+    early; cost_scale = the cost's magnitude restores relative tolerances. The same problem
+    with its cost scaled by 1e-6 then converges like the unscaled one."""
+    from conftest import nonlinear_plant
+    import casadi as ca
+    pl, task, cost = nonlinear_plant()
+    R0 = np.array(cost.R(np.zeros(10), []))
+
+    def solve(scale, **kw):
+        c = hocp.Cost(pl.sym, task=task, terminal_y=scale * ca.sumsqr(task.y - 1.0), R=scale * R0)
+        prob = hocp.Problem(pl, task, c, dt=0.01, steps=100, x0=np.full(10, 0.1))
+        return hocp.solve_trajopt(hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task)), **kw)
+
+    ref = solve(1.0)
+    early = solve(1e-6)
+    fixed = solve(1e-6, cost_scale=1e-6)
+    assert early.status == fixed.status == ref.status == "optimal"
+    assert fixed.iterations > early.iterations
+    assert fixed.cost.total < early.cost.total * (1 - 1e-5)
+    np.testing.assert_allclose(fixed.cost.total, 1e-6 * ref.cost.total, rtol=1e-6)
+    with pytest.raises(ValueError, match="cost_scale"):
+        solve(1.0, cost_scale=0.0)

@@ -32,7 +32,8 @@ _CONTROLLER_KEYS = {
 }
 
 
-TRAJOPT_KEYS = {"max_iter": int, "tol": float, "ftol": float, "mu0": float, "mu_max": float}
+TRAJOPT_KEYS = {"max_iter": int, "tol": float, "ftol": float, "mu0": float, "mu_max": float,
+                "cost_scale": float}
 
 
 @dataclass(frozen=True)
@@ -191,7 +192,9 @@ def _check_hierarchical(c: dict, path: str, labels: set) -> None:
         _need(tro, dict, f"{path}.trajopt", "trajectory-optimisation options")
         _keys(tro, set(TRAJOPT_KEYS), f"{path}.trajopt")
         for k, v in tro.items():
-            _number(v, f"{path}.trajopt.{k}", positive=True, integer=TRAJOPT_KEYS[k] is int)
+            _number(v, f"{path}.trajopt.{k}", positive=k not in ("mu0", "ftol"), integer=TRAJOPT_KEYS[k] is int)
+            if v < 0:
+                raise SpecError(f"{path}.trajopt.{k}", f"must be >= 0, found {v!r}")
     for where in (c.get("model"), (c.get("task") or {}).get("model") if isinstance(c.get("task"), dict) else None):
         if isinstance(where, dict) and "fitted" in where:
             data = where["fitted"].get("data") if isinstance(where["fitted"], dict) else None

@@ -93,6 +93,14 @@ def _show(args) -> int:
     return EXIT_OK
 
 
+def _validate(args) -> int:
+    study = _load(args)
+    what = (f"study {study.paper_study[0]}" if study.paper_study else
+            f"{len(study.problems)} target(s), {len(study.controllers)} controller(s)")
+    print(f"{args.spec}: ok ({study.name}: {what})")
+    return EXIT_OK
+
+
 def _condition_35(prob) -> dict:
     """Condition 35/36 (does an exact f(y) = H a exist?) on states sampled around x0."""
     from .fitting import passive_compatibility
@@ -114,8 +122,6 @@ def _list(_args) -> int:
 
 
 def _write_outputs(tmp: Path, study, result) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
     with open(tmp / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(result.summary, fh, indent=2, allow_nan=False)
     if study.outputs["trajectories"]:
@@ -206,14 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminate)
-    handlers = {"run": _run, "show": _show, "validate": None, "list": _list}
+    handlers = {"run": _run, "show": _show, "validate": _validate, "list": _list}
     try:
-        if args.command == "validate":
-            study = _load(args)
-            what = (f"study {study.paper_study[0]}" if study.paper_study else
-                    f"{len(study.problems)} target(s), {len(study.controllers)} controller(s)")
-            print(f"{args.spec}: ok ({study.name}: {what})")
-            return EXIT_OK
         return handlers[args.command](args)
     except SpecError as exc:
         if args.debug:

@@ -29,7 +29,7 @@ import scipy.sparse as sp
 from scipy.linalg.lapack import dpotrf, dpotrs
 
 from ._fast import FastFunction
-from .derive import Derivation
+from .derive import Derivation, numeric_rank
 from .errors import DimensionError, SolverError
 from .highlevel import HighLevelModel
 from .model import Cost, Problem
@@ -358,9 +358,10 @@ class LowLevelController:
 
 
 def _rank(X: np.ndarray) -> int:
+    """Numerical rank of X: n_y when X X^T has a well-conditioned Cholesky factor (~2 us,
+    the common case on the per-step path), else by singular values."""
     if X.size == 0:
         return 0
-    if X.shape[0] == 1:
-        return int(np.abs(X).max() > 0)
-    s = np.linalg.svd(X, compute_uv=False)
-    return int(np.sum(s > _RANK_RTOL * s[0])) if s[0] > 0 else 0
+    if _chol_rank_ok(X @ X.T) is not None:
+        return X.shape[0]
+    return numeric_rank(X, _RANK_RTOL)

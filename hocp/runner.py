@@ -6,6 +6,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
 from .analysis import gap, ucm_variance
@@ -160,9 +161,10 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None):
 
 
 def _H_function(problem: Problem):
-    from .derive import Derivation
-    der = Derivation(problem.task, problem.dt, x_ref=problem.x0, p_ref=problem.p)
-    return lambda x: np.array(der.H(x, problem.p), float)
+    """x -> H(x) = dh/dx of the main task (for the uncontrolled-manifold analysis)."""
+    sym = problem.plant.sym
+    H = ca.Function("H", [sym.x, sym.p], [ca.jacobian(problem.task.h_expr, sym.x)])
+    return lambda x: np.array(H(x, problem.p), float)
 
 
 def _gaps(entries: dict, study: Study) -> None:

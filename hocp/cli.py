@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _interrupt
 from .errors import HocpError, SpecError
 
 __all__ = ["main"]
@@ -161,6 +162,7 @@ def _run(args) -> int:
         bar = tqdm(total=total, desc=study.name, unit="rollout", file=sys.stderr)
     try:
         result = run_study(study, progress=bar.update if bar else None)
+        _interrupt.check()     # an interrupt a solver swallowed still stops the run
     finally:
         if bar:
             bar.close()
@@ -203,15 +205,11 @@ def _print_table(summary: dict) -> None:
               f"{fmt(noisy, 14, '.5g')}{fmt(g, 9, '.3f')}{fmt(e.get('solve_time_s'), 10, '.3f')}")
 
 
-def _terminate(signum, frame):    # SIGTERM -> the same clean-up as Ctrl-C: no partial output
-    raise KeyboardInterrupt
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = _parser()
     args = ap.parse_args(argv)
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)
+        signal.signal(signal.SIGTERM, _interrupt.terminate)   # as Ctrl-C: no partial output
     handlers = {"run": _run, "show": _show, "validate": _validate, "list": _list}
     try:
         return handlers[args.command](args)

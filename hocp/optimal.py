@@ -37,6 +37,7 @@ from typing import Any, Mapping
 import casadi as ca
 import numpy as np
 
+from . import _interrupt
 from .controllers import StateFeedback
 from .errors import DimensionError, HocpError, SolverError
 from .lqr import tvlqr
@@ -265,7 +266,8 @@ class OptimalControl:
         w0 = np.concatenate([xs.reshape(-1), us.reshape(-1)])
         t0 = time.perf_counter()
         try:
-            sol = self.solver(x0=w0, **self._bounds)
+            with _interrupt.guard():    # Ctrl-C during IPOPT is raised, not reported as a failure
+                sol = self.solver(x0=w0, **self._bounds)
             stats = self.solver.stats()
             message = str(stats.get("return_status", "unknown"))
             w = np.array(sol["x"], float).reshape(-1)

@@ -474,3 +474,78 @@ def test_result_summary_signal_and_plot():
     with pytest.raises(Exception):
         res.status = "optimal"  # frozen
     assert isinstance(res.plot(), matplotlib.figure.Figure)
+
+
+class _SendsInterrupt(ca.Callback):
+    """f(x) = x^2 that delivers SIGINT to this process when IPOPT first evaluates it."""
+
+    def __init__(self):
+        ca.Callback.__init__(self)
+        self.sent = False
+        self.construct("sends_interrupt", {"enable_fd": True})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def eval(self, arg):
+        import os
+        import signal
+        if not self.sent:
+            self.sent = True
+            os.kill(os.getpid(), signal.SIGINT)
+        return [arg[0] ** 2]
+
+
+def test_casadi_swallows_an_interrupt_and_the_guard_raises_it():
+    """CasADi turns Ctrl-C inside IPOPT into a failed status; hocp's guard raises it again."""
+    from hocp import _interrupt
+    x = ca.MX.sym("x")
+    cb = _SendsInterrupt()
+    solver = ca.nlpsol("s", "ipopt", {"x": x, "f": cb(x)},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                        "ipopt.hessian_approximation": "limited-memory"})
+    try:                       # the premise: without the guard the interrupt is lost
+        solver(x0=1.0)
+    except KeyboardInterrupt:  # pragma: no cover - a CasADi that no longer swallows it
+        pass
+    else:
+        assert not solver.stats()["success"]
+    cb.sent = False
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _interrupt.guard():
+                solver(x0=1.0)
+    finally:
+        _interrupt.reset()
+    import signal
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_optimal_solve_reraises_an_interrupt_swallowed_by_the_solver():
+    import os
+    import signal
+    import time
+
+    from hocp import _interrupt
+    opt = OptimalControl(point_mass_problem(steps=20))
+    real = opt.solver
+
+    def swallowing(**kw):      # what CasADi does: the exception never leaves the solve
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)
+        except KeyboardInterrupt:
+            pass
+        return real(**kw)
+
+    opt.solver = swallowing
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            opt.solve()
+    finally:
+        _interrupt.reset()
+    opt.solver = real
+    assert opt.solve().status == "optimal"

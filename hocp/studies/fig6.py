@@ -84,6 +84,7 @@ from collections import Counter
 import casadi as ca
 import numpy as np
 
+from .. import _interrupt
 from ..errors import SpecError
 from . import StudyOutput, StudyType, register_study
 
@@ -104,7 +105,8 @@ def rest_activation(q, base: float) -> np.ndarray:
     tau = af.torque(np.asarray(q, float), np.zeros(2), a)
     opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-12, "print_time": False}
     solver = ca.nlpsol("rest_activation", "ipopt", {"x": a, "f": ca.sumsqr(a - base), "g": tau}, opts)
-    sol = solver(x0=np.full(6, float(base)), lbx=0.0, ubx=1.0, lbg=0.0, ubg=0.0)
+    with _interrupt.guard():
+        sol = solver(x0=np.full(6, float(base)), lbx=0.0, ubx=1.0, lbg=0.0, ubg=0.0)
     ak, t = np.array(sol["x"], float).ravel(), np.array(sol["g"], float).ravel()
     if not solver.stats()["success"] or np.abs(t).max() > 1e-9 or ak.min() <= 1e-6:
         raise SpecError("study.rest_activation", f"no positive rest co-contraction near {base} "

@@ -40,6 +40,17 @@ only y, so dx is replaced by the minimum-norm state deviation consistent with dy
 dx = H(x_bar_k)^+ dy, giving K_y = K_x H^+ (Moore-Penrose). The component K_x N_H acting on
 redundant directions is dropped: that is the information the high level does not have by
 construction. As :class:`~hocp.highlevel.AffinePolicy`: v = v_bar - K (y - y_bar), K = -K_y.
+The gains are those of a last backward pass at the final trajectory with the least
+regularisation (``mu0``, raised only as far as Q_vv needs): the line search's mu is a
+step-size device and would shrink them.
+
+Noise-aware gains (``noise_sigma`` = sigma > 0; Todorov & Li's iLQG, the paper's method): the
+plant is driven by u (1 + sigma eps), eps ~ N(0, I) (:func:`hocp.simulate`), so the expected
+cost-to-go gains 1/2 sigma^2 sum_i u_i^2 F_u,i^T V_xx' F_u,i. With u = u_bar + S_v dv + S_x dx
+its quadratic part adds sigma^2 S^T D S, D = diag(F_u,i^T V_xx' F_u,i), to Q_vv, Q_vx and
+Q_xx of that last backward pass. The nominal trajectory stays the deterministic optimum,
+as for :func:`hocp.optimal.optimal_feedback` with ``noise_sigma``; for a linear plant and low
+level the gains are then the optimal linear feedback of the multiplicative-noise LQ problem.
 """
 from __future__ import annotations
 
@@ -80,10 +91,12 @@ class TrajOptResult:
     policy: AffinePolicy        # v = v_bar - K (y - y_bar), K = -K_x H^+
     cost: CostBreakdown
     solve_time_s: float
-    regularization: float       # final mu
+    regularization: float       # final mu of the iteration
     state_names: tuple[str, ...]
     control_names: tuple[str, ...]
     output_names: tuple[str, ...]
+    feedback_regularization: float = 0.0    # mu of the backward pass that gave K_x
+    noise_sigma: float = 0.0                # sigma the gains were designed for (0: deterministic)
 
     @property
     def success(self) -> bool:
@@ -117,24 +130,29 @@ class HighLevelTrajOpt:
 
     ``max_iter`` accepted steps at most; ``tol`` (expected decrease) and ``ftol`` (actual
     decrease of two successive steps), both relative to max(1, |J|), for convergence;
-    ``mu0`` / ``mu_max`` the Levenberg-Marquardt range (module docstring).
+    ``mu0`` / ``mu_max`` the Levenberg-Marquardt range; ``noise_sigma`` makes the feedback
+    gains iLQG-style noise-aware for control-multiplicative noise of that level (module
+    docstring).
     """
 
     def __init__(self, lowlevel: LowLevelController, *, max_iter: int = 100, tol: float = 1e-9,
                  ftol: float = 1e-6, mu0: float = 0.0, mu_max: float = 1e10,
-                 cost_scale: float = 1.0):
+                 cost_scale: float = 1.0, noise_sigma: float = 0.0):
         if not isinstance(lowlevel, LowLevelController):
             raise TypeError(f"HighLevelTrajOpt: expected a LowLevelController, got {type(lowlevel).__name__}")
         if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
             raise ValueError(f"max_iter: must be an integer >= 1, got {max_iter!r}")
-        if not (tol > 0 and ftol >= 0 and 0 <= mu0 < mu_max and cost_scale > 0):
-            raise ValueError(f"trajopt: need tol > 0, ftol >= 0 and 0 <= mu0 < mu_max, got tol={tol}, "
-                             f"ftol={ftol}, mu0={mu0}, mu_max={mu_max}, cost_scale={cost_scale}")
+        if not (tol > 0 and ftol >= 0 and 0 <= mu0 < mu_max and cost_scale > 0
+                and 0 <= noise_sigma < np.inf):
+            raise ValueError(f"trajopt: need tol > 0, ftol >= 0, 0 <= mu0 < mu_max, cost_scale > 0 and "
+                             f"a finite noise_sigma >= 0, got tol={tol}, ftol={ftol}, mu0={mu0}, "
+                             f"mu_max={mu_max}, cost_scale={cost_scale}, noise_sigma={noise_sigma}")
         self.lowlevel, self.problem = lowlevel, lowlevel.problem
         self.max_iter, self.tol, self.ftol = int(max_iter), float(tol), float(ftol)
         self.mu0, self.mu_max = float(mu0), float(mu_max)
         #: tol and ftol are relative to max(cost_scale, |J|): give the cost's magnitude when it is << 1
         self.cost_scale = float(cost_scale)
+        self.noise_sigma = float(noise_sigma)
         self.sens = LowLevelSensitivity(lowlevel)
         pr = self.problem
         self.N, self.n_x, self.n_u, self.n_v = pr.steps, pr.plant.n_x, pr.plant.n_u, lowlevel.n_v
@@ -231,15 +249,17 @@ class HighLevelTrajOpt:
         SxT, SvT = Sx.transpose(0, 2, 1), Sv.transpose(0, 2, 1)
         luu_Sx = luu @ Sx
         px, pxx = self._terminal(xs[-1], pr.p)
-        return {"A": Fx + Fu @ Sx, "B": Fu @ Sv,
+        return {"A": Fx + Fu @ Sx, "B": Fu @ Sv, "Fu": Fu, "Sv": Sv, "Sx": Sx,
                 "lx": lx + np.einsum("nij,ni->nj", Sx, lu), "lv": np.einsum("nij,ni->nj", Sv, lu),
                 "lxx": lxx + SxT @ lux + lux.transpose(0, 2, 1) @ Sx + SxT @ luu_Sx,
                 "lvv": SvT @ luu @ Sv, "lvx": SvT @ (lux + luu_Sx),
                 "px": px.reshape(-1), "pxx": pxx}
 
-    def backward(self, D: dict, mu: float):
+    def backward(self, D: dict, mu: float, noise_sigma: float = 0.0):
         """Riccati sweep; (k, K, expected-decrease coefficients) or None if Q_vv + mu I is
-        not positive definite at some step."""
+        not positive definite at some step. ``noise_sigma`` > 0 adds the quadratic terms of
+        control-multiplicative noise (module docstring): the gains K become noise-aware; k
+        and the expected decrease stay those of the deterministic model."""
         N, n_v = self.N, self.n_v
         Vx, Vxx = D["px"], D["pxx"]
         k_ff, K = np.zeros((N, n_v)), np.zeros((N, n_v, self.n_x))
@@ -252,6 +272,11 @@ class HighLevelTrajOpt:
             Qx, Qv = D["lx"][t] + AT[t] @ Vx, D["lv"][t] + BT[t] @ Vx
             Qxx, Qvx = D["lxx"][t] + AT[t] @ VA, D["lvx"][t] + BT[t] @ VA
             Qvv = D["lvv"][t] + BV @ B
+            if noise_sigma > 0:
+                Fu, Sv, Sx = D["Fu"][t], D["Sv"][t], D["Sx"][t]
+                d = noise_sigma**2 * np.einsum("ij,ik,kj->j", Fu, Vxx, Fu)   # F_u,i^T V' F_u,i
+                SvD, SxD = Sv.T * d, Sx.T * d
+                Qvv, Qvx, Qxx = Qvv + SvD @ Sv, Qvx + SvD @ Sx, Qxx + SxD @ Sx
             L, info = dpotrf(0.5 * (Qvv + Qvv.T) + mu_eye, lower=1, clean=0)
             if info != 0:
                 return None
@@ -278,9 +303,9 @@ class HighLevelTrajOpt:
         mu = 0.1 * mu
         return mu if mu >= self._mu_floor(D) else self.mu0
 
-    def _backward_regularized(self, D, mu):
+    def _backward_regularized(self, D, mu, noise_sigma: float = 0.0):
         while mu <= self.mu_max:
-            out = self.backward(D, mu)
+            out = self.backward(D, mu, noise_sigma)
             if out is not None:
                 return out, mu
             mu = self._raise_mu(mu, D)
@@ -345,13 +370,16 @@ class HighLevelTrajOpt:
                 status, message = "optimal", (f"cost decrease below ftol = {self.ftol:g} twice "
                                               "(the local model stops at active-set changes)")
                 break
+        mu_fb, sigma_fb = mu, 0.0
         if bw is not None and status != "error":
             # feedback gains at the final trajectory with the least regularisation: a large
             # line-search mu would shrink them toward zero (it is a step-size device, not a model)
-            bw_fb, _ = self._backward_regularized(D, self.mu0)
-            bw = bw_fb if bw_fb is not None else bw
+            bw_fb, mu_b = self._backward_regularized(D, self.mu0, self.noise_sigma)
+            if bw_fb is not None:
+                bw, mu_fb, sigma_fb = bw_fb, mu_b, self.noise_sigma
         K_x = bw[1] if bw is not None else np.zeros((self.N, self.n_v, self.n_x))
-        return self._result(traj, K_x, history, status, message, it, mu, time.perf_counter() - t0)
+        return self._result(traj, K_x, history, status, message, it, mu, time.perf_counter() - t0,
+                            mu_fb, sigma_fb)
 
     def feedback_on_y(self, xs: np.ndarray, K_x: np.ndarray) -> np.ndarray:
         """AffinePolicy gains K = -K_x H(x_k)^+ (module docstring), shape (N, n_v, n_y)."""
@@ -360,7 +388,8 @@ class HighLevelTrajOpt:
         H = np.array(self._H(xs[:-1].T, P), float).reshape(n_y, N, self.n_x).transpose(1, 0, 2)
         return -K_x @ np.linalg.pinv(H, rcond=1e-10)
 
-    def _result(self, traj, K_x, history, status, message, it, mu, elapsed) -> TrajOptResult:
+    def _result(self, traj, K_x, history, status, message, it, mu, elapsed,
+                mu_fb: float, sigma_fb: float) -> TrajOptResult:
         xs, us, vs, _ = traj
         pr = self.problem
         P = np.repeat(pr.p.reshape(-1, 1), self.N + 1, axis=1)
@@ -371,7 +400,8 @@ class HighLevelTrajOpt:
                              K_x=K_x, policy=policy, cost=pr.evaluate_cost(xs, us),
                              solve_time_s=elapsed, regularization=mu,
                              state_names=pr.plant.sym.states, control_names=pr.plant.sym.controls,
-                             output_names=pr.task.outputs)
+                             output_names=pr.task.outputs, feedback_regularization=float(mu_fb),
+                             noise_sigma=float(sigma_fb))
 
     def controller(self, result: TrajOptResult, label: str = "hierarchical-trajopt") -> HierarchicalController:
         """The two-level controller: ``result.policy`` on y driving this low level."""

@@ -439,3 +439,66 @@ def test_trajopt_cost_scale_makes_tolerances_relative_for_small_costs():
     np.testing.assert_allclose(fixed.cost.total, 1e-6 * ref.cost.total, rtol=1e-6)
     with pytest.raises(ValueError, match="cost_scale"):
         solve(1.0, cost_scale=0.0)
+
+
+def _expected_cost_linear(A, B, R, W, target, x0, dt, policy, sigma):
+    """Exact E[J] of x+ = x + dt (A x + B u (1 + sigma eps)), u = B^-1 v (the implicit low level,
+    eq. 37: H B u = G v with H = G = I),
+    v = v_bar - K (x - y_bar) (y = x), J = (x_N - target)^T W (x_N - target) + dt sum 1/2 u^T R u,
+    by propagating the mean and covariance (u is affine in x, so this is exact)."""
+    Binv = np.linalg.inv(B)
+    m, S = np.array(x0, float), np.zeros((len(x0), len(x0)))
+    J = 0.0
+    for k in range(policy.v_bar.shape[0]):
+        Kp = policy.K[k]
+        C = -Binv @ Kp
+        a = Binv @ (policy.v_bar[k] + Kp @ policy.y_bar[k])
+        ubar = a + C @ m
+        J += dt * 0.5 * (ubar @ R @ ubar + np.trace(R @ C @ S @ C.T))
+        Eu2 = ubar**2 + np.diag(C @ S @ C.T)
+        Phi = np.eye(len(m)) + dt * (A + B @ C)
+        m = Phi @ m + dt * B @ a
+        S = Phi @ S @ Phi.T + dt**2 * sigma**2 * B @ np.diag(Eu2) @ B.T
+    e = m - target
+    return J + e @ W @ e + np.trace(W @ S)
+
+
+def test_noise_aware_trajopt_gains_minimise_the_exact_expected_cost():
+    """Linear plant, y = x, implicit low level u = B^-1 v (eq. 37): under control-multiplicative
+    noise the expected cost of the policy v_bar - K (y - y_bar) is a function of K that a
+    moment propagation computes exactly (reference written here). The iLQG gains of
+    noise_sigma = 1 are its minimiser (gradient ~ 0 by central differences) and beat the
+    deterministic gains; the deterministic gains are not stationary."""
+    A = np.array([[-0.5, 1.0], [0.3, -1.0]])
+    B = np.array([[1.0, 0.4], [-0.3, 0.8]])
+    R, W, target, dt, N, sigma = np.diag([1.0, 2.0]), 10.0 * np.eye(2), np.array([1.0, -0.5]), 0.02, 40, 1.0
+    S = hocp.symbols(["x0", "x1"], ["u0", "u1"])
+    pl = hocp.Plant(S, ca.mtimes(ca.DM(A), S.x), ca.DM(B))
+    task = hocp.Task(pl, S.x, outputs=["y0", "y1"])
+    cost = hocp.Cost(S, task=task, terminal_y=ca.bilin(ca.DM(W), task.y - ca.DM(target), task.y - ca.DM(target)),
+                     R=R)
+    prob = hocp.Problem(pl, task, cost, dt=dt, steps=N, x0=[0.2, 0.1])
+    ll = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task))
+    det = solve_trajopt(ll)
+    noisy = solve_trajopt(ll, noise_sigma=sigma)
+    assert det.status == noisy.status == "optimal" and noisy.noise_sigma == sigma and det.noise_sigma == 0
+    np.testing.assert_array_equal(noisy.v, det.v)           # the nominal is the deterministic optimum
+    E = lambda pol: _expected_cost_linear(A, B, R, W, target, prob.x0, dt, pol, sigma)  # noqa: E731
+
+    def gradient(pol, h=1e-6):
+        g = np.zeros_like(pol.K)
+        for idx in np.ndindex(*pol.K.shape):
+            Kp, Km = pol.K.copy(), pol.K.copy()
+            Kp[idx] += h
+            Km[idx] -= h
+            g[idx] = (E(hocp.AffinePolicy(pol.v_bar, Kp, pol.y_bar)) - E(hocp.AffinePolicy(pol.v_bar, Km, pol.y_bar))) / (2 * h)
+        return g
+
+    g_noisy, g_det = gradient(noisy.policy), gradient(det.policy)
+    assert np.abs(g_noisy).max() < 1e-6 * np.abs(g_det).max()
+    assert E(noisy.policy) < E(det.policy)
+    assert np.abs(noisy.policy.K - det.policy.K).max() > 1e-2 * np.abs(det.policy.K).max()
+    # and the closed loop in hocp.simulate agrees with the exact expectation (Monte Carlo)
+    ro = hocp.simulate(prob, hocp.HierarchicalController(ll, noisy.policy), sigma=sigma, rollouts=1500,
+                       rng=np.random.default_rng(0))
+    assert abs(ro.cost_total.mean() - E(noisy.policy)) < 4 * ro.cost_total.std() / np.sqrt(1500)

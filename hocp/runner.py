@@ -15,7 +15,7 @@ from .errors import DimensionError, SolverError, SpecError
 from .lowlevel import LowLevelController
 from .model import Problem
 from .simulate import Rollouts, simulate
-from .spec.loader import ControllerSpec, Study
+from .spec.loader import ControllerSpec, Study, noise_aware_sigma
 
 __all__ = ["run_study", "StudyResult", "FAILED_STATUSES"]
 
@@ -41,7 +41,8 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
         ll = LowLevelController(problem, model, **dict(o.get("_lowlevel", {})))
         if o.get("design", "lq") == "trajopt":
             from .hltrajopt import design_trajopt
-            ctrl = design_trajopt(ll, label=spec.label, **dict(o.get("trajopt") or {}))
+            ctrl = design_trajopt(ll, label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise),
+                                  **dict(o.get("trajopt") or {}))
             res = ctrl.trajopt
             return ctrl, res.status, res.message, time.perf_counter() - t0
         ctrl = design_reduced_lq(ll, R_v=R_v, label=spec.label)
@@ -50,7 +51,7 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
         ctrl = design_state_lq(problem, Q=o.get("Q"), QN=o.get("QN"), x_target=o.get("x_target"),
                                label=spec.label)
         return ctrl, "optimal", "", time.perf_counter() - t0
-    return _design_optimal(spec, problem, done, t0)
+    return _design_optimal(spec, problem, study, done, t0)
 
 
 def _fit(spec: ControllerSpec, study: Study, done_all: dict, noisy_all: dict):
@@ -72,7 +73,7 @@ def _fit(spec: ControllerSpec, study: Study, done_all: dict, noisy_all: dict):
     return fit_highlevel(problem, x, u, fs.v_tilde, rows=fs.rows, base=base, affine=fs.affine)
 
 
-def _design_optimal(spec: ControllerSpec, problem: Problem, done: dict, t0: float):
+def _design_optimal(spec: ControllerSpec, problem: Problem, study: Study, done: dict, t0: float):
     from .optimal import OptimalControl, optimal_feedback
     o = spec.options
     ocp = OptimalControl(problem, expand=o.get("expand", True), ipopt=o.get("ipopt"),
@@ -86,9 +87,7 @@ def _design_optimal(spec: ControllerSpec, problem: Problem, done: dict, t0: floa
     res = ocp.solve(init=init)
     if not np.isfinite(res.x).all() or not np.isfinite(res.u).all():
         return None, res.status, res.message, time.perf_counter() - t0
-    sigma = o.get("noise_aware", 0.0)
-    sigma = float(sigma) if not isinstance(sigma, bool) else (1.0 if sigma else 0.0)
-    ctrl = optimal_feedback(problem, res, noise_sigma=sigma, label=spec.label)
+    ctrl = optimal_feedback(problem, res, noise_sigma=noise_aware_sigma(o, study.noise), label=spec.label)
     return ctrl, res.status, res.message, time.perf_counter() - t0
 
 
@@ -138,6 +137,8 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None):
                  solve_time_s=t_design + det.wall_time_s,
                  lowlevel={k: d[k] for k in ("statuses", "fallbacks", "max_constraint_residual",
                                              "mean_step_time_s")})
+    if spec.type == "optimal" or spec.options.get("design") == "trajopt":
+        entry["gains_noise_sigma"] = noise_aware_sigma(spec.options, study.noise)
     if fitted is not None:
         entry["fit"] = fitted[1].as_dict()
     noisy = None

@@ -26,7 +26,7 @@ TOP_KEYS = {"name", "description", "plant", "parameters", "targets", "task", "co
             "integrator", "x0", "controllers", "noise", "outputs", "analysis"}
 CONTROLLER_TYPES = ("hierarchical", "state_lq", "optimal")
 _CONTROLLER_KEYS = {
-    "hierarchical": {"type", "label", "design", "R_v", "model", "lowlevel", "task", "trajopt"},
+    "hierarchical": {"type", "label", "design", "R_v", "model", "lowlevel", "task", "trajopt", "noise_aware"},
     "state_lq": {"type", "label", "x_target", "Q", "QN"},
     "optimal": {"type", "label", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub"},
 }
@@ -195,6 +195,10 @@ def _check_hierarchical(c: dict, path: str, labels: set) -> None:
             _number(v, f"{path}.trajopt.{k}", positive=k not in ("mu0", "ftol"), integer=TRAJOPT_KEYS[k] is int)
             if v < 0:
                 raise SpecError(f"{path}.trajopt.{k}", f"must be >= 0, found {v!r}")
+    _check_noise_aware(c, path)
+    if c.get("noise_aware", False) is not False and c.get("design", "lq") != "trajopt":
+        raise SpecError(f"{path}.noise_aware", "noise-aware gains need design: trajopt (the reduced LQ "
+                        "of design: lq has no model of the plant's noise)")
     for where in (c.get("model"), (c.get("task") or {}).get("model") if isinstance(c.get("task"), dict) else None):
         if isinstance(where, dict) and "fitted" in where:
             data = where["fitted"].get("data") if isinstance(where["fitted"], dict) else None
@@ -203,16 +207,30 @@ def _check_hierarchical(c: dict, path: str, labels: set) -> None:
                                 f"this one ({', '.join(sorted(labels)) or 'none'}), found {data!r}")
 
 
-def _check_optimal(c: dict, path: str) -> None:
-    if c.get("ipopt") is not None:
-        _need(c["ipopt"], dict, f"{path}.ipopt", "IPOPT options")
-    if not isinstance(c.get("expand", True), bool):
-        raise SpecError(f"{path}.expand", f"expected true or false, found {c['expand']!r}")
+def _check_noise_aware(c: dict, path: str) -> None:
+    """``noise_aware``: true (the spec's noise.sigma), false, or a sigma >= 0."""
     na = c.get("noise_aware", False)
     if not isinstance(na, bool):
         _number(na, f"{path}.noise_aware")
         if na < 0:
             raise SpecError(f"{path}.noise_aware", f"expected true, false or a sigma >= 0, found {na!r}")
+
+
+def noise_aware_sigma(options: dict, noise: dict) -> float:
+    """The sigma a controller's gains are designed for: ``noise_aware: true`` means the spec's
+    ``noise.sigma``, a number is that sigma, false (the default) is 0."""
+    na = options.get("noise_aware", False)
+    if isinstance(na, bool):
+        return float(noise["sigma"]) if na else 0.0
+    return float(na)
+
+
+def _check_optimal(c: dict, path: str) -> None:
+    if c.get("ipopt") is not None:
+        _need(c["ipopt"], dict, f"{path}.ipopt", "IPOPT options")
+    if not isinstance(c.get("expand", True), bool):
+        raise SpecError(f"{path}.expand", f"expected true or false, found {c['expand']!r}")
+    _check_noise_aware(c, path)
     for k in ("x_lb", "x_ub"):
         if c.get(k) is not None:
             v = c[k]

@@ -38,9 +38,10 @@ Controllers (per target):
   v that reproduces the rest activation a0 (the "hold" command; the penalty form has zero
   gradient at u = 0), at most ``trajopt_max_iter`` steps, ftol = ``trajopt_ftol`` times the
   optimum's cost (J is O(1e-5): hocp's default absolute ftol would stop at once). Feedback
-  v = v_bar + K_y (y - y_bar), K_y = K_x H^+ (hocp.hltrajopt), with K_x recomputed by one
-  backward pass at the least regularisation that keeps Q_vv positive definite (the result's
-  own gains use the last Levenberg-Marquardt mu, up to 1e6 after a stalled line search).
+  v = v_bar + K_y (y - y_bar), K_y = K_x H^+ (hocp.hltrajopt), K_x from a last backward pass
+  at the least regularisation that keeps Q_vv positive definite, iLQG-style noise-aware for
+  sigma = ``noise_sigma`` when ``noise_aware_hierarchy`` (the paper optimises the high level
+  with iLQG).
 - ``optimal``: the full NLP (:class:`hocp.optimal.OptimalControl`, IPOPT, objective scaled
   by 0.1 / r) solved from u = 0 and re-solved from each hierarchy's trajectory; the lowest
   cost is the optimum (the NLP has local minima). Feedback: time-varying LQR around it,
@@ -71,7 +72,8 @@ summary.json ``study`` keys (costs in hocp's convention, J above; lengths in m):
 - ``cost_y_p_penalty``, ``gap_y_p_penalty`` (with ``y_p_penalty_check``): y = p with the
   penalty low level, the form y = [p; pd] uses (isolates the choice of y from the form)
 - ``trajopt`` {y_p, y_p_pd}: statuses (counts), iterations, final_mu (the optimiser's last
-  regularisation) and feedback_mu (the one of the gains used) per target, seconds
+  regularisation), feedback_mu (the one of the gains used) and gains_noise_sigma (the
+  sigma the gains were designed for; 0 if that pass failed) per target, seconds
 - ``optimal_nlp``: statuses of the zero start, ``best_start`` per target, seconds
 - ``targets`` (n x 2), ``start_hand``, ``x0``, ``rest_activation``, ``R_hocp`` (diag of
   R_h), ``dt``, ``steps``, ``r``, ``noise_sigma``, ``rollouts``, ``seed``, ``seconds``
@@ -188,29 +190,12 @@ def _hierarchy(setup, key, target, o, J_ref, U_init, form: str | None = None):
     form = form or _form(key, o)
     ll = hocp.LowLevelController(pr, model, form=form, predictive="always")
     ftol = o["trajopt_ftol"] * J_ref
-    opt = HighLevelTrajOpt(ll, max_iter=o["trajopt_max_iter"], ftol=ftol, tol=1e-2 * ftol)
+    sigma = o["noise_sigma"] if o["noise_aware_hierarchy"] else 0.0
+    opt = HighLevelTrajOpt(ll, max_iter=o["trajopt_max_iter"], ftol=ftol, tol=1e-2 * ftol, noise_sigma=sigma)
     res = opt.solve(_v_reproducing(ll, pr, U_init))
-    policy, mu = _feedback(opt, res)
-    ctrl = hocp.HierarchicalController(ll, policy, label=LABELS[key])
-    ctrl.feedback_mu = mu
+    ctrl = opt.controller(res, LABELS[key])
+    ctrl.feedback_mu = res.feedback_regularization
     return ctrl, res, ll
-
-
-def _feedback(opt, res):
-    """The iLQR feedback around the final trajectory with the least regularisation that
-    keeps Q_vv positive definite (0 when possible). ``res.policy`` carries the gains of the
-    last Levenberg-Marquardt mu, which after a stalled line search (bounded QP) can be
-    1e4-1e6 and shrinks the gains towards zero. Returns (AffinePolicy, mu)."""
-    from ..highlevel import AffinePolicy
-    active = np.array([opt.sens.active_set(opt.lowlevel.step(res.v[k], res.x[k])) for k in range(opt.N)])
-    D = opt.derivatives(res.x, res.u, res.v, active)
-    floor = max(1e-6 * float(np.mean(np.diagonal(D["lvv"], axis1=1, axis2=2))), 1e-12)
-    mu, bw = 0.0, opt.backward(D, 0.0)
-    while bw is None and mu < 1e12:
-        mu = max(10 * mu, floor)
-        bw = opt.backward(D, mu)
-    K = res.K_x if bw is None else bw[1]
-    return AffinePolicy(v_bar=res.v.copy(), K=opt.feedback_on_y(res.x, K), y_bar=res.y[:-1].copy()), mu
 
 
 def _best(sols: dict) -> str:
@@ -355,6 +340,7 @@ def _study_dict(o: dict, setup: dict, per: list, seconds_trajopt: dict) -> dict:
                          "iterations": [int(p["hier"][k]["res"].iterations) for p in per],
                          "final_mu": [float(p["hier"][k]["res"].regularization) for p in per],
                          "feedback_mu": [float(p["hier"][k]["ctrl"].feedback_mu) for p in per],
+                         "gains_noise_sigma": [float(p["hier"][k]["res"].noise_sigma) for p in per],
                          "seconds": seconds_trajopt[k]} for k in HIERARCHIES},
          "optimal_nlp": {"zero_start_statuses": dict(Counter(p["nlp_status"] for p in per)),
                          "best_statuses": dict(Counter(p["best_status"] for p in per)),
@@ -529,7 +515,8 @@ register_study(StudyType(
     description="Section 5.2 / Figure 6: hierarchical (y = p, y = [p; pd]) vs optimal reaching with the six-muscle arm",
     defaults={"n_targets": 8, "radius": 0.15, "q_start": [float(np.pi / 4), float(np.pi / 2)], "duration": 0.5,
               "dt": 0.01, "s_start": 0.4, "r": 1e-5, "rest_activation": 0.05, "noise_sigma": 1.0,
-              "rollouts": 40, "seed": 2005, "noise_aware": True, "lowlevel_p": "qp", "lowlevel_p_pd": "penalty",
+              "rollouts": 40, "seed": 2005, "noise_aware": True, "noise_aware_hierarchy": True,
+              "lowlevel_p": "qp", "lowlevel_p_pd": "penalty",
               "G_p_pd": "acceleration", "trajopt_max_iter": 100, "trajopt_ftol": 1e-4,
               "optimum_restarts": True, "warm_start_check": True, "y_p_penalty_check": True, "plot_rollouts": 5, "figures": True},
     run=run, validate=_validate))

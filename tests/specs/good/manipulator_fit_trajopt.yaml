@@ -22,5 +22,11 @@ controllers:
     model: {implicit: {G: [[0, 0], [0, 0], [1, 0], [0, 1]]}}   # eq. 37 with v = hand acceleration
     design: trajopt
     trajopt: {max_iter: 30}
-  - {type: optimal, label: optimal, init: implicit}
+  - type: hierarchical
+    label: implicit_ilqg            # the same, with gains designed for the noise below (iLQG)
+    model: {implicit: {G: [[0, 0], [0, 0], [1, 0], [0, 1]]}}
+    design: trajopt
+    trajopt: {max_iter: 30}
+    noise_aware: true
+  - {type: optimal, label: optimal, init: implicit, noise_aware: true}
 noise: {sigma: 0.5, rollouts: 20, seed: 0}

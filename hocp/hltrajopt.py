@@ -27,6 +27,13 @@ floor) after a success; a backtracking line search on the feed-forward step
 accepted alpha) accepts a step only if the true cost decreases (Armijo ratio > 1e-4), so the
 cost history is strictly decreasing.
 
+Compiled rollout: with the explicit low level (eq. 11) on a plant without control bounds the
+whole closed-loop rollout v -> u(v, x) -> F is one CasADi ``mapaccum`` Function, evaluated in
+one call instead of N Python-level steps (``compiled=False`` turns it off). Each step's
+S = X W^-1 X^T is returned and checked as the Python step checks it (a well-conditioned
+Cholesky factor); if any step is rank deficient, that rollout is redone step by step, where
+the minimum-norm solution of a consistent rank-deficient X is taken (eq. 52).
+
 Status (hocp vocabulary): ``optimal`` when the expected decrease of the next step is below
 ``tol * max(1, |J|)`` (smooth convergence), or when two accepted steps in a row decreased J
 by less than ``ftol * max(1, |J|)`` (with a bounded QP the local model is valid only until
@@ -65,7 +72,7 @@ from ._fast import FastFunction
 from .controllers import HierarchicalController
 from .errors import DimensionError, HocpError
 from .highlevel import AffinePolicy
-from .lowlevel import LowLevelController
+from .lowlevel import _RANK_RTOL, LowLevelController
 from .model import CostBreakdown
 from .sensitivity import LowLevelSensitivity
 
@@ -137,7 +144,7 @@ class HighLevelTrajOpt:
 
     def __init__(self, lowlevel: LowLevelController, *, max_iter: int = 100, tol: float = 1e-9,
                  ftol: float = 1e-6, mu0: float = 0.0, mu_max: float = 1e10,
-                 cost_scale: float = 1.0, noise_sigma: float = 0.0):
+                 cost_scale: float = 1.0, noise_sigma: float = 0.0, compiled: bool = True):
         if not isinstance(lowlevel, LowLevelController):
             raise TypeError(f"HighLevelTrajOpt: expected a LowLevelController, got {type(lowlevel).__name__}")
         if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
@@ -160,6 +167,38 @@ class HighLevelTrajOpt:
         self._stage, self._terminal, self._cost = self._cost_functions()
         self._h = pr.task.h.map(self.N + 1)
         self._H = lowlevel.derivation.H.map(self.N)
+        self._dropped_rows: list[int] = []
+        self._compiled = (self._compile_rollout()
+                          if compiled and lowlevel.form == "explicit" and not pr.plant.bounded else None)
+        #: rollouts done by the compiled Function / redone step by step (rank-deficient S)
+        self.rollout_counts = {"compiled": 0, "stepwise": 0}
+
+    def _compile_rollout(self) -> FastFunction:
+        """(x0, [v_bar; k; vec K; x_bar] per step, alpha, p) -> x, u, v, vec S over the
+        horizon, the explicit low level (eq. 11) solved symbolically at each step."""
+        ll, pr = self.lowlevel, self.problem
+        n_x, n_v = self.n_x, self.n_v
+        x, p = ll.problem.plant.sym.x, ll.problem.plant.sym.p
+        col = ca.SX.sym("col", 2 * n_v + n_v * n_x + n_x)
+        alpha = ca.SX.sym("alpha")
+        vb, kf = col[:n_v], col[n_v:2 * n_v]
+        K = ca.reshape(col[2 * n_v:2 * n_v + n_v * n_x], n_v, n_x)
+        xb = col[2 * n_v + n_v * n_x:]
+        v = vb + alpha * kf + ca.mtimes(K, x - xb)
+        X, c, W, _, _, _ = ll.terms(x, v, p)
+        # rows of X that are structurally zero (y = [p; pd] without the predictive step, eq. 52)
+        # carry no control: they are dropped, and their c must vanish (checked per rollout)
+        rows = [i for i in range(X.size1()) if not X[i, :].is_zero()]
+        if not rows:
+            return None
+        self._dropped_rows = [i for i in range(X.size1()) if i not in rows]
+        Xr, cr = X[rows, :], c[rows]
+        WiXt = ca.mtimes(ca.DM(ll.W_inv), Xr.T) if ll.W_inv is not None else ca.solve(W, Xr.T)
+        S = ca.mtimes(Xr, WiXt)
+        u = ca.mtimes(WiXt, ca.solve(S, cr))
+        xn = pr.F(x, u, p)
+        step = ca.Function("step", [x, col, alpha, p], [xn, u, v, ca.vec(S), c])
+        return FastFunction(step.mapaccum("rollout", self.N))
 
     def _cost_functions(self) -> tuple[FastFunction, FastFunction, FastFunction]:
         """Stage derivatives (mapped over N), terminal derivatives, and the true cost J."""
@@ -187,6 +226,12 @@ class HighLevelTrajOpt:
     def rollout(self, v_bar, x_bar=None, k_ff=None, K=None, alpha: float = 1.0):
         """Closed-loop rollout v_k = v_bar_k + alpha k_k + K_k (x_k - x_bar_k) through the
         low level; returns (x, u, v, active) or None when the state becomes non-finite."""
+        if self._compiled is not None:
+            out = self._rollout_compiled(v_bar, x_bar, k_ff, K, alpha)
+            if out is not False:
+                self.rollout_counts["compiled"] += 1
+                return out
+        self.rollout_counts["stepwise"] += 1
         N, p = self.N, self.lowlevel.p
         xs = np.zeros((N + 1, self.n_x))
         us, vs = np.zeros((N, self.n_u)), np.zeros((N, self.n_v))
@@ -202,6 +247,33 @@ class HighLevelTrajOpt:
             if not np.isfinite(xs[k + 1]).all():
                 return None
         return xs, us, vs, active
+
+    def _rollout_compiled(self, v_bar, x_bar, k_ff, K, alpha):
+        """The compiled rollout; False when a step's S is not safely positive definite."""
+        N, n_x, n_v = self.N, self.n_x, self.n_v
+        if k_ff is None:
+            k_ff, K, x_bar, alpha = np.zeros((N, n_v)), np.zeros((N, n_v, n_x)), np.zeros((N + 1, n_x)), 0.0
+        cols = np.hstack([v_bar, k_ff, K.transpose(0, 2, 1).reshape(N, -1), x_bar[:N]]).T
+        P = np.repeat(self.lowlevel.p.reshape(-1, 1), N, axis=1)     # mapaccum: one column per step
+        xn, us, vs, S, c = self._compiled(self.problem.x0, cols, np.full((1, N), float(alpha)), P)
+        n_r = self.problem.task.n_y - len(self._dropped_rows)
+        S = S.T.reshape(N, n_r, n_r)
+        if not np.isfinite(S).all():
+            return False
+        if self._dropped_rows and np.abs(c[self._dropped_rows]).max() > 1e-9 * (np.abs(c).max() + 1e-300):
+            return False          # inconsistent: X u = c has no solution at some step
+        S = 0.5 * (S + S.transpose(0, 2, 1))
+        try:
+            L = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError:
+            return False
+        d2 = np.diagonal(L, axis1=1, axis2=2) ** 2
+        if not (d2.min(axis=1) > _RANK_RTOL * np.maximum(d2.max(axis=1), np.abs(S).max(axis=(1, 2)))).all():
+            return False
+        xs = np.vstack([self.problem.x0, xn.T])
+        if not np.isfinite(xs).all():
+            return None
+        return xs, us.T.copy(), vs.T.copy(), np.zeros((N, self.n_u), dtype=bool)
 
     def _initial(self, v_init):
         N, n_v = self.N, self.n_v

@@ -502,3 +502,50 @@ def test_noise_aware_trajopt_gains_minimise_the_exact_expected_cost():
     ro = hocp.simulate(prob, hocp.HierarchicalController(ll, noisy.policy), sigma=sigma, rollouts=1500,
                        rng=np.random.default_rng(0))
     assert abs(ro.cost_total.mean() - E(noisy.policy)) < 4 * ro.cost_total.std() / np.sqrt(1500)
+
+
+def test_compiled_rollout_equals_the_stepwise_rollout():
+    """The explicit low level's compiled rollout (one CasADi mapaccum call) gives the same
+    trajectory as N Python steps of LowLevelController.step, with and without feedback terms,
+    and the same trajopt result; a rank-deficient X (y = [p; pd] on the point mass, eq. 52)
+    is detected and redone step by step."""
+    pl, task, cost = nonlinear_plant(bounded=False)
+    prob = hocp.Problem(pl, task, cost, dt=0.01, steps=60, x0=np.full(10, 0.5))
+    ll = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task))
+    fast, slow = HighLevelTrajOpt(ll), HighLevelTrajOpt(ll, compiled=False)
+    assert fast._compiled is not None and slow._compiled is None
+    rng = np.random.default_rng(5)
+    v = 0.3 * rng.standard_normal((60, 2))
+    ref = slow.rollout(v)
+    k_ff, K = rng.standard_normal((60, 2)), 0.2 * rng.standard_normal((60, 2, 10))
+    for args in ((v,), (v, ref[0], k_ff, K, 0.5)):
+        a, b = fast.rollout(*args), slow.rollout(*args)
+        for ea, eb in zip(a, b):
+            np.testing.assert_allclose(ea, eb, rtol=1e-11, atol=1e-12)
+    assert fast.rollout_counts == {"compiled": 2, "stepwise": 0}
+    ra, rb = fast.solve(), slow.solve()
+    assert ra.status == rb.status == "optimal" and ra.iterations == rb.iterations
+    assert abs(ra.cost.total - rb.cost.total) < 1e-10 * rb.cost.total
+    np.testing.assert_allclose(ra.policy.K, rb.policy.K, rtol=1e-7, atol=1e-9 * np.abs(rb.policy.K).max())
+    # X = H B with a structurally zero row (point mass, y = [p; pd], not predictive, eq. 52):
+    # the row is dropped in the compiled form, the same minimum-norm u as the stepwise pinv
+    pm = point_mass_pd(steps=20)
+    llp = hocp.LowLevelController(pm, hocp.HighLevelModel.implicit_model(pm.task, G=ca.DM([[0.0], [1.0]])))
+    assert not llp.report.predictive
+    fast, slow = HighLevelTrajOpt(llp), HighLevelTrajOpt(llp, compiled=False)
+    vp = np.linspace(-1, 1, 20).reshape(20, 1)
+    for ea, eb in zip(fast.rollout(vp), slow.rollout(vp)):
+        np.testing.assert_allclose(ea, eb, rtol=1e-12, atol=1e-14)
+    assert fast.rollout_counts == {"compiled": 1, "stepwise": 0} and fast._dropped_rows == [0]
+    # a singular H B~ at some state (2-link arm stretched, q2 = 0, y = hand position): the
+    # compiled rollout is refused and the step-by-step one takes the documented fallback
+    arm = make_plant("planar_manipulator", {"n": 2})
+    sa = arm.sym
+    ta = hocp.Task(arm, ca.vertcat(arm.signals["hand_x"], arm.signals["hand_y"]), outputs=["px", "py"])
+    ca_ = hocp.Cost(sa, task=ta, R=1e-3, terminal_y=ca.sumsqr(ta.y))
+    pa = hocp.Problem(arm, ta, ca_, dt=0.01, steps=10, x0=[0.3, 0.0, 0.0, 0.0])
+    lla = hocp.LowLevelController(pa, hocp.HighLevelModel.implicit_model(ta))
+    opt = HighLevelTrajOpt(lla)
+    out = opt.rollout(np.ones((10, 2)))
+    assert opt.rollout_counts == {"compiled": 0, "stepwise": 1}
+    assert lla.step(np.ones(2), pa.x0).form == "penalty" and np.isfinite(out[0]).all()

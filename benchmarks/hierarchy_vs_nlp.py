@@ -10,6 +10,9 @@ Hierarchy rows (everything from the Problem object on is timed, construction inc
 - ``trajopt (eq. 37)``: LowLevelController(implicit model) + iLQR on v through the augmented
   plant (hocp.hltrajopt, default tolerances; and with the looser ftol = 1e-3) + one
   closed-loop rollout (hocp.simulate).
+  ``stepwise rollouts``: the same with ``compiled=False`` (N Python-level low-level steps per
+  rollout instead of the compiled rollout of the explicit low level; the QP low level is
+  always stepwise).
 - ``fitted LQ (eq. 58-59)``: one excitation rollout (integrator model, random v), a least-
   squares fit of y' = F y + f0 + G v~ (v~ = H B u) and r~ (hocp.fitting), the low level on
   the fitted model, the reduced LQ (design_reduced_lq) + one closed-loop rollout.
@@ -48,10 +51,10 @@ def problem(bounded: bool) -> hocp.Problem:
     return hocp.Problem(pl, task, cost, dt=DT, steps=STEPS, x0=np.full(10, 0.5))
 
 
-def run_trajopt(prob, ftol=1e-6):
+def run_trajopt(prob, ftol=1e-6, compiled=True):
     t0 = time.perf_counter()
     ll = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(prob.task))
-    opt = HighLevelTrajOpt(ll, ftol=ftol)
+    opt = HighLevelTrajOpt(ll, ftol=ftol, compiled=compiled)
     res = opt.solve()
     t1 = time.perf_counter()
     ro = hocp.simulate(prob, opt.controller(res))
@@ -119,6 +122,7 @@ def main(argv=None) -> None:
         nlp = median(run_nlp, prob, args.repeats)
         rows = [("trajopt (eq. 37)", run_trajopt),
                 ("trajopt (eq. 37), ftol 1e-3", lambda pr: run_trajopt(pr, ftol=1e-3)),
+                ("trajopt (eq. 37), stepwise rollouts", lambda pr: run_trajopt(pr, compiled=False)),
                 ("fitted LQ (eq. 58-59)", run_fitted_lq)]
         for name, fn in rows:
             h = median(fn, prob, args.repeats)

@@ -446,7 +446,10 @@ class HighLevelTrajOpt:
         if bw is not None and status != "error":
             # feedback gains at the final trajectory with the least regularisation: a large
             # line-search mu would shrink them toward zero (it is a step-size device, not a model)
-            bw_fb, mu_b = self._backward_regularized(D, self.mu0, self.noise_sigma)
+            if mu == self.mu0 and self.noise_sigma == 0:    # the last pass already is that one
+                bw_fb, mu_b = bw, mu
+            else:
+                bw_fb, mu_b = self._backward_regularized(D, self.mu0, self.noise_sigma)
             if bw_fb is not None:
                 bw, mu_fb, sigma_fb = bw_fb, mu_b, self.noise_sigma
         K_x = bw[1] if bw is not None else np.zeros((self.N, self.n_v, self.n_x))

@@ -14,7 +14,7 @@ study:
   rollouts: 40            # noisy rollouts per controller and target (common random numbers)
   seed: 2005
   noise_aware: true       # optimum's feedback: iLQG-style gains for sigma = noise_sigma
-  noise_aware_hierarchy: true   # the hierarchies' high-level feedback too (the paper uses iLQG for both)
+  noise_aware_hierarchy: true   # the hierarchies' high-level feedback too (iLQG, Section 3.4)
   lowlevel_p: qp          # y = p: bounded QP (eq. 7), penalty fallback where infeasible
   lowlevel_p_pd: penalty  # y = [p; pd]: H B~ has rank 2 < 4, the QP is infeasible at every step: eq. 15
   G_p_pd: acceleration    # G = [0; I]: v is a 2-D hand-acceleration command (eq. 51); identity: G = I (4 v)

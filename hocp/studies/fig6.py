@@ -40,8 +40,8 @@ Controllers (per target):
   optimum's cost (J is O(1e-5): hocp's default absolute ftol would stop at once). Feedback
   v = v_bar + K_y (y - y_bar), K_y = K_x H^+ (hocp.hltrajopt), K_x from a last backward pass
   at the least regularisation that keeps Q_vv positive definite, iLQG-style noise-aware for
-  sigma = ``noise_sigma`` when ``noise_aware_hierarchy`` (the paper optimises the high level
-  with iLQG).
+  sigma = ``noise_sigma`` when ``noise_aware_hierarchy`` (the paper pairs the implicit method
+  with its iLQG method, Section 3.4).
 - ``optimal``: the full NLP (:class:`hocp.optimal.OptimalControl`, IPOPT, objective scaled
   by 0.1 / r) solved from u = 0 and re-solved from each hierarchy's trajectory; the lowest
   cost is the optimum (the NLP has local minima). Feedback: time-varying LQR around it,

@@ -173,7 +173,7 @@ class HighLevelTrajOpt:
         #: rollouts done by the compiled Function / redone step by step (rank-deficient S)
         self.rollout_counts = {"compiled": 0, "stepwise": 0}
 
-    def _compile_rollout(self) -> FastFunction:
+    def _compile_rollout(self) -> FastFunction | None:
         """(x0, [v_bar; k; vec K; x_bar] per step, alpha, p) -> x, u, v, vec S over the
         horizon, the explicit low level (eq. 11) solved symbolically at each step."""
         ll, pr = self.lowlevel, self.problem

@@ -168,7 +168,7 @@ def test_activation_maps_and_figures(small):
         assert set(s["activation_similarity_muscle"][c]) == {"SF", "SX", "EF", "EX", "BF", "BX"}
     same = fig6.activation_similarity(a["optimal/u"], a["optimal/u"])
     assert same["overall"] == pytest.approx(1.0) and same["temporal"] == pytest.approx(1.0)
-    assert set(out.figures) == {"fig6", "fig6_costs"}
+    assert set(out.figures) == {"fig6", "fig6_costs", "fig6a"}
 
 
 def test_cli_writes_outputs_and_rejects_bad_options(tmp_path, capsys):
@@ -184,7 +184,7 @@ def test_cli_writes_outputs_and_rejects_bad_options(tmp_path, capsys):
         assert key in st
     assert set(st["cost"]) == {"y_p", "y_p_pd", "optimal"} and st["steps"] == 20
     assert "cost_warm" not in st
-    for f in ("fig6.png", "fig6_costs.png", "trajectories.npz"):
+    for f in ("fig6.png", "fig6_costs.png", "fig6a.png", "trajectories.npz"):
         assert (out / f).exists()
     spec = ROOT / "problems" / "fig6_arm_reaching.yaml"
     assert main(["validate", str(spec), "--set", "study.dt=0.03"]) == 2

@@ -383,3 +383,32 @@ def test_telescopic_optimal_gain_is_rank_one_plus():
     # scaling the whole cost by dt leaves the gain unchanged
     np.testing.assert_allclose(_riccati_iteration(Ad, Bd, dt * Q, dt * R), K_it,
                                atol=1e-6 * s[0])
+
+
+def test_figure_6a_data_is_the_reference_sheet_formula():
+    """The Figure 6(a) curves (tension at a = 1, moment arms) against models.md section 2
+    written out here in numpy with its literal constants."""
+    import matplotlib.figure
+
+    from hocp.plants.arm import muscle_model_data, muscle_model_figure
+    l, v = np.linspace(0.55, 1.25, 15), np.linspace(-1.9, 1.7, 13)
+    d = muscle_model_data(l, v)
+    L, V = np.meshgrid(l, v, indexing="ij")
+    Nf = 2.11 + 4.16 * (1 / L - 1)
+    A = 1 - np.exp(-(1.0 / (0.56 * Nf)) ** Nf)
+    FL = np.exp(-np.abs((L**1.93 - 1) / 1.03) ** 1.87)
+    FV = np.where(V <= 0, (-5.72 - V) / (-5.72 + (1.38 + 2.09 * L) * V),
+                  (0.62 - (-3.12 + 4.21 * L - 2.67 * L**2) * V) / (0.62 + V))
+    FP = -0.02 * np.exp(13.8 - 18.7 * L)
+    np.testing.assert_allclose(d["tension"], A * (FL * FV + FP), rtol=1e-13, atol=1e-15)
+    table = {"SF": ((0.040, -0.008, 1.9), None), "SX": ((-0.042, 0, 1), None), "EF": (None, (0.030, -0.011, 1.9)),
+             "EX": (None, (-0.019, 0, 1)), "BF": ((0.030, -0.011, 1.9), (0.032, -0.010, 1.9)),
+             "BX": ((-0.039, 0, 1), (-0.022, 0, 1))}
+    th = d["angles"]
+    for i, m in enumerate(MUSCLES):
+        for j in range(2):
+            abc = table[m][j]
+            ref = np.zeros_like(th) if abc is None else abc[0] + abc[1] * np.cos(abc[2] * th)
+            np.testing.assert_allclose(d["moment_arms"][j, i], ref, atol=1e-15)
+    fig = muscle_model_figure(d)
+    assert isinstance(fig, matplotlib.figure.Figure) and len(fig.axes) == 4    # 3 panels + colour bar

@@ -43,7 +43,8 @@ from .basic import merge_params
 
 __all__ = ["human_arm", "arm_functions", "ArmFunctions", "MUSCLES", "ARM_DEFAULTS",
            "force_length", "force_velocity", "passive_force", "activation_factor",
-           "tension", "moment_arms", "muscle_lengths", "muscle_velocities", "arm_inertia"]
+           "tension", "moment_arms", "muscle_lengths", "muscle_velocities", "arm_inertia",
+           "muscle_model_data", "muscle_model_figure"]
 
 MUSCLES = ("SF", "SX", "EF", "EX", "BF", "BX")
 ARM_STATES = ("q1", "q2", "dq1", "dq2") + tuple(f"a_{m}" for m in MUSCLES)
@@ -264,3 +265,57 @@ def arm_functions(passive_inside: bool = True, **params) -> ArmFunctions:
         F_P=F("F_P", [l], [passive_force(l, P)]),
         A=F("A", [a, l], [activation_factor(a, l, P)]),
     )
+
+
+def muscle_model_data(l=None, v=None, angles=None, passive_inside: bool = True, **params) -> dict:
+    """The curves of Figure 6(a) as arrays.
+
+    ``tension``: T / (force_per_area PCSA) at full activation a = 1 on the grid ``l`` x ``v``
+    (normalised length and velocity; the same for every muscle, since only PCSA differs);
+    ``moment_arms``: m_ij(theta) in metres for joint j in (shoulder, elbow) and each muscle
+    over ``angles`` (a moment arm depends only on its own joint's angle). Defaults: l in
+    [0.5, 1.3], v in [-2, 2] optimal lengths per second, angles in [0, pi].
+    """
+    P = merge_params(ARM_DEFAULTS, params, None, "human_arm")
+    l = np.linspace(0.5, 1.3, 81) if l is None else np.asarray(l, float)
+    v = np.linspace(-2.0, 2.0, 81) if v is None else np.asarray(v, float)
+    angles = np.linspace(0.0, np.pi, 91) if angles is None else np.asarray(angles, float)
+    ls, vs = ca.SX.sym("l"), ca.SX.sym("v")
+    T = ca.Function("T1", [ls, vs], [tension(1.0, ls, vs, P, 1.0, passive_inside) / P["force_per_area"]])
+    L, V = np.meshgrid(l, v, indexing="ij")
+    grid = np.array(T.map(L.size)(L.ravel()[None, :], V.ravel()[None, :]), float).reshape(L.shape)
+    arms = np.zeros((2, len(MUSCLES), angles.size))
+    for i, m in enumerate(MUSCLES):
+        for j, joint in enumerate(("sh", "el")):
+            a, b, c = _coeffs(P, m, joint)
+            arms[j, i] = a + b * np.cos(c * angles)
+    return {"l": l, "v": v, "tension": grid, "angles": angles, "moment_arms": arms,
+            "muscles": MUSCLES}
+
+
+def muscle_model_figure(data: dict | None = None):
+    """Figure 6(a): the tension surface at a = 1 (filled contours over length and velocity)
+    and the posture-dependent moment arms of the six muscles at shoulder and elbow."""
+    import matplotlib.pyplot as plt
+
+    d = muscle_model_data() if data is None else data
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), gridspec_kw={"width_ratios": [1.2, 1, 1]})
+    cs = axes[0].contourf(d["l"], d["v"], d["tension"].T, levels=20, cmap="viridis")
+    axes[0].contour(d["l"], d["v"], d["tension"].T, levels=[0.0], colors="w", linewidths=0.8)
+    fig.colorbar(cs, ax=axes[0], label="T / (31.8 N/cm^2 PCSA), a = 1")
+    axes[0].set_xlabel("normalised length l")
+    axes[0].set_ylabel("normalised velocity v (L0/s)")
+    axes[0].set_title("muscle tension (Virtual Muscle)", fontsize=9)
+    deg = np.degrees(d["angles"])
+    for j, (ax, joint) in enumerate(zip(axes[1:], ("shoulder", "elbow"))):
+        for i, m in enumerate(d["muscles"]):
+            if np.any(d["moment_arms"][j, i] != 0):
+                ax.plot(deg, 100 * d["moment_arms"][j, i], label=m)
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_xlabel(f"{joint} angle (deg)")
+        ax.set_ylabel("moment arm (cm), flexors > 0")
+        ax.set_title(f"{joint} moment arms", fontsize=9)
+        ax.legend(fontsize=7, ncol=2)
+    fig.suptitle("Figure 6(a): six-muscle arm model (models.md section 2)", fontsize=10)
+    fig.tight_layout()
+    return fig

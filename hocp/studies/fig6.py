@@ -453,7 +453,8 @@ def _figures(study: dict, arrays: dict, n_plot: int) -> dict:
                  f"dt = {study['dt']:g} s, r = {study['r']:g}; black: deterministic, colour: "
                  f"{100 * study['noise_sigma']:.0f}% noise\n(c) open-loop controls u "
                  "(rows: muscles, columns: controllers; dark = high; grey scale per row from 0 to the optimum's maximum)", fontsize=10)
-    return {"fig6": fig, "fig6_costs": _cost_figure(study)}
+    from ..plants.arm import muscle_model_figure
+    return {"fig6": fig, "fig6_costs": _cost_figure(study), "fig6a": muscle_model_figure()}
 
 
 def _cost_figure(study: dict):

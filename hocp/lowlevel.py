@@ -20,7 +20,8 @@ non-finite result raises :class:`~hocp.errors.SolverError` naming the state.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import casadi as ca
 import clarabel
@@ -62,9 +63,15 @@ class LowLevelStep:
     status: str                # optimal | inaccurate | infeasible | max-iterations | error
     form: str                  # the form that produced u
     fallback: str | None       # why the penalty form was used instead, if it was
-    rank: int                  # numerical rank of X
+    X: np.ndarray = field(repr=False)   # the constraint matrix of this step (H B or H B~)
     time_s: float
     duals: np.ndarray | None = None   # QP: Clarabel's z (equalities first, then bounds)
+    full_rank: bool = False    # known to have full row rank (skips the rank computation)
+
+    @cached_property
+    def rank(self) -> int:
+        """Numerical rank of X (computed when asked: not on the per-step path)."""
+        return self.X.shape[0] if self.full_rank else _rank(self.X)
 
 
 def _chol_rank_ok(S: np.ndarray) -> np.ndarray | None:
@@ -350,7 +357,7 @@ class LowLevelController:
         return LowLevelStep(u=u, residual=float(np.abs(X @ u - c).max()),
                             active_lower=act_lo, active_upper=act_hi,
                             status=status, form=form, fallback=fallback,
-                            rank=X.shape[0] if full else _rank(X), time_s=time.perf_counter() - t0, duals=duals)
+                            X=X, full_rank=full, time_s=time.perf_counter() - t0, duals=duals)
 
     def __repr__(self) -> str:
         return (f"LowLevelController(form={self.form!r}, predictive={self.report.predictive}, "

@@ -37,8 +37,10 @@ def reset() -> None:
 
 
 def check() -> None:
-    """Raise ``KeyboardInterrupt`` if an interrupt arrived and was swallowed by a solver."""
+    """Raise ``KeyboardInterrupt`` if an interrupt arrived and was swallowed by a solver
+    (the record is consumed: the next solve starts clean)."""
     if _requested:
+        reset()
         raise KeyboardInterrupt
 
 
@@ -51,6 +53,9 @@ def guard():
         signal.signal(signal.SIGINT, _record)
     try:
         yield
+    except KeyboardInterrupt:       # it got out by itself: nothing left to re-raise later
+        reset()
+        raise
     finally:
         if main:
             signal.signal(signal.SIGINT, previous)

@@ -514,14 +514,15 @@ def test_casadi_swallows_an_interrupt_and_the_guard_raises_it():
     else:
         assert not solver.stats()["success"]
     cb.sent = False
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            with _interrupt.guard():
-                solver(x0=1.0)
-    finally:
-        _interrupt.reset()
+    with pytest.raises(KeyboardInterrupt):
+        with _interrupt.guard():
+            solver(x0=1.0)
     import signal
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert not _interrupt.requested()          # consumed: the next solve is not interrupted
+    with _interrupt.guard():
+        solver(x0=1.0)
+    assert solver.stats()["success"]
 
 
 def test_optimal_solve_reraises_an_interrupt_swallowed_by_the_solver():
@@ -542,10 +543,8 @@ def test_optimal_solve_reraises_an_interrupt_swallowed_by_the_solver():
         return real(**kw)
 
     opt.solver = swallowing
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            opt.solve()
-    finally:
-        _interrupt.reset()
+    with pytest.raises(KeyboardInterrupt):
+        opt.solve()
+    assert not _interrupt.requested()
     opt.solver = real
     assert opt.solve().status == "optimal"

@@ -176,7 +176,8 @@ def _controllers(v) -> list[ControllerSpec]:
             _check_hierarchical(c, path, labels)
         if typ == "optimal":
             _check_optimal(c, path)
-        if typ == "optimal" and c.get("init", "zero") not in {"zero", *labels}:
+        init = c.get("init", "zero")
+        if typ == "optimal" and (not isinstance(init, str) or init not in {"zero", *labels}):
             raise SpecError(f"{path}.init", f"expected 'zero' or the label of a controller listed "
                             f"before this one ({', '.join(sorted(labels)) or 'none'}), found {c.get('init')!r}")
         labels.add(label)
@@ -202,7 +203,7 @@ def _check_hierarchical(c: dict, path: str, labels: set) -> None:
     for where in (c.get("model"), (c.get("task") or {}).get("model") if isinstance(c.get("task"), dict) else None):
         if isinstance(where, dict) and "fitted" in where:
             data = where["fitted"].get("data") if isinstance(where["fitted"], dict) else None
-            if data not in labels:
+            if not isinstance(data, str) or data not in labels:
                 raise SpecError(f"{path}.model.fitted.data", f"expected the label of a controller listed before "
                                 f"this one ({', '.join(sorted(labels)) or 'none'}), found {data!r}")
 
@@ -258,7 +259,7 @@ def _fitted_spec(d, task: Task, path: str) -> FittedSpec:
         rows = tuple(rows)
     base = d.get("base")
     bases = {None: None, "point_mass": HighLevelModel.point_mass, "integrator": HighLevelModel.integrator}
-    if base not in bases:
+    if not (base is None or isinstance(base, str)) or base not in bases:
         raise SpecError(f"{path}.base", f"expected point_mass or integrator, found {base!r}")
     if rows is not None and base is None:
         raise SpecError(f"{path}.base", "fitting only some rows needs a base model for the others")
@@ -363,7 +364,7 @@ def _build_paper_study(doc: dict) -> Study:
     _keys(doc, {"name", "description", "study", "outputs"}, "", {"study"})
     st = _need(doc["study"], dict, "study", "study")
     typ = st.get("type")
-    if typ not in STUDIES:
+    if not isinstance(typ, str) or typ not in STUDIES:
         raise SpecError("study.type", f"expected one of {', '.join(sorted(STUDIES))}, found {typ!r}")
     spec_t = STUDIES[typ]
     _keys(st, {"type", *spec_t.defaults}, "study")

@@ -79,8 +79,10 @@ def _build_plant(d: dict, extra: dict) -> Plant:
 def _bound(v, n: int, path: str):
     if v is None:
         return None
+    if isinstance(v, float) and np.isinf(v):
+        return [v] * n
     if isinstance(v, (int, float)) and not isinstance(v, bool):
-        return [float(v)] * n
+        return [float(_number(v, path))] * n
     _need(v, list, path, "bounds")
     if len(v) != n:
         raise SpecError(path, f"expected {n} entries (one per control), found {len(v)}")

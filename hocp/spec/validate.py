@@ -35,8 +35,12 @@ def _number(v, path: str, *, positive=False, integer=False) -> float:
         raise SpecError(path, f"expected a number, found {type(v).__name__} {v!r}"[:200])
     if integer and not isinstance(v, int):
         raise SpecError(path, f"expected an integer, found {v!r}")
-    if not np.isfinite(v) or abs(v) > 1e300:
-        raise SpecError(path, f"expected a finite number, found {v!r}")
+    try:
+        finite = bool(np.isfinite(float(v))) and abs(float(v)) <= 1e300
+    except OverflowError:            # an integer beyond the float range
+        finite = False
+    if not finite:
+        raise SpecError(path, f"expected a finite number, found {v!r}"[:200])
     if positive and not v > 0:
         raise SpecError(path, f"must be > 0, found {v!r}")
     return v

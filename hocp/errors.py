@@ -1,7 +1,7 @@
 """The hocp exception hierarchy (DESIGN.md, house style 5)."""
 from __future__ import annotations
 
-__all__ = ["HocpError", "SpecError", "DimensionError", "SolverError"]
+__all__ = ["HocpError", "SpecError", "DimensionError", "SolverError", "ModelError"]
 
 
 class HocpError(Exception):
@@ -19,6 +19,15 @@ class SpecError(HocpError, ValueError):
         self.path = path
         self.detail = message
         super().__init__(f"{path}: {message}" if path else message)
+
+
+class ModelError(HocpError, ValueError):
+    """The declared model evaluates to non-finite values (``part``: plant a, plant B, task h,
+    cost q, cost terminal), typically from a parameter such as a zero mass or length."""
+
+    def __init__(self, part: str, message: str):
+        self.part = part
+        super().__init__(f"{part}: {message}")
 
 
 class SolverError(HocpError, RuntimeError):

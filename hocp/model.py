@@ -21,7 +21,7 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from .errors import DimensionError, HocpError
+from .errors import DimensionError, HocpError, ModelError
 
 __all__ = [
     "Symbols", "symbols", "Plant", "Task", "Cost", "Problem", "CostBreakdown",
@@ -346,8 +346,27 @@ class Problem:
         self.params = dict(params or {})
         self.p = plant.sym.param_vector(self.params)
         self.F = discretize(plant, self.dt, integrator)
+        self._check_finite()
         cost.check_R(self.x0, self.p)
         self._cost_fns = self._build_cost_functions()
+
+    def _check_finite(self) -> None:
+        """a, B, h, q and the terminal cost are finite at x0: a zero mass or length would
+        otherwise surface later as a NaN deep inside a solver."""
+        sym, c = self.plant.sym, self.cost
+        parts = {"plant a": self.plant.a_expr, "plant B": self.plant.B_expr,
+                 "task h": self.task.h_expr, "cost q": c.q_expr, "cost terminal": c.terminal_expr}
+        f = ca.Function("finite_at_x0", [sym.t, sym.x, sym.p], [ca.densify(e) for e in parts.values()])
+        with np.errstate(all="ignore"):
+            values = f(0.0, self.x0, self.p)
+        for part, v in zip(parts, values):
+            bad = ~np.isfinite(np.array(v, float))
+            if bad.any():
+                where = tuple(int(i) for i in np.argwhere(bad)[0])
+                given = ", ".join(f"{n} = {val:g}" for n, val in zip(sym.params, self.p))
+                raise ModelError(part, f"not finite at x0 = {self.x0.tolist()} (entry {where}) with "
+                                       f"parameters {given or 'none'}; check the parameter values "
+                                       "(a zero mass or length?) and x0")
 
     def _build_cost_functions(self):
         sym, c = self.plant.sym, self.cost

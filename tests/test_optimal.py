@@ -21,7 +21,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 import hocp
-from hocp.errors import DimensionError, SolverError
+from hocp.errors import DimensionError, ModelError, SolverError
 from hocp.optimal import (IPOPT_STATUS, OptimalControl, OptimalResult, active_bounds,
                           optimal_feedback, solve_optimal, trajectory_lq)
 from hocp.plants import point_mass, redundant_sum
@@ -444,10 +444,18 @@ def test_nan_is_reported_as_error_not_returned_silently():
     S = hocp.symbols(["x"], ["u"])
     pl = hocp.Plant(S, 0 * S["x"], 1.0)
     task = hocp.Task(pl, S["x"])
-    pr = hocp.Problem(pl, task, hocp.Cost(S, q=ca.log(S["x"]), R=1.0), dt=0.1, steps=5, x0=[-1.0])
+    # finite at x0 (t = 0), NaN later along the initial guess x = x0: log(x - t) with t > x0
+    pr = hocp.Problem(pl, task, hocp.Cost(S, q=ca.log(S["x"] - S.t), R=1.0), dt=0.1, steps=10, x0=[0.5])
     res = OptimalControl(pr).solve()
     assert res.status == "error" and "Invalid_Number_Detected" in res.message
     assert not res.success
+    # a model that is not finite at x0 itself is refused when the Problem is declared
+    with pytest.raises(ModelError, match=r"cost q: not finite at x0 = \[-1.0\]"):
+        hocp.Problem(pl, task, hocp.Cost(S, q=ca.log(S["x"]), R=1.0), dt=0.1, steps=5, x0=[-1.0])
+    Sm = hocp.symbols(["p", "v"], ["f"], params={"mass": 0.0})
+    plm = hocp.Plant(Sm, ca.vertcat(Sm["v"], 0), ca.vertcat(0, 1 / Sm["mass"]))
+    with pytest.raises(ModelError, match="plant B: .*mass = 0"):
+        hocp.Problem(plm, hocp.Task(plm, Sm["p"]), hocp.Cost(Sm, R=1.0), dt=0.1, steps=5, x0=[0.0, 0.0])
 
 
 def test_status_map_is_explicit():

@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 import yaml
 
-from ..errors import DimensionError, HocpError, SpecError
+from ..errors import DimensionError, HocpError, ModelError, SpecError
 from ..highlevel import HighLevelModel
 from ..model import INTEGRATORS, Plant, Problem, Task
 from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
@@ -412,6 +412,9 @@ def build_study(doc: dict) -> Study:
                            params=tp, integrator=integ, name=name)
         except DimensionError as exc:
             raise SpecError("cost.R" if "cost R" in str(exc) else "x0", str(exc)) from None
+        except ModelError as exc:
+            where = {"plant a": "plant", "plant B": "plant", "task h": "task.h"}.get(exc.part, "cost")
+            raise SpecError(where, str(exc)) from None
         problems.append(prob)
         yt = (np.array(ca.Function("yt", [plant.sym.p], [ca.vertcat(*target)])(p), float).ravel()
               if target is not None else None)
@@ -443,8 +446,11 @@ def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task
             vcost = _build_cost(doc.get("cost"), vtask)
         except SpecError as exc:
             raise SpecError(exc.path, f"{exc.detail} (cost parsed on the outputs of {c.path}.task)") from None
-        o["_problems"] = [Problem(plant, vtask, vcost, dt=pr.dt, steps=pr.steps, x0=pr.x0, params=pr.params,
-                                  integrator=pr.integrator, name=pr.name) for pr in problems]
+        try:
+            o["_problems"] = [Problem(plant, vtask, vcost, dt=pr.dt, steps=pr.steps, x0=pr.x0, params=pr.params,
+                                      integrator=pr.integrator, name=pr.name) for pr in problems]
+        except ModelError as exc:
+            raise SpecError(f"{c.path}.task.h" if exc.part == "task h" else "cost", str(exc)) from None
         task = vtask
         model_spec = own.get("model", model_spec)
         lowlevel = {**lowlevel, **_lowlevel(own.get("lowlevel"), f"{c.path}.task.lowlevel")}

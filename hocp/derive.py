@@ -21,6 +21,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+from .errors import ModelError
 from .model import Task
 
 __all__ = ["phi1", "phi1_sx", "squarings_for", "Derivation", "CompatibilityReport",
@@ -160,6 +161,9 @@ class Derivation:
         """All derived quantities at a state, T by the numeric :func:`phi1` (no symbolic T)."""
         p = self.plant.sym.param_vector() if p is None else np.asarray(p, float)
         H, A, a, B = (np.array(v, float) for v in self._basic(np.asarray(x, float), p))
+        for part, v in (("task H = dh/dx", H), ("plant A = da/dx", A), ("plant a", a), ("plant B", B)):
+            if not np.isfinite(v).all():
+                raise ModelError(part, f"not finite at x = {np.asarray(x, float).tolist()}")
         T = phi1(self.dt * A)
         at, Bt = T @ a, T @ B
         return {"H": H, "A": A, "Ha": H @ a, "HB": H @ B, "T": T, "a_tilde": at, "B_tilde": Bt,

@@ -351,11 +351,13 @@ class Problem:
         self._cost_fns = self._build_cost_functions()
 
     def _check_finite(self) -> None:
-        """a, B, h, q and the terminal cost are finite at x0: a zero mass or length would
-        otherwise surface later as a NaN deep inside a solver."""
+        """a, B, A, h, H, q and the terminal cost are finite at x0: a zero mass or length (or
+        sqrt(p) at p = 0) would otherwise surface later as a NaN deep inside a solver."""
         sym, c = self.plant.sym, self.cost
         parts = {"plant a": self.plant.a_expr, "plant B": self.plant.B_expr,
-                 "task h": self.task.h_expr, "cost q": c.q_expr, "cost terminal": c.terminal_expr}
+                 "plant A = da/dx": ca.jacobian(self.plant.a_expr, sym.x),
+                 "task h": self.task.h_expr, "task H = dh/dx": ca.jacobian(self.task.h_expr, sym.x),
+                 "cost q": c.q_expr, "cost terminal": c.terminal_expr, "cost R": c.R_expr}
         f = ca.Function("finite_at_x0", [sym.t, sym.x, sym.p], [ca.densify(e) for e in parts.values()])
         with np.errstate(all="ignore"):
             values = f(0.0, self.x0, self.p)

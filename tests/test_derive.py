@@ -110,3 +110,15 @@ def test_T_is_differentiable_by_casadi(rng):
     fd = np.column_stack([(np.array(f(x0 + eps * e, p0)) - np.array(f(x0 - eps * e, p0))).ravel() / (2 * eps)
                           for e in np.eye(pl.n_x)])
     np.testing.assert_allclose(np.array(J(x0, p0)), fd, atol=1e-7)
+
+
+def test_non_finite_derivation_is_a_model_error():
+    """h = sqrt(x1) is finite at x1 = 0 but H = dh/dx is not: numeric() names the part."""
+    from hocp.errors import ModelError
+    S = hocp.symbols(["x1", "x2"], ["u"])
+    pl = hocp.Plant(S, ca.vertcat(S["x2"], 0), ca.vertcat(0, 1))
+    task = hocp.Task(pl, ca.sqrt(S["x1"]))
+    d = hocp.Derivation(task, 0.01)
+    assert np.isfinite(d.numeric([1.0, 0.0])["HB_tilde"]).all()
+    with pytest.raises(ModelError, match=r"task H = dh/dx: not finite at x = \[0.0, 0.0\]"):
+        d.numeric([0.0, 0.0])

@@ -454,6 +454,8 @@ def test_nan_is_reported_as_error_not_returned_silently():
         hocp.Problem(pl, task, hocp.Cost(S, q=ca.log(S["x"]), R=1.0), dt=0.1, steps=5, x0=[-1.0])
     Sm = hocp.symbols(["p", "v"], ["f"], params={"mass": 0.0})
     plm = hocp.Plant(Sm, ca.vertcat(Sm["v"], 0), ca.vertcat(0, 1 / Sm["mass"]))
+    with pytest.raises(ModelError, match=r"task H = dh/dx: not finite"):     # h = sqrt(x) at x = 0
+        hocp.Problem(pl, hocp.Task(pl, ca.sqrt(S["x"])), hocp.Cost(S, R=1.0), dt=0.1, steps=5, x0=[0.0])
     with pytest.raises(ModelError, match="plant B: .*mass = 0"):
         hocp.Problem(plm, hocp.Task(plm, Sm["p"]), hocp.Cost(Sm, R=1.0), dt=0.1, steps=5, x0=[0.0, 0.0])
 

@@ -413,7 +413,7 @@ def build_study(doc: dict) -> Study:
         except DimensionError as exc:
             raise SpecError("cost.R" if "cost R" in str(exc) else "x0", str(exc)) from None
         except ModelError as exc:
-            where = {"plant a": "plant", "plant B": "plant", "task h": "task.h"}.get(exc.part, "cost")
+            where = "plant" if exc.part.startswith("plant") else "task.h" if exc.part.startswith("task") else "cost"
             raise SpecError(where, str(exc)) from None
         problems.append(prob)
         yt = (np.array(ca.Function("yt", [plant.sym.p], [ca.vertcat(*target)])(p), float).ravel()
@@ -450,7 +450,7 @@ def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task
             o["_problems"] = [Problem(plant, vtask, vcost, dt=pr.dt, steps=pr.steps, x0=pr.x0, params=pr.params,
                                       integrator=pr.integrator, name=pr.name) for pr in problems]
         except ModelError as exc:
-            raise SpecError(f"{c.path}.task.h" if exc.part == "task h" else "cost", str(exc)) from None
+            raise SpecError(f"{c.path}.task.h" if exc.part.startswith("task") else "cost", str(exc)) from None
         task = vtask
         model_spec = own.get("model", model_spec)
         lowlevel = {**lowlevel, **_lowlevel(own.get("lowlevel"), f"{c.path}.task.lowlevel")}

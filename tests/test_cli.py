@@ -182,3 +182,18 @@ def test_killed_run_leaves_no_output_dir(tmp_path):
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130 and "interrupted" in err and not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_exponent_floats_are_numbers_in_specs_and_overrides(tmp_path, capsys):
+    """YAML 1.1 (PyYAML's default) reads 1e-2 as a string; hocp's loader reads it as YAML 1.2
+    does, in files and in --set, and leaves quoted strings strings."""
+    from hocp.spec import load_study
+    from hocp.spec.loader import _yaml
+    assert _yaml("[1e-9, 2E3, -2.5e+3, 1.0e-5, .5, 3]") == [1e-9, 2000.0, -2500.0, 1e-5, 0.5, 3]
+    assert _yaml("'1e-3'") == "1e-3" and _yaml("e5") == "e5"
+    spec = tmp_path / "s.yaml"
+    spec.write_text("plant: {builtin: point_mass}\ntask: {h: {pos: p}}\nhorizon: {steps: 10, dt: 1e-2}\n"
+                    "x0: [0, 0]\ncost: {R: 1e-3}\n")
+    st = load_study(spec, ["horizon.dt=5e-3"])
+    assert st.problems[0].dt == 0.005
+    assert main(["validate", str(spec)]) == 0, capsys.readouterr().err

@@ -6,6 +6,7 @@ Errors are :class:`~hocp.errors.SpecError` with the YAML key path, e.g.
 from __future__ import annotations
 
 import copy
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -76,8 +77,27 @@ class Study:
     paper_study: tuple[str, dict] | None = None     # (study type, validated options)
 
 
+class _SpecLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2 floats: ``1e-5`` and ``2E3`` are numbers (YAML 1.1,
+    PyYAML's default, reads them as strings and wants ``1.0e-5``). Nothing else changes."""
+
+
+_FLOAT_12 = re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                         |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                         |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                         |[-+]?\.(?:inf|Inf|INF)
+                         |\.(?:nan|NaN|NAN))$""", re.X)
+_SpecLoader.yaml_implicit_resolvers = {k: [r for r in v if r[0] != "tag:yaml.org,2002:float"]
+                                       for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_SpecLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
+
+
+def _yaml(text: str):
+    return yaml.load(text, Loader=_SpecLoader)     # noqa: S506 - a SafeLoader subclass
+
+
 def load_spec(path: str | Path) -> dict:
-    """Read a YAML file with ``yaml.safe_load``; errors become SpecError."""
+    """Read a YAML file with the safe loader (YAML 1.2 floats); errors become SpecError."""
     p = Path(path)
     if not p.is_file():
         raise SpecError("", f"spec file not found: {p}")
@@ -88,7 +108,7 @@ def load_spec(path: str | Path) -> dict:
     if len(text) > 2_000_000:
         raise SpecError("", f"{p}: spec larger than 2 MB")
     try:
-        doc = yaml.safe_load(text)
+        doc = _yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
@@ -126,7 +146,7 @@ def apply_overrides(doc: dict, overrides: list[str]) -> dict:
             raise SpecError(item, "--set expects key.path=value")
         key, raw = item.split("=", 1)
         try:
-            value = yaml.safe_load(raw)
+            value = _yaml(raw)
         except yaml.YAMLError:
             raise SpecError(key, f"--set: cannot parse value {raw!r} as YAML") from None
         parts = _split_path(key.strip())

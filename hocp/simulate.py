@@ -105,7 +105,11 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
         x = x0.copy()
         X[r, 0] = x
         for k in range(N):
-            u, info = controller.step(x, k)
+            try:
+                u, info = controller.step(x, k)
+            except SolverError as exc:
+                raise SolverError(f"simulation of {label or controller.label!r}, rollout {r}, step {k} "
+                                  f"(t = {k * problem.dt:g}, max |x| = {np.abs(x).max():.3g}): {exc}") from None
             u = np.asarray(u, float).reshape(n_u)
             if info is not None:
                 statuses[info.status] += 1

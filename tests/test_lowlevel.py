@@ -182,3 +182,23 @@ def test_consistent_rank_deficient_constraint_is_solved_exactly():
     s = ll.step([0.7], np.array([0.3, -0.2]))
     assert s.fallback is None and s.form == "explicit" and s.rank == 1
     np.testing.assert_allclose(s.u, [2.0 * 0.7], rtol=1e-12)
+
+
+def test_simulation_names_where_a_controller_step_failed():
+    """A low-level failure inside simulate says which controller, rollout, step and state size."""
+    from hocp.errors import SolverError
+    pr = point_mass_problem()
+
+    class Failing:
+        label = "failing"
+
+        def reset(self):
+            pass
+
+        def step(self, x, k):
+            if k == 3:
+                raise SolverError("low-level step produced a non-finite control")
+            return np.zeros(1), None
+
+    with pytest.raises(SolverError, match=r"simulation of 'failing', rollout 0, step 3 \(t = 0.03, max \|x\| = "):
+        hocp.simulate(pr, Failing())

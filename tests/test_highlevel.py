@@ -485,7 +485,7 @@ def test_noise_aware_trajopt_gains_minimise_the_exact_expected_cost():
     np.testing.assert_array_equal(noisy.v, det.v)           # the nominal is the deterministic optimum
     E = lambda pol: _expected_cost_linear(A, B, R, W, target, prob.x0, dt, pol, sigma)  # noqa: E731
 
-    def gradient(pol, h=1e-6):
+    def gradient(pol, h=1e-3):      # E is close to quadratic in each gain: a large step, little round-off
         g = np.zeros_like(pol.K)
         for idx in np.ndindex(*pol.K.shape):
             Kp, Km = pol.K.copy(), pol.K.copy()
@@ -495,7 +495,7 @@ def test_noise_aware_trajopt_gains_minimise_the_exact_expected_cost():
         return g
 
     g_noisy, g_det = gradient(noisy.policy), gradient(det.policy)
-    assert np.abs(g_noisy).max() < 1e-6 * np.abs(g_det).max()
+    assert np.abs(g_noisy).max() < 1e-7 * np.abs(g_det).max()
     assert E(noisy.policy) < E(det.policy)
     assert np.abs(noisy.policy.K - det.policy.K).max() > 1e-2 * np.abs(det.policy.K).max()
     # and the closed loop in hocp.simulate agrees with the exact expectation (Monte Carlo)

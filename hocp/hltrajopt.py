@@ -75,7 +75,7 @@ from ._fast import FastFunction
 from .controllers import HierarchicalController
 from .errors import DimensionError, HocpError
 from .highlevel import AffinePolicy
-from .lowlevel import _RANK_RTOL, LowLevelController
+from .lowlevel import LowLevelController, chol_rank_ok_batch
 from .model import CostBreakdown
 from .sensitivity import LowLevelSensitivity
 
@@ -265,13 +265,7 @@ class HighLevelTrajOpt:
             return False
         if self._dropped_rows and np.abs(c[self._dropped_rows]).max() > 1e-9 * (np.abs(c).max() + 1e-300):
             return False          # inconsistent: X u = c has no solution at some step
-        S = 0.5 * (S + S.transpose(0, 2, 1))
-        try:
-            L = np.linalg.cholesky(S)
-        except np.linalg.LinAlgError:
-            return False
-        d2 = np.diagonal(L, axis1=1, axis2=2) ** 2
-        if not (d2.min(axis=1) > _RANK_RTOL * np.maximum(d2.max(axis=1), np.abs(S).max(axis=(1, 2)))).all():
+        if not chol_rank_ok_batch(0.5 * (S + S.transpose(0, 2, 1))):
             return False
         xs = np.vstack([self.problem.x0, xn.T])
         if not np.isfinite(xs).all():

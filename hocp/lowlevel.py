@@ -81,9 +81,20 @@ def _chol_rank_ok(S: np.ndarray) -> np.ndarray | None:
     L, info = dpotrf(S, lower=1, clean=0)
     if info != 0:
         return None
-    dg = L.diagonal()
+    dg = L.diagonal()           # scalar arithmetic: this runs at every explicit step
     d2min, d2max = float(dg.min()) ** 2, float(dg.max()) ** 2
     return L if d2min > _RANK_RTOL * max(d2max, float(np.abs(S).max())) else None
+
+
+def chol_rank_ok_batch(S: np.ndarray) -> bool:
+    """The test of :func:`_chol_rank_ok` on a stack (N, n, n) of symmetric matrices, vectorised:
+    True when every one is numerically positive definite."""
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return False
+    d2 = np.diagonal(L, axis1=1, axis2=2) ** 2
+    return bool(np.all(d2.min(axis=1) > _RANK_RTOL * np.maximum(d2.max(axis=1), np.abs(S).max(axis=(1, 2)))))
 
 
 def weighted_pinv_solve(X: np.ndarray, c: np.ndarray, W: np.ndarray,

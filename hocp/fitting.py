@@ -33,7 +33,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from .errors import DimensionError
+from .errors import DimensionError, HocpError
 from .highlevel import HighLevelModel
 from .model import Problem, _check_free
 from .simulate import Rollouts
@@ -283,6 +283,7 @@ class FitHistory:
     reports: tuple[FitReport | None, ...]    # None for the initial model
     rollouts: tuple[Rollouts, ...]
     costs: np.ndarray                        # mean total cost of each rollout set
+    stopped: str | None = None               # why the loop ended before ``iterations`` (else None)
 
     @property
     def best(self) -> int:
@@ -290,7 +291,7 @@ class FitHistory:
         return int(np.argmin(self.costs))
 
     def as_dict(self) -> dict:
-        return {"costs": self.costs.tolist(), "best": self.best,
+        return {"costs": self.costs.tolist(), "best": self.best, "stopped": self.stopped,
                 "variance_explained": [None if r is None else r.as_dict()["variance_explained"]
                                        for r in self.reports]}
 
@@ -305,12 +306,25 @@ def iterate_fit(problem: Problem, model: HighLevelModel,
     (``report`` is None for the initial model, else the fit's :class:`FitReport`, whose
     ``R_v`` is the fitted cost model) and returns the :class:`Rollouts` it produces. The
     initial model is evaluated too, so there are ``iterations + 1`` rollout sets.
+
+    A refitted model whose design or rollouts fail (:class:`~hocp.errors.HocpError`, e.g. a
+    closed loop that diverges) ends the loop: the history keeps the rounds before it and says
+    why in ``stopped``. A failure of the initial model is raised.
     """
     if not (isinstance(iterations, (int, np.integer)) and iterations >= 1):
         raise ValueError(f"iterate_fit iterations: must be an integer >= 1, got {iterations!r}")
     models, reports, rolls = [model], [None], []
+    stopped = None
     for i in range(iterations + 1):
-        ro = design_and_simulate(models[-1], reports[-1])
+        try:
+            ro = design_and_simulate(models[-1], reports[-1])
+        except HocpError as exc:
+            if i == 0:
+                raise
+            stopped = f"round {i} ({models[-1].name}) failed: {exc}"
+            models.pop()
+            reports.pop()
+            break
         if not isinstance(ro, Rollouts):
             raise TypeError(f"iterate_fit: design_and_simulate must return Rollouts, got {type(ro).__name__}")
         rolls.append(ro)
@@ -321,7 +335,7 @@ def iterate_fit(problem: Problem, model: HighLevelModel,
         models.append(m)
         reports.append(rep)
     costs = np.array([float(ro.cost_total.mean()) for ro in rolls])
-    return FitHistory(tuple(models), tuple(reports), tuple(rolls), costs)
+    return FitHistory(tuple(models), tuple(reports), tuple(rolls), costs, stopped)
 
 
 def _null_basis(H: np.ndarray) -> np.ndarray:

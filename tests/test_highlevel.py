@@ -376,6 +376,25 @@ def test_iterate_fit_section_34():
         np.testing.assert_allclose(rep.variance_explained, 1.0, atol=1e-8)
         np.testing.assert_allclose(rep.F, m["M"], atol=1e-7)
     assert hist.costs[1] < hist.costs[0] and hist.best > 0
+    assert hist.stopped is None
+    # a refitted design whose closed loop fails ends the loop, keeping the rounds before it
+    from hocp.errors import SolverError
+
+    def fails_on_round_2(model, report):
+        if model.name == "fitted-2":
+            raise SolverError("simulation diverged")
+        return design_and_simulate(model, report)
+
+    cut = iterate_fit(prob, hocp.HighLevelModel.integrator(prob.task), fails_on_round_2, vt, iterations=3)
+    assert len(cut.models) == len(cut.rollouts) == len(cut.reports) == len(cut.costs) == 2
+    assert cut.stopped.startswith("round 2 (fitted-2) failed: simulation diverged")
+    np.testing.assert_allclose(cut.costs, hist.costs[:2], rtol=1e-12)
+
+    def always_fails(model, report):
+        raise SolverError("the initial design diverged")
+
+    with pytest.raises(SolverError, match="initial design"):      # round 0 is raised, not cut
+        iterate_fit(prob, hocp.HighLevelModel.integrator(prob.task), always_fails, vt, iterations=1)
 
 
 def test_section51_fitted_manipulator_dynamics_paper_numbers():

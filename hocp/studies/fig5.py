@@ -67,7 +67,9 @@ summary.json ``study`` keys:
   over targets; ``deviation_*`` is the signed perpendicular distance of largest magnitude,
   positive on the upper side of the line (for a vertical reach: the +x side)
 - ``iteration_costs``: mean total cost of the model used for each round of data (trivial
-  first); ``r2_accel_by_iteration``, ``r2_cost_by_iteration``: of every fit
+  first); ``r2_accel_by_iteration``, ``r2_cost_by_iteration``: of every fit;
+  ``fit_loop_stopped``: None, or why the loop ended early (a refitted design whose closed
+  loop diverged; "adapted" is then the last round that ran, and the study is marked failed)
 - ``optimal_status`` (per target), ``optimal_iterations``, ``seconds``
 
 trajectories.npz: ``t``, ``targets`` (targets, 2), ``start_hand``, and per controller
@@ -81,7 +83,7 @@ import time
 
 import numpy as np
 
-from ..errors import SpecError
+from ..errors import SolverError, SpecError
 from . import StudyOutput, StudyType, register_study
 
 __all__ = ["DEFAULTS", "reaching_setup", "end_effector_force", "trivial_R_v", "reach",
@@ -230,6 +232,8 @@ def run(o: dict, progress=None) -> StudyOutput:
     t0 = time.perf_counter()
     setup = reaching_setup(o)
     hist, runs = _adapt(o, setup)
+    if len(runs) < 2:
+        raise SolverError(f"fig5: no adapted design to compare: {hist.stopped}")
     res = {"trivial": runs[0], "adapted": runs[-1]}
     opt = _optimum(setup, runs[-1]) if o["compute_optimum"] else None
     if progress is not None:
@@ -237,7 +241,7 @@ def run(o: dict, progress=None) -> StudyOutput:
     study = _study_dict(o, setup, hist, res, opt)
     study["seconds"] = time.perf_counter() - t0
     arrays = _arrays(setup, res, opt)
-    failed = opt is not None and any(not r.success for r in opt)
+    failed = (opt is not None and any(not r.success for r in opt)) or hist.stopped is not None
     return StudyOutput(study=study, arrays=arrays, figures={"fig5": figure(study, arrays)}, failed=failed)
 
 
@@ -302,7 +306,7 @@ def _study_dict(o: dict, setup: dict, hist, res: dict, opt) -> dict:
         "gravity_cost": {k: float(pc[k]["gravity"].mean()) for k in ctrl}, "hold_cost": g0,
         "path_curvature": {k: float(pc[k]["curv"].mean()) for k in ctrl},
         "per_target": per_target,
-        "iteration_costs": hist.costs.tolist(),
+        "iteration_costs": hist.costs.tolist(), "fit_loop_stopped": hist.stopped,
         "r2_accel_by_iteration": [float(r.variance_explained_pooled) for r in hist.reports[1:]],
         "r2_cost_by_iteration": [float(r.variance_explained_cost) for r in hist.reports[1:]],
         "optimal_status": None if opt is None else [r.status for r in opt],

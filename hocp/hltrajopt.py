@@ -58,9 +58,10 @@ its quadratic part adds sigma^2 S^T D S, D = diag(F_u,i^T V_xx' F_u,i), to Q_vv,
 Q_xx of that last backward pass. The nominal trajectory stays the deterministic optimum,
 as for :func:`hocp.optimal.optimal_feedback` with ``noise_sigma``; for a linear plant and low
 level the gains are then the optimal linear feedback of the multiplicative-noise LQ problem.
-Beyond the linearisation they are a model, not a guarantee: on the 2-link arm of
-tests/specs/good/manipulator_fit_trajopt.yaml (y = [p; pd], 50% noise, 200 rollouts) they
-lower the median cost by 21% (5.9e-4 vs 7.5e-4), but 3 rollouts diverge instead of 1.
+Beyond the linearisation they are a model, not a guarantee: for the 2-link arm and the
+``implicit`` controller of tests/specs/good/manipulator_fit_trajopt.yaml (y = [p; pd]), run
+under 50% noise with 200 rollouts, they lower the median cost by 21% (5.9e-4 vs 7.5e-4), but
+3 rollouts diverge instead of 1.
 """
 from __future__ import annotations
 

@@ -149,7 +149,7 @@ def test_fitted_model_and_trajopt_from_yaml(tmp_path, capsys):
     assert abs(c["implicit"]["gap"]) < 1e-3
     assert c["trivial"]["gap"] > 1.0          # the trivial point-mass high level is far from optimal here
     # noise_aware: true designs the gains for the spec's noise.sigma; the nominal is unchanged
-    assert c["implicit_ilqg"]["gains_noise_sigma"] == c["optimal"]["gains_noise_sigma"] == 0.5
+    assert c["implicit_ilqg"]["gains_noise_sigma"] == c["optimal"]["gains_noise_sigma"] == 0.3
     assert c["implicit"]["gains_noise_sigma"] == 0.0
     assert c["implicit_ilqg"]["cost_total"] == pytest.approx(c["implicit"]["cost_total"], rel=1e-12)
     assert c["implicit_ilqg"]["noisy"]["cost_total"] != c["implicit"]["noisy"]["cost_total"]

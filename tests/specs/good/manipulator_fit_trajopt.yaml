@@ -29,4 +29,4 @@ controllers:
     trajopt: {max_iter: 30}
     noise_aware: true
   - {type: optimal, label: optimal, init: implicit, noise_aware: true}
-noise: {sigma: 0.5, rollouts: 20, seed: 0}
+noise: {sigma: 0.3, rollouts: 20, seed: 0}

@@ -61,7 +61,7 @@ level the gains are then the optimal linear feedback of the multiplicative-noise
 Beyond the linearisation they are a model, not a guarantee: for the 2-link arm and the
 ``implicit`` controller of tests/specs/good/manipulator_fit_trajopt.yaml (y = [p; pd]), run
 under 50% noise with 200 rollouts, they lower the median cost by 21% (5.9e-4 vs 7.5e-4), but
-3 rollouts diverge instead of 1.
+3 rollouts diverge instead of 1 (that path folds the elbow through the singular q2 = pi).
 """
 from __future__ import annotations
 

@@ -136,7 +136,7 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None):
                  design_time_s=t_design, rollout_time_s=det.wall_time_s,
                  solve_time_s=t_design + det.wall_time_s,
                  lowlevel={k: d[k] for k in ("statuses", "fallbacks", "max_constraint_residual",
-                                             "mean_step_time_s")})
+                                             "mean_step_time_s", "min_singular_ratio")})
     if spec.type == "optimal" or spec.options.get("design") == "trajopt":
         entry["gains_noise_sigma"] = noise_aware_sigma(spec.options, study.noise)
     if fitted is not None:

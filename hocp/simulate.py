@@ -75,6 +75,24 @@ class Rollouts:
         return plot_rollouts(self, signals=signals, ax=ax)
 
 
+def _min_singular_ratio(matrices: list) -> float | None:
+    """Smallest sigma_min / sigma_max of the low-level constraint matrices X (H B or H B~)
+    over all steps: near 0 the step passes close to a singularity of the task (a stretched
+    or folded arm), where u(v, x) is ill-conditioned. Rows of X that are exactly zero
+    (y = [p; pd] without the predictive step, eq. 52) carry no constraint and are left out;
+    None without low-level steps or when X is zero."""
+    if not matrices:
+        return None
+    Xs = np.stack(matrices)
+    s = np.linalg.svd(Xs, compute_uv=False)                       # descending per step
+    rank_max = np.minimum(Xs.shape[1] - (np.abs(Xs).max(axis=2) == 0).sum(axis=1), Xs.shape[2])
+    ok = (rank_max >= 1) & (s[:, 0] > 0)
+    if not ok.any():
+        return None
+    idx = np.nonzero(ok)[0]
+    return float(np.min(s[idx, rank_max[idx] - 1] / s[idx, 0]))
+
+
 def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int = 1,
              rng: np.random.Generator | None = None, clip: bool = True,
              label: str | None = None, x0=None, progress=None) -> Rollouts:
@@ -98,6 +116,7 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
     UA = np.zeros((rollouts, N, n_u))
     statuses, fallbacks = Counter(), Counter()
     max_residual, step_time = 0.0, 0.0
+    constraint_matrices = []           # X of every low-level step, for the conditioning
     F = FastFunction(problem.F)
     t_start = time.perf_counter()
     for r in range(rollouts):
@@ -117,6 +136,8 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
                     fallbacks[info.fallback] += 1
                 max_residual = max(max_residual, info.residual)
                 step_time += info.time_s
+                if getattr(info, "X", None) is not None:
+                    constraint_matrices.append(info.X)
             ua = u * (1.0 + sigma * rng.standard_normal(n_u)) if sigma > 0 else u
             if clip:
                 ua = np.clip(ua, plant.u_lb, plant.u_ub)
@@ -137,7 +158,8 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
     n_steps = rollouts * N
     diag = {"controller_steps": n_steps, "mean_step_time_s": (step_time / n_steps) if statuses else None,
             "statuses": dict(statuses), "fallbacks": dict(fallbacks),
-            "max_constraint_residual": max_residual if statuses else None}
+            "max_constraint_residual": max_residual if statuses else None,
+            "min_singular_ratio": _min_singular_ratio(constraint_matrices)}
     return Rollouts(label=label or getattr(controller, "label", "controller"), t=problem.times,
                     x=X, u=U, u_applied=UA, y=Y, state_names=plant.sym.states,
                     control_names=plant.sym.controls, output_names=task.outputs,

@@ -202,3 +202,41 @@ def test_simulation_names_where_a_controller_step_failed():
 
     with pytest.raises(SolverError, match=r"simulation of 'failing', rollout 0, step 3 \(t = 0.03, max \|x\| = "):
         hocp.simulate(pr, Failing())
+
+
+def test_min_singular_ratio_flags_a_task_singularity():
+    """simulate reports min sigma_min / sigma_max of X over the steps. 2-link arm, y = hand
+    position, H B~ = dt/2 J M^-1: at the stretched pose q2 = 0 it is exactly singular (ratio 0);
+    the reference is numpy's SVD of J M^-1 at the states the rollout visited. Exactly zero rows
+    (y = [p; pd], eq. 52) are left out: the point mass gives 1."""
+    from hocp.plants import make_plant, manipulator_functions
+    arm = make_plant("planar_manipulator", {"n": 2})
+    task = hocp.Task(arm, ca.vertcat(arm.signals["hand_x"], arm.signals["hand_y"]), outputs=["px", "py"])
+    cost = hocp.Cost(arm.sym, task=task, R=1e-3, terminal_y=ca.sumsqr(task.y))
+    for q2, expect_zero in ((0.0, True), (1.2, False)):
+        pr = hocp.Problem(arm, task, cost, dt=0.01, steps=5, x0=[0.3, q2, 0.0, 0.0])
+        ll = hocp.LowLevelController(pr, hocp.HighLevelModel.integrator(task))
+        pol = hocp.AffinePolicy(np.zeros((5, 2)), np.zeros((5, 2, 2)), np.zeros((5, 2)))
+        ro = hocp.simulate(pr, hocp.HierarchicalController(ll, pol))
+        ratio = ro.diagnostics["min_singular_ratio"]
+        f = manipulator_functions(2)
+        ref = []
+        for x in ro.x[0, :-1]:
+            b = f.batch(x[None, :2], x[None, 2:])
+            s = np.linalg.svd(b["J"][0] @ np.linalg.inv(b["M"][0]), compute_uv=False)
+            ref.append(s[-1] / s[0])
+        if expect_zero:
+            assert ratio < 1e-12
+        else:
+            assert ratio == pytest.approx(min(ref), rel=1e-6)
+    pm = hocp.Problem(*point_mass_pd_parts(), dt=0.01, steps=5, x0=[0.0, 0.0])
+    ll = hocp.LowLevelController(pm, hocp.HighLevelModel.point_mass(pm.task), predictive="never")
+    ro = hocp.simulate(pm, hocp.design_reduced_lq(ll))
+    assert ro.diagnostics["min_singular_ratio"] == 1.0
+
+
+def point_mass_pd_parts():
+    from hocp.plants import make_plant
+    pl = make_plant("point_mass", {"mass": 2.0})
+    task = hocp.Task(pl, ca.vertcat(pl.sym["p"], pl.sym["v"]), outputs=["pos", "vel"])
+    return pl, task, hocp.Cost(pl.sym, task=task, R=0.01, terminal_y=ca.sumsqr(task.y - ca.DM([1.0, 0.0])))

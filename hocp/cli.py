@@ -190,6 +190,10 @@ def _run(args) -> int:
     return EXIT_OK
 
 
+#: ``hocp run`` notes a controller whose low-level X came closer than this to singular
+SINGULAR_NOTE = 1e-2
+
+
 def _print_table(summary: dict) -> None:
     rows = summary["controllers"]
     if not rows:
@@ -203,6 +207,11 @@ def _print_table(summary: dict) -> None:
         fmt = lambda v, w, f: f"{v:>{w}{f}}" if isinstance(v, (int, float)) else f"{'-':>{w}}"  # noqa: E731
         print(f"{label:<18}{str(e.get('status')):<12}{fmt(e.get('cost_total'), 12, '.5g')}"
               f"{fmt(noisy, 14, '.5g')}{fmt(g, 9, '.3f')}{fmt(e.get('solve_time_s'), 10, '.3f')}")
+    for label, e in rows.items():
+        ratio = (e.get("lowlevel") or {}).get("min_singular_ratio")
+        if ratio is not None and ratio < SINGULAR_NOTE:
+            print(f"note: {label}: the low-level constraint H B came within sigma_min / sigma_max = "
+                  f"{ratio:.2g} of singular (a task singularity); u(v, x) is ill-conditioned there")
 
 
 def main(argv: list[str] | None = None) -> int:

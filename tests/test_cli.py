@@ -153,6 +153,13 @@ def test_fitted_model_and_trajopt_from_yaml(tmp_path, capsys):
     assert c["implicit"]["gains_noise_sigma"] == 0.0
     assert c["implicit_ilqg"]["cost_total"] == pytest.approx(c["implicit"]["cost_total"], rel=1e-12)
     assert c["implicit_ilqg"]["noisy"]["cost_total"] != c["implicit"]["noisy"]["cost_total"]
+    # the path folds the elbow through q2 = pi: the implicit hierarchies' X nears singular
+    from hocp.cli import _print_table
+    assert c["implicit"]["lowlevel"]["min_singular_ratio"] < 1e-2 < c["trivial"]["lowlevel"]["min_singular_ratio"]
+    capsys.readouterr()
+    _print_table(json.loads((out / "summary.json").read_text()))
+    notes = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("note:")]
+    assert [n.split(":")[1].strip() for n in notes] == ["implicit", "implicit_ilqg"]
 
 
 def test_debug_flag_after_the_subcommand(tmp_path):

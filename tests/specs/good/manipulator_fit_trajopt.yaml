@@ -31,5 +31,5 @@ controllers:
   - {type: optimal, label: optimal, init: implicit, noise_aware: true}
 # The optimal path folds the elbow through q2 = pi (2.09 -> 4.72 rad), where J is singular: the
 # y = [p; pd] hierarchies' low level u = M J^-1 v is ill-conditioned there, and under noise some
-# rollouts swing far off (at 50% noise about 1 in 100 diverges); the optimum's TVLQR does not.
+# rollouts swing far off (at 50% noise 1-3 of 200 diverged); the optimum's TVLQR does not.
 noise: {sigma: 0.3, rollouts: 20, seed: 0}

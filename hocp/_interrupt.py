@@ -22,9 +22,8 @@ def _record(signum, frame):
     raise KeyboardInterrupt
 
 
-def terminate(signum, frame):
-    """SIGTERM handler of the CLI: the same clean-up as Ctrl-C, and never lost in a solve."""
-    _record(signum, frame)
+#: SIGTERM handler of the CLI: the same clean-up as Ctrl-C, and never lost in a solve
+terminate = _record
 
 
 def requested() -> bool:

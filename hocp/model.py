@@ -16,6 +16,7 @@ Cost convention (documented in docs/outputs.md): the total cost of a trajectory 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Mapping, Sequence
 
 import casadi as ca
@@ -326,6 +327,19 @@ def discretize(plant: Plant, dt: float, method: str = DEFAULT_INTEGRATOR) -> ca.
     return ca.Function(f"F_{method}", [x, u, p], [xn], ["x", "u", "p"], ["x_next"])
 
 
+@lru_cache(maxsize=64)
+def _finite_check_function(plant: Plant, task: Task, cost: Cost) -> tuple[tuple[str, ...], ca.Function]:
+    """(part names, Function (t, x, p) -> the parts) for Problem's finiteness check, built once
+    per plant, task and cost (a Problem per target or parameter value reuses it)."""
+    sym = plant.sym
+    parts = {"plant a": plant.a_expr, "plant B": plant.B_expr,
+             "plant A = da/dx": ca.jacobian(plant.a_expr, sym.x),
+             "task h": task.h_expr, "task H = dh/dx": ca.jacobian(task.h_expr, sym.x),
+             "cost q": cost.q_expr, "cost terminal": cost.terminal_expr, "cost R": cost.R_expr}
+    f = ca.Function("finite_at_x0", [sym.t, sym.x, sym.p], [ca.densify(e) for e in parts.values()])
+    return tuple(parts), f
+
+
 class Problem:
     """Plant + task + cost + horizon + initial state + parameter values: one study."""
 
@@ -353,12 +367,8 @@ class Problem:
     def _check_finite(self) -> None:
         """a, B, A, h, H, q and the terminal cost are finite at x0: a zero mass or length (or
         sqrt(p) at p = 0) would otherwise surface later as a NaN deep inside a solver."""
-        sym, c = self.plant.sym, self.cost
-        parts = {"plant a": self.plant.a_expr, "plant B": self.plant.B_expr,
-                 "plant A = da/dx": ca.jacobian(self.plant.a_expr, sym.x),
-                 "task h": self.task.h_expr, "task H = dh/dx": ca.jacobian(self.task.h_expr, sym.x),
-                 "cost q": c.q_expr, "cost terminal": c.terminal_expr, "cost R": c.R_expr}
-        f = ca.Function("finite_at_x0", [sym.t, sym.x, sym.p], [ca.densify(e) for e in parts.values()])
+        sym = self.plant.sym
+        parts, f = _finite_check_function(self.plant, self.task, self.cost)
         with np.errstate(all="ignore"):
             values = f(0.0, self.x0, self.p)
         for part, v in zip(parts, values):

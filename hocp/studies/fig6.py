@@ -193,9 +193,7 @@ def _hierarchy(setup, key, target, o, J_ref, U_init, form: str | None = None):
     sigma = o["noise_sigma"] if o["noise_aware_hierarchy"] else 0.0
     opt = HighLevelTrajOpt(ll, max_iter=o["trajopt_max_iter"], ftol=ftol, tol=1e-2 * ftol, noise_sigma=sigma)
     res = opt.solve(_v_reproducing(ll, pr, U_init))
-    ctrl = opt.controller(res, LABELS[key])
-    ctrl.feedback_mu = res.feedback_regularization
-    return ctrl, res, ll
+    return opt.controller(res, LABELS[key]), res, ll
 
 
 def _best(sols: dict) -> str:
@@ -339,7 +337,7 @@ def _study_dict(o: dict, setup: dict, per: list, seconds_trajopt: dict) -> dict:
          "trajopt": {k: {"statuses": dict(Counter(p["hier"][k]["res"].status for p in per)),
                          "iterations": [int(p["hier"][k]["res"].iterations) for p in per],
                          "final_mu": [float(p["hier"][k]["res"].regularization) for p in per],
-                         "feedback_mu": [float(p["hier"][k]["ctrl"].feedback_mu) for p in per],
+                         "feedback_mu": [float(p["hier"][k]["res"].feedback_regularization) for p in per],
                          "gains_noise_sigma": [float(p["hier"][k]["res"].noise_sigma) for p in per],
                          "seconds": seconds_trajopt[k]} for k in HIERARCHIES},
          "optimal_nlp": {"zero_start_statuses": dict(Counter(p["nlp_status"] for p in per)),

@@ -171,15 +171,17 @@ class HighLevelTrajOpt:
         self._stage, self._terminal, self._cost = self._cost_functions()
         self._h = pr.task.h.map(self.N + 1)
         self._H = lowlevel.derivation.H.map(self.N)
-        self._dropped_rows: list[int] = []
-        self._compiled = (self._compile_rollout()
-                          if compiled and lowlevel.form == "explicit" and not pr.plant.bounded else None)
+        #: the compiled rollout and the rows of X it drops (None: rollouts are stepwise)
+        self._compiled, self._dropped_rows = (self._compile_rollout()
+                                              if compiled and lowlevel.form == "explicit"
+                                              and not pr.plant.bounded else (None, []))
         #: rollouts done by the compiled Function / redone step by step (rank-deficient S)
         self.rollout_counts = {"compiled": 0, "stepwise": 0}
 
-    def _compile_rollout(self) -> FastFunction | None:
-        """(x0, [v_bar; k; vec K; x_bar] per step, alpha, p) -> x, u, v, vec S over the
-        horizon, the explicit low level (eq. 11) solved symbolically at each step."""
+    def _compile_rollout(self) -> tuple[FastFunction | None, list[int]]:
+        """(x0, [v_bar; k; vec K; x_bar] per step, alpha, p) -> x, u, v, vec S, c over the
+        horizon, the explicit low level (eq. 11) solved symbolically at each step; and the
+        structurally zero rows of X it leaves out."""
         ll, pr = self.lowlevel, self.problem
         n_x, n_v = self.n_x, self.n_v
         x, p = ll.problem.plant.sym.x, ll.problem.plant.sym.p
@@ -194,15 +196,15 @@ class HighLevelTrajOpt:
         # carry no control: they are dropped, and their c must vanish (checked per rollout)
         rows = [i for i in range(X.size1()) if not X[i, :].is_zero()]
         if not rows:
-            return None
-        self._dropped_rows = [i for i in range(X.size1()) if i not in rows]
+            return None, []
+        dropped = [i for i in range(X.size1()) if i not in rows]
         Xr, cr = X[rows, :], c[rows]
         WiXt = ca.mtimes(ca.DM(ll.W_inv), Xr.T) if ll.W_inv is not None else ca.solve(W, Xr.T)
         S = ca.mtimes(Xr, WiXt)
         u = ca.mtimes(WiXt, ca.solve(S, cr))
         xn = pr.F(x, u, p)
         step = ca.Function("step", [x, col, alpha, p], [xn, u, v, ca.vec(S), c])
-        return FastFunction(step.mapaccum("rollout", self.N))
+        return FastFunction(step.mapaccum("rollout", self.N)), dropped
 
     def _cost_functions(self) -> tuple[FastFunction, FastFunction, FastFunction]:
         """Stage derivatives (mapped over N), terminal derivatives, and the true cost J."""

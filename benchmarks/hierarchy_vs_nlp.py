@@ -8,13 +8,13 @@ eq. 11/37) and with u in [0, 1] (bounded QP low level, Clarabel, as in Section 5
 Hierarchy rows (everything from the Problem object on is timed, construction included):
 
 - ``trajopt (eq. 37)``: LowLevelController(implicit model) + iLQR on v through the augmented
-  plant (hocp.hltrajopt, default tolerances; and with the looser ftol = 1e-3) + one
+  plant (hocp.highlevel.trajopt, default tolerances; and with the looser ftol = 1e-3) + one
   closed-loop rollout (hocp.simulate).
   ``stepwise rollouts``: the same with ``compiled=False`` (N Python-level low-level steps per
   rollout instead of the compiled rollout of the explicit low level; the QP low level is
   always stepwise).
 - ``fitted LQ (eq. 58-59)``: one excitation rollout (integrator model, random v), a least-
-  squares fit of y' = F y + f0 + G v~ (v~ = H B u) and r~ (hocp.fitting), the low level on
+  squares fit of y' = F y + f0 + G v~ (v~ = H B u) and r~ (hocp.highlevel.fitting), the low level on
   the fitted model, the reduced LQ (design_reduced_lq) + one closed-loop rollout.
 
 NLP rows: ``OptimalControl(problem)`` (transcription + nlpsol, expand=True) + ``solve()``;
@@ -39,8 +39,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 import hocp  # noqa: E402
 from conftest import nonlinear_plant  # noqa: E402
-from hocp.fitting import fit_rollouts  # noqa: E402
-from hocp.hltrajopt import HighLevelTrajOpt  # noqa: E402
+from hocp.highlevel.fitting import fit_rollouts  # noqa: E402
+from hocp.highlevel.trajopt import HighLevelTrajOpt  # noqa: E402
 from hocp.optimal import OptimalControl  # noqa: E402
 
 STEPS, DT = 100, 0.01

@@ -1,5 +1,5 @@
 """Compiled against step-by-step rollouts in the high-level trajectory optimisation
-(hocp.hltrajopt, explicit low level, implicit method eq. 37), side by side on one machine.
+(hocp.highlevel.trajopt, explicit low level, implicit method eq. 37), side by side on one machine.
 
 Problems: the 2-link arm with gravity reaching with y = [p; pd] (the spec
 tests/specs/good/manipulator_fit_trajopt.yaml, controller ``implicit``: G = [0; I], 100 steps,
@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import hocp  # noqa: E402
 from conftest import nonlinear_plant  # noqa: E402
 from hierarchy_vs_nlp import machine  # noqa: E402
-from hocp.hltrajopt import HighLevelTrajOpt  # noqa: E402
+from hocp.highlevel.trajopt import HighLevelTrajOpt  # noqa: E402
 from hocp.spec import load_study  # noqa: E402
 
 

@@ -5,18 +5,17 @@ Implements Todorov, Li & Pan, "From task parameters to motor synergies" (2005).
 from __future__ import annotations
 
 from .analysis import cosine, gain_synergies, gap, ucm_variance
-from .controllers import (HierarchicalController, StateFeedback, design_reduced_lq,
-                          design_state_lq)
+from .controllers import HierarchicalController, StateFeedback, design_state_lq
 from .derive import CompatibilityReport, Derivation, phi1, phi1_sx
 from .errors import DimensionError, HocpError, SolverError, SpecError
-from .highlevel import AffinePolicy, HighLevelModel
-from .lowlevel import LowLevelController, LowLevelStep
+from .highlevel import (AffinePolicy, FitHistory, FitReport, HighLevelModel, HighLevelTrajOpt,
+                        TrajOptResult, design_reduced_lq, design_trajopt, fit_highlevel,
+                        fit_rollouts, iterate_fit, passive_compatibility, solve_trajopt)
+from .lowlevel import (LowLevelController, LowLevelSensitivity, LowLevelStep, Sensitivity,
+                       lowlevel_sensitivity)
 from .lqr import tvlqr
-from .optimal import OptimalControl, OptimalResult, optimal_feedback, solve_optimal
 from .model import Cost, CostBreakdown, Plant, Problem, Symbols, Task, discretize, symbols
-from .fitting import FitHistory, FitReport, fit_highlevel, fit_rollouts, iterate_fit, passive_compatibility
-from .hltrajopt import HighLevelTrajOpt, TrajOptResult, design_trajopt, solve_trajopt
-from .sensitivity import LowLevelSensitivity, Sensitivity, lowlevel_sensitivity
+from .optimal import OptimalControl, OptimalResult, optimal_feedback, solve_optimal
 from .simulate import Rollouts, simulate
 from .spec import load_study
 from .runner import run_study

@@ -104,7 +104,7 @@ def _validate(args) -> int:
 
 def _condition_35(prob) -> dict:
     """Condition 35/36 (does an exact f(y) = H a exist?) on states sampled around x0."""
-    from .fitting import passive_compatibility
+    from .highlevel.fitting import passive_compatibility
     try:
         return passive_compatibility(prob, samples=50, rng=np.random.default_rng(0))
     except HocpError as exc:

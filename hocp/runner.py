@@ -10,8 +10,9 @@ import casadi as ca
 import numpy as np
 
 from .analysis import gap, ucm_variance
-from .controllers import design_reduced_lq, design_state_lq
+from .controllers import design_state_lq
 from .errors import DimensionError, SolverError, SpecError
+from .highlevel.lq import design_reduced_lq
 from .lowlevel import LowLevelController
 from .model import Problem
 from .simulate import Rollouts, simulate
@@ -40,7 +41,7 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
         model, R_v = (fitted[0], o.get("R_v", fitted[1].R_v)) if fitted else (o.get("_model", study.models[0]), o.get("R_v"))
         ll = LowLevelController(problem, model, **dict(o.get("_lowlevel", {})))
         if o.get("design", "lq") == "trajopt":
-            from .hltrajopt import design_trajopt
+            from .highlevel.trajopt import design_trajopt
             ctrl = design_trajopt(ll, label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise),
                                   **dict(o.get("trajopt") or {}))
             res = ctrl.trajopt
@@ -61,7 +62,7 @@ def _fit(spec: ControllerSpec, study: Study, done_all: dict, noisy_all: dict):
     fs = spec.options.get("_fitted")
     if fs is None:
         return None
-    from .fitting import fit_highlevel
+    from .highlevel.fitting import fit_highlevel
     pool = noisy_all if fs.source == "noisy" else done_all
     runs = [ro for ro in pool.get(fs.data, []) if ro is not None]
     if not runs:

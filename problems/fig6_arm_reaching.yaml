@@ -18,7 +18,7 @@ study:
   lowlevel_p: qp          # y = p: bounded QP (eq. 7), penalty fallback where infeasible
   lowlevel_p_pd: penalty  # y = [p; pd]: H B~ has rank 2 < 4, the QP is infeasible at every step: eq. 15
   G_p_pd: acceleration    # G = [0; I]: v is a 2-D hand-acceleration command (eq. 51); identity: G = I (4 v)
-  trajopt_max_iter: 100   # iLQR steps on v through the augmented plant (hocp.hltrajopt)
+  trajopt_max_iter: 100   # iLQR steps on v through the augmented plant (hocp.highlevel.trajopt)
   trajopt_ftol: 1.0e-4    # stop after two steps decreasing J by less than 1e-4 of the optimum's cost
   optimum_restarts: true  # re-solve the NLP from each hierarchy's trajectory, keep the lowest cost
   warm_start_check: true  # also optimise each hierarchy from the optimum's controls (cost_warm)

@@ -14,7 +14,7 @@ import pytest
 
 import hocp
 from hocp.cli import main
-from hocp.fitting import fit_highlevel
+from hocp.highlevel.fitting import fit_highlevel
 from hocp.optimal import OptimalControl
 from hocp.studies import STUDIES, fig5
 

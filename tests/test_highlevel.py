@@ -7,11 +7,11 @@ import pytest
 import scipy.linalg
 
 import hocp
-from hocp.fitting import fit_highlevel, iterate_fit, passive_compatibility
-from hocp.hltrajopt import HighLevelTrajOpt, design_trajopt, solve_trajopt
+from hocp.highlevel.fitting import fit_highlevel, iterate_fit, passive_compatibility
+from hocp.highlevel.trajopt import HighLevelTrajOpt, design_trajopt, solve_trajopt
 from hocp.optimal import OptimalControl
 from hocp.plants import make_plant
-from hocp.sensitivity import LowLevelSensitivity
+from hocp.lowlevel.sensitivity import LowLevelSensitivity
 from conftest import nonlinear_plant, point_mass_problem, random_linear_plant
 
 TIGHT_QP = {"tol_gap_abs": 1e-13, "tol_gap_rel": 1e-13, "tol_feas": 1e-13, "tol_ktratio": 1e-10}

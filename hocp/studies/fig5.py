@@ -16,10 +16,10 @@ through N steps (the paper writes t = 1..T-1); the paper's T = 500 steps of 1 ms
 (eq. 59). hocp's reduced LQ charges dt 1/2 v^T R_v v per step, so R_v = 2 w I (in general
 the paper's R = dt R_v / 2). The low level is the explicit form of eq. 11 (eq. 52-54: the 2x2
 J M^-1 is invertible, so every high-level command is realised exactly), the high level the
-finite-horizon LQ of eq. 59 (:func:`hocp.controllers.design_reduced_lq`); the ``targets``
+finite-horizon LQ of eq. 59 (:func:`hocp.highlevel.lq.design_reduced_lq`); the ``targets``
 reaches are simulated deterministically (``steps`` x ``targets`` samples (x, tau): 4000).
 
-**Fit, eq. 58** (:func:`hocp.fitting.iterate_fit` / :func:`~hocp.fitting.fit_rollouts`,
+**Fit, eq. 58** (:func:`hocp.highlevel.fitting.iterate_fit` / :func:`~hocp.highlevel.fitting.fit_rollouts`,
 ``rows`` = the velocity rows, the kinematic rows p' = pd kept from eq. 51):
 pdd = F [p; pd] + f0 + G v~ with v~ = (J J^T)^-1 J tau, the end-effector force, and
 r ~ 1/2 v~^T R_v v~ with r = 1/2 tau^T R tau = w ||tau||^2 (the paper's r = w Delta ||tau||^2 =
@@ -182,7 +182,7 @@ def _hand(setup: dict, x: np.ndarray) -> np.ndarray:
 
 def _adapt(o: dict, setup: dict):
     """Trivial design, then ``iterations`` rounds of fit -> redesign -> rerun (Section 3.4)."""
-    from ..fitting import iterate_fit
+    from ..highlevel.fitting import iterate_fit
     from ..highlevel import HighLevelModel
     task, problems = setup["task"], setup["problems"]
     runs = []

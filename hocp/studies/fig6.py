@@ -34,11 +34,11 @@ Controllers (per target):
   realise the same controls u = argmin u^T R u s.t. D u = w; they differ in what the high
   level sees (feedback on p only, or on p and pd) and in the optimiser's path.
 - Both high levels: trajectory optimisation of v through the augmented plant
-  (:class:`hocp.hltrajopt.HighLevelTrajOpt`, iLQR with KKT sensitivities), started from the
+  (:class:`hocp.highlevel.trajopt.HighLevelTrajOpt`, iLQR with KKT sensitivities), started from the
   v that reproduces the rest activation a0 (the "hold" command; the penalty form has zero
   gradient at u = 0), at most ``trajopt_max_iter`` steps, ftol = ``trajopt_ftol`` times the
   optimum's cost (J is O(1e-5): hocp's default absolute ftol would stop at once). Feedback
-  v = v_bar + K_y (y - y_bar), K_y = K_x H^+ (hocp.hltrajopt), K_x from a last backward pass
+  v = v_bar + K_y (y - y_bar), K_y = K_x H^+ (hocp.highlevel.trajopt), K_x from a last backward pass
   at the least regularisation that keeps Q_vv positive definite, iLQG-style noise-aware for
   sigma = ``noise_sigma`` when ``noise_aware_hierarchy`` (the paper pairs the implicit method
   with its iLQG method, Section 3.4).
@@ -184,7 +184,7 @@ def _form(key: str, o: dict) -> str:
 def _hierarchy(setup, key, target, o, J_ref, U_init, form: str | None = None):
     """Low level + trajectory-optimised high level for one task; (controller, result, ll)."""
     import hocp
-    from ..hltrajopt import HighLevelTrajOpt
+    from ..highlevel.trajopt import HighLevelTrajOpt
     pr = _problem(setup, key, target)
     model = hocp.HighLevelModel.implicit_model(pr.task, _G(key, o))
     form = form or _form(key, o)

@@ -1,4 +1,4 @@
-"""The reference optimum: the full optimal-control NLP and locally optimal feedback around it.
+"""The reference optimum's NLP: the full optimal-control problem, solved by IPOPT.
 
 :class:`OptimalControl` transcribes a :class:`~hocp.model.Problem` by direct multiple
 shooting over all states and all controls,
@@ -21,12 +21,7 @@ dynamics, box bounds, exact derivatives) its failure means it found no feasible 
 IPOPT name is kept in ``message`` for anyone who wants to tell the two apart. Any status not
 in the map is ``error``, and so is any non-finite solution, whatever IPOPT said.
 
-:func:`optimal_feedback` linearises ``problem.F`` along the optimum and runs the
-time-varying LQR (iLQG when ``noise_sigma`` > 0) on the second-order expansion of the
-running and terminal costs (Gauss-Newton on the dynamics: no dynamics curvature, as in iLQG).
-Controls at an active bound are held fixed in the Riccati recursion (their columns of B are
-dropped at that step), which is what :class:`~hocp.controllers.StateFeedback` does online by
-zeroing their gain rows.
+The feedback around the optimum lives in :mod:`hocp.optimal.feedback`.
 """
 from __future__ import annotations
 
@@ -37,15 +32,13 @@ from typing import Any, Mapping
 import casadi as ca
 import numpy as np
 
-from . import _interrupt
-from .controllers import StateFeedback
-from .errors import DimensionError, HocpError, SolverError
-from .lqr import tvlqr
-from .model import CostBreakdown, Problem
-from .simulate import Rollouts
+from .. import _interrupt
+from ..errors import DimensionError, SolverError
+from ..model import CostBreakdown, Problem
+from ..simulate import Rollouts
 
-__all__ = ["OptimalControl", "OptimalResult", "TrajectoryLQ", "IPOPT_STATUS", "DEFAULT_IPOPT",
-           "active_bounds", "ipopt_defaults", "optimal_feedback", "solve_optimal", "trajectory_lq"]
+__all__ = ["OptimalControl", "OptimalResult", "IPOPT_STATUS", "DEFAULT_IPOPT", "ipopt_defaults",
+           "solve_optimal"]
 
 #: IPOPT ``return_status`` -> hocp status. Anything not listed is ``error``.
 IPOPT_STATUS: dict[str, str] = {
@@ -307,98 +300,3 @@ def solve_optimal(problem: Problem, *, init=None, expand: bool = True,
                   ipopt: Mapping[str, Any] | None = None, x_lb=None, x_ub=None) -> OptimalResult:
     """One-shot: ``OptimalControl(problem, ...).solve(init)``."""
     return OptimalControl(problem, expand=expand, ipopt=ipopt, x_lb=x_lb, x_ub=x_ub).solve(init)
-
-
-@dataclass(frozen=True)
-class TrajectoryLQ:
-    """Linear-quadratic model along a trajectory (the data of the TVLQR).
-
-    dx_{k+1} = A[k] dx_k + B[k] du_k; stage cost 1/2 dx^T Q[k] dx + du^T S[k] dx
-    + 1/2 du^T R[k] du with Q, S, R the Hessians of dt * l(t_k, x, u) at (x_k, u_k),
-    l = q + 1/2 u^T R(x) u; terminal 1/2 dx^T QN dx with QN the Hessian of phi at x_N.
-    """
-
-    A: np.ndarray   # (N, n_x, n_x)  dF/dx
-    B: np.ndarray   # (N, n_x, n_u)  dF/du
-    Q: np.ndarray   # (N, n_x, n_x)
-    S: np.ndarray   # (N, n_u, n_x)
-    R: np.ndarray   # (N, n_u, n_u)  = dt R(x_k)
-    QN: np.ndarray  # (n_x, n_x)
-
-
-def _stack(out, N: int, rows: int, cols: int) -> np.ndarray:
-    """casadi map output [M_0 M_1 ...] (rows, N*cols) -> (N, rows, cols)."""
-    return np.array(out, float).reshape(rows, N, cols).transpose(1, 0, 2)
-
-
-def trajectory_lq(problem: Problem, x: np.ndarray, u: np.ndarray) -> TrajectoryLQ:
-    """Jacobians of ``problem.F`` and cost Hessians along (x (N+1, n_x), u (N, n_u))."""
-    sym, N, dt = problem.plant.sym, problem.steps, problem.dt
-    n_x, n_u = sym.n_x, sym.n_u
-    x, u = np.asarray(x, float), np.asarray(u, float)
-    if x.shape != (N + 1, n_x) or u.shape != (N, n_u):
-        raise DimensionError(f"trajectory_lq: expected x {(N + 1, n_x)} and u {(N, n_u)}, "
-                             f"got {x.shape} and {u.shape}")
-    xs, us, ps, ts = sym.x, sym.u, sym.p, sym.t
-    xn = problem.F(xs, us, ps)
-    c = problem.cost
-    running = dt * (c.q_expr + 0.5 * ca.bilin(c.R_expr, us, us))
-    H, _ = ca.hessian(running, ca.vertcat(xs, us))
-    stage = ca.Function("lq_stage", [ts, xs, us, ps],
-                        [ca.jacobian(xn, xs), ca.jacobian(xn, us),
-                         H[:n_x, :n_x], H[n_x:, :n_x], H[n_x:, n_x:]]).map(N)
-    P = np.repeat(problem.p.reshape(-1, 1), N, axis=1)
-    A, B, Q, S, R = stage(problem.times[:-1].reshape(1, -1), x[:-1].T, u.T, P)
-    QN = np.array(ca.Function("lq_term", [xs, ps], [ca.hessian(c.terminal_expr, xs)[0]])(
-        x[-1], problem.p), float)
-    sym2 = lambda M: 0.5 * (M + M.transpose(0, 2, 1))  # noqa: E731
-    return TrajectoryLQ(A=_stack(A, N, n_x, n_x), B=_stack(B, N, n_x, n_u),
-                        Q=sym2(_stack(Q, N, n_x, n_x)), S=_stack(S, N, n_u, n_x),
-                        R=sym2(_stack(R, N, n_u, n_u)), QN=0.5 * (QN + QN.T))
-
-
-def active_bounds(u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
-                  tol: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-    """Controls within ``tol * (1 + |bound|)`` of a finite bound, and u snapped onto them."""
-    u = np.clip(np.asarray(u, float), lb, ub)
-    near_lb = np.isfinite(lb) & (u - lb <= tol * (1.0 + np.abs(np.where(np.isfinite(lb), lb, 0))))
-    near_ub = np.isfinite(ub) & (ub - u <= tol * (1.0 + np.abs(np.where(np.isfinite(ub), ub, 0))))
-    snapped = np.where(near_lb, np.broadcast_to(lb, u.shape), u)
-    snapped = np.where(near_ub, np.broadcast_to(ub, u.shape), snapped)
-    return near_lb | near_ub, snapped
-
-
-def optimal_feedback(problem: Problem, result: OptimalResult, *, noise_sigma: float = 0.0,
-                     label: str = "optimal", bound_tol: float = 1e-6) -> StateFeedback:
-    """Time-varying LQR (iLQG with ``noise_sigma`` > 0) around the optimum, as a StateFeedback.
-
-    u_k = u*_k - K_k (x - x*_k). Controls within ``bound_tol`` (relative) of a bound are
-    snapped onto it and held fixed in the Riccati recursion, so their gain rows are zero and
-    the other gains account for them; StateFeedback then recognises them as active. State
-    bounds are not represented in the feedback. ``info`` holds the LQRSolution, the active
-    mask and the result's status. Raises :class:`~hocp.errors.SolverError` (from ``tvlqr``)
-    if a control Hessian R + B^T P B is not positive definite (a cost non-convex enough
-    along the trajectory).
-    """
-    N, plant = problem.steps, problem.plant
-    if result.x.shape != (N + 1, plant.n_x) or result.u.shape != (N, plant.n_u):
-        raise DimensionError(f"optimal_feedback: the result's trajectory has shapes "
-                             f"{result.x.shape}, {result.u.shape}; this problem needs "
-                             f"{(N + 1, plant.n_x)}, {(N, plant.n_u)}")
-    if not (np.isfinite(result.x).all() and np.isfinite(result.u).all()):
-        raise HocpError(f"optimal_feedback: the result (status {result.status!r}, "
-                        f"{result.message}) has no finite trajectory to linearise about")
-    if noise_sigma < 0 or not np.isfinite(noise_sigma):
-        raise DimensionError(f"noise_sigma: must be a finite number >= 0, got {noise_sigma}")
-    lq = trajectory_lq(problem, result.x, result.u)
-    active, u_bar = active_bounds(result.u, plant.u_lb, plant.u_ub, bound_tol)
-    free = ~active
-    B = lq.B * free[:, None, :]
-    S = lq.S * free[:, :, None]
-    # decouple held controls from free ones in R, so du_held = 0 exactly (no cross terms)
-    same = (free[:, :, None] == free[:, None, :])
-    sol = tvlqr(lq.A, B, lq.Q, lq.R * same, lq.QN, S=S, N=N, control_noise=noise_sigma)
-    return StateFeedback(u_bar=u_bar, K=-sol.K, x_bar=result.x[:-1].copy(), lb=plant.u_lb,
-                         ub=plant.u_ub, label=label,
-                         info={"lqr": sol, "active": active, "noise_sigma": float(noise_sigma),
-                               "status": result.status, "cost_optimal": result.cost.total})

@@ -72,13 +72,12 @@ import casadi as ca
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
-from ._fast import FastFunction
-from .controllers import HierarchicalController
-from .errors import DimensionError, HocpError
-from .highlevel import AffinePolicy
-from .lowlevel import LowLevelController, chol_rank_ok_batch
-from .model import CostBreakdown
-from .sensitivity import LowLevelSensitivity
+from .._fast import FastFunction
+from ..controllers import HierarchicalController
+from ..errors import DimensionError, HocpError
+from ..lowlevel import LowLevelController, LowLevelSensitivity, chol_rank_ok_batch
+from ..model import CostBreakdown
+from .models import AffinePolicy
 
 __all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt"]
 

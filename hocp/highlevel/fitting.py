@@ -33,10 +33,10 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from .errors import DimensionError, HocpError
-from .highlevel import HighLevelModel
-from .model import Problem, _check_free
-from .simulate import Rollouts
+from ..errors import DimensionError, HocpError
+from ..model import Problem, _check_free
+from ..simulate import Rollouts
+from .models import HighLevelModel
 
 __all__ = ["FitReport", "FitHistory", "fit_highlevel", "fit_rollouts", "iterate_fit",
            "passive_compatibility", "variance_explained"]

@@ -42,9 +42,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .errors import DimensionError
-from ._fast import FastFunction
-from .lowlevel import LowLevelController, LowLevelStep
+from .._fast import FastFunction
+from ..errors import DimensionError
+from .controller import LowLevelController, LowLevelStep
 
 __all__ = ["Sensitivity", "LowLevelSensitivity", "lowlevel_sensitivity"]
 

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .errors import DimensionError
-from .model import Task, _as_sx, _check_free, _check_shape
+from ..errors import DimensionError
+from ..model import Task, _as_sx, _check_free, _check_shape
 
 __all__ = ["HighLevelModel", "AffinePolicy"]
 

@@ -1,0 +1,11 @@
+"""The reference optimum (Section 5.2): the full optimal-control NLP (:mod:`.nlp`) and
+the locally optimal feedback around it (:mod:`.feedback`), so that it can be simulated under
+noise like every other controller."""
+from __future__ import annotations
+
+from .feedback import TrajectoryLQ, active_bounds, optimal_feedback, trajectory_lq
+from .nlp import (DEFAULT_IPOPT, IPOPT_STATUS, OptimalControl, OptimalResult, ipopt_defaults,
+                  solve_optimal)
+
+__all__ = ["OptimalControl", "OptimalResult", "TrajectoryLQ", "IPOPT_STATUS", "DEFAULT_IPOPT",
+           "active_bounds", "ipopt_defaults", "optimal_feedback", "solve_optimal", "trajectory_lq"]

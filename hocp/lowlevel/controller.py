@@ -87,6 +87,11 @@ class LowLevelController:
         if form == "potential" and task.g_expr is None:
             raise DimensionError("low-level form 'potential' needs a task potential g(x)")
         self.problem, self.model, self.form = problem, model, form
+        #: the constructor's keyword settings (form resolved): enough, with the problem and the
+        #: model, to build the same low level again (saving and reloading a controller)
+        self.settings = {"form": form, "predictive": predictive, "lambda1": lambda1,
+                         "lambda2": lambda2, "clarabel": dict(clarabel or {}),
+                         "x_ref": None if x_ref is None else np.asarray(x_ref, float).tolist()}
         self.lb, self.ub = plant.u_lb, plant.u_ub
         self._bounded = plant.bounded
         self._no_active = np.zeros(plant.n_u, dtype=bool)

@@ -2,6 +2,7 @@
 with noise, analyse, and collect the numbers of summary.json (keys in docs/outputs.md)."""
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -15,6 +16,7 @@ from .errors import DimensionError, SolverError, SpecError
 from .highlevel.lq import design_reduced_lq
 from .lowlevel import LowLevelController
 from .model import Problem
+from .parallel import SerialExecutor
 from .simulate import Rollouts, simulate
 from .spec.loader import ControllerSpec, Study, noise_aware_sigma
 
@@ -31,6 +33,7 @@ class StudyResult:
     noisy: list[dict[str, Rollouts]] = field(default_factory=list)
     failed: bool = False
     figures: dict = field(default_factory=dict)     # name -> matplotlib Figure (paper studies)
+    controllers: dict = field(default_factory=dict)  # name -> saved form (hocp.persist), with save_controllers
 
 
 def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fitted=None):
@@ -124,11 +127,13 @@ def _failed_entry(status: str, message: str, t_design: float) -> dict:
             "design_time_s": t_design, "solve_time_s": t_design}
 
 
-def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None):
+def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, on_design=None):
     problem = spec.options.get("_problems", study.problems)[ti]
     ctrl, status, message, t_design = _design(spec, problem, study, done, fitted)
     if ctrl is None:
         return _failed_entry(status, message, t_design), None, None
+    if on_design is not None:          # e.g. keep the controller's saved form (--save-controllers)
+        on_design(ctrl, problem)
     det = simulate(problem, ctrl, label=spec.label)
     done[spec.label] = det
     d = det.summary()
@@ -184,6 +189,49 @@ def _gaps(entries: dict, study: Study) -> None:
             e["gap_noisy"] = gap(e["noisy"]["cost_total"], ref["noisy"]["cost_total"])
 
 
+def _recipe(study: Study) -> dict:
+    """What a worker needs to rebuild the study: the spec document (data, no CasADi)."""
+    from .parallel import remember, spec_key
+    doc = json.loads(json.dumps(study.spec, default=str))
+    remember("study:" + spec_key(doc), study)      # in process: reuse the study already built
+    return doc
+
+
+def _controller_unit(doc: dict, item: tuple, progress=None):
+    """One (controller, target) unit, in process or on a worker: (entry, det, noisy, saved)."""
+    from .parallel import cached_study
+    from .persist import controller_payload, model_from_data
+    ci, ti, done, fitted_data, save = item
+    study = cached_study(doc)
+    spec = study.controllers[ci]
+    fitted = None
+    if fitted_data is not None:
+        task = spec.options.get("_problems", study.problems)[0].task
+        fitted = (model_from_data(fitted_data[0], task), fitted_data[1])
+    saved = []
+    keep = (lambda ctrl, problem: saved.append(controller_payload(ctrl, problem))) if save else None
+    try:
+        entry, det, noisy = _one_controller(spec, study.problems[ti], study, ti, done, progress, fitted, keep)
+    except (SolverError, DimensionError) as exc:     # a diverging rollout, a singular design
+        entry, det, noisy = _failed_entry("error", f"{type(exc).__name__}: {exc}", 0.0), None, None
+    return entry, det, noisy, (saved[0] if saved else None)
+
+
+def _map_targets(ex, doc, ci, spec, study, done_all, fitted, progress, save=False) -> list:
+    """Every target of controller ``ci`` as one unit each, on the executor, in target order."""
+    from .persist import model_to_data
+    init = spec.options.get("init", "zero") if spec.type == "optimal" else "zero"
+    shipped = None if fitted is None else (model_to_data(fitted[0]), fitted[1])
+    items = []
+    for ti in range(len(study.problems)):
+        prev = done_all.get(init, [None] * (ti + 1))[ti] if init != "zero" else None
+        items.append((ci, ti, {init: prev} if prev is not None else {}, shipped, save))
+    n_t = len(study.problems)
+    names = [f"controller {spec.label!r}" + (f", target {ti}" if n_t > 1 else "") for ti in range(n_t)]
+    return ex.map(_controller_unit, items, context=doc, names=names, progress=progress,
+                  weights=[study.noise["rollouts"] if study.noise["sigma"] > 0 else 0] * n_t)
+
+
 _SEVERITY = ("optimal", "inaccurate", "max-iterations", "infeasible", "error")
 
 
@@ -210,10 +258,10 @@ def _mean_of(vals):
     return vals[0] if all(v == vals[0] for v in vals) else vals
 
 
-def _run_paper_study(study: Study, progress) -> StudyResult:
-    from .studies import STUDIES
+def _run_paper_study(study: Study, progress, executor=None) -> StudyResult:
+    from .studies import STUDIES, call_run
     typ, opts = study.paper_study
-    out = STUDIES[typ].run(opts, progress)
+    out = call_run(STUDIES[typ], opts, progress, executor)
     summary = {"problem": study.name, "description": study.description, "study_type": typ,
                "controllers": out.controllers, "study": out.study, "failed": out.failed}
     res = StudyResult(summary=_clean(summary), arrays=out.arrays, failed=out.failed)
@@ -221,10 +269,15 @@ def _run_paper_study(study: Study, progress) -> StudyResult:
     return res
 
 
-def run_study(study: Study, *, progress=None) -> StudyResult:
-    """Design, simulate and analyse every controller for every target."""
+def run_study(study: Study, *, progress=None, executor=None, save_controllers: bool = False) -> StudyResult:
+    """Design, simulate and analyse every controller for every target.
+
+    ``executor`` (:mod:`hocp.parallel`; default serial) runs the targets of each controller
+    as independent units, each rebuilt from the spec; results are identical to the serial
+    run. ``save_controllers``: keep every designed controller's saved form (:mod:`hocp.persist`)
+    in ``result.controllers`` (``LABEL``, or ``targetI/LABEL`` with several targets)."""
     if study.paper_study is not None:
-        return _run_paper_study(study, progress)
+        return _run_paper_study(study, progress, executor)
     n_t = len(study.problems)
     per_target = [dict() for _ in range(n_t)]
     dets = [dict() for _ in range(n_t)]
@@ -232,16 +285,17 @@ def run_study(study: Study, *, progress=None) -> StudyResult:
     arrays: dict = {}
     done_all: dict[str, list] = {}
     noisy_all: dict[str, list] = {}
-    for spec in study.controllers:
+    saved: dict = {}
+    ex = executor if executor is not None else SerialExecutor()
+    recipe = _recipe(study)
+    for ci, spec in enumerate(study.controllers):
         fitted = _fit(spec, study, done_all, noisy_all)
+        outs = _map_targets(ex, recipe, ci, spec, study, done_all, fitted, progress, save_controllers)
         mine, mine_noisy = [], []
-        for ti, problem in enumerate(study.problems):
-            done = {label: runs[ti] for label, runs in done_all.items() if runs[ti] is not None}
-            try:
-                entry, det, noisy = _one_controller(spec, problem, study, ti, done, progress, fitted)
-            except (SolverError, DimensionError) as exc:     # a diverging rollout, a singular design
-                entry, det, noisy = _failed_entry("error", f"{type(exc).__name__}: {exc}", 0.0), None, None
+        for ti, (entry, det, noisy, payload) in enumerate(outs):
             per_target[ti][spec.label] = entry
+            if payload is not None:
+                saved[f"target{ti}/{spec.label}" if n_t > 1 else spec.label] = payload
             mine.append(det)
             mine_noisy.append(noisy)
             if det is None:
@@ -267,4 +321,5 @@ def run_study(study: Study, *, progress=None) -> StudyResult:
                "failed": failed}
     if len(per_target) > 1:
         summary["targets"] = [{"params": tp, "controllers": e} for tp, e in zip(study.target_params, per_target)]
-    return StudyResult(summary=_clean(summary), arrays=arrays, rollouts=dets, noisy=noisies, failed=failed)
+    return StudyResult(summary=_clean(summary), arrays=arrays, rollouts=dets, noisy=noisies, failed=failed,
+                       controllers=saved)

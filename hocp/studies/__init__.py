@@ -3,13 +3,23 @@
 A spec with a top-level ``study: {type: NAME, ...options}`` runs ``STUDIES[NAME]``; its
 numbers land under ``study`` in summary.json (names in docs/outputs.md). Each study type
 declares its options with defaults; unknown options are spec errors with their key path.
+
+Protocol: ``run(options, progress=None, executor=None) -> StudyOutput``. ``progress`` is a
+:class:`hocp.progress.Progress` (``progress(n)`` advances the main bar, ``progress.reset``
+sets its total, ``progress.sub(desc, total)`` opens a nested bar; wrap what you are given in
+:func:`hocp.progress.as_progress`). ``executor`` (:mod:`hocp.parallel`, None = serial) maps a
+module-level ``fn(context, item, progress)`` over the study's independent units (targets,
+link counts, time steps) and returns their results in order; a unit rebuilds its CasADi
+objects from data (``context``: the options), cached per worker with
+:func:`hocp.parallel.cached`. ``headline(study_dict) -> rows`` (optional) gives the small
+table printed at the end of a run (:mod:`hocp.studies.headlines` holds the bundled ones).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-__all__ = ["StudyType", "StudyOutput", "STUDIES", "register_study"]
+__all__ = ["StudyType", "StudyOutput", "STUDIES", "register_study", "call_run", "executor_or_serial"]
 
 
 @dataclass
@@ -26,8 +36,9 @@ class StudyType:
     name: str
     description: str
     defaults: dict                        # option -> default value (type checked against it)
-    run: Callable[[dict, Any], StudyOutput]   # (options, progress) -> StudyOutput
+    run: Callable[..., StudyOutput]       # (options, progress=None, executor=None) -> StudyOutput
     validate: Callable[[dict], None] | None = None   # raises SpecError for bad values
+    headline: Callable[[dict], list] | None = None   # study dict -> rows of the end-of-run table
 
 
 STUDIES: dict[str, StudyType] = {}
@@ -35,6 +46,22 @@ STUDIES: dict[str, StudyType] = {}
 
 def register_study(st: StudyType) -> None:
     STUDIES[st.name] = st
+
+
+def call_run(st: StudyType, options: dict, progress=None, executor=None) -> StudyOutput:
+    """Run a study; ``executor`` only reaches a ``run`` that takes it (older studies run serially)."""
+    import inspect
+    if executor is not None and "executor" in inspect.signature(st.run).parameters:
+        return st.run(options, progress, executor=executor)
+    return st.run(options, progress)
+
+
+def executor_or_serial(executor):
+    """The executor a study was given, or a serial one."""
+    if executor is not None:
+        return executor
+    from ..parallel import SerialExecutor
+    return SerialExecutor()
 
 
 def _load_builtin() -> None:

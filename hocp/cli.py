@@ -43,7 +43,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("spec")
     run.add_argument("--out", required=True, help="output directory (written whole or not at all)")
     run.add_argument("--force", action="store_true", help="replace an existing output directory")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+    _add_parallel_args(run)
+    run.add_argument("--save-controllers", action="store_true",
+                     help="also write every designed controller to DIR/controllers/LABEL.npz (hocp.load_controller)")
     show = sub.add_parser("show", help="derived quantities at the initial state")
     show.add_argument("spec")
     show.add_argument("--json", action="store_true", help="print JSON")
@@ -53,9 +56,19 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
                        help="override a spec field (value parsed as YAML); repeatable")
     lst = sub.add_parser("list", help="list the bundled problems")
-    for p in (run, show, val, lst):
+    from .sweep import add_sweep_parser
+    swp = add_sweep_parser(sub)
+    _add_parallel_args(swp)
+    for p in (run, show, val, lst, swp):
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     return ap
+
+
+def _add_parallel_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, metavar="N", help="run independent units on a local Dask cluster "
+                   'of N worker processes (pip install "hocp[dask]")')
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run them on an existing Dask cluster instead "
+                   "(e.g. tcp://10.0.0.5:8786; its workers need the same hocp)")
 
 
 def _load(args):
@@ -123,8 +136,10 @@ def _list(_args) -> int:
 
 
 def _write_outputs(tmp: Path, study, result) -> None:
+    from .results import write_run_extras
     with open(tmp / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(result.summary, fh, indent=2, allow_nan=False)
+    write_run_extras(tmp, result)          # results.csv, controllers/*.npz
     if study.outputs["trajectories"]:
         np.savez_compressed(tmp / "trajectories.npz", **result.arrays)
     if study.outputs["figures"] and result.figures:
@@ -155,17 +170,15 @@ def _run(args) -> int:
     out = Path(args.out)
     if out.exists() and not args.force:
         raise SpecError("--out", f"{out} exists; pass --force to replace it")
-    total = sum(study.noise["rollouts"] for _ in study.controllers) * len(study.problems)
-    bar = None
-    if not args.quiet and sys.stderr.isatty() and total > 0:
-        from tqdm import tqdm
-        bar = tqdm(total=total, desc=study.name, unit="rollout", file=sys.stderr)
+    from .parallel import open_executor
+    from .progress import run_progress
+    bar = run_progress(study, quiet=args.quiet)
     try:
-        result = run_study(study, progress=bar.update if bar else None)
+        with open_executor(args.workers, args.scheduler) as ex:
+            result = run_study(study, progress=bar, executor=ex, save_controllers=args.save_controllers)
         _interrupt.check()     # an interrupt a solver swallowed still stops the run
     finally:
-        if bar:
-            bar.close()
+        bar.close()
     result.summary.update({"versions": _versions(), "seed": study.noise["seed"],
                            "spec": json.loads(json.dumps(study.spec, default=str))})
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -195,19 +208,14 @@ SINGULAR_NOTE = 1e-2
 
 
 def _print_table(summary: dict) -> None:
-    rows = summary["controllers"]
+    from .results import PRINTED, format_rows, reference_label, summary_rows
+    rows = summary_rows(summary)
     if not rows:
         study = summary.get("study", {})
         print(f"study {summary.get('study_type')}: " + ", ".join(f"{k}" for k in study))
         return
-    print(f"{'controller':<18}{'status':<12}{'cost':>12}{'noisy cost':>14}{'gap':>9}{'time [s]':>10}")
-    for label, e in rows.items():
-        noisy = e.get("noisy", {}).get("cost_total") if isinstance(e.get("noisy"), dict) else None
-        g = e.get("gap")
-        fmt = lambda v, w, f: f"{v:>{w}{f}}" if isinstance(v, (int, float)) else f"{'-':>{w}}"  # noqa: E731
-        print(f"{label:<18}{str(e.get('status')):<12}{fmt(e.get('cost_total'), 12, '.5g')}"
-              f"{fmt(noisy, 14, '.5g')}{fmt(g, 9, '.3f')}{fmt(e.get('solve_time_s'), 10, '.3f')}")
-    for label, e in rows.items():
+    print(format_rows(rows, None if summary.get("study_type") else PRINTED, reference_label(summary)))
+    for label, e in summary.get("controllers", {}).items():
         ratio = (e.get("lowlevel") or {}).get("min_singular_ratio")
         if ratio is not None and ratio < SINGULAR_NOTE:
             print(f"note: {label}: the low-level constraint H B came within sigma_min / sigma_max = "
@@ -219,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt.terminate)   # as Ctrl-C: no partial output
-    handlers = {"run": _run, "show": _show, "validate": _validate, "list": _list}
+    from .sweep import sweep_command
+    handlers = {"run": _run, "show": _show, "validate": _validate, "list": _list, "sweep": sweep_command}
     try:
         return handlers[args.command](args)
     except SpecError as exc:

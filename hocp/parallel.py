@@ -122,7 +122,10 @@ class Executor:
     unit_seconds: list[float]
 
     def map(self, fn: Callable, items: Sequence, *, context=None, names: Sequence[str] | None = None,
-            progress: Callable[[int], None] | None = None, weights: Sequence[int] | None = None) -> list:
+            progress: Callable[[int], None] | None = None, weights: Sequence[int] | None = None,
+            on_result: Callable[[int, Any], None] | None = None) -> list:
+        """Results of ``fn(context, item, progress)`` in item order. ``on_result(i, value)``
+        is called here, in the calling process, as each unit succeeds (in completion order)."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -145,15 +148,18 @@ class SerialExecutor(Executor):
     def __init__(self):
         self.unit_seconds = []
 
-    def map(self, fn, items, *, context=None, names=None, progress=None, weights=None) -> list:
+    def map(self, fn, items, *, context=None, names=None, progress=None, weights=None,
+            on_result=None) -> list:
         items, names = list(items), _names(names, len(items))
         results, failures, self.unit_seconds = [], [], []
-        for item, name in zip(items, names):
+        for i, (item, name) in enumerate(zip(items, names)):
             status, value, secs = _call(fn, context, item, progress)
             self.unit_seconds.append(secs)
             results.append(value if status == "ok" else None)
             if status != "ok":
                 failures.append((name, value))
+            elif on_result is not None:
+                on_result(i, value)
         _raise_failures(failures, len(items))
         return results
 
@@ -190,7 +196,8 @@ class DaskExecutor(Executor):
                                                 silence_logs=logging.ERROR)
         self.client = distributed.Client(self.cluster)
 
-    def map(self, fn, items, *, context=None, names=None, progress=None, weights=None) -> list:
+    def map(self, fn, items, *, context=None, names=None, progress=None, weights=None,
+            on_result=None) -> list:
         from distributed import as_completed
         items, names = list(items), _names(names, len(items))
         ctx = self._scatter(context)
@@ -208,6 +215,8 @@ class DaskExecutor(Executor):
                 outcome[i] = ("error", {"kind": "hocp", "type": type(exc).__name__,
                                         "message": f"the Dask worker failed: {exc}", "path": "",
                                         "detail": str(exc), "traceback": ""}, 0.0)
+            if on_result is not None and outcome[i][0] == "ok":
+                on_result(i, outcome[i][1])
             if progress is not None:
                 progress(int(weights[i]) if weights is not None else 1)
         self.unit_seconds = [o[2] for o in outcome]

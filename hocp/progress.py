@@ -15,7 +15,7 @@ from __future__ import annotations
 import sys
 from typing import Callable, TextIO
 
-__all__ = ["Progress", "as_progress", "terminal_progress", "on_terminal"]
+__all__ = ["Progress", "as_progress", "terminal_progress", "on_terminal", "run_progress"]
 
 
 class Progress:
@@ -85,3 +85,14 @@ def on_terminal(quiet: bool = False) -> bool:
 def terminal_progress(desc: str, total: int | None, unit: str, *, quiet: bool = False) -> Progress:
     """The CLI's progress: tqdm on stderr when :func:`on_terminal`, else disabled."""
     return Progress(desc, total=total, unit=unit, enabled=on_terminal(quiet))
+
+
+def run_progress(study, *, quiet: bool = False) -> Progress:
+    """The bar of ``hocp run``: noisy rollouts of a controller comparison (per rollout in
+    process, per unit on workers), or the study's own units (it sets the total)."""
+    if study.paper_study is not None:
+        return terminal_progress(study.paper_study[0], None, "unit", quiet=quiet)
+    nz = study.noise
+    per = nz["rollouts"] if nz["sigma"] > 0 else 0
+    total = per * len(study.controllers) * len(study.problems)
+    return terminal_progress(study.name, total or None, "rollout", quiet=quiet or total == 0)

@@ -1,0 +1,249 @@
+"""``hocp sweep``: a spec run over the Cartesian product of ``--grid`` values.
+
+    hocp sweep SPEC --out DIR --grid key.path=v1,v2,... [--grid ...] [--set ...]
+               [--workers N | --scheduler ADDRESS] [--resume] [--force] [--quiet]
+
+Each point is a normal run directory ``DIR/NNN-key=value-...`` (summary.json with the
+point's spec, results.csv, trajectories.npz, figures; plus point.json with the swept values
+and the run's wall time), written whole or not at all as soon as the point finishes.
+``DIR/sweep.csv`` has one row per point and controller: ``point``, the swept key paths,
+then the point's rows of :func:`hocp.results.summary_rows` (a controller comparison: cost,
+noisy cost, gap, noisy gap, final error, status, times, means over targets; a paper study:
+its headline rows), and ``run_seconds``. Values are parsed as YAML, as with ``--set``; a
+value holding commas goes in brackets (``--grid x0=[0.1,0.2],[0.3,0.4]``).
+
+Points run one after another, or as units on Dask (``--workers``), each point in one worker
+process, so every point's numbers equal those of ``hocp run`` with the same overrides.
+``--resume`` keeps every finished point (a directory whose summary.json holds exactly the
+point's spec) and runs the others; a point that fails is reported and left unfinished.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import os
+import re
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .errors import SpecError
+
+__all__ = ["parse_grid", "sweep_points", "run_sweep", "sweep_command", "add_sweep_parser"]
+
+
+def add_sweep_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("sweep", help="run a spec over a grid of --grid values; DIR/sweep.csv")
+    p.add_argument("spec")
+    p.add_argument("--out", required=True, help="sweep directory: one run directory per point, sweep.csv")
+    p.add_argument("--grid", action="append", default=[], metavar="KEY.PATH=V1,V2,...",
+                   help="values of one spec field (YAML, as --set); repeat for a Cartesian product")
+    p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   help="override a spec field for every point; repeatable")
+    p.add_argument("--resume", action="store_true", help="keep finished points, run the others")
+    p.add_argument("--force", action="store_true", help="delete an existing sweep directory first")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    return p
+
+
+def _split_values(text: str) -> list[str]:
+    """Split on commas outside brackets and quotes."""
+    out, depth, cur, quote = [], 0, "", None
+    for ch in text:
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            out.append(cur.strip())
+            cur = ""
+            continue
+        cur += ch
+    out.append(cur.strip())
+    return out
+
+
+def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
+    """``key.path=v1,v2`` strings -> [(key, [raw values])]; SpecError on bad syntax."""
+    if not items:
+        raise SpecError("--grid", "give at least one --grid key.path=v1,v2,...")
+    grid, seen = [], set()
+    for item in items:
+        if "=" not in item:
+            raise SpecError("--grid", f"expected key.path=v1,v2,..., found {item!r}")
+        key, raw = (s.strip() for s in item.split("=", 1))
+        if not key or not re.fullmatch(r"[A-Za-z_][\w]*(\[\d+\])*(\.[A-Za-z_][\w]*(\[\d+\])*)*", key):
+            raise SpecError("--grid", f"{key!r} is not a key path like study.noise_sigma or x0[1]")
+        if key in seen:
+            raise SpecError("--grid", f"{key} appears twice; give all its values in one --grid")
+        values = _split_values(raw)
+        if not raw or any(v == "" for v in values):
+            raise SpecError("--grid", f"{item!r}: empty value (expected {key}=v1,v2,...)")
+        seen.add(key)
+        grid.append((key, values))
+    return grid
+
+
+def _slug(key: str, value: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._=-]+", "_", f"{key.split('.')[-1]}={value}")[:40]
+
+
+def sweep_points(base: dict, sets: list[str], grid) -> list[dict]:
+    """Every point: name, swept values (parsed), and its spec (validated by building it)."""
+    from .spec.loader import _yaml, apply_overrides, build_study
+    points = []
+    for i, combo in enumerate(itertools.product(*[vals for _, vals in grid])):
+        over = [f"{k}={v}" for (k, _), v in zip(grid, combo)]
+        doc = apply_overrides(base, list(sets) + over)
+        try:
+            build_study(json.loads(json.dumps(doc, default=str)))
+        except SpecError as exc:
+            raise SpecError(exc.path, f"{exc.detail} (sweep point {', '.join(over)})") from None
+        name = "-".join([f"{i:03d}"] + [_slug(k, v) for (k, _), v in zip(grid, combo)])
+        points.append({"name": name, "values": {k: _yaml(v) for (k, _), v in zip(grid, combo)},
+                       "spec": json.loads(json.dumps(doc, default=str))})
+    return points
+
+
+def _point_unit(_context, point: dict, progress=None) -> dict:
+    """One point: a whole ``hocp run`` in this process; figures come back as PNG bytes."""
+    import io
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .runner import run_study
+    from .spec.loader import build_study
+    t0 = time.perf_counter()
+    try:
+        result = run_study(build_study(json.loads(json.dumps(point["spec"]))))
+    except Exception as exc:  # noqa: BLE001 - the point is reported failed, the sweep goes on
+        return {"error": f"{type(exc).__name__}: {exc}", "seconds": time.perf_counter() - t0}
+    pngs = {}
+    for name, fig in result.figures.items():
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100)
+        plt.close(fig)
+        pngs[name] = buf.getvalue()
+    result.figures = {}
+    return {"result": result, "pngs": pngs, "seconds": time.perf_counter() - t0}
+
+
+def _finished(folder: Path, point: dict) -> bool:
+    f = folder / "summary.json"
+    if not f.is_file():
+        return False
+    try:
+        return json.loads(f.read_text(encoding="utf-8")).get("spec") == point["spec"]
+    except (OSError, ValueError):
+        return False
+
+
+def _write_point(root: Path, point: dict, out: dict) -> None:
+    """The point's run directory, written to a temporary folder and renamed into place."""
+    from .cli import _versions, _write_outputs
+    from .spec.loader import build_study
+    result = out["result"]
+    study = build_study(json.loads(json.dumps(point["spec"])))
+    result.summary.update({"versions": _versions(), "seed": study.noise["seed"], "spec": point["spec"]})
+    tmp = Path(tempfile.mkdtemp(prefix=f".{point['name']}.", dir=root))
+    try:
+        _write_outputs(tmp, study, result)
+        for name, png in out["pngs"].items():
+            (tmp / f"{name}.png").write_bytes(png)
+        (tmp / "point.json").write_text(json.dumps({"values": point["values"], "run_seconds": out["seconds"]},
+                                                   indent=2, default=str), encoding="utf-8")
+        dest = root / point["name"]
+        if dest.exists():
+            shutil.rmtree(dest)
+        os.replace(tmp, dest)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _csv_rows(root: Path, points: list[dict], failures: dict) -> list[dict]:
+    from .results import load_run, summary_rows
+    rows = []
+    for pt in points:
+        base = {"point": pt["name"], **pt["values"]}
+        if pt["name"] in failures:
+            rows.append({**base, "status": "error", "message": failures[pt["name"]]})
+            continue
+        folder = root / pt["name"]
+        if not _finished(folder, pt):
+            rows.append({**base, "status": "not run"})
+            continue
+        run = load_run(folder)
+        secs = json.loads((folder / "point.json").read_text(encoding="utf-8")).get("run_seconds")
+        for r in summary_rows(run.summary) or [{}]:
+            rows.append({**base, **r, "failed": run.summary.get("failed"), "run_seconds": secs})
+    return rows
+
+
+def run_sweep(spec_path, out, grid: list[str], *, sets=(), executor=None, resume: bool = False,
+              force: bool = False, progress=None) -> dict:
+    """Run (or resume) a sweep; returns {"points", "ran", "kept", "failed": {name: message}}."""
+    from .parallel import SerialExecutor
+    from .results import write_csv
+    from .spec.loader import load_spec
+    root = Path(out)
+    points = sweep_points(load_spec(spec_path), list(sets), parse_grid(grid))
+    if root.exists() and any(root.iterdir()) and not (resume or force):
+        raise SpecError("--out", f"{root} exists; pass --resume to keep its finished points or --force to start over")
+    if force and root.exists():
+        shutil.rmtree(root)
+    root.mkdir(parents=True, exist_ok=True)
+    todo = [p for p in points if not (resume and _finished(root / p["name"], p))]
+    ex = executor or SerialExecutor()
+    failures: dict = {}
+    if progress is not None and hasattr(progress, "reset"):
+        progress.reset(len(todo), desc="sweep points", unit="point")
+
+    def done(i: int, out: dict) -> None:
+        if "error" in out:
+            failures[todo[i]["name"]] = out["error"]
+        else:
+            _write_point(root, todo[i], out)
+
+    ex.map(_point_unit, todo, names=[f"point {p['name']}" for p in todo], progress=progress, on_result=done)
+    write_csv(_csv_rows(root, points, failures), root / "sweep.csv", columns=["point"] + [k for k, _ in parse_grid(grid)])
+    solver_failed = [p["name"] for p in todo if p["name"] not in failures and _failed(root / p["name"])]
+    return {"points": len(points), "ran": len(todo) - len(failures), "kept": len(points) - len(todo),
+            "failed": failures, "solver_failed": solver_failed}
+
+
+def _failed(folder: Path) -> bool:
+    try:
+        return bool(json.loads((folder / "summary.json").read_text(encoding="utf-8")).get("failed"))
+    except (OSError, ValueError):
+        return False
+
+
+def sweep_command(args) -> int:
+    """The ``hocp sweep`` handler (exit 0, 2 bad input, 3 some point failed)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    from .parallel import open_executor
+    from .progress import terminal_progress
+    bar = terminal_progress("sweep", None, "point", quiet=args.quiet)
+    try:
+        with open_executor(args.workers, args.scheduler) as ex:
+            res = run_sweep(args.spec, args.out, args.grid, sets=args.set, executor=ex, resume=args.resume,
+                            force=args.force, progress=bar)
+    finally:
+        bar.close()
+    if not args.quiet:
+        print(f"sweep: {res['points']} point(s): {res['ran']} run, {res['kept']} kept, "
+              f"{len(res['failed'])} failed; {Path(args.out) / 'sweep.csv'}")
+    for name, msg in res["failed"].items():
+        print(f"hocp: sweep point {name} failed: {msg}", file=sys.stderr)
+    for name in res["solver_failed"]:
+        print(f"hocp: sweep point {name}: a solver failed; results written marked failed", file=sys.stderr)
+    return 3 if res["failed"] or res["solver_failed"] else 0

@@ -19,6 +19,10 @@ from .optimal import OptimalControl, OptimalResult, optimal_feedback, solve_opti
 from .simulate import Rollouts, simulate
 from .spec import load_study
 from .runner import run_study
+from .parallel import DaskExecutor, SerialExecutor, UnitError, open_executor
+from .persist import load_controller, load_model, save_controller, save_model
+from .results import Run, Trajectory, load_run
+from .sweep import run_sweep
 
 __version__ = "0.1.0"
 
@@ -32,4 +36,6 @@ __all__ = [
     "FitHistory", "FitReport", "fit_highlevel", "fit_rollouts", "iterate_fit", "passive_compatibility",
     "HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
     "LowLevelSensitivity", "Sensitivity", "lowlevel_sensitivity",
+    "load_run", "Run", "Trajectory", "load_controller", "save_controller", "load_model", "save_model",
+    "run_sweep", "open_executor", "SerialExecutor", "DaskExecutor", "UnitError",
 ]

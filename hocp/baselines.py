@@ -296,28 +296,63 @@ class Figure4Result:
         return "\n".join(rows)
 
 
+def _advance_database(rng: np.random.Generator, n: int, size: int) -> None:
+    """Draw exactly what one n of :func:`figure4_study` draws (sample_batch's three uniforms,
+    then the noise), without evaluating anything: the next n's generator state."""
+    rng.random((size, n))
+    rng.random((size, n))
+    rng.random((size, 2))
+    rng.standard_normal((size, n))
+
+
+def _figure4_unit(ctx: dict, item: tuple, progress=None) -> list[tuple[float, float, float, float]]:
+    """One manipulator of Figure 4 from its generator state: (mean energy, mean error,
+    medians) per method. Checks that it drew exactly what the serial loop draws."""
+    n, state, next_state, q0 = item
+    rng = np.random.Generator(getattr(np.random, state["bit_generator"])())
+    rng.bit_generator.state = state
+    batch = sample_batch(n, ctx["size"], rng)
+    eps = rng.standard_normal((ctx["size"], n))
+    if rng.bit_generator.state != next_state:
+        raise DimensionError(f"figure4_study: the draws of n = {n} are out of step with _advance_database")
+    out = []
+    for m in ctx["methods"]:
+        opts: dict = {}
+        if m in KINEMATIC:
+            opts = {"delta": ctx["delta"], "jdot": ctx["jdot"]}
+        if m == "impedance":
+            opts.update(q0=q0, impedance_reading=ctx["impedance_reading"])
+        r = energy_and_error(m, batch, ctx["noise_sigma"], eps=eps, **opts)
+        out.append((r.energy.mean(), r.error.mean(), np.median(r.energy), np.median(r.error)))
+    if progress is not None:
+        progress(1)
+    return out
+
+
 def figure4_study(rng: np.random.Generator, ns: Sequence[int] = range(2, 11),
                   size: int = 50_000, methods: Sequence[str] = tuple(METHODS),
                   noise_sigma: float = 0.1, *, delta: float = DELTA, jdot: str = "compensate",
-                  q0=None, impedance_reading: str = "total") -> Figure4Result:
+                  q0=None, impedance_reading: str = "total", executor=None,
+                  progress=None) -> Figure4Result:
     """The Section 5.1 study: one database per n, every method, mean energy and error.
 
     The methods share each database and its noise draw (common random numbers). ``q0``
-    (impedance only) is a function of n or None (straight pose).
+    (impedance only) is a function of n or None (straight pose). ``executor``
+    (:mod:`hocp.parallel`; default serial) runs the link counts as independent units: each
+    starts from the generator state the serial loop would have, so the numbers are the same.
+    ``progress(1)`` is called per finished n.
     """
+    from .parallel import SerialExecutor
     start = time.perf_counter()
-    stats = [{m: np.empty(len(ns)) for m in methods} for _ in range(4)]
-    for i, n in enumerate(ns):
-        batch = sample_batch(n, size, rng)
-        eps = rng.standard_normal((size, n))
-        for m in methods:
-            opts: dict = {}
-            if m in KINEMATIC:
-                opts = {"delta": delta, "jdot": jdot}
-            if m == "impedance":
-                opts.update(q0=None if q0 is None else q0(n), impedance_reading=impedance_reading)
-            r = energy_and_error(m, batch, noise_sigma, eps=eps, **opts)
-            for d, v in zip(stats, (r.energy.mean(), r.error.mean(),
-                                    np.median(r.energy), np.median(r.error))):
-                d[m][i] = v
+    items = []
+    for n in ns:
+        state = rng.bit_generator.state
+        _advance_database(rng, n, size)
+        items.append((n, state, rng.bit_generator.state, None if q0 is None else q0(n)))
+    ctx = {"size": size, "methods": list(methods), "noise_sigma": noise_sigma, "delta": delta, "jdot": jdot,
+           "impedance_reading": impedance_reading}
+    ex = executor if executor is not None else SerialExecutor()
+    per_n = ex.map(_figure4_unit, items, context=ctx, names=[f"n = {n}" for n in ns], progress=progress)
+    stats = [{m: np.array([per_n[i][j][k] for i in range(len(ns))]) for j, m in enumerate(methods)}
+             for k in range(4)]
     return Figure4Result(tuple(ns), *stats, seconds=time.perf_counter() - start)

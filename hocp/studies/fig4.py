@@ -45,11 +45,14 @@ def _figures(res):
     return {"fig4": fig}
 
 
-def run(o: dict, progress=None) -> StudyOutput:
+def run(o: dict, progress=None, executor=None) -> StudyOutput:
     from ..baselines import figure4_study
+    from ..progress import as_progress
+    progress = as_progress(progress)
+    progress.reset(len(o["ns"]), desc="fig4: manipulators", unit="n")
     rng = np.random.default_rng(o["seed"])
     res = figure4_study(rng, ns=o["ns"], size=o["samples"], noise_sigma=o["noise_sigma"],
-                        delta=o["delta"], jdot=o["jdot"])
+                        delta=o["delta"], jdot=o["jdot"], executor=executor, progress=progress)
     per_n = lambda d: {m: {str(n): float(v[i]) for i, n in enumerate(res.ns)} for m, v in d.items()}  # noqa: E731
     ranking = {str(n): sorted(res.energy, key=lambda m: res.energy[m][i]) for i, n in enumerate(res.ns)}
     study = {"ns": list(res.ns), "samples": o["samples"], "noise_sigma": o["noise_sigma"],

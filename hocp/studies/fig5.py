@@ -199,9 +199,21 @@ def _adapt(o: dict, setup: dict):
     return hist, runs
 
 
-def _optimum(setup: dict, init_runs) -> list:
+def _optimum_unit(o: dict, item: tuple, progress=None):
+    """The NLP optimum of target i started from rollout ``init`` (a unit: setup cached per worker)."""
     from ..optimal import OptimalControl
-    return [OptimalControl(pr).solve(init=ro) for pr, ro in zip(setup["problems"], init_runs)]
+    from ..parallel import cached, spec_key
+    i, init = item
+    setup = cached("fig5:" + spec_key(o), lambda: reaching_setup(o))
+    return OptimalControl(setup["problems"][i]).solve(init=init)
+
+
+def _optimum(o: dict, setup: dict, init_runs, executor=None) -> list:
+    from ..parallel import remember, spec_key
+    from . import executor_or_serial
+    remember("fig5:" + spec_key(o), setup)
+    return executor_or_serial(executor).map(_optimum_unit, list(enumerate(init_runs)), context=o,
+                                            names=[f"optimum, target {i}" for i in range(len(init_runs))])
 
 
 def _validate(o: dict) -> None:
@@ -228,14 +240,14 @@ def _validate(o: dict) -> None:
         raise SpecError("study.steps", "steps x targets must give at least 20 samples for the fit")
 
 
-def run(o: dict, progress=None) -> StudyOutput:
+def run(o: dict, progress=None, executor=None) -> StudyOutput:
     t0 = time.perf_counter()
     setup = reaching_setup(o)
     hist, runs = _adapt(o, setup)
     if len(runs) < 2:
         raise SolverError(f"fig5: no adapted design to compare: {hist.stopped}")
     res = {"trivial": runs[0], "adapted": runs[-1]}
-    opt = _optimum(setup, runs[-1]) if o["compute_optimum"] else None
+    opt = _optimum(o, setup, runs[-1], executor) if o["compute_optimum"] else None
     if progress is not None:
         progress(1)
     study = _study_dict(o, setup, hist, res, opt)

@@ -72,7 +72,7 @@ import time
 import numpy as np
 
 from ..errors import SpecError
-from . import StudyOutput, StudyType, register_study
+from . import StudyOutput, StudyType, executor_or_serial, register_study
 
 __all__ = ["telescopic_linear", "converged_lqr_gain", "lowlevel_gain", "scalar_lq_gain",
            "make_target", "expected_moments", "simulate_rollouts", "min_cost_gain", "run"]
@@ -320,7 +320,12 @@ def _targets(o: dict, steps: int, rng: np.random.Generator, n: int) -> np.ndarra
                                  o["target_smoothing"]) for _ in range(n)])
 
 
-def run(o: dict, progress=None) -> StudyOutput:
+def _sv_unit(o: dict, d: float, progress=None) -> list:
+    """Singular values of the optimal gain at time step d (one unit of the dt sweep)."""
+    return np.linalg.svd(_optimal(d, float(o["R"]), o["riccati_tol"])["L"], compute_uv=False).tolist()
+
+
+def run(o: dict, progress=None, executor=None) -> StudyOutput:
     t0 = time.perf_counter()
     dt, R, sigma = float(o["dt"]), float(o["R"]), float(o["noise_sigma"])
     steps = int(round(o["horizon"] / dt))
@@ -342,9 +347,11 @@ def run(o: dict, progress=None) -> StudyOutput:
                              for k, L in {**laws, "hierarchical_scalar_lq": hier["g_scalar_lq"] * hier["KH"],
                                           "hierarchical_min_cost": hier["g_min_cost"] * hier["KH"]}.items()},
            "ms_radius": {k: ms_spectral_radius(lin, L, sigma) for k, L in laws.items()}}
-    res["sv_by_dt"] = {f"{d:g}": (res["syn"]["s"] if d == dt else np.linalg.svd(
-        _optimal(d, R, o["riccati_tol"])["L"], compute_uv=False)).tolist()
-        for d in sorted({float(d) for d in o["dt_sweep"]} | {dt})}
+    dts = sorted({float(d) for d in o["dt_sweep"]} | {dt})
+    sv = executor_or_serial(executor).map(_sv_unit, [d for d in dts if d != dt], context=o,
+                                          names=[f"dt = {d:g}" for d in dts if d != dt])
+    sv_by = dict(zip([d for d in dts if d != dt], sv))
+    res["sv_by_dt"] = {f"{d:g}": (res["syn"]["s"].tolist() if d == dt else sv_by[d]) for d in dts}
     study = _study_dict(o, res)
     study["seconds"] = time.perf_counter() - t0
     arrays = {"t": dt * np.arange(steps + 1), "target": target, "L_opt": opt["L"], "L": hier["L"],

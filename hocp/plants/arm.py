@@ -316,6 +316,6 @@ def muscle_model_figure(data: dict | None = None):
         ax.set_ylabel("moment arm (cm), flexors > 0")
         ax.set_title(f"{joint} moment arms", fontsize=9)
         ax.legend(fontsize=7, ncol=2)
-    fig.suptitle("Figure 6(a): six-muscle arm model (models.md section 2)", fontsize=10)
+    fig.suptitle("Figure 6(a): six-muscle arm model (parameters and sources: docs/plants.md, human_arm)", fontsize=10)
     fig.tight_layout()
     return fig

@@ -191,9 +191,14 @@ class DaskExecutor(Executor):
         if workers is None or workers < 1:
             raise SpecError("--workers", f"expected a number of worker processes >= 1, found {workers!r}")
         self.workers = int(workers)
-        self.cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                host="127.0.0.1", dashboard_address=None,
-                                                silence_logs=logging.ERROR)
+        try:
+            self.cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                    host="127.0.0.1", dashboard_address=None,
+                                                    silence_logs=logging.ERROR)
+        except (RuntimeError, OSError, TimeoutError) as exc:
+            raise SpecError("--workers", f"cannot start a local Dask cluster of {self.workers} worker(s) ({exc}); "
+                            "in a Python script, start it under `if __name__ == \"__main__\":` (the "
+                            "workers are new processes that import the script)") from None
         self.client = distributed.Client(self.cluster)
 
     def map(self, fn, items, *, context=None, names=None, progress=None, weights=None,

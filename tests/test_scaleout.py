@@ -93,6 +93,19 @@ def test_parallel_sweep_equals_serial_sweep(cluster, tmp_path):
     assert strip(rows[0]) == strip(rows[1]) and len(rows[0]) == 6
 
 
+def test_run_on_an_existing_scheduler_equals_serial(cluster, tmp_path):
+    """hocp run --scheduler ADDRESS: the units go to the cluster of the fixture."""
+    addr = cluster.client.scheduler.address
+    args = ["run", str(PROBLEMS / "point_mass.yaml"), "--quiet", "--set", "targets=[{target: 1.0}, {target: 2.0}]",
+            "--set", "noise.rollouts=10"]
+    assert main(args + ["--out", str(tmp_path / "serial")]) == 0
+    assert main(args + ["--out", str(tmp_path / "dist"), "--scheduler", addr]) == 0
+    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("serial", "dist"))
+    assert _untimed(a["targets"]) == _untimed(b["targets"]) and len(a["targets"]) == 2
+    za, zb = (np.load(tmp_path / d / "trajectories.npz") for d in ("serial", "dist"))
+    assert all(np.array_equal(za[k], zb[k]) for k in za.files)
+
+
 def test_workers_without_dask_says_how_to_install(monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(sys.modules, "distributed", None)       # import distributed -> ImportError
     code = main(["run", str(PROBLEMS / "point_mass.yaml"), "--out", str(tmp_path / "o"), "--workers", "2"])

@@ -53,6 +53,9 @@ def call_run(st: StudyType, options: dict, progress=None, executor=None) -> Stud
     import inspect
     if executor is not None and "executor" in inspect.signature(st.run).parameters:
         return st.run(options, progress, executor=executor)
+    if executor is not None and getattr(executor, "workers", 1) > 1:
+        import warnings
+        warnings.warn(f"study {st.name} takes no executor: it runs serially in this process", stacklevel=2)
     return st.run(options, progress)
 
 

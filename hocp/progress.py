@@ -88,11 +88,8 @@ def terminal_progress(desc: str, total: int | None, unit: str, *, quiet: bool = 
 
 
 def run_progress(study, *, quiet: bool = False) -> Progress:
-    """The bar of ``hocp run``: noisy rollouts of a controller comparison (per rollout in
-    process, per unit on workers), or the study's own units (it sets the total)."""
+    """The bars of ``hocp run``: one unit per controller and target (with a nested bar over
+    each unit's noisy rollouts in process), or a paper study's own units (it sets the total)."""
     if study.paper_study is not None:
         return terminal_progress(study.paper_study[0], None, "unit", quiet=quiet)
-    nz = study.noise
-    per = nz["rollouts"] if nz["sigma"] > 0 else 0
-    total = per * len(study.controllers) * len(study.problems)
-    return terminal_progress(study.name, total or None, "rollout", quiet=quiet or total == 0)
+    return terminal_progress(study.name, len(study.controllers) * len(study.problems), "design", quiet=quiet)

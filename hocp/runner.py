@@ -17,6 +17,7 @@ from .highlevel.lq import design_reduced_lq
 from .lowlevel import LowLevelController
 from .model import Problem
 from .parallel import SerialExecutor
+from .progress import as_progress
 from .simulate import Rollouts, simulate
 from .spec.loader import ControllerSpec, Study, noise_aware_sigma
 
@@ -210,10 +211,15 @@ def _controller_unit(doc: dict, item: tuple, progress=None):
         fitted = (model_from_data(fitted_data[0], task), fitted_data[1])
     saved = []
     keep = (lambda ctrl, problem: saved.append(controller_payload(ctrl, problem))) if save else None
-    try:
-        entry, det, noisy = _one_controller(spec, study.problems[ti], study, ti, done, progress, fitted, keep)
-    except (SolverError, DimensionError) as exc:     # a diverging rollout, a singular design
-        entry, det, noisy = _failed_entry("error", f"{type(exc).__name__}: {exc}", 0.0), None, None
+    bar = as_progress(progress)
+    n_roll = study.noise["rollouts"] if study.noise["sigma"] > 0 else 0
+    name = spec.label + (f", target {ti}" if len(study.problems) > 1 else "")
+    with bar.sub(name, n_roll or None, "rollout") as sub:     # the noisy rollouts of this unit
+        try:
+            entry, det, noisy = _one_controller(spec, study.problems[ti], study, ti, done, sub, fitted, keep)
+        except (SolverError, DimensionError) as exc:     # a diverging rollout, a singular design
+            entry, det, noisy = _failed_entry("error", f"{type(exc).__name__}: {exc}", 0.0), None, None
+    bar(1)
     return entry, det, noisy, (saved[0] if saved else None)
 
 
@@ -228,8 +234,7 @@ def _map_targets(ex, doc, ci, spec, study, done_all, fitted, progress, save=Fals
         items.append((ci, ti, {init: prev} if prev is not None else {}, shipped, save))
     n_t = len(study.problems)
     names = [f"controller {spec.label!r}" + (f", target {ti}" if n_t > 1 else "") for ti in range(n_t)]
-    return ex.map(_controller_unit, items, context=doc, names=names, progress=progress,
-                  weights=[study.noise["rollouts"] if study.noise["sigma"] > 0 else 0] * n_t)
+    return ex.map(_controller_unit, items, context=doc, names=names, progress=progress)
 
 
 _SEVERITY = ("optimal", "inaccurate", "max-iterations", "infeasible", "error")

@@ -24,8 +24,8 @@ import numpy as np
 from .errors import ModelError
 from .model import Task
 
-__all__ = ["phi1", "phi1_sx", "squarings_for", "Derivation", "CompatibilityReport",
-           "PREDICTIVE_MODES", "numeric_rank"]
+__all__ = ["phi1", "phi1_sx", "phi1_apply_sx", "squarings_for", "taylor_order_for", "Derivation",
+           "CompatibilityReport", "PREDICTIVE_MODES", "numeric_rank", "activation_states"]
 
 PREDICTIVE_MODES = ("auto", "always", "never")
 _TAYLOR_ORDER = 14      # |Y| <= 1/2: truncation error < 0.5**15 / 15! ~ 2e-17
@@ -70,6 +70,29 @@ def phi1_sx(X: ca.SX, squarings: int, order: int = _TAYLOR_ORDER) -> ca.SX:
     for _ in range(squarings):
         P = 0.5 * ca.mtimes(E + eye, P)
         E = ca.mtimes(E, E)
+    return P
+
+
+def taylor_order_for(norm: float, rtol: float = 1e-16) -> int:
+    """Smallest K with norm^(K+1) / (K+1)! <= rtol: the Taylor order at which the truncated
+    series sum_{k<=K} Y^k / (k+1)! of phi_1(Y) is exact to ``rtol`` for |Y| <= ``norm``."""
+    if not np.isfinite(norm):
+        raise ValueError(f"matrix norm is not finite ({norm})")
+    term, K = max(norm, 0.0), 0
+    while term > rtol and K < 400:
+        K += 1
+        term *= norm / (K + 1)
+    return max(K, 1)
+
+
+def phi1_apply_sx(Y: ca.SX, M: ca.SX, order: int) -> ca.SX:
+    """phi_1(Y) M = sum_{k<=order} Y^k M / (k+1)! by Horner's rule on the columns of M:
+    matrix-times-block products only, so a sparse Y (a plant's A) stays cheap and the
+    derivatives of the result are far cheaper than those of the full T (scaling and squaring
+    needs dense matrix products)."""
+    P = M
+    for j in range(order + 1, 1, -1):
+        P = M + ca.mtimes(Y, P) / j
     return P
 
 
@@ -130,19 +153,33 @@ class Derivation:
             pr = sym.param_vector() if p_ref is None else np.asarray(p_ref, float)
             An = np.array(self.A(xr, pr), dtype=float)
             squarings = squarings_for(16.0 * self.dt * np.abs(An).sum(axis=0).max())
+            norm = self.dt * np.abs(An).sum(axis=0).max()
+        else:
+            norm = 0.5 * 2.0 ** int(squarings) / 16.0
         self.squarings = int(squarings)
+        #: Taylor order of the Horner series a~, B~ (exact to 1e-16 for |dt A| <= 4 |dt A(x_ref)| + 1)
+        self.taylor_order = taylor_order_for(4.0 * norm + 1.0)
 
     @cached_property
     def T_expr(self) -> ca.SX:
         return phi1_sx(self.dt * self.A_expr, self.squarings)
 
     @cached_property
+    def _tilde_pair(self) -> ca.SX:
+        """[a~, B~] = T(dt A) [a, B]: the Horner series applied to the columns when its order
+        stays moderate (at most 40 for 4 |dt A(x_ref)|_1 + 1), else T itself."""
+        cols = ca.horzcat(self.plant.a_expr, self.plant.B_expr)
+        if self.taylor_order <= 40:
+            return phi1_apply_sx(self.dt * self.A_expr, cols, self.taylor_order)
+        return ca.mtimes(self.T_expr, cols)
+
+    @cached_property
     def a_tilde_expr(self) -> ca.SX:
-        return ca.mtimes(self.T_expr, self.plant.a_expr)
+        return self._tilde_pair[:, 0]
 
     @cached_property
     def B_tilde_expr(self) -> ca.SX:
-        return ca.mtimes(self.T_expr, self.plant.B_expr)
+        return self._tilde_pair[:, 1:]
 
     @cached_property
     def Ha_tilde_expr(self) -> ca.SX:
@@ -183,6 +220,29 @@ class Derivation:
                  self.a_tilde_expr, self.B_tilde_expr, self.Ha_tilde_expr, self.HB_tilde_expr]
         return ca.Function("derived", [sym.x, sym.p], exprs, ["x", "p"], names)
 
+    def implied_outputs(self, x_ref, p=None, samples: int = 4) -> dict[int, int]:
+        """{i: j} for outputs whose time derivative is another output (y_i' = y_j, as p' = pd
+        for y = [p; pd], eq. 47): H_i B = 0 and H_i a = h_j at x_ref and ``samples`` perturbed
+        states (to 1e-9 relative). The low level treats the constraint rows of such outputs as
+        implied by the others when no command enters them (eq. 52)."""
+        sym = self.plant.sym
+        p = sym.param_vector() if p is None else np.asarray(p, float)
+        f = ca.Function("implied", [sym.x, sym.p], [self.Ha_expr, self.HB_expr, self.task.h_expr])
+        vals = []
+        for x in _sample_states(np.asarray(x_ref, float), samples):
+            Ha, HB, h = (np.array(v, float) for v in f(x, p))
+            if np.isfinite(Ha).all() and np.isfinite(HB).all() and np.isfinite(h).all():
+                vals.append((Ha.ravel(), HB, h.ravel()))
+        out = {}
+        for i in range(self.task.n_y):
+            for j in range(self.task.n_y):
+                if i != j and vals and all(
+                        np.abs(HB[i]).max() <= 1e-12 * (1 + np.abs(HB).max())
+                        and abs(Ha[i] - h[j]) <= 1e-9 * (1 + abs(h[j])) for Ha, HB, h in vals):
+                    out[i] = j
+                    break
+        return out
+
     def compatibility(self, x, p=None, mode: str = "auto") -> CompatibilityReport:
         """Ranks of H B and H B~ at ``x`` and whether the predictive form is used.
 
@@ -198,3 +258,35 @@ class Derivation:
         r, rt = numeric_rank(d["HB"]), numeric_rank(d["HB_tilde"])
         use = mode == "always" or (mode == "auto" and r < n_y and rt > r)
         return CompatibilityReport(n_y, r, rt, mode, use)
+
+
+def _sample_states(x_ref: np.ndarray, samples: int) -> list[np.ndarray]:
+    """x_ref and deterministic perturbations of it (scale 0.1 (1 + |x_ref|), seed 0)."""
+    rng = np.random.default_rng(0)
+    return [x_ref] + [x_ref + 0.1 * (1 + np.abs(x_ref)) * rng.standard_normal(x_ref.size)
+                      for _ in range(samples)]
+
+
+def activation_states(plant, x_ref, p, samples: int = 4) -> list[tuple[int, int, float]]:
+    """First-order activation states of the Section 5.2 kind: (state j, control i, tau) for
+    every state whose dynamics are x_j' = (u_i - x_j) / tau with a nonnegative control u_i
+    (lower bound >= 0): row j of B is the constant e_i / tau and a_j(x) = -x_j / tau, checked
+    at x_ref and ``samples`` perturbed states to 1e-12."""
+    sym = plant.sym
+    x_ref = np.asarray(x_ref, float)
+    fa = ca.Function("a_B", [sym.x, sym.p], [plant.a_expr, plant.B_expr])
+    pts = [(np.array(a, float).ravel(), np.array(B, float)) for a, B in
+           (fa(x, p) for x in _sample_states(x_ref, samples))]
+    xs = _sample_states(x_ref, samples)
+    out = []
+    for j in range(sym.n_x):
+        if ca.depends_on(plant.B_expr[j, :], ca.vertcat(sym.x)):
+            continue
+        row = pts[0][1][j]
+        nz = np.nonzero(row)[0]
+        if nz.size != 1 or row[nz[0]] <= 0 or not plant.u_lb[nz[0]] >= 0:
+            continue
+        i, b = int(nz[0]), float(row[nz[0]])
+        if all(abs(a[j] + b * x[j]) <= 1e-12 * (1 + b * abs(x[j])) for (a, _), x in zip(pts, xs)):
+            out.append((j, i, 1.0 / b))
+    return out

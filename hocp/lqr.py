@@ -48,8 +48,12 @@ def _seq_vec(v, N, n):
 
 
 def tvlqr(A, B, Q, R, QN, *, c=None, q=None, r=None, S=None, qN=None, N: int | None = None,
-          control_noise: float = 0.0) -> LQRSolution:
-    """Backward Riccati recursion. Matrices may be constant (2-D) or per step (3-D, length N)."""
+          control_noise: float = 0.0, control_nominal=None) -> LQRSolution:
+    """Backward Riccati recursion. Matrices may be constant (2-D) or per step (3-D, length N).
+
+    ``control_nominal`` (N, n_u): u is a deviation from a nominal u_bar, and the noise acts on
+    the total control u_bar + u, which adds sigma^2 diag(B^T P B) u_bar to the linear control
+    term (iLQG's noise-aware step on the nominal trajectory)."""
     A3 = np.asarray(A, float)
     if N is None:
         N = A3.shape[0] if A3.ndim == 3 else None
@@ -60,6 +64,7 @@ def tvlqr(A, B, Q, R, QN, *, c=None, q=None, r=None, S=None, qN=None, N: int | N
     n_x, n_u = A.shape[1], B.shape[2]
     S = np.zeros((N, n_u, n_x)) if S is None else _as3(S, N)
     c, q, r = _seq_vec(c, N, n_x), _seq_vec(q, N, n_x), _seq_vec(r, N, n_u)
+    ubar = None if control_nominal is None else _seq_vec(control_nominal, N, n_u)
     P = np.zeros((N + 1, n_x, n_x))
     p = np.zeros((N + 1, n_x))
     P[N] = np.asarray(QN, float)
@@ -75,6 +80,8 @@ def tvlqr(A, B, Q, R, QN, *, c=None, q=None, r=None, S=None, qN=None, N: int | N
         Qux = S[t] + BP @ At
         Qxx = Q[t] + At.T @ Pn @ At
         qu = r[t] + Bt.T @ pn
+        if ubar is not None:
+            qu = qu + control_noise**2 * np.diag(BPB) * ubar[t]
         qx = q[t] + At.T @ pn
         try:
             L = np.linalg.cholesky(0.5 * (Quu + Quu.T))

@@ -17,7 +17,7 @@ from ._fast import FastFunction
 from .errors import DimensionError, SolverError
 from .model import Problem
 
-__all__ = ["simulate", "Rollouts"]
+__all__ = ["simulate", "Rollouts", "best_under_noise"]
 
 
 @dataclass(frozen=True)
@@ -165,3 +165,17 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
                     control_names=plant.sym.controls, output_names=task.outputs,
                     cost_state=cs, cost_control=cc, cost_terminal=ct, sigma=float(sigma),
                     diagnostics=diag, wall_time_s=wall)
+
+
+def best_under_noise(problem: Problem, candidates: dict, sigma: float, *, rollouts: int,
+                     seed: int) -> tuple[str, dict[str, float]]:
+    """The candidate controller (name -> controller) with the lowest mean cost under noise
+    ``sigma`` on ``rollouts`` training rollouts, all candidates on the same random draws
+    (common random numbers, generator seeded with ``seed``); (name, mean cost per name).
+    Studies draw ``seed`` apart from their evaluation seeds, so the choice is not fitted to
+    the rollouts it is judged on."""
+    means = {}
+    for name, ctrl in candidates.items():
+        ro = simulate(problem, ctrl, sigma=sigma, rollouts=rollouts, rng=np.random.default_rng(seed))
+        means[name] = float(ro.cost_total.mean())
+    return min(means, key=means.get), means

@@ -12,16 +12,16 @@ study:
   r: 1.0e-5               # paper's R = r diag(PCSA [cm^2]); hocp's R_h = 2 r diag(PCSA) (running cost dt [q + 1/2 u^T R_h u])
   noise_sigma: 1.0        # 100% control-multiplicative noise, applied controls clipped to [0, 1]
   rollouts: 40            # noisy rollouts per controller and target (common random numbers)
+  tuning_rollouts: 20     # training rollouts (other seeds) choosing each controller's gains for the noise
   seed: 2005
-  noise_aware: true       # optimum's feedback: iLQG-style gains for sigma = noise_sigma
-  noise_aware_hierarchy: true   # the hierarchies' high-level feedback too (iLQG, Section 3.4)
-  lowlevel_p: qp          # y = p: bounded QP (eq. 7), penalty fallback where infeasible
-  lowlevel_p_pd: penalty  # y = [p; pd]: H B~ has rank 2 < 4, the QP is infeasible at every step: eq. 15
+  noise_aware: true       # optimum's feedback for the noise: gains for sigma in 0, 0.5, 1, 2 and the iLQG nominal, best on training rollouts
+  noise_aware_hierarchy: true   # the hierarchies' high-level gains the same way (sigma in 0, 0.5, 1, 2)
+  lowlevel_p: qp          # y = p: bounded QP (eq. 7), exact; eq. 15 with hard bounds where infeasible
+  lowlevel_p_pd: qp       # y = [p; pd]: the same; the implied position rows (p' = pd, eq. 52) are left out
   G_p_pd: acceleration    # G = [0; I]: v is a 2-D hand-acceleration command (eq. 51); identity: G = I (4 v)
   trajopt_max_iter: 100   # iLQR steps on v through the augmented plant (hocp.highlevel.trajopt)
-  trajopt_ftol: 1.0e-4    # stop after two steps decreasing J by less than 1e-4 of the optimum's cost
+  trajopt_ftol: 1.0e-3    # stop after two steps decreasing J by less than 1e-3 of J (relative)
   optimum_restarts: true  # re-solve the NLP from each hierarchy's trajectory, keep the lowest cost
   warm_start_check: true  # also optimise each hierarchy from the optimum's controls (cost_warm)
-  y_p_penalty_check: true # also run y = p with the penalty low level (cost_y_p_penalty)
   plot_rollouts: 5        # noisy paths drawn per target
   figures: true

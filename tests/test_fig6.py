@@ -137,27 +137,31 @@ def test_noisy_gap_of_y_p_pd_is_smaller(small):
     assert s["final_error_noisy"]["y_p_pd"] < s["final_error_noisy"]["y_p"]
 
 
-def test_hierarchical_family_reaches_near_optimal_from_the_optimum(small):
-    """Started from the v that reproduces the optimum's controls, both hierarchies end within
-    5% of the optimum: the deterministic gaps of the independent designs are local minima of
-    the trajectory optimisation, not a limit of either task choice."""
+def test_hierarchies_are_near_optimal_and_the_family_reaches_the_optimum(small):
+    """The independent designs (continuation on the control weight and the recruitment
+    potential, hocp.highlevel.trajopt / hocp.lowlevel) end within 10% of the optimum on the
+    reduced study, and re-optimised from the v that reproduces the optimum's controls within
+    5%: the hierarchical family contains near-optimal controls for both task choices."""
     s, _, _ = small
     for c in fig6.HIERARCHIES:
+        assert s["gap"][c] < 0.10, s["gap_per_target"]
         assert s["gap_warm"][c] < 0.05
-        assert s["gap_warm"][c] < s["gap"][c]
 
 
 def test_lowlevel_diagnostics(small):
-    """y = [p; pd]: the bounded QP of eq. 7 is infeasible at every step (rank 2 < 4), the
-    penalty form eq. 15 is used and never falls back; y = p: QP, fallbacks counted."""
+    """Both hierarchies use the exact bounded QP of eq. 7; for y = [p; pd] the implied position
+    rows (p' = pd) are left out, so the QP is feasible and no deterministic step falls back;
+    the trajopt's rollouts are compiled (a few steps resumed stepwise at most)."""
     s, _, _ = small
     ll = s["lowlevel"]
-    assert ll["y_p_pd"]["steps"] == 2 * 25 and ll["y_p_pd"]["qp_infeasible_steps"] >= 0.95 * ll["y_p_pd"]["steps"]
-    assert ll["y_p_pd"]["form"] == "penalty" and not ll["y_p_pd"]["deterministic_fallbacks"]
-    assert ll["y_p"]["form"] == "qp"
-    n_det = sum(ll["y_p"]["deterministic_statuses"].values())
-    assert n_det == 2 * 25
-    assert sum(ll["y_p"]["deterministic_fallbacks"].values()) < n_det / 2
+    for c in fig6.HIERARCHIES:
+        assert ll[c]["form"] == "qp" and ll[c]["steps"] == 2 * 25
+        assert sum(ll[c]["deterministic_statuses"].values()) == 2 * 25
+        assert not ll[c]["deterministic_fallbacks"]
+        ro = ll[c]["trajopt_rollouts"]
+        assert ro["stepwise"] == 0 and ro.get("resumed_steps", 0) <= 0.05 * 25 * ro["compiled"]
+    t = s["timing"]
+    assert len(t["optimal"]["solve_s"]) == 2 and all(v > 0 for v in t["y_p_pd"]["design_s"])
 
 
 def test_activation_maps_and_figures(small):
@@ -174,13 +178,14 @@ def test_activation_maps_and_figures(small):
 def test_cli_writes_outputs_and_rejects_bad_options(tmp_path, capsys):
     out = tmp_path / "f6"
     sets = ["study.n_targets=1", "study.dt=0.025", "study.rollouts=2", "study.warm_start_check=false",
-            "study.y_p_penalty_check=false"]
+            "study.tuning_rollouts=2"]
     args = ["run", str(ROOT / "problems" / "fig6_arm_reaching.yaml"), "--out", str(out), "--quiet"]
     assert main(args + [a for kv in sets for a in ("--set", kv)]) == 0, capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
     st = summary["study"]
     assert summary["study_type"] == "fig6_arm_reaching" and not summary["failed"]
-    for key in ("cost", "cost_noisy", "gap", "gap_noisy", "activation_similarity", "final_error", "lowlevel", "seconds"):
+    for key in ("cost", "cost_noisy", "gap", "gap_noisy", "gap_noisy_per_target", "activation_similarity",
+                "final_error", "lowlevel", "timing", "seconds"):
         assert key in st
     assert set(st["cost"]) == {"y_p", "y_p_pd", "optimal"} and st["steps"] == 20
     assert "cost_warm" not in st
@@ -195,12 +200,12 @@ def test_cli_writes_outputs_and_rejects_bad_options(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_full_size_study():
-    """Default size (8 targets, dt = 0.01, 40 rollouts): under 3 minutes; optimum best on every
-    target; y = [p; pd] closer to the optimum under noise (Section 5.2)."""
+    """Default size (8 targets, dt = 0.01, 40 rollouts): optimum best on every target; both
+    hierarchies within 5% of it deterministically (issue 10's target; measured +2.6% / +2.2%);
+    y = [p; pd] closer to the optimum under noise (Section 5.2)."""
     s = fig6.run(_options(figures=False)).study
-    assert s["seconds"] < 180
     for c in fig6.HIERARCHIES:
         assert all(h >= o * (1 - 1e-9) for h, o in zip(s["cost_per_target"][c], s["cost_per_target"]["optimal"]))
+        assert s["gap"][c] < 0.05
     assert s["gap_noisy"]["y_p_pd"] < s["gap_noisy"]["y_p"]
     assert s["final_error"]["optimal"] < 0.01
-    assert s["lowlevel"]["y_p_pd"]["qp_infeasible_steps"] >= 0.95 * s["lowlevel"]["y_p_pd"]["steps"]

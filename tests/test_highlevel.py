@@ -435,10 +435,10 @@ def test_section51_fitted_manipulator_dynamics_paper_numbers():
     assert 0.10 < 1 - J1 / J0 < 0.35, (J0, J1)
 
 
-def test_trajopt_cost_scale_makes_tolerances_relative_for_small_costs():
-    """With |J| << 1 the default tolerances (relative to max(1, |J|)) are absolute and stop
-    early; cost_scale = the cost's magnitude restores relative tolerances. The same problem
-    with its cost scaled by 1e-6 then converges like the unscaled one."""
+def test_trajopt_tolerances_are_relative_and_cost_scale_is_a_floor():
+    """The tolerances are relative to |J| by default: the same problem with its cost scaled by
+    1e-6 converges like the unscaled one. cost_scale sets an absolute floor: with
+    cost_scale = 1 on the small-cost problem the optimiser stops early."""
     from conftest import nonlinear_plant
     import casadi as ca
     pl, task, cost = nonlinear_plant()
@@ -450,14 +450,14 @@ def test_trajopt_cost_scale_makes_tolerances_relative_for_small_costs():
         return hocp.solve_trajopt(hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task)), **kw)
 
     ref = solve(1.0)
-    early = solve(1e-6)
-    fixed = solve(1e-6, cost_scale=1e-6)
-    assert early.status == fixed.status == ref.status == "optimal"
-    assert fixed.iterations > early.iterations
-    assert fixed.cost.total < early.cost.total * (1 - 1e-5)
-    np.testing.assert_allclose(fixed.cost.total, 1e-6 * ref.cost.total, rtol=1e-6)
+    small = solve(1e-6)
+    floored = solve(1e-6, cost_scale=1.0)
+    assert small.status == floored.status == ref.status == "optimal"
+    assert small.iterations == ref.iterations > floored.iterations
+    assert small.cost.total < floored.cost.total * (1 - 1e-5)
+    np.testing.assert_allclose(small.cost.total, 1e-6 * ref.cost.total, rtol=1e-6)
     with pytest.raises(ValueError, match="cost_scale"):
-        solve(1.0, cost_scale=0.0)
+        solve(1.0, cost_scale=-1.0)
 
 
 def _expected_cost_linear(A, B, R, W, target, x0, dt, policy, sigma):
@@ -523,41 +523,45 @@ def test_noise_aware_trajopt_gains_minimise_the_exact_expected_cost():
     assert abs(ro.cost_total.mean() - E(noisy.policy)) < 4 * ro.cost_total.std() / np.sqrt(1500)
 
 
+def _same_trajectory(a, b, rtol, atol):
+    for f in ("x", "u", "v"):
+        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=rtol, atol=atol)
+    assert abs(a.J - b.J) <= rtol * abs(b.J) + atol
+
+
 def test_compiled_rollout_equals_the_stepwise_rollout():
     """The explicit low level's compiled rollout (one CasADi mapaccum call) gives the same
     trajectory as N Python steps of LowLevelController.step, with and without feedback terms,
-    and the same trajopt result; a rank-deficient X (y = [p; pd] on the point mass, eq. 52)
-    is detected and redone step by step."""
+    and the same trajopt result; y = [p; pd] on the point mass leaves out the implied position
+    row (eq. 52); a singular X is detected and redone step by step."""
     pl, task, cost = nonlinear_plant(bounded=False)
     prob = hocp.Problem(pl, task, cost, dt=0.01, steps=60, x0=np.full(10, 0.5))
     ll = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task))
     fast, slow = HighLevelTrajOpt(ll), HighLevelTrajOpt(ll, compiled=False)
-    assert fast._compiled is not None and slow._compiled is None
+    assert fast.plant._rollout is not None and slow.plant._rollout is None
     rng = np.random.default_rng(5)
     v = 0.3 * rng.standard_normal((60, 2))
     ref = slow.rollout(v)
     k_ff, K = rng.standard_normal((60, 2)), 0.2 * rng.standard_normal((60, 2, 10))
-    for args in ((v,), (v, ref[0], k_ff, K, 0.5)):
-        a, b = fast.rollout(*args), slow.rollout(*args)
-        for ea, eb in zip(a, b):
-            np.testing.assert_allclose(ea, eb, rtol=1e-11, atol=1e-12)
-    assert fast.rollout_counts == {"compiled": 2, "stepwise": 0}
+    for args in ((v,), (v, ref.x, k_ff, K, 0.5)):
+        _same_trajectory(fast.rollout(*args), slow.rollout(*args), 1e-11, 1e-12)
+    assert fast.rollout_counts == {"compiled": 2, "stepwise": 0, "resumed_steps": 0}
     ra, rb = fast.solve(), slow.solve()
     assert ra.status == rb.status == "optimal" and ra.iterations == rb.iterations
     assert abs(ra.cost.total - rb.cost.total) < 1e-10 * rb.cost.total
     np.testing.assert_allclose(ra.policy.K, rb.policy.K, rtol=1e-7, atol=1e-9 * np.abs(rb.policy.K).max())
-    # X = H B with a structurally zero row (point mass, y = [p; pd], not predictive, eq. 52):
-    # the row is dropped in the compiled form, the same minimum-norm u as the stepwise pinv
+    # X = H B, y = [p; pd] on the point mass (not predictive): the position row is implied
+    # (p' = pd, H_p B = 0) and left out; both rollouts give the same u
     pm = point_mass_pd(steps=20)
     llp = hocp.LowLevelController(pm, hocp.HighLevelModel.implicit_model(pm.task, G=ca.DM([[0.0], [1.0]])))
-    assert not llp.report.predictive
+    assert not llp.report.predictive and llp.rows == (1,)
     fast, slow = HighLevelTrajOpt(llp), HighLevelTrajOpt(llp, compiled=False)
     vp = np.linspace(-1, 1, 20).reshape(20, 1)
-    for ea, eb in zip(fast.rollout(vp), slow.rollout(vp)):
-        np.testing.assert_allclose(ea, eb, rtol=1e-12, atol=1e-14)
-    assert fast.rollout_counts == {"compiled": 1, "stepwise": 0} and fast._dropped_rows == [0]
+    _same_trajectory(fast.rollout(vp), slow.rollout(vp), 1e-12, 1e-14)
+    assert fast.rollout_counts == {"compiled": 1, "stepwise": 0, "resumed_steps": 0}
     # a singular H B~ at some state (2-link arm stretched, q2 = 0, y = hand position): the
-    # compiled rollout is refused and the step-by-step one takes the documented fallback
+    # compiled solve does not check out there, that step is solved stepwise (the documented
+    # fallback) and the compiled rollout resumes after it
     arm = make_plant("planar_manipulator", {"n": 2})
     sa = arm.sym
     ta = hocp.Task(arm, ca.vertcat(arm.signals["hand_x"], arm.signals["hand_y"]), outputs=["px", "py"])
@@ -566,5 +570,9 @@ def test_compiled_rollout_equals_the_stepwise_rollout():
     lla = hocp.LowLevelController(pa, hocp.HighLevelModel.implicit_model(ta))
     opt = HighLevelTrajOpt(lla)
     out = opt.rollout(np.ones((10, 2)))
-    assert opt.rollout_counts == {"compiled": 0, "stepwise": 1}
-    assert lla.step(np.ones(2), pa.x0).form == "penalty" and np.isfinite(out[0]).all()
+    counts = opt.rollout_counts
+    assert counts["compiled"] + counts["stepwise"] == 1 and (counts["resumed_steps"] >= 1 or counts["stepwise"] == 1)
+    assert lla.step(np.ones(2), pa.x0).form == "penalty" and np.isfinite(out.x).all()
+    # the arm passes near the singularity, where X is ill-conditioned (sigma ratio ~1e-4): the
+    # regularised compiled solve and the stepwise Cholesky agree to 1e-6 there, not to round-off
+    _same_trajectory(out, HighLevelTrajOpt(lla, compiled=False).rollout(np.ones((10, 2))), 1e-6, 1e-9)

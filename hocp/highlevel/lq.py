@@ -68,7 +68,8 @@ def design_reduced_lq(lowlevel: LowLevelController, *, R_v=None,
     if R_v is None:
         X, _, W, _, _, _ = lowlevel.evaluate(np.zeros(model.n_v), problem.x0)
         S = X @ np.linalg.solve(W, X.T)
-        R_v = G.T @ np.linalg.pinv(S, rcond=1e-10, hermitian=True) @ G   # rows of S that vanish: eq. 52
+        Gr = G[list(lowlevel.rows)]                  # the constraint's rows (implied ones left out)
+        R_v = Gr.T @ np.linalg.pinv(S, rcond=1e-10, hermitian=True) @ Gr   # rows of S that vanish: eq. 52
         if np.linalg.eigvalsh(0.5 * (R_v + R_v.T)).min() <= 0:
             raise HocpError("design_reduced_lq: the low level cannot realise every direction of "
                             "G v at x0 (G^T (X W^-1 X^T)^+ G is singular); give R_v explicitly")

@@ -1,6 +1,7 @@
 """Trajectory optimisation of the high-level control v through the augmented plant (Section 3.4).
 
-The augmented plant is the plant closed by the low level (eq. 7, 11, 37):
+The augmented plant is the plant closed by the low level (eq. 7, 11, 37;
+:mod:`hocp.highlevel.augmented`):
 
     x_{k+1} = F(x_k, u(v_k, x_k)),     J = phi(x_N) + dt sum_k [q(t_k, x_k) + 1/2 u_k^T R u_k]
 
@@ -8,60 +9,52 @@ with F = ``problem.F`` and J the problem's true cost (the convention of :mod:`ho
 With the implicit model (eq. 37) the high level is given H a online through this plant; with
 an explicit model (f, G prescribed or fitted) the same optimisation refines v for the
 low level that compensates f - H a. Either way the optimiser works on v only (n_v controls).
+The paper pairs the implicit method with trajectory methods such as DDP or its iLQG.
 
-Method: iLQR (Li & Todorov 2004, the paper's ref. 46) on v. The derivatives of the augmented
-dynamics and cost are chain rules through u(v, x),
+Method: iLQR (Li & Todorov 2004, the paper's ref. 46) on v (:mod:`hocp.highlevel.ilqr`):
+the derivatives of the augmented dynamics and cost are chain rules through u(v, x),
+A_k = F_x + F_u du/dx, B_k = F_u du/dv, l_v = du/dv^T l_u, ..., with u differentiated
+exactly on its active set; second derivatives of F and u are dropped (Gauss-Newton); on a
+linear plant with a linear low level the model is exact and one step reaches the LQ optimum.
+Levenberg-Marquardt regularisation mu I on Q_vv, 0 (a pure Gauss-Newton step) while that
+works, raised to 1e-6 times the mean diagonal of l_vv and then x10 on a non-positive-definite
+Q_vv or a failed line search, lowered x0.1 after a success; a backtracking line search
+(alpha from 1 down to 1e-3, starting at 4x the last accepted alpha) accepts a step only if the
+cost decreases (Armijo ratio > 1e-4). A trial rollout that diverges, or whose low level
+fails, counts as a failed trial: the step shrinks.
 
-    A_k = F_x + F_u du/dx,   B_k = F_u du/dv,   l_v = du/dv^T l_u, ...
-
-with du/dv, du/dx from the KKT sensitivity of the low-level problem
-(:mod:`hocp.sensitivity`, exact on the active set). Second derivatives of F and of u(v, x)
-are dropped (Gauss-Newton, as in iLQR); on a linear plant with a linear low level the
-model is exact and one step reaches the LQ optimum.
-
-Globalisation: Levenberg-Marquardt regularisation mu I on Q_vv, 0 (a pure Gauss-Newton step)
-while that works, raised to 1e-6 times the mean diagonal of l_vv and then x10 on a
-non-positive-definite Q_vv or a failed line search, lowered x0.1 (back to 0 below that
-floor) after a success; a backtracking line search on the feed-forward step
-(v = v_bar + alpha k + K (x - x_bar), alpha from 1 down to 1e-3, starting at 4x the last
-accepted alpha) accepts a step only if the true cost decreases (Armijo ratio > 1e-4), so the
-cost history is strictly decreasing.
-
-Compiled rollout: with the explicit low level (eq. 11) on a plant without control bounds the
-whole closed-loop rollout v -> u(v, x) -> F is one CasADi ``mapaccum`` Function, evaluated in
-one call instead of N Python-level steps (``compiled=False`` turns it off). Each step's
-S = X W^-1 X^T is returned and checked as the Python step checks it (a well-conditioned
-Cholesky factor); if any step is rank deficient, that rollout is redone step by step, where
-the minimum-norm solution of a consistent rank-deficient X is taken (eq. 52).
+Globalisation (``continuation``): the optimiser first solves the problem with the control
+cost weighted by s > 1 and then, each stage started from the last one's v, with s lowered to
+1 (the true cost). On the Figure 6 arm a direct start at s = 1 stalls in local minima where
+the high level "kicks" (u = 1 on two or three muscles for a single step, 59-64% of the
+control cost); with the weight high, kicks are expensive and the optimiser finds smooth
+recruitment first. Together with the low level's recruitment potential (eq. 12,
+:class:`~hocp.lowlevel.LowLevelController`) this took the y = [p; pd] gap from +130% to ~1%.
+``"auto"`` (the default) uses the schedule 1000, 300, 100, 30, 10, 3, 1 on plants with
+activation states and no continuation elsewhere.
 
 Status (hocp vocabulary): ``optimal`` when the expected decrease of the next step is below
-``tol * max(1, |J|)`` (smooth convergence), or when two accepted steps in a row decreased J
-by less than ``ftol * max(1, |J|)`` (with a bounded QP the local model is valid only until
-the active set changes, so steps shrink instead of the expected decrease vanishing; the
-message says which); ``max-iterations``; ``inaccurate`` when no step decreases the cost with
-mu up to ``mu_max``; ``error`` for non-finite derivatives. A non-finite initial rollout
-raises :class:`~hocp.errors.HocpError`.
+``tol * max(cost_scale, |J|)`` (smooth convergence), or when two accepted steps in a row
+decreased J by less than ``ftol * max(cost_scale, |J|)`` (with a bounded QP the local model
+is valid only until the active set changes, so steps shrink instead of the expected decrease
+vanishing; the message says which); ``max-iterations``; ``inaccurate`` when no step decreases
+the cost with mu up to ``mu_max``; ``error`` for non-finite derivatives. The tolerances are
+relative (``cost_scale`` 0 by default is only a floor). A non-finite initial rollout raises
+:class:`~hocp.errors.HocpError` naming the step.
 
-Feedback on y (the choice documented here): iLQR returns dv = K_x dx. The high level sees
-only y, so dx is replaced by the minimum-norm state deviation consistent with dy,
-dx = H(x_bar_k)^+ dy, giving K_y = K_x H^+ (Moore-Penrose). The component K_x N_H acting on
-redundant directions is dropped: that is the information the high level does not have by
-construction. As :class:`~hocp.highlevel.AffinePolicy`: v = v_bar - K (y - y_bar), K = -K_y.
-The gains are those of a last backward pass at the final trajectory with the least
-regularisation (``mu0``, raised only as far as Q_vv needs): the line search's mu is a
-step-size device and would shrink them.
+Feedback on y: iLQR returns dv = K_x dx. The high level sees only y, so dx is replaced by the
+minimum-norm state deviation consistent with dy, dx = H(x_bar_k)^+ dy, giving K_y = K_x H^+
+(Moore-Penrose); the component acting on redundant directions is the information the high
+level does not have by construction. As :class:`~hocp.highlevel.AffinePolicy`:
+v = v_bar - K (y - y_bar), K = -K_y. The gains come from a last backward pass at the final
+trajectory with the least regularisation (``mu0``, raised only as far as Q_vv needs).
 
-Noise-aware gains (``noise_sigma`` = sigma > 0; Todorov & Li's iLQG, the paper's method): the
-plant is driven by u (1 + sigma eps), eps ~ N(0, I) (:func:`hocp.simulate`), so the expected
-cost-to-go gains 1/2 sigma^2 sum_i u_i^2 F_u,i^T V_xx' F_u,i. With u = u_bar + S_v dv + S_x dx
-its quadratic part adds sigma^2 S^T D S, D = diag(F_u,i^T V_xx' F_u,i), to Q_vv, Q_vx and
-Q_xx of that last backward pass. The nominal trajectory stays the deterministic optimum,
-as for :func:`hocp.optimal.optimal_feedback` with ``noise_sigma``; for a linear plant and low
-level the gains are then the optimal linear feedback of the multiplicative-noise LQ problem.
-Beyond the linearisation they are a model, not a guarantee: for the 2-link arm and the
-``implicit`` controller of tests/specs/good/manipulator_fit_trajopt.yaml (y = [p; pd]), run
-under 50% noise with 200 rollouts, they lower the median cost by 21% (5.9e-4 vs 7.5e-4), but
-3 rollouts diverge instead of 1 (that path folds the elbow through the singular q2 = pi).
+Noise-aware gains (``noise_sigma`` = sigma > 0; Todorov & Li's iLQG, the paper's method):
+that last backward pass includes the quadratic terms of control-multiplicative noise
+(:mod:`hocp.highlevel.ilqr`); the nominal trajectory stays the deterministic optimum, as for
+:func:`hocp.optimal.optimal_feedback` with ``noise_sigma``. For a linear plant and low level
+the gains are then the optimal linear feedback of the multiplicative-noise LQ problem;
+beyond the linearisation they are a model, not a guarantee.
 """
 from __future__ import annotations
 
@@ -70,18 +63,21 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dpotrs
 
 from .._fast import FastFunction
 from ..controllers import HierarchicalController
-from ..errors import DimensionError, HocpError
-from ..lowlevel import LowLevelController, LowLevelSensitivity, chol_rank_ok_batch
+from ..errors import DimensionError, HocpError, SolverError
+from ..lowlevel import LowLevelController
 from ..model import CostBreakdown
+from .augmented import AugmentedPlant, Trajectory
+from .ilqr import ALPHAS, backward_pass
 from .models import AffinePolicy
 
-__all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt"]
+__all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
+           "CONTINUATION"]
 
-_ALPHAS = tuple(0.5 ** i for i in range(11))
+#: the default continuation schedule on plants with activation states (module docstring)
+CONTINUATION = (1000.0, 300.0, 100.0, 30.0, 10.0, 3.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -107,6 +103,8 @@ class TrajOptResult:
     output_names: tuple[str, ...]
     feedback_regularization: float = 0.0    # mu of the backward pass that gave K_x
     noise_sigma: float = 0.0                # sigma the gains were designed for (0: deterministic)
+    stages: tuple = ()                      # per continuation stage: {scale, iterations, status}
+    rollouts: dict = None                   # rollouts run compiled / stepwise
 
     @property
     def success(self) -> bool:
@@ -138,234 +136,114 @@ class TrajOptResult:
 class HighLevelTrajOpt:
     """iLQR on v through the augmented plant of a :class:`LowLevelController` (module doc).
 
-    ``max_iter`` accepted steps at most; ``tol`` (expected decrease) and ``ftol`` (actual
-    decrease of two successive steps), both relative to max(1, |J|), for convergence;
-    ``mu0`` / ``mu_max`` the Levenberg-Marquardt range; ``noise_sigma`` makes the feedback
-    gains iLQG-style noise-aware for control-multiplicative noise of that level (module
-    docstring).
+    ``max_iter`` accepted steps at most per continuation stage; ``tol`` (expected decrease)
+    and ``ftol`` (actual decrease of two successive steps), both relative to
+    max(cost_scale, |J|); ``mu0`` / ``mu_max`` the Levenberg-Marquardt range;
+    ``noise_sigma`` makes the feedback gains noise-aware; ``continuation`` "auto", a
+    sequence of control-cost weights ending in 1, or None; ``compiled`` the compiled
+    rollout (its stepwise twin otherwise); ``codegen`` compiles the Functions to C;
+    ``augmented`` an :class:`AugmentedPlant` built for the same plant, task and cost (another
+    target) whose Functions are reused.
     """
 
     def __init__(self, lowlevel: LowLevelController, *, max_iter: int = 100, tol: float = 1e-9,
                  ftol: float = 1e-6, mu0: float = 0.0, mu_max: float = 1e10,
-                 cost_scale: float = 1.0, noise_sigma: float = 0.0, compiled: bool = True):
+                 cost_scale: float = 0.0, noise_sigma: float = 0.0, compiled: bool = True,
+                 codegen: bool = False, continuation="auto", stage_ftol: float = 3e-3,
+                 augmented: AugmentedPlant | None = None):
         if not isinstance(lowlevel, LowLevelController):
             raise TypeError(f"HighLevelTrajOpt: expected a LowLevelController, got {type(lowlevel).__name__}")
         if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
             raise ValueError(f"max_iter: must be an integer >= 1, got {max_iter!r}")
-        if not (tol > 0 and ftol >= 0 and 0 <= mu0 < mu_max and cost_scale > 0
+        if not (tol > 0 and ftol >= 0 and 0 <= mu0 < mu_max and cost_scale >= 0
                 and 0 <= noise_sigma < np.inf):
-            raise ValueError(f"trajopt: need tol > 0, ftol >= 0, 0 <= mu0 < mu_max, cost_scale > 0 and "
+            raise ValueError(f"trajopt: need tol > 0, ftol >= 0, 0 <= mu0 < mu_max, cost_scale >= 0 and "
                              f"a finite noise_sigma >= 0, got tol={tol}, ftol={ftol}, mu0={mu0}, "
                              f"mu_max={mu_max}, cost_scale={cost_scale}, noise_sigma={noise_sigma}")
         self.lowlevel, self.problem = lowlevel, lowlevel.problem
         self.max_iter, self.tol, self.ftol = int(max_iter), float(tol), float(ftol)
         self.mu0, self.mu_max = float(mu0), float(mu_max)
-        #: tol and ftol are relative to max(cost_scale, |J|): give the cost's magnitude when it is << 1
         self.cost_scale = float(cost_scale)
         self.noise_sigma = float(noise_sigma)
-        self.sens = LowLevelSensitivity(lowlevel)
+        self.schedule = self._schedule(continuation)
+        #: ftol of the intermediate continuation stages (they only carry v to the next stage)
+        self.stage_ftol = max(float(stage_ftol), self.ftol)
+        self.plant = (augmented.bind(lowlevel) if augmented is not None
+                      else AugmentedPlant(lowlevel, compiled=compiled, codegen=codegen))
+        self._backward = self.plant.backward if compiled else backward_pass
         pr = self.problem
         self.N, self.n_x, self.n_u, self.n_v = pr.steps, pr.plant.n_x, pr.plant.n_u, lowlevel.n_v
-        self._F = FastFunction(pr.F)
-        self._stage, self._terminal, self._cost = self._cost_functions()
         self._h = pr.task.h.map(self.N + 1)
         self._H = lowlevel.derivation.H.map(self.N)
-        #: the compiled rollout and the rows of X it drops (None: rollouts are stepwise)
-        self._compiled, self._dropped_rows = (self._compile_rollout()
-                                              if compiled and lowlevel.form == "explicit"
-                                              and not pr.plant.bounded else (None, []))
-        #: rollouts done by the compiled Function / redone step by step (rank-deficient S)
-        self.rollout_counts = {"compiled": 0, "stepwise": 0}
 
-    def _compile_rollout(self) -> tuple[FastFunction | None, list[int]]:
-        """(x0, [v_bar; k; vec K; x_bar] per step, alpha, p) -> x, u, v, vec S, c over the
-        horizon, the explicit low level (eq. 11) solved symbolically at each step; and the
-        structurally zero rows of X it leaves out."""
-        ll, pr = self.lowlevel, self.problem
-        n_x, n_v = self.n_x, self.n_v
-        x, p = ll.problem.plant.sym.x, ll.problem.plant.sym.p
-        col = ca.SX.sym("col", 2 * n_v + n_v * n_x + n_x)
-        alpha = ca.SX.sym("alpha")
-        vb, kf = col[:n_v], col[n_v:2 * n_v]
-        K = ca.reshape(col[2 * n_v:2 * n_v + n_v * n_x], n_v, n_x)
-        xb = col[2 * n_v + n_v * n_x:]
-        v = vb + alpha * kf + ca.mtimes(K, x - xb)
-        X, c, W, _, _, _ = ll.terms(x, v, p)
-        # rows of X that are structurally zero (y = [p; pd] without the predictive step, eq. 52)
-        # carry no control: they are dropped, and their c must vanish (checked per rollout)
-        rows = [i for i in range(X.size1()) if not X[i, :].is_zero()]
-        if not rows:
-            return None, []
-        dropped = [i for i in range(X.size1()) if i not in rows]
-        Xr, cr = X[rows, :], c[rows]
-        WiXt = ca.mtimes(ca.DM(ll.W_inv), Xr.T) if ll.W_inv is not None else ca.solve(W, Xr.T)
-        S = ca.mtimes(Xr, WiXt)
-        u = ca.mtimes(WiXt, ca.solve(S, cr))
-        xn = pr.F(x, u, p)
-        step = ca.Function("step", [x, col, alpha, p], [xn, u, v, ca.vec(S), c])
-        return FastFunction(step.mapaccum("rollout", self.N)), dropped
+    def _schedule(self, continuation) -> tuple[float, ...]:
+        if continuation is None or continuation is False:
+            return (1.0,)
+        if isinstance(continuation, str):
+            if continuation != "auto":
+                raise ValueError(f"continuation: expected 'auto', None or a sequence of weights, got {continuation!r}")
+            return CONTINUATION if self.lowlevel.activations else (1.0,)
+        s = tuple(float(v) for v in continuation)
+        if not s or s[-1] != 1.0 or any(not (v >= 1 and np.isfinite(v)) for v in s):
+            raise ValueError(f"continuation: weights must be finite, >= 1 and end in 1, got {continuation!r}")
+        return s
 
-    def _cost_functions(self) -> tuple[FastFunction, FastFunction, FastFunction]:
-        """Stage derivatives (mapped over N), terminal derivatives, and the true cost J."""
-        pr = self.problem
-        sym, c = pr.plant.sym, pr.cost
-        t, x, u, p = sym.t, sym.x, sym.u, sym.p
-        xn = pr.F(x, u, p)
-        l = pr.dt * (c.q_expr + 0.5 * ca.bilin(c.R_expr, u, u))
-        lxx, lx = ca.hessian(l, x)
-        luu, lu = ca.hessian(l, u)
-        lux = ca.jacobian(ca.gradient(l, u), x)
-        outs = [ca.jacobian(xn, x), ca.jacobian(xn, u), lx, lu, lxx, lux, luu]
-        stage = ca.Function("stage", [t, x, u, p], [ca.densify(o) for o in outs]).map(self.N)
-        pxx, px = ca.hessian(c.terminal_expr, x)
-        terminal = ca.Function("terminal", [x, p], [ca.densify(px), ca.densify(pxx)])
-        # J exactly as Problem.evaluate_cost: dt [q + 1/2 u^T R u] summed, plus phi(x_N)
-        lmap = ca.Function("l", [t, x, u, p], [l]).map(self.N)
-        T, Xs = ca.MX.sym("T", 1, self.N), ca.MX.sym("X", self.n_x, self.N + 1)
-        U, P = ca.MX.sym("U", self.n_u, self.N), ca.MX.sym("P", p.numel())
-        J = ca.sum2(lmap(T, Xs[:, :-1], U, ca.repmat(P, 1, self.N))) + pr.cost.terminal(Xs[:, -1], P)
-        cost = ca.Function("J", [T, Xs, U, P], [ca.densify(J)])
-        return FastFunction(stage), FastFunction(terminal), FastFunction(cost)
-
-    # -- rollouts --------------------------------------------------------------------------
-    def rollout(self, v_bar, x_bar=None, k_ff=None, K=None, alpha: float = 1.0):
-        """Closed-loop rollout v_k = v_bar_k + alpha k_k + K_k (x_k - x_bar_k) through the
-        low level; returns (x, u, v, active) or None when the state becomes non-finite."""
-        if self._compiled is not None:
-            out = self._rollout_compiled(v_bar, x_bar, k_ff, K, alpha)
-            if out is not False:
-                self.rollout_counts["compiled"] += 1
-                return out
-        self.rollout_counts["stepwise"] += 1
-        N, p = self.N, self.lowlevel.p
-        xs = np.zeros((N + 1, self.n_x))
-        us, vs = np.zeros((N, self.n_u)), np.zeros((N, self.n_v))
-        active = np.zeros((N, self.n_u), dtype=bool)
-        xs[0] = self.problem.x0
-        for k in range(N):
-            v = v_bar[k].copy()
-            if k_ff is not None:
-                v += alpha * k_ff[k] + K[k] @ (xs[k] - x_bar[k])
-            s = self.lowlevel.step(v, xs[k])
-            us[k], vs[k], active[k] = s.u, v, self.sens.active_set(s)
-            xs[k + 1] = self._F(xs[k], s.u, p)[0].ravel()
-            if not np.isfinite(xs[k + 1]).all():
-                return None
-        return xs, us, vs, active
-
-    def _rollout_compiled(self, v_bar, x_bar, k_ff, K, alpha):
-        """The compiled rollout; False when a step's S is not safely positive definite."""
-        N, n_x, n_v = self.N, self.n_x, self.n_v
-        if k_ff is None:
-            k_ff, K, x_bar, alpha = np.zeros((N, n_v)), np.zeros((N, n_v, n_x)), np.zeros((N + 1, n_x)), 0.0
-        cols = np.hstack([v_bar, k_ff, K.transpose(0, 2, 1).reshape(N, -1), x_bar[:N]]).T
-        P = np.repeat(self.lowlevel.p.reshape(-1, 1), N, axis=1)     # mapaccum: one column per step
-        xn, us, vs, S, c = self._compiled(self.problem.x0, cols, np.full((1, N), float(alpha)), P)
-        n_r = self.problem.task.n_y - len(self._dropped_rows)
-        S = S.T.reshape(N, n_r, n_r)
-        if not np.isfinite(S).all():
-            return False
-        if self._dropped_rows and np.abs(c[self._dropped_rows]).max() > 1e-9 * (np.abs(c).max() + 1e-300):
-            return False          # inconsistent: X u = c has no solution at some step
-        if not chol_rank_ok_batch(0.5 * (S + S.transpose(0, 2, 1))):
-            return False
-        xs = np.vstack([self.problem.x0, xn.T])
-        if not np.isfinite(xs).all():
-            return None
-        return xs, us.T.copy(), vs.T.copy(), np.zeros((N, self.n_u), dtype=bool)
-
-    def _initial(self, v_init):
-        N, n_v = self.N, self.n_v
-        if v_init is None:
-            return self.rollout(np.zeros((N, n_v)))
-        if isinstance(v_init, AffinePolicy) or callable(v_init):
-            return self._rollout_policy(v_init)
-        v0 = np.asarray(v_init, float)
-        if v0.shape != (N, n_v):
-            raise DimensionError(f"trajopt v_init: expected shape {(N, n_v)}, got {v0.shape}")
-        return self.rollout(v0)
-
-    def _rollout_policy(self, policy):
-        """Closed-loop rollout of a high-level policy v_k = policy(k, y_k)."""
-        h, p = FastFunction(self.problem.task.h), self.lowlevel.p
-        xs = np.zeros((self.N + 1, self.n_x))
-        us, vs = np.zeros((self.N, self.n_u)), np.zeros((self.N, self.n_v))
-        active = np.zeros((self.N, self.n_u), dtype=bool)
-        xs[0] = self.problem.x0
-        for k in range(self.N):
-            vs[k] = np.atleast_1d(policy(k, h(xs[k], p)[0].ravel()))
-            s = self.lowlevel.step(vs[k], xs[k])
-            us[k], active[k] = s.u, self.sens.active_set(s)
-            xs[k + 1] = self._F(xs[k], s.u, p)[0].ravel()
-            if not np.isfinite(xs[k + 1]).all():
-                return None
-        return xs, us, vs, active
+    @property
+    def rollout_counts(self) -> dict:
+        """Rollouts run by the compiled Function / redone step by step."""
+        return self.plant.counts
 
     def cost(self, xs, us) -> float:
         """The problem's true cost J of a trajectory (the convention of hocp.model)."""
-        pr = self.problem
-        return float(self._cost(pr.times[:-1], xs.T, us.T, pr.p)[0][0, 0])
+        return self.plant.cost(xs, us, 1.0)
 
-    # -- derivatives and backward pass -----------------------------------------------------
-    def derivatives(self, xs, us, vs, active) -> dict[str, np.ndarray]:
-        """Augmented A, B and cost derivatives in (x, v) along a trajectory."""
-        N, n_x, n_u = self.N, self.n_x, self.n_u
-        pr = self.problem
-        P = np.repeat(pr.p.reshape(-1, 1), N, axis=1)
-        out = self._stage(pr.times[:-1], xs[:-1].T, us.T, P)
-        blk = lambda a, cols: a.reshape(a.shape[0], N, cols).transpose(1, 0, 2)  # noqa: E731
-        Fx, Fu, lx, lu = blk(out[0], n_x), blk(out[1], n_u), out[2].T, out[3].T
-        lxx, lux, luu = blk(out[4], n_x), blk(out[5], n_x), blk(out[6], n_u)
-        Sv, Sx, _ = self.sens.batch(vs, xs[:-1], us, active)
-        SxT, SvT = Sx.transpose(0, 2, 1), Sv.transpose(0, 2, 1)
-        luu_Sx = luu @ Sx
-        px, pxx = self._terminal(xs[-1], pr.p)
-        return {"A": Fx + Fu @ Sx, "B": Fu @ Sv, "Fu": Fu, "Sv": Sv, "Sx": Sx,
-                "lx": lx + np.einsum("nij,ni->nj", Sx, lu), "lv": np.einsum("nij,ni->nj", Sv, lu),
-                "lxx": lxx + SxT @ lux + lux.transpose(0, 2, 1) @ Sx + SxT @ luu_Sx,
-                "lvv": SvT @ luu @ Sv, "lvx": SvT @ (lux + luu_Sx),
-                "px": px.reshape(-1), "pxx": pxx}
+    # -- rollouts --------------------------------------------------------------------------
+    def rollout(self, v_bar, x_bar=None, k_ff=None, K=None, alpha: float = 1.0, s: float = 1.0,
+                warm=None) -> Trajectory | None:
+        """Closed-loop rollout v_k = v_bar_k + alpha k_k + K_k (x_k - x_bar_k); None when the
+        state becomes non-finite or the low level fails."""
+        try:
+            return self.plant.rollout(v_bar, x_bar, k_ff, K, alpha, s, warm)
+        except SolverError:
+            return None
 
-    def backward(self, D: dict, mu: float, noise_sigma: float = 0.0):
-        """Riccati sweep; (k, K, expected-decrease coefficients) or None if Q_vv + mu I is
-        not positive definite at some step. ``noise_sigma`` > 0 adds the quadratic terms of
-        control-multiplicative noise (module docstring): the gains K become noise-aware; k
-        and the expected decrease stay those of the deterministic model."""
+    def _initial(self, v_init, s: float) -> Trajectory:
         N, n_v = self.N, self.n_v
-        Vx, Vxx = D["px"], D["pxx"]
-        k_ff, K = np.zeros((N, n_v)), np.zeros((N, n_v, self.n_x))
-        d1 = d2 = 0.0
-        mu_eye = mu * np.eye(n_v)
-        AT, BT = D["A"].transpose(0, 2, 1), D["B"].transpose(0, 2, 1)
-        for t in range(N - 1, -1, -1):
-            A, B = D["A"][t], D["B"][t]
-            VA, BV = Vxx @ A, BT[t] @ Vxx
-            Qx, Qv = D["lx"][t] + AT[t] @ Vx, D["lv"][t] + BT[t] @ Vx
-            Qxx, Qvx = D["lxx"][t] + AT[t] @ VA, D["lvx"][t] + BT[t] @ VA
-            Qvv = D["lvv"][t] + BV @ B
-            if noise_sigma > 0:
-                Fu, Sv, Sx = D["Fu"][t], D["Sv"][t], D["Sx"][t]
-                d = noise_sigma**2 * np.einsum("ij,ik,kj->j", Fu, Vxx, Fu)   # F_u,i^T V' F_u,i
-                SvD, SxD = Sv.T * d, Sx.T * d
-                Qvv, Qvx, Qxx = Qvv + SvD @ Sv, Qvx + SvD @ Sx, Qxx + SxD @ Sx
-            L, info = dpotrf(0.5 * (Qvv + Qvv.T) + mu_eye, lower=1, clean=0)
-            if info != 0:
-                return None
-            sol = dpotrs(L, np.column_stack([Qv, Qvx]), lower=1)[0]
-            k, Kt = -sol[:, 0], -sol[:, 1:]
-            KQ = Kt.T @ Qvv
-            d1 += k @ Qv
-            d2 += 0.5 * k @ Qvv @ k
-            Vx = Qx + KQ @ k + Kt.T @ Qv + Qvx.T @ k
-            Vxx = Qxx + KQ @ Kt + Kt.T @ Qvx + Qvx.T @ Kt
-            Vxx = 0.5 * (Vxx + Vxx.T)
-            k_ff[t], K[t] = k, Kt
-        return k_ff, K, (d1, d2)
+        if v_init is None:
+            tr = self.rollout(np.zeros((N, n_v)), s=s)
+        elif isinstance(v_init, AffinePolicy) or callable(v_init):
+            tr = self.plant.rollout_policy(v_init, s)
+        else:
+            v0 = np.asarray(v_init, float)
+            if v0.shape != (N, n_v):
+                raise DimensionError(f"trajopt v_init: expected shape {(N, n_v)}, got {v0.shape}")
+            tr = self.rollout(v0, s=s)
+        if tr is None:
+            raise HocpError(self._diverged_message(v_init))
+        return tr
 
+    def _diverged_message(self, v_init) -> str:
+        """Where the initial rollout left the finite states (stepwise, to name the step)."""
+        v0 = np.zeros((self.N, self.n_v)) if v_init is None or callable(v_init) else np.asarray(v_init, float)
+        x = self.problem.x0.copy()
+        F, p = FastFunction(self.problem.F), self.plant.p
+        for k in range(self.N):
+            try:
+                u = self.lowlevel.step(v0[k], x).u
+            except SolverError as exc:
+                return f"trajopt: the initial rollout failed at step {k}: {exc}"
+            xn = F(x, u, p)[0].ravel()
+            if not np.isfinite(xn).all():
+                return (f"trajopt: the initial rollout diverged at step {k} (t = {k * self.problem.dt:g}, "
+                        f"max |x| = {np.abs(x).max():.3g} before the step); give a better v_init")
+            x = xn
+        return "trajopt: the initial rollout diverged (non-finite state); give a better v_init"
+
+    # -- regularisation and line search ----------------------------------------------------
     @staticmethod
     def _mu_floor(D: dict) -> float:
         """Smallest nonzero regularisation: 1e-6 of the mean diagonal of l_vv."""
-        return max(1e-6 * float(np.mean(np.diagonal(D["lvv"], axis1=1, axis2=2))), 1e-12)
+        return max(1e-6 * float(np.mean(np.diagonal(D["lvv"], axis1=1, axis2=2))), 1e-300)
 
     def _raise_mu(self, mu: float, D: dict) -> float:
         return max(10.0 * mu, self._mu_floor(D))
@@ -373,6 +251,11 @@ class HighLevelTrajOpt:
     def _lower_mu(self, mu: float, D: dict) -> float:
         mu = 0.1 * mu
         return mu if mu >= self._mu_floor(D) else self.mu0
+
+    def backward(self, D: dict, mu: float, noise_sigma: float = 0.0):
+        """Riccati sweep (:func:`hocp.highlevel.ilqr.backward_pass`): (k, K, (d1, d2)) or None."""
+        out = self._backward(D, mu, noise_sigma)
+        return None if out is None else out[:3]
 
     def _backward_regularized(self, D, mu, noise_sigma: float = 0.0):
         while mu <= self.mu_max:
@@ -382,64 +265,70 @@ class HighLevelTrajOpt:
             mu = self._raise_mu(mu, D)
         return None, mu
 
-    def _line_search(self, traj, J, bw, alpha0: float = 1.0):
-        """Backtracking from ``alpha0``; (new trajectory, J, alpha) or (None, J, 0)."""
-        xs, _, vs, _ = traj
+    def _line_search(self, tr: Trajectory, bw, s: float, alpha0: float = 1.0):
+        """Backtracking from ``alpha0``; (new trajectory, alpha) or (None, 0)."""
         k_ff, K, (d1, d2) = bw
-        for alpha in (a for a in _ALPHAS if a <= alpha0 * (1 + 1e-12)):
-            new = self.rollout(vs, xs, k_ff, K, alpha)
+        for alpha in (a for a in ALPHAS if a <= alpha0 * (1 + 1e-12)):
+            new = self.rollout(tr.v, tr.x, k_ff, K, alpha, s, warm=(tr.lo, tr.up))
             if new is None:
                 continue
-            Jn = self.cost(new[0], new[1])
             expected = -(alpha * d1 + alpha**2 * d2)
-            if np.isfinite(Jn) and Jn < J and (expected <= 0 or (J - Jn) > 1e-4 * expected):
-                return new, Jn, alpha
-        return None, J, 0.0
+            if np.isfinite(new.J) and new.J < tr.J and (expected <= 0 or (tr.J - new.J) > 1e-4 * expected):
+                return new, alpha
+        return None, 0.0
 
     # -- the iteration ---------------------------------------------------------------------
-    def solve(self, v_init=None) -> TrajOptResult:
-        """Optimise v from ``v_init``: None (v = 0), an (N, n_v) array, or a policy
-        ``policy(k, y)`` (e.g. an AffinePolicy from :func:`design_reduced_lq`) rolled out
-        closed loop to give the initial v."""
-        t0 = time.perf_counter()
-        traj = self._initial(v_init)
-        if traj is None:
-            raise HocpError("trajopt: the initial rollout diverged (non-finite state); "
-                            "give a better v_init")
-        J = self.cost(traj[0], traj[1])
-        history, mu, it, small, alpha0 = [J], self.mu0, 0, 0, 1.0
+    def _stage(self, tr: Trajectory, s: float, history: list):
+        """iLQR at control-cost weight s from ``tr``; (tr, D, bw, mu, status, message, its)."""
+        mu, it, small, alpha0 = self.mu0, 0, 0, 1.0
+        ftol = self.ftol if s == 1.0 else self.stage_ftol
         status, message = "max-iterations", f"{self.max_iter} accepted steps without convergence"
-        D = self.derivatives(*traj)
+        D = self.plant.derivatives(tr, s)
         while True:
             if not all(np.isfinite(a).all() for a in D.values()):
-                status, message, bw = "error", "non-finite derivatives along the trajectory", None
-                break
+                return tr, D, None, mu, "error", "non-finite derivatives along the trajectory", it
             bw, mu = self._backward_regularized(D, mu)
             if bw is None:
-                status, message = "inaccurate", "Q_vv not positive definite up to mu_max"
-                break
-            if -(bw[2][0] + bw[2][1]) <= self.tol * max(self.cost_scale, abs(J)):
-                status, message = "optimal", "expected decrease below tolerance"
-                break
+                return tr, D, None, mu, "inaccurate", "Q_vv not positive definite up to mu_max", it
+            scale = max(self.cost_scale, abs(tr.J))
+            if -(bw[2][0] + bw[2][1]) <= self.tol * scale:
+                return tr, D, bw, mu, "optimal", "expected decrease below tolerance", it
             if it >= self.max_iter:
-                break
-            new, Jn, alpha = self._line_search(traj, J, bw, alpha0)
+                return tr, D, bw, mu, status, message, it
+            new, alpha = self._line_search(tr, bw, s, alpha0)
             if new is None:
                 mu, alpha0 = self._raise_mu(mu, D), 1.0
                 if mu > self.mu_max:
-                    status, message = "inaccurate", "no step decreased the cost with mu up to mu_max"
                     bw, mu = self._backward_regularized(D, self.mu0)
-                    break
+                    return tr, D, bw, mu, "inaccurate", "no step decreased the cost with mu up to mu_max", it
                 continue
-            small = small + 1 if (J - Jn) <= self.ftol * max(self.cost_scale, abs(J)) else 0
-            traj, J, it = new, Jn, it + 1
-            history.append(J)
-            D = self.derivatives(*traj)
+            small = small + 1 if (tr.J - new.J) <= ftol * scale else 0
+            tr, it = new, it + 1
+            if s == 1.0:
+                history.append(tr.J)
+            D = self.plant.derivatives(tr, s)
             mu, alpha0 = self._lower_mu(mu, D), min(1.0, 4.0 * alpha)
             if small >= 2:
                 bw, mu = self._backward_regularized(D, mu)
-                status, message = "optimal", (f"cost decrease below ftol = {self.ftol:g} twice "
-                                              "(the local model stops at active-set changes)")
+                return tr, D, bw, mu, "optimal", (f"cost decrease below ftol = {ftol:g} twice "
+                                                   "(the local model stops at active-set changes)"), it
+
+    def solve(self, v_init=None) -> TrajOptResult:
+        """Optimise v from ``v_init``: None (v = 0), an (N, n_v) array, or a policy
+        ``policy(k, y)`` (e.g. an AffinePolicy from :func:`design_reduced_lq`) rolled out
+        closed loop to give the initial v; through the continuation stages."""
+        t0 = time.perf_counter()
+        tr = self._initial(v_init, self.schedule[0])
+        history, stages, total = [], [], 0
+        for s in self.schedule:
+            if tr.J != tr.J or s != self.schedule[0]:
+                tr = self.rollout(tr.v, s=s, warm=(tr.lo, tr.up)) or tr
+            if s == 1.0:
+                history.append(tr.J)
+            tr, D, bw, mu, status, message, it = self._stage(tr, s, history)
+            stages.append({"scale": s, "iterations": it, "status": status})
+            total += it
+            if status == "error":
                 break
         mu_fb, sigma_fb = mu, 0.0
         if bw is not None and status != "error":
@@ -452,21 +341,34 @@ class HighLevelTrajOpt:
             if bw_fb is not None:
                 bw, mu_fb, sigma_fb = bw_fb, mu_b, self.noise_sigma
         K_x = bw[1] if bw is not None else np.zeros((self.N, self.n_v, self.n_x))
-        return self._result(traj, K_x, history, status, message, it, mu, time.perf_counter() - t0,
-                            mu_fb, sigma_fb)
+        return self._result(tr, K_x, history, status, message, total, mu, time.perf_counter() - t0,
+                            mu_fb, sigma_fb, tuple(stages))
+
+    def policy(self, result: TrajOptResult, noise_sigma: float) -> AffinePolicy:
+        """The feedback policy around ``result``'s trajectory with gains designed for
+        control-multiplicative noise ``noise_sigma`` (0: deterministic gains), from one more
+        backward pass at the least regularisation (module docstring)."""
+        tr = self.rollout(result.v, warm=None)
+        if tr is None:
+            raise HocpError("trajopt policy: the result's trajectory no longer rolls out")
+        bw, _ = self._backward_regularized(self.plant.derivatives(tr, 1.0), self.mu0, noise_sigma)
+        if bw is None:
+            raise HocpError(f"trajopt policy: no positive-definite backward pass for sigma = {noise_sigma}")
+        return AffinePolicy(v_bar=result.v.copy(), K=self.feedback_on_y(result.x, bw[1]),
+                            y_bar=result.y[:-1].copy())
 
     def feedback_on_y(self, xs: np.ndarray, K_x: np.ndarray) -> np.ndarray:
         """AffinePolicy gains K = -K_x H(x_k)^+ (module docstring), shape (N, n_v, n_y)."""
         N, n_y = self.N, self.problem.task.n_y
-        P = np.repeat(self.lowlevel.p.reshape(-1, 1), N, axis=1)
+        P = np.repeat(self.plant.p.reshape(-1, 1), N, axis=1)
         H = np.array(self._H(xs[:-1].T, P), float).reshape(n_y, N, self.n_x).transpose(1, 0, 2)
         return -K_x @ np.linalg.pinv(H, rcond=1e-10)
 
-    def _result(self, traj, K_x, history, status, message, it, mu, elapsed,
-                mu_fb: float, sigma_fb: float) -> TrajOptResult:
-        xs, us, vs, _ = traj
+    def _result(self, tr: Trajectory, K_x, history, status, message, it, mu, elapsed,
+                mu_fb: float, sigma_fb: float, stages: tuple) -> TrajOptResult:
+        xs, us, vs = tr.x, tr.u, tr.v
         pr = self.problem
-        P = np.repeat(pr.p.reshape(-1, 1), self.N + 1, axis=1)
+        P = np.repeat(self.plant.p.reshape(-1, 1), self.N + 1, axis=1)
         ys = np.array(self._h(xs.T, P), float).T
         policy = AffinePolicy(v_bar=vs.copy(), K=self.feedback_on_y(xs, K_x), y_bar=ys[:-1].copy())
         return TrajOptResult(status=status, message=message, iterations=it,
@@ -475,14 +377,16 @@ class HighLevelTrajOpt:
                              solve_time_s=elapsed, regularization=mu,
                              state_names=pr.plant.sym.states, control_names=pr.plant.sym.controls,
                              output_names=pr.task.outputs, feedback_regularization=float(mu_fb),
-                             noise_sigma=float(sigma_fb))
+                             noise_sigma=float(sigma_fb), stages=stages,
+                             rollouts=dict(self.plant.counts))
 
     def controller(self, result: TrajOptResult, label: str = "hierarchical-trajopt") -> HierarchicalController:
         """The two-level controller: ``result.policy`` on y driving this low level."""
         return HierarchicalController(self.lowlevel, result.policy, label=label)
 
     def __repr__(self) -> str:
-        return f"HighLevelTrajOpt({self.lowlevel!r}, steps={self.N}, max_iter={self.max_iter})"
+        return (f"HighLevelTrajOpt({self.lowlevel!r}, steps={self.N}, max_iter={self.max_iter}, "
+                f"continuation={self.schedule})")
 
 
 def solve_trajopt(lowlevel: LowLevelController, *, v_init=None, **options) -> TrajOptResult:

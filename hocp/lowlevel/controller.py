@@ -19,6 +19,7 @@ non-finite result raises :class:`~hocp.errors.SolverError` naming the state.
 """
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -29,9 +30,10 @@ import casadi as ca
 import numpy as np
 
 from .._fast import FastFunction
-from ..derive import Derivation, numeric_rank
+from ..derive import Derivation, activation_states, numeric_rank
 from ..errors import DimensionError, SolverError
 from ..model import Cost, Problem
+from .active_set import PENALTY_WEIGHT, _scaled_np, bound_duals, qp_solve
 from .solvers import (_RANK_RTOL, _ClarabelQP, _chol_rank_ok, _explicit, penalty_solve,
                       potential_solve)
 
@@ -58,6 +60,7 @@ class LowLevelStep:
     time_s: float
     duals: np.ndarray | None = None   # QP: Clarabel's z (equalities first, then bounds)
     full_rank: bool = False    # known to have full row rank (skips the rank computation)
+    mode: int = 1              # 1: the problem of the form; 0: the eq. 15 problem (fallback or penalty form)
 
     @cached_property
     def rank(self) -> int:
@@ -72,26 +75,44 @@ class LowLevelController:
     ``explicit``); ``predictive`` auto | always | never (Section 3.2, decided once at
     ``x_ref``, by default the problem's x0); ``lambda1``, ``lambda2`` for the penalty form
     (None: 1e8 and 1e8 times the scale ratio tr(W) / tr(X^T X) at each step);
-    ``clarabel`` a dict of Clarabel settings passed through.
+    ``clarabel`` a dict of Clarabel settings passed through; ``recruitment`` the a_min of
+    the recruitment potential (below), ``"auto"`` (default) 0.01 on plants with activation
+    states and none elsewhere, a number, or None.
+
+    Implied rows (eq. 52): the constraint rows of outputs whose derivative is another output
+    (p' = pd for y = [p; pd], eq. 47) are left out when no command enters them (a zero row
+    of G, and for an explicit model f_i = y_j). Without prediction such rows vanish
+    identically; with the predictive a~, B~ of a higher-order plant (the muscle arm) they
+    are implied by the velocity rows to O(dt), and demanding them exactly (H_p B~ u = 0
+    with H_pd B~ u = v) made the QP infeasible at every step. ``rows`` lists the kept rows.
+
+    Recruitment potential (eq. 12): on plants with first-order activation states
+    a_j' = (u_j - a_j) / tau_j (:func:`hocp.derive.activation_states`, Section 5.2), the
+    low level adds g(x) = -sum_j a_min^2 tau_j W_jj log a_j to the task's potential. Its term
+    d_j = -a_min^2 W_jj / a_j holds an unused muscle near a_min in the null space of the
+    constraint, where its slope dT/da (and so its column of H B~) stays nonzero: without
+    it a muscle that decays to zero can no longer be recruited gradually, and the high
+    level's optimiser learns one-step "kicks" (u = 1 for one step) instead. The cost of
+    holding a_min = 0.01 is ~0.5% of the Figure 6 optimum's cost.
     """
 
     def __init__(self, problem: Problem, model: HighLevelModel, *, form: str | None = None,
                  predictive: str = "auto", lambda1: float | None = None,
-                 lambda2: float | None = None, clarabel: dict | None = None, x_ref=None):
+                 lambda2: float | None = None, clarabel: dict | None = None, x_ref=None,
+                 recruitment: float | str | None = "auto"):
         plant, task = problem.plant, problem.task
         if model.task is not task:
             raise DimensionError("high-level model was declared on a different task")
         form = form or ("qp" if plant.bounded else "explicit")
         if form not in FORMS:
             raise ValueError(f"low-level form: expected one of {FORMS}, got {form!r}")
-        if form == "potential" and task.g_expr is None:
-            raise DimensionError("low-level form 'potential' needs a task potential g(x)")
         self.problem, self.model, self.form = problem, model, form
         #: the constructor's keyword settings (form resolved): enough, with the problem and the
         #: model, to build the same low level again (saving and reloading a controller)
         self.settings = {"form": form, "predictive": predictive, "lambda1": lambda1,
                          "lambda2": lambda2, "clarabel": dict(clarabel or {}),
-                         "x_ref": None if x_ref is None else np.asarray(x_ref, float).tolist()}
+                         "x_ref": None if x_ref is None else np.asarray(x_ref, float).tolist(),
+                         "recruitment": recruitment}
         self.lb, self.ub = plant.u_lb, plant.u_ub
         self._bounded = plant.bounded
         self._no_active = np.zeros(plant.n_u, dtype=bool)
@@ -101,17 +122,62 @@ class LowLevelController:
         x_ref = problem.x0 if x_ref is None else np.asarray(x_ref, float)
         self.derivation = Derivation(task, problem.dt, x_ref=x_ref, p_ref=self.p)
         self.report = self.derivation.compatibility(x_ref, self.p, predictive)
+        self.rows = self._kept_rows(x_ref)
+        self.recruitment, self.activations = self._recruitment(recruitment, x_ref)
+        if form == "potential" and task.g_expr is None and not self.activations:
+            raise DimensionError("low-level form 'potential' needs a task potential g(x)")
         self.terms = self._build_terms(problem.cost, self.report.predictive)
         self._terms_fast = FastFunction(self.terms)
         self.W_inv = (np.linalg.inv(np.array(problem.cost.R(x_ref, self.p), float))
                       if problem.cost.R_constant else None)
-        self._qp = (_ClarabelQP(task.n_y, plant.n_u, self.lb, self.ub, dict(clarabel or {}))
+        n_r = len(self.rows)
+        self._qp = (_ClarabelQP(n_r, plant.n_u, self.lb, self.ub, dict(clarabel or {}))
                     if form == "qp" else None)
+        self._qp_fallback = (_ClarabelQP(0, plant.n_u, self.lb, self.ub, dict(clarabel or {}))
+                             if form == "qp" else None)
         if form != "qp" and clarabel:
             raise TypeError("clarabel settings given but the low-level form is not 'qp'")
 
+    def _kept_rows(self, x_ref) -> tuple[int, ...]:
+        """Constraint rows kept: all but the implied ones that no command enters (class doc)."""
+        model, task = self.model, self.problem.task
+        implied = self.derivation.implied_outputs(x_ref, self.p)
+        drop = []
+        for i, j in implied.items():
+            if not model.G_expr[i, :].is_zero():
+                continue
+            if model.implicit or ca.is_equal(ca.simplify(model.f_expr[i] - task.y[j]), ca.SX(0), 2):
+                drop.append(i)
+        return tuple(i for i in range(task.n_y) if i not in drop)
+
+    def _recruitment(self, a_min, x_ref) -> tuple[float | None, tuple]:
+        if a_min is None or (isinstance(a_min, str) and a_min == "auto") or a_min == 0:
+            acts = tuple(activation_states(self.problem.plant, x_ref, self.p))
+            if a_min is None or a_min == 0 or not acts or self.form in ("explicit",):
+                return None, acts
+            return 0.01, acts
+        if isinstance(a_min, str) or not 0 < float(a_min) < 1:
+            raise ValueError(f"recruitment: expected 'auto', None or an a_min in (0, 1), got {a_min!r}")
+        acts = tuple(activation_states(self.problem.plant, x_ref, self.p))
+        if not acts:
+            raise DimensionError("recruitment: the plant has no first-order activation states "
+                                 "(x_j' = (u_i - x_j) / tau with u_i >= 0)")
+        return float(a_min), acts
+
+    def _potential(self) -> ca.SX | None:
+        """The task's g(x) plus the recruitment potential (class docstring)."""
+        task, sym = self.problem.task, self.problem.plant.sym
+        g = task.g_expr
+        if self.recruitment is not None:
+            R = np.array(self.problem.cost.R(self.problem.x0, self.p), float)
+            a2 = self.recruitment ** 2
+            rec = -sum(a2 * tau * R[i, i] * ca.log(ca.fmax(sym.x[j], 1e-300)) for j, i, tau in self.activations)
+            g = rec if g is None else g + rec
+        return g
+
     def _build_terms(self, cost: Cost, predictive: bool) -> ca.Function:
-        """One Function (x, v, p) -> (X, c, W, d, y, Ha): everything a step needs."""
+        """One Function (x, v, p) -> (X, c, W, d, y, Ha): everything a step needs (X and c
+        on the kept rows)."""
         d_, task, model = self.derivation, self.problem.task, self.model
         sym = task.plant.sym
         x, p = sym.x, sym.p
@@ -121,14 +187,33 @@ class LowLevelController:
         Bn = d_.B_tilde_expr if predictive else task.plant.B_expr
         f, G = model.fG(task.h_expr, p)
         c = ca.mtimes(G, v) if model.implicit else f + ca.mtimes(G, v) - Ha
-        d = (ca.mtimes(Bn.T, ca.gradient(task.g_expr, x)) if task.g_expr is not None
-             else ca.SX.zeros(sym.n_u, 1))
-        return ca.Function("lowlevel_terms", [x, v, p], [X, c, cost.R_expr, d, task.h_expr, Ha],
+        g = self._potential()
+        d = ca.mtimes(Bn.T, ca.gradient(g, x)) if g is not None else ca.SX.zeros(sym.n_u, 1)
+        rows = list(self.rows)
+        return ca.Function("lowlevel_terms", [x, v, p], [X[rows, :], c[rows], cost.R_expr, d,
+                                                        task.h_expr, Ha],
                            ["x", "v", "p"], ["X", "c", "W", "d", "y", "Ha"])
+
+    def bind(self, problem: Problem) -> "LowLevelController":
+        """The same low level for another problem of the same plant, task, cost and horizon
+        (another target or parameter value): the CasADi Functions are shared, only the
+        parameter vector and the solvers' warm starts are new (build once, solve many)."""
+        _check_same_structure(self.problem, problem, "LowLevelController.bind")
+        other = copy.copy(self)
+        other.problem, other.p = problem, problem.p
+        if self._qp is not None:
+            other._qp = self._qp.fresh()
+            other._qp_fallback = self._qp_fallback.fresh()
+        return other
 
     @property
     def n_v(self) -> int:
         return self.model.n_v
+
+    @property
+    def n_rows(self) -> int:
+        """Rows of the low-level constraint X u = c (the task's outputs less implied rows)."""
+        return len(self.rows)
 
     def evaluate(self, v, x) -> tuple[np.ndarray, ...]:
         """X, c, W, d, y, Ha at (v, x) as numpy arrays."""
@@ -149,11 +234,32 @@ class LowLevelController:
         X, c, W, d, _, _ = self.evaluate(v, x)
         return self.solve(X, c, W, d, t0)
 
+    def _solve_qp(self, X, c, W, d):
+        """Eq. 7 exactly: Clarabel on the scaled QP, then the active-set solve from its active
+        set (exact, KKT checked); the eq. 15 fallback (hard bounds) the same way when the QP
+        is infeasible. (u, lo, up, status, fallback, duals, mode)."""
+        Xs, cs, Ws, ds, _, _ = _scaled_np(X, c, W, d)
+        u, z, status = self._qp.solve(Xs, cs, Ws, ds)
+        if status in ("optimal", "inaccurate") and np.isfinite(u).all():
+            lo, up = self._qp.active_guess(u, z)
+            r = qp_solve(X, c, W, d, self.lb, self.ub, lo, up, mode=1)
+            if r.converged:
+                duals = bound_duals(X, W, d, r.u, r.nu, r.lo, r.up, self.lb, self.ub)
+                return r.u, r.lo, r.up, "optimal", None, duals, 1
+            status = "inaccurate"
+        H, h = Ws + 2 * PENALTY_WEIGHT * Xs.T @ Xs, ds - 2 * PENALTY_WEIGHT * Xs.T @ cs
+        u0, z0, st0 = self._qp_fallback.solve(np.zeros((0, len(d))), np.zeros(0), H, h)
+        lo, up = (self._qp_fallback.active_guess(u0, z0) if np.isfinite(u0).all()
+                  else (np.zeros(len(d), bool),) * 2)
+        r = qp_solve(X, c, W, d, self.lb, self.ub, lo, up, mode=0)
+        u = r.u if r.converged else np.clip(np.nan_to_num(u0), self.lb, self.ub)
+        return u, r.lo, r.up, status, f"qp {status}", None, 0
+
     def solve(self, X, c, W, d, t0: float | None = None) -> LowLevelStep:
         """Solve the low-level problem for given data (used by ``step`` and by tests)."""
         t0 = time.perf_counter() if t0 is None else t0
-        u, status, fallback, duals, full = None, "optimal", None, None, False
-        form = self.form
+        u, status, fallback, duals, full, act = None, "optimal", None, None, False, None
+        form, mode = self.form, 1
         if form == "explicit":
             u, full = _explicit(X, c, W, self.W_inv)
             fallback = None if u is not None else "inconsistent rank-deficient X"
@@ -162,34 +268,44 @@ class LowLevelController:
             full = u is not None
             fallback = None if full else "rank-deficient X"
         elif form == "qp":
-            u, duals, status = self._qp.solve(X, c, W, d)
-            if status not in ("optimal", "inaccurate") or not np.isfinite(u).all():
-                fallback, u = f"qp {status}", None
-            else:
-                u = np.clip(self._qp.snap_active(u, duals), self.lb, self.ub)
+            u, lo, up, status, fallback, duals, mode = self._solve_qp(X, c, W, d)
+            act = (lo, up)
+            form = "qp" if mode else "penalty"
         if u is None:
             l1, l2 = self._lambdas(X, W)
             u, _ = penalty_solve(X, c, W, d, self.lb, self.ub, l1, l2)
             u = np.clip(u, self.lb, self.ub)
-            form = "penalty"
+            form, mode = "penalty", 0
             if fallback is None:
                 status = "optimal"
         if not np.isfinite(u).all():
             raise SolverError(f"low-level step produced a non-finite control (form {form}); "
                               "check the plant and task at this state")
-        if self._bounded:
+        if act is not None:
+            act_lo, act_hi = act
+        elif self._bounded:
             tol = 1e-7 * (1.0 + np.abs(u))
             act_lo, act_hi = u <= self.lb + tol, u >= self.ub - tol
         else:
             act_lo = act_hi = self._no_active
-        return LowLevelStep(u=u, residual=float(np.abs(X @ u - c).max()),
+        return LowLevelStep(u=u, residual=float(np.abs(X @ u - c).max()) if X.size else 0.0,
                             active_lower=act_lo, active_upper=act_hi,
                             status=status, form=form, fallback=fallback,
-                            X=X, full_rank=full, time_s=time.perf_counter() - t0, duals=duals)
+                            X=X, full_rank=full, time_s=time.perf_counter() - t0, duals=duals,
+                            mode=mode)
 
     def __repr__(self) -> str:
         return (f"LowLevelController(form={self.form!r}, predictive={self.report.predictive}, "
-                f"implicit={self.model.implicit}, n_v={self.n_v})")
+                f"implicit={self.model.implicit}, n_v={self.n_v}, rows={list(self.rows)})")
+
+
+def _check_same_structure(a: Problem, b: Problem, what: str) -> None:
+    """``b`` differs from ``a`` at most in its parameter values and x0."""
+    same = (a.plant is b.plant and a.task is b.task and a.cost is b.cost and a.dt == b.dt
+            and a.steps == b.steps and a.integrator == b.integrator)
+    if not same:
+        raise DimensionError(f"{what}: the problem must share the plant, task, cost, dt, steps and "
+                             "integrator (only parameter values and x0 may differ)")
 
 
 def _rank(X: np.ndarray) -> int:

@@ -13,6 +13,11 @@ __all__ = ["weighted_pinv_solve", "penalty_solve", "potential_solve", "CLARABEL_
 
 _RANK_RTOL = 1e-10
 
+#: Clarabel tolerances for the scaled low-level QP (its defaults are 1e-8 absolute, which on
+#: the unscaled arm QP, objectives 1e-7 to 1e-5, stopped ~1e-3 inside the bounds)
+CLARABEL_TOLERANCES = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11,
+                       "tol_ktratio": 1e-9, "max_iter": 100}
+
 #: Clarabel status -> hocp status vocabulary (DESIGN.md, house style 3).
 CLARABEL_STATUS = {
     "Solved": "optimal", "AlmostSolved": "inaccurate",
@@ -154,12 +159,17 @@ class _ClarabelQP:
         self.A_rows, self.A_cols = np.array(A_rows), np.array(A_cols)
         self.A_fixed = np.array(A_vals_fixed)
         self.A_var = np.isnan(self.A_fixed)
-        self.cones = [clarabel.ZeroConeT(n_y)] + ([clarabel.NonnegativeConeT(n_b)] if n_b else [])
+        self.cones = (([clarabel.ZeroConeT(n_y)] if n_y else [])
+                      + ([clarabel.NonnegativeConeT(n_b)] if n_b else []))
         st = clarabel.DefaultSettings()
         st.verbose = False
         st.presolve_enable = False
         st.input_sparse_dropzeros = False
         st.chordal_decomposition_enable = False
+        # the data arrive scaled (W ~ 1, unit rows of X): tolerances are then relative, and
+        # tight ones let the active-set polish start from the right set
+        for k, v in CLARABEL_TOLERANCES.items():
+            setattr(st, k, v)
         for k, v in settings.items():
             if not hasattr(st, k):
                 raise TypeError(f"clarabel settings: unknown option {k!r}")
@@ -167,6 +177,25 @@ class _ClarabelQP:
         self.settings = st
         self.solver = None
         self.rebuilds = 0
+
+    def fresh(self) -> "_ClarabelQP":
+        """A solver with the same pattern and settings and no warm state."""
+        other = object.__new__(_ClarabelQP)
+        other.__dict__.update(self.__dict__)
+        other.solver, other.rebuilds = None, 0
+        return other
+
+    def active_guess(self, u: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) bounds an interior-point solution holds active: the dual exceeds
+        the slack (an interior point stops ~1e-7 inside an active bound)."""
+        zb = z[self.n_y:]
+        n_up = int(self.iu.sum())
+        up_idx, lo_idx = np.nonzero(self.iu)[0], np.nonzero(self.il)[0]
+        ub_b, lb_b = self.b_bounds[:n_up], -self.b_bounds[n_up:]
+        lo, up = np.zeros(self.n_u, bool), np.zeros(self.n_u, bool)
+        up[up_idx] = zb[:n_up] > ub_b - u[up_idx]
+        lo[lo_idx] = zb[n_up:] > u[lo_idx] - lb_b
+        return lo, up & ~lo
 
     def snap_active(self, u: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Clip to the box and put controls whose bound is active (dual > slack: an interior

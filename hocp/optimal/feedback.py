@@ -10,6 +10,7 @@ zeroing their gain rows.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -38,6 +39,9 @@ class TrajectoryLQ:
     S: np.ndarray   # (N, n_u, n_x)
     R: np.ndarray   # (N, n_u, n_u)  = dt R(x_k)
     QN: np.ndarray  # (n_x, n_x)
+    q: np.ndarray = None   # (N, n_x) gradients of dt * l in x
+    r: np.ndarray = None   # (N, n_u) gradients of dt * l in u
+    qN: np.ndarray = None  # (n_x,) gradient of phi
 
 
 def _stack(out, N: int, rows: int, cols: int) -> np.ndarray:
@@ -45,30 +49,42 @@ def _stack(out, N: int, rows: int, cols: int) -> np.ndarray:
     return np.array(out, float).reshape(rows, N, cols).transpose(1, 0, 2)
 
 
+@lru_cache(maxsize=32)
+def _lq_functions(plant, task, cost, dt: float, integrator: str, N: int) -> tuple[ca.Function, ca.Function]:
+    """Mapped stage and terminal derivative Functions of a problem structure (built once per
+    plant, task, cost and horizon; every target reuses them)."""
+    from ..model import discretize
+    sym = plant.sym
+    n_x = sym.n_x
+    xs, us, ps, ts = sym.x, sym.u, sym.p, sym.t
+    xn = discretize(plant, dt, integrator)(xs, us, ps)
+    running = dt * (cost.q_expr + 0.5 * ca.bilin(cost.R_expr, us, us))
+    H, g = ca.hessian(running, ca.vertcat(xs, us))
+    stage = ca.Function("lq_stage", [ts, xs, us, ps],
+                        [ca.jacobian(xn, xs), ca.jacobian(xn, us),
+                         H[:n_x, :n_x], H[n_x:, :n_x], H[n_x:, n_x:], g[:n_x], g[n_x:]]).map(N)
+    HN, gN = ca.hessian(cost.terminal_expr, xs)
+    return stage, ca.Function("lq_term", [xs, ps], [HN, gN])
+
+
 def trajectory_lq(problem: Problem, x: np.ndarray, u: np.ndarray) -> TrajectoryLQ:
-    """Jacobians of ``problem.F`` and cost Hessians along (x (N+1, n_x), u (N, n_u))."""
-    sym, N, dt = problem.plant.sym, problem.steps, problem.dt
+    """Jacobians of ``problem.F`` and cost Hessians (and gradients) along (x (N+1, n_x), u (N, n_u))."""
+    sym, N = problem.plant.sym, problem.steps
     n_x, n_u = sym.n_x, sym.n_u
     x, u = np.asarray(x, float), np.asarray(u, float)
     if x.shape != (N + 1, n_x) or u.shape != (N, n_u):
         raise DimensionError(f"trajectory_lq: expected x {(N + 1, n_x)} and u {(N, n_u)}, "
                              f"got {x.shape} and {u.shape}")
-    xs, us, ps, ts = sym.x, sym.u, sym.p, sym.t
-    xn = problem.F(xs, us, ps)
-    c = problem.cost
-    running = dt * (c.q_expr + 0.5 * ca.bilin(c.R_expr, us, us))
-    H, _ = ca.hessian(running, ca.vertcat(xs, us))
-    stage = ca.Function("lq_stage", [ts, xs, us, ps],
-                        [ca.jacobian(xn, xs), ca.jacobian(xn, us),
-                         H[:n_x, :n_x], H[n_x:, :n_x], H[n_x:, n_x:]]).map(N)
+    stage, term = _lq_functions(problem.plant, problem.task, problem.cost, problem.dt,
+                                problem.integrator, N)
     P = np.repeat(problem.p.reshape(-1, 1), N, axis=1)
-    A, B, Q, S, R = stage(problem.times[:-1].reshape(1, -1), x[:-1].T, u.T, P)
-    QN = np.array(ca.Function("lq_term", [xs, ps], [ca.hessian(c.terminal_expr, xs)[0]])(
-        x[-1], problem.p), float)
+    A, B, Q, S, R, qx, ru = stage(problem.times[:-1].reshape(1, -1), x[:-1].T, u.T, P)
+    QN, qN = (np.array(v, float) for v in term(x[-1], problem.p))
     sym2 = lambda M: 0.5 * (M + M.transpose(0, 2, 1))  # noqa: E731
     return TrajectoryLQ(A=_stack(A, N, n_x, n_x), B=_stack(B, N, n_x, n_u),
                         Q=sym2(_stack(Q, N, n_x, n_x)), S=_stack(S, N, n_u, n_x),
-                        R=sym2(_stack(R, N, n_u, n_u)), QN=0.5 * (QN + QN.T))
+                        R=sym2(_stack(R, N, n_u, n_u)), QN=0.5 * (QN + QN.T),
+                        q=np.array(qx, float).T, r=np.array(ru, float).T, qN=qN.reshape(-1))
 
 
 def active_bounds(u: np.ndarray, lb: np.ndarray, ub: np.ndarray,

@@ -25,6 +25,7 @@ The feedback around the optimum lives in :mod:`hocp.optimal.feedback`.
 """
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -200,6 +201,17 @@ class OptimalControl:
             raise SolverError(f"OptimalControl: casadi rejected the NLP or its options "
                               f"(check the ipopt= dict): {exc}") from None
         self._bounds = self._bound_vectors()
+
+    def bind(self, problem: Problem) -> "OptimalControl":
+        """The same NLP for another problem of the same plant, task, cost and horizon (another
+        target: its parameter values and x0 are NLP parameters): the IPOPT solver is shared,
+        nothing is rebuilt (build once, solve many)."""
+        from ..lowlevel.controller import _check_same_structure
+        _check_same_structure(self.problem, problem, "OptimalControl.bind")
+        other = copy.copy(self)
+        other.problem = problem
+        other._bounds = other._bound_vectors()
+        return other
 
     def _transcribe(self) -> dict:
         """The multiple-shooting NLP: w = [vec(X); vec(U)], parameters [p; x0]."""

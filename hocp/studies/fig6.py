@@ -87,7 +87,7 @@ import casadi as ca
 import numpy as np
 
 from .. import _interrupt
-from ..errors import SpecError
+from ..errors import HocpError, SpecError
 from . import StudyOutput, StudyType, register_study
 
 __all__ = ["CONTROLLERS", "rest_activation", "reaching_setup", "eq60_cost", "reach_target",
@@ -97,6 +97,8 @@ CONTROLLERS = ("y_p", "y_p_pd", "optimal")
 LABELS = {"y_p": "hierarchical y = p", "y_p_pd": "hierarchical y = [p; pd]", "optimal": "optimal"}
 HIERARCHIES = ("y_p", "y_p_pd")
 _OK = ("optimal", "inaccurate")
+#: design noise levels of the candidate feedback gains, for the optimum and the hierarchies
+TUNING_SIGMAS = (0.0, 0.5, 1.0, 2.0)
 
 
 def rest_activation(q, base: float) -> np.ndarray:
@@ -163,11 +165,11 @@ def _G(key: str, o: dict):
 
 
 def _v_reproducing(ll, problem, U) -> np.ndarray:
-    """v_k = G^+ X(x_k) U_k along the low level's own rollout: the high-level command whose
-    constraint the reference controls U (N, 6) satisfy (U constant: one row)."""
+    """v_k = G_r^+ X(x_k) U_k along the low level's own rollout: the high-level command whose
+    constraint (kept rows) the reference controls U (N, 6) satisfy."""
     from .._fast import FastFunction
     F, x = FastFunction(problem.F), problem.x0.copy()
-    G = np.array(ca.DM(ca.evalf(ll.model.G_expr)), float)
+    G = np.array(ca.DM(ca.evalf(ll.model.G_expr)), float)[list(ll.rows)]
     Gp = np.linalg.pinv(G)
     vs = np.zeros((problem.steps, ll.n_v))
     for k in range(problem.steps):
@@ -181,19 +183,65 @@ def _form(key: str, o: dict) -> str:
     return o["lowlevel_p"] if key == "y_p" else o["lowlevel_p_pd"]
 
 
-def _hierarchy(setup, key, target, o, J_ref, U_init, form: str | None = None):
-    """Low level + trajectory-optimised high level for one task; (controller, result, ll)."""
+def build_solvers(o: dict, setup: dict) -> dict:
+    """Everything built once per study (the targets are CasADi parameters): the NLP, and per
+    hierarchy the low level and the augmented plant of its trajectory optimiser; with the
+    seconds each build took."""
     import hocp
     from ..highlevel.trajopt import HighLevelTrajOpt
+    from ..optimal import OptimalControl
+    t0 = time.perf_counter()
+    pr0 = _problem(setup, "y_p", setup["targets"][0])
+    out = {"ocp": OptimalControl(pr0, ipopt={"obj_scaling_factor": 0.1 / o["r"]}),
+           "build_s": {"optimal": time.perf_counter() - t0}, "lowlevel": {}, "augmented": {}}
+    for key in HIERARCHIES:
+        t1 = time.perf_counter()
+        pr = _problem(setup, key, setup["targets"][0])
+        ll = hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(pr.task, _G(key, o)),
+                                     form=_form(key, o), predictive="always")
+        out["lowlevel"][key] = ll
+        out["augmented"][key] = HighLevelTrajOpt(ll, codegen=o.get("_codegen", False)).plant
+        out["build_s"][key] = time.perf_counter() - t1
+    return out
+
+
+def _trajopt(solvers: dict, key: str, pr, o: dict, sigma: float, continuation="auto"):
+    from ..highlevel.trajopt import HighLevelTrajOpt
+    ll = solvers["lowlevel"][key].bind(pr)
+    return HighLevelTrajOpt(ll, max_iter=o["trajopt_max_iter"], ftol=o["trajopt_ftol"],
+                            tol=1e-2 * o["trajopt_ftol"], noise_sigma=sigma, continuation=continuation,
+                            augmented=solvers["augmented"][key]), ll
+
+
+def _hierarchy(solvers, setup, key, target, o, U_init=None):
+    """The trajectory-optimised high level on the bound low level for one task: (controller,
+    result, design seconds). ``U_init``: start from the v that reproduces these controls."""
     pr = _problem(setup, key, target)
-    model = hocp.HighLevelModel.implicit_model(pr.task, _G(key, o))
-    form = form or _form(key, o)
-    ll = hocp.LowLevelController(pr, model, form=form, predictive="always")
-    ftol = o["trajopt_ftol"] * J_ref
     sigma = o["noise_sigma"] if o["noise_aware_hierarchy"] else 0.0
-    opt = HighLevelTrajOpt(ll, max_iter=o["trajopt_max_iter"], ftol=ftol, tol=1e-2 * ftol, noise_sigma=sigma)
-    res = opt.solve(_v_reproducing(ll, pr, U_init))
-    return opt.controller(res, LABELS[key]), res, ll
+    t0 = time.perf_counter()
+    # from the optimum's controls there is nothing to globalise: no continuation
+    opt, ll = _trajopt(solvers, key, pr, o, sigma, "auto" if U_init is None else None)
+    res = opt.solve(None if U_init is None else _v_reproducing(ll, pr, U_init))
+    return opt.controller(res, LABELS[key]), res, time.perf_counter() - t0, opt
+
+
+def _tuned_hierarchy(opt, res, key, o, i) -> tuple:
+    """Gains for the noise (module docstring): the policy with gains designed for each of the
+    design noise levels, the one with the lowest mean cost on training rollouts (the same
+    procedure as the optimum's); (controller, record)."""
+    from ..controllers import HierarchicalController
+    from ..simulate import best_under_noise
+    if not (o["noise_aware_hierarchy"] and o["noise_sigma"] > 0):
+        return opt.controller(res, LABELS[key]), {"chosen": "gains_sigma_0", "mean_cost": {}}
+    cands = {}
+    for sd in TUNING_SIGMAS:
+        try:
+            cands[f"gains_sigma_{sd:g}"] = HierarchicalController(opt.lowlevel, opt.policy(res, sd), label=LABELS[key])
+        except HocpError:
+            continue
+    seed = int(np.random.default_rng([o["seed"], i, 2]).integers(2**62))
+    name, means = best_under_noise(opt.lowlevel.problem, cands, o["noise_sigma"], rollouts=o["tuning_rollouts"], seed=seed)
+    return cands[name], {"chosen": name, "mean_cost": means}
 
 
 def _best(sols: dict) -> str:
@@ -202,18 +250,11 @@ def _best(sols: dict) -> str:
     return min(ok, key=lambda n: ok[n].cost.total if np.isfinite(ok[n].cost.total) else np.inf)
 
 
-def _qp_infeasible_steps(setup, target, o, res) -> int:
-    """Along the y_p_pd trajectory: steps at which the bounded QP of eq. 7 has no solution."""
+def _rollouts(pr, ctrl, o, i, ctrl_det=None):
+    """The deterministic rollout (of ``ctrl_det``, the controller of the deterministic
+    optimum, when the noisy one's nominal differs) and the noisy rollouts of ``ctrl``."""
     import hocp
-    pr = _problem(setup, "y_p_pd", target)
-    ll = hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(pr.task, _G("y_p_pd", o)),
-                                 form="qp", predictive="always")
-    return sum(ll.step(res.v[k], res.x[k]).fallback is not None for k in range(pr.steps))
-
-
-def _rollouts(pr, ctrl, o, i):
-    import hocp
-    det = hocp.simulate(pr, ctrl)
+    det = hocp.simulate(pr, ctrl if ctrl_det is None else ctrl_det)
     rng = np.random.default_rng([o["seed"], i])      # common random numbers per target
     noisy = hocp.simulate(pr, ctrl, sigma=o["noise_sigma"], rollouts=o["rollouts"], rng=rng)
     return det, noisy
@@ -230,41 +271,56 @@ def _record(det, noisy, target) -> dict:
             "diag": {"deterministic": det.diagnostics, "noisy": noisy.diagnostics}}
 
 
-def reach_target(o: dict, i: int, setup: dict | None = None) -> dict:
-    """Everything for target i: the three controllers, their rollouts and diagnostics."""
-    from ..optimal import OptimalControl, optimal_feedback
-    setup = reaching_setup(o) if setup is None else setup
-    target, out = setup["targets"][i], {"hier": {}}
-    t0 = time.perf_counter()
-    pr = _problem(setup, "y_p", target)
-    ocp = OptimalControl(pr, ipopt={"obj_scaling_factor": 0.1 / o["r"]})
+def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> dict:
+    """The reference optimum for one target: the NLP from zero and from each hierarchy's
+    trajectory (the lowest cost is the optimum), then its feedback: the candidates of
+    :func:`hocp.optimal.noise_tuned_feedback` (gains for several design noise levels), the
+    one with the lowest mean cost on training rollouts (seeds apart from the evaluation's)."""
+    from ..optimal import noise_tuned_feedback
+    ocp = solvers["ocp"].bind(pr)
     sols = {"zero": ocp.solve(None)}
-    t_nlp = time.perf_counter() - t0
-    J_ref = sols["zero"].cost.total if sols["zero"].status in _OK else 1e-5
-    for key in HIERARCHIES:
-        t1 = time.perf_counter()
-        ctrl, res, _ = _hierarchy(setup, key, target, o, J_ref, setup["a0"][None])
-        out["hier"][key] = {"ctrl": ctrl, "res": res, "seconds": time.perf_counter() - t1}
-    starts = {k: h["res"] for k, h in out["hier"].items()}
-    if o["y_p_penalty_check"]:
-        starts["y_p_penalty"] = _hierarchy(setup, "y_p", target, o, J_ref, setup["a0"][None], "penalty")[1]
-        out["y_p_penalty"] = starts["y_p_penalty"].cost.total
-    t1 = time.perf_counter()
+    solve_s = sols["zero"].solve_time_s
+    t0 = time.perf_counter()
     if o["optimum_restarts"]:
         sols.update({k: ocp.solve((r.x, r.u)) for k, r in starts.items()})
     name = _best(sols)
-    best = sols[name]
-    out.update(best_start=name, nlp_status=sols["zero"].status, best_status=best.status,
-               nlp_seconds=t_nlp + time.perf_counter() - t1)
-    ctrls = {k: h["ctrl"] for k, h in out["hier"].items()}
-    ctrls["optimal"] = optimal_feedback(pr, best, noise_sigma=o["noise_sigma"] if o["noise_aware"] else 0.0,
+    restarts_s = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    sigmas = TUNING_SIGMAS if o["noise_aware"] and o["noise_sigma"] > 0 else (0.0,)
+    ctrl, tuning = noise_tuned_feedback(pr, sols[name], o["noise_sigma"], sigmas,
+                                        rollouts=o["tuning_rollouts"],
+                                        rng=np.random.default_rng([o["seed"], i, 1]),
                                         label=LABELS["optimal"])
+    from ..optimal import optimal_feedback
+    det = optimal_feedback(pr, sols[name], label=LABELS["optimal"])
+    return {"ctrl": ctrl, "ctrl_det": det, "sols": sols, "best": name, "solve_s": solve_s, "restarts_s": restarts_s,
+            "tuning_s": time.perf_counter() - t1, "tuning": tuning}
+
+
+def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | None = None) -> dict:
+    """Everything for target i: the three controllers, their rollouts and diagnostics."""
+    setup = reaching_setup(o) if setup is None else setup
+    solvers = build_solvers(o, setup) if solvers is None else solvers
+    target, out = setup["targets"][i], {"hier": {}}
+    for key in HIERARCHIES:
+        _, res, secs, opt = _hierarchy(solvers, setup, key, target, o)
+        t0 = time.perf_counter()
+        ctrl, tuning = _tuned_hierarchy(opt, res, key, o, i)
+        out["hier"][key] = {"ctrl": ctrl, "res": res, "seconds": secs, "tuning": tuning,
+                            "tuning_s": time.perf_counter() - t0}
+    pr = _problem(setup, "y_p", target)
+    opt = _optimum(solvers, pr, {k: h["res"] for k, h in out["hier"].items()}, o, i)
+    best = opt["sols"][opt["best"]]
+    out.update(best_start=opt["best"], nlp_status=opt["sols"]["zero"].status, best_status=best.status,
+               nlp_solve_s=opt["solve_s"], nlp_restarts_s=opt["restarts_s"], tuning=opt["tuning"],
+               tuning_s=opt["tuning_s"])
+    ctrls = {k: h["ctrl"] for k, h in out["hier"].items()}
+    ctrls["optimal"] = opt["ctrl"]
     for key, ctrl in ctrls.items():
         prk = pr if key == "optimal" else ctrl.lowlevel.problem
-        out[key] = _record(*_rollouts(prk, ctrl, o, i), target)
+        out[key] = _record(*_rollouts(prk, ctrl, o, i, opt["ctrl_det"] if key == "optimal" else None), target)
     if o["warm_start_check"]:
-        out["warm"] = {k: _hierarchy(setup, k, target, o, J_ref, best.u)[1].cost.total for k in HIERARCHIES}
-    out["qp_infeasible_steps"] = _qp_infeasible_steps(setup, target, o, out["hier"]["y_p_pd"]["res"])
+        out["warm"] = {k: _hierarchy(solvers, setup, k, target, o, best.u)[1].cost.total for k in HIERARCHIES}
     return out
 
 
@@ -301,9 +357,9 @@ def _lowlevel_summary(per, o) -> dict:
         out[key] = {"form": _form(key, o),
                     "G": "identity" if _G(key, o) is None else "[0; I]",
                     **{f"{m}_{what}": _merge_counts(d[m][what] for d in diag)
-                       for m in ("deterministic", "noisy") for what in ("statuses", "fallbacks")}}
-    out["y_p_pd"]["qp_infeasible_steps"] = int(sum(p["qp_infeasible_steps"] for p in per))
-    out["y_p_pd"]["steps"] = int(len(per) * per[0]["y_p"]["u"].shape[0])
+                       for m in ("deterministic", "noisy") for what in ("statuses", "fallbacks")},
+                    "steps": int(len(per) * per[0][key]["u"].shape[0]),
+                    "trajopt_rollouts": _merge_counts(p["hier"][key]["res"].rollouts for p in per)}
     return out
 
 
@@ -312,20 +368,40 @@ def _gap(c, c_opt) -> float:
     return gap(float(c), float(c_opt))
 
 
-def _study_dict(o: dict, setup: dict, per: list, seconds_trajopt: dict) -> dict:
+def _per_target_gaps(cost: dict, ref: list) -> dict:
+    return {c: [_gap(a, b) for a, b in zip(cost[c], ref)] for c in HIERARCHIES}
+
+
+def _timing(per: list, build_s: dict) -> dict:
+    """``{label: {build_s, design_s: [per target]}, optimal: {build_s, solve_s, restarts_s,
+    feedback_s}}`` and the ratios of the medians (design / the NLP's zero-start solve)."""
+    t = {k: {"build_s": build_s[k], "design_s": [p["hier"][k]["seconds"] for p in per],
+             "feedback_s": [p["hier"][k]["tuning_s"] for p in per]} for k in HIERARCHIES}
+    t["optimal"] = {"build_s": build_s["optimal"], "solve_s": [p["nlp_solve_s"] for p in per],
+                    "restarts_s": [p["nlp_restarts_s"] for p in per],
+                    "feedback_s": [p["tuning_s"] for p in per]}
+    med = float(np.median(t["optimal"]["solve_s"]))
+    t["design_over_solve"] = {k: float(np.median(t[k]["design_s"])) / med for k in HIERARCHIES}
+    return t
+
+
+def _study_dict(o: dict, setup: dict, per: list, build_s: dict) -> dict:
     C = CONTROLLERS
     cost = {c: [p[c]["cost"] for p in per] for c in C}
     noisy = {c: [float(np.mean(p[c]["cost_noisy"])) for p in per] for c in C}
+    noisy_median = {c: [float(np.median(p[c]["cost_noisy"])) for p in per] for c in C}
     mean = lambda d: {c: float(np.mean(v)) for c, v in d.items()}  # noqa: E731
     m, mn = mean(cost), mean(noisy)
     U = {c: np.array([p[c]["u"] for p in per]) for c in C}
     sim = {c: activation_similarity(U[c], U["optimal"]) for c in HIERARCHIES}
+    gnt = _per_target_gaps(noisy, noisy["optimal"])
     s = {"cost": m, "cost_noisy": mn, "cost_per_target": cost, "cost_noisy_per_target": noisy,
+         "cost_noisy_median_per_target": noisy_median,
          "gap": {c: _gap(m[c], m["optimal"]) for c in HIERARCHIES},
          "gap_noisy": {c: _gap(mn[c], mn["optimal"]) for c in HIERARCHIES},
-         "gap_per_target": {c: [_gap(a, b) for a, b in zip(cost[c], cost["optimal"])] for c in HIERARCHIES},
-         "gap_noisy_per_target": {c: [_gap(a, b) for a, b in zip(noisy[c], noisy["optimal"])]
-                                  for c in HIERARCHIES},
+         "gap_per_target": _per_target_gaps(cost, cost["optimal"]),
+         "gap_noisy_per_target": gnt,
+         "gap_noisy_median_over_targets": {c: float(np.median(gnt[c])) for c in HIERARCHIES},
          "activation_similarity": {c: sim[c]["overall"] for c in HIERARCHIES},
          "activation_similarity_temporal": {c: sim[c]["temporal"] for c in HIERARCHIES},
          "activation_similarity_muscle": {c: sim[c]["muscle"] for c in HIERARCHIES},
@@ -336,23 +412,22 @@ def _study_dict(o: dict, setup: dict, per: list, seconds_trajopt: dict) -> dict:
          "u_range": {c: [min(p[c]["u_range"][0] for p in per), max(p[c]["u_range"][1] for p in per)] for c in C},
          "trajopt": {k: {"statuses": dict(Counter(p["hier"][k]["res"].status for p in per)),
                          "iterations": [int(p["hier"][k]["res"].iterations) for p in per],
-                         "final_mu": [float(p["hier"][k]["res"].regularization) for p in per],
+                         "stage_iterations": [[st["iterations"] for st in p["hier"][k]["res"].stages] for p in per],
                          "feedback_mu": [float(p["hier"][k]["res"].feedback_regularization) for p in per],
-                         "gains_noise_sigma": [float(p["hier"][k]["res"].noise_sigma) for p in per],
-                         "seconds": seconds_trajopt[k]} for k in HIERARCHIES},
+                         "feedback": [p["hier"][k]["tuning"]["chosen"] for p in per],
+                         "feedback_training_costs": [p["hier"][k]["tuning"]["mean_cost"] for p in per]}
+                     for k in HIERARCHIES},
          "optimal_nlp": {"zero_start_statuses": dict(Counter(p["nlp_status"] for p in per)),
                          "best_statuses": dict(Counter(p["best_status"] for p in per)),
                          "best_start": [p["best_start"] for p in per],
-                         "seconds": float(sum(p["nlp_seconds"] for p in per))}}
+                         "feedback": [p["tuning"]["chosen"] for p in per],
+                         "feedback_training_costs": [p["tuning"]["mean_cost"] for p in per]},
+         "timing": _timing(per, build_s)}
     if o["warm_start_check"]:
         warm = {c: [p["warm"][c] for p in per] for c in HIERARCHIES}
         s["cost_warm"] = mean(warm)
         s["gap_warm"] = {c: _gap(s["cost_warm"][c], m["optimal"]) for c in HIERARCHIES}
         s["cost_warm_per_target"] = warm
-    if o["y_p_penalty_check"]:
-        pen = [p["y_p_penalty"] for p in per]
-        s["cost_y_p_penalty"], s["cost_y_p_penalty_per_target"] = float(np.mean(pen)), pen
-        s["gap_y_p_penalty"] = _gap(s["cost_y_p_penalty"], m["optimal"])
     s.update(targets=setup["targets"].tolist(), start_hand=setup["p0"].tolist(), x0=setup["x0"].tolist(),
              rest_activation=setup["a0"].tolist(), R_hocp=(2 * o["r"] * setup["pcsa"]).tolist(),
              dt=setup["dt"], steps=setup["steps"], r=o["r"], noise_sigma=o["noise_sigma"],
@@ -372,13 +447,13 @@ def _arrays(setup, per) -> dict:
 def run(o: dict, progress=None) -> StudyOutput:
     t0 = time.perf_counter()
     setup = reaching_setup(o)
+    solvers = build_solvers(o, setup)
     per = []
     for i in range(o["n_targets"]):
-        per.append(reach_target(o, i, setup))
+        per.append(reach_target(o, i, setup, solvers))
         if progress is not None:
             progress(1)
-    secs = {k: float(sum(p["hier"][k]["seconds"] for p in per)) for k in HIERARCHIES}
-    study = _study_dict(o, setup, per, secs)
+    study = _study_dict(o, setup, per, solvers["build_s"])
     study["seconds"] = time.perf_counter() - t0
     failed = (any(p["best_status"] not in _OK for p in per)
               or any(p["hier"][k]["res"].status == "error" for p in per for k in HIERARCHIES))
@@ -495,6 +570,7 @@ def _validate(o: dict) -> None:
               ("rest_activation", 0 < o["rest_activation"] < 1, "must lie in (0, 1)"),
               ("noise_sigma", o["noise_sigma"] >= 0, "must be >= 0"),
               ("rollouts", 1 <= o["rollouts"] <= 10_000, "must be between 1 and 10000"),
+              ("tuning_rollouts", 1 <= o["tuning_rollouts"] <= 10_000, "must be between 1 and 10000"),
               ("lowlevel_p", o["lowlevel_p"] in ("qp", "penalty"), "expected qp or penalty"),
               ("lowlevel_p_pd", o["lowlevel_p_pd"] in ("qp", "penalty"), "expected qp or penalty"),
               ("G_p_pd", o["G_p_pd"] in ("acceleration", "identity"), "expected acceleration or identity"),
@@ -515,7 +591,8 @@ register_study(StudyType(
     defaults={"n_targets": 8, "radius": 0.15, "q_start": [float(np.pi / 4), float(np.pi / 2)], "duration": 0.5,
               "dt": 0.01, "s_start": 0.4, "r": 1e-5, "rest_activation": 0.05, "noise_sigma": 1.0,
               "rollouts": 40, "seed": 2005, "noise_aware": True, "noise_aware_hierarchy": True,
-              "lowlevel_p": "qp", "lowlevel_p_pd": "penalty",
-              "G_p_pd": "acceleration", "trajopt_max_iter": 100, "trajopt_ftol": 1e-4,
-              "optimum_restarts": True, "warm_start_check": True, "y_p_penalty_check": True, "plot_rollouts": 5, "figures": True},
+              "lowlevel_p": "qp", "lowlevel_p_pd": "qp",
+              "G_p_pd": "acceleration", "trajopt_max_iter": 100, "trajopt_ftol": 1e-3,
+              "optimum_restarts": True, "warm_start_check": True, "tuning_rollouts": 20,
+              "plot_rollouts": 5, "figures": True},
     run=run, validate=_validate))

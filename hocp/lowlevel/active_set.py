@@ -1,0 +1,262 @@
+"""The bounded low-level QP of eq. 7 as an exact active-set solve, in CasADi and in numpy.
+
+The low level solves, at every step,
+
+    min 1/2 u^T W u + d^T u   s.t.  X u = c,   lb <= u <= ub                  (eq. 7)
+
+For a fixed active set (``lo``: u_i = lb_i, ``up``: u_i = ub_i, the other controls free)
+the solution is one linear solve. With u = D_f z + b (b the active bounds, D_f = diag(free))
+and A = D_f W D_f + D_a (positive definite), the KKT conditions give
+
+    z = A^-1 (r - D_f X^T nu),  r = -D_f (d + W b),
+    (X D_f A^-1 D_f X^T + eps I) nu = X D_f A^-1 r - (c - X b),
+
+and the bound multipliers are the reduced gradient g = W u + d + X^T nu on the active
+controls (g_i >= 0 at a lower, <= 0 at an upper bound). The active set is found by the
+primal-dual active-set method (Hintermueller, Ito & Kunisch 2002, a semismooth Newton
+method): lo = {u - g / W_ii < lb}, up = {u - g / W_ii > ub}, iterated from a warm start
+(the previous step's or the nominal trajectory's set) until it repeats. The solution is
+exact once the set is right, so every result is checked: a ``converged`` flag says the set
+repeated, the bounds hold and the multiplier signs are right.
+
+When the QP has no solution (the command v asks for more than the bounded controls can
+give), the documented fallback is eq. 15 with the bounds kept as hard constraints (the limit
+lambda2 -> infinity of its bound penalty):
+
+    min 1/2 u^T (W + 2 lambda1 X^T X) u + (d - 2 lambda1 X^T c)^T u,  lb <= u <= ub,
+
+the same machinery without the equality rows (``mode`` 0). Both problems are scaled before
+they are solved (W by its mean diagonal, each row of X to unit norm), so that every
+tolerance is relative.
+
+Everything here exists twice, with one algorithm: in CasADi SX (:func:`qp_solve_sx`,
+:func:`masked_solve_sx`, evaluated inside the compiled rollout and differentiated with the
+active set held fixed) and in numpy (:func:`qp_solve`, the stepwise reference). Tests hold
+them equal, and equal to Clarabel and to an enumeration of every active set.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["QPScaling", "qp_solve", "bound_duals", "qp_solve_sx", "masked_solve_sx", "ActiveSetResult",
+           "PENALTY_WEIGHT", "ACTIVE_SET_ITERATIONS"]
+
+#: lambda1 of the fallback (eq. 15) relative to the scaled problem (W ~ 1, unit rows of X).
+PENALTY_WEIGHT = 1e6
+#: active-set iterations of the compiled solve (warm-started; the set usually repeats after 1-2).
+ACTIVE_SET_ITERATIONS = 6
+_EPS = 1e-12          # regularisation of the dual block (rows of X that vanish)
+_TOL = 1e-9           # feasibility / sign tolerances of the scaled problem
+
+
+@dataclass(frozen=True)
+class ActiveSetResult:
+    """One numpy solve: u, the equality multipliers nu (unscaled), the active sets, whether
+    the set converged, and the mode (1: eq. 7, 0: the eq. 15 fallback)."""
+
+    u: np.ndarray
+    nu: np.ndarray
+    lo: np.ndarray
+    up: np.ndarray
+    converged: bool
+    mode: int
+    iterations: int
+
+
+class QPScaling:
+    """Objective scale w = mean diag W and row scales 1 / |X_i| (numpy and SX alike)."""
+
+    @staticmethod
+    def scales(X, W, lib):
+        if lib is np:
+            w = max(float(np.trace(W)) / W.shape[0], 1e-300)
+            rn = np.sqrt(np.sum(X * X, axis=1))
+            rs = 1.0 / np.maximum(rn, 1e-300 + 1e-12 * (rn.max() if rn.size else 0.0))
+            return w, rs
+        w = ca.fmax(ca.trace(W) / W.shape[0], 1e-300)
+        rn = ca.sqrt(ca.sum2(X * X))
+        rmax = ca.mmax(rn) if X.shape[0] else 0
+        return w, 1.0 / ca.fmax(rn, 1e-300 + 1e-12 * rmax)
+
+
+def _chol_solve_sx(A: ca.SX, B: ca.SX) -> ca.SX:
+    """A^-1 B for a symmetric positive definite SX matrix A (Cholesky, no pivoting)."""
+    n = A.shape[0]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = A[j, j] - sum((L[j][k] * L[j][k] for k in range(j)), ca.SX(0))
+        L[j][j] = ca.sqrt(ca.fmax(s, 1e-300))
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
+    cols = []
+    for c in range(B.shape[1]):
+        y = [None] * n
+        for i in range(n):
+            y[i] = (B[i, c] - sum((L[i][k] * y[k] for k in range(i)), ca.SX(0))) / L[i][i]
+        x = [None] * n
+        for i in range(n - 1, -1, -1):
+            x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), ca.SX(0))) / L[i][i]
+        cols.append(ca.vertcat(*x))
+    return ca.horzcat(*cols) if cols else ca.SX(n, 0)
+
+
+def _problem_data(X, c, W, d, mode, lam, lib):
+    """(H, h, E, e) of the mode's problem: eq. 7 (mode 1) or the eq. 15 fallback (mode 0)."""
+    if lib is np:
+        if mode:
+            return W, d, X, c
+        return W + 2 * lam * X.T @ X, d - 2 * lam * X.T @ c, X[:0], c[:0]
+    H = W + (1 - mode) * 2 * lam * ca.mtimes(X.T, X)
+    h = d - (1 - mode) * 2 * lam * ca.mtimes(X.T, c)
+    return H, h, mode * X, mode * c
+
+
+def _masked_np(H, h, E, e, lb, ub, lo, up):
+    """u, nu and the reduced gradient g for one active set (numpy)."""
+    free = ~(lo | up)
+    b = np.where(lo, lb, 0.0) + np.where(up, ub, 0.0)
+    b = np.where(free, 0.0, b)
+    u = b.copy()
+    f = np.nonzero(free)[0]
+    nu = np.zeros(E.shape[0])
+    if f.size:
+        Hff = H[np.ix_(f, f)]
+        r = -(h + H @ b)[f]
+        if E.shape[0]:
+            Ef = E[:, f]
+            HiE = np.linalg.solve(Hff, Ef.T)
+            S = Ef @ HiE + _EPS * np.eye(E.shape[0])
+            nu = np.linalg.solve(S, Ef @ np.linalg.solve(Hff, r) - (e - E @ b))
+            u[f] = np.linalg.solve(Hff, r) - HiE @ nu
+        else:
+            u[f] = np.linalg.solve(Hff, r)
+    elif E.shape[0]:
+        nu = np.linalg.lstsq(E @ E.T + _EPS * np.eye(E.shape[0]), -(E @ (H @ u + h)), rcond=None)[0]
+    g = H @ u + h + E.T @ nu
+    return u, nu, g
+
+
+def _check(u, g, Hd, E, e, lb, ub, lo, up, mode: int, lib):
+    """Bounds, equality rows (mode 1) and multiplier signs of the scaled problem hold."""
+    if lib is np:
+        tol = _TOL * (1 + np.abs(u))
+        ok = bool(np.all(u >= lb - tol) and np.all(u <= ub + tol))
+        ok &= bool(np.all(g[lo] >= -_TOL * Hd[lo]) and np.all(g[up] <= _TOL * Hd[up]))
+        if mode and E.shape[0]:
+            ok &= bool(np.abs(E @ u - e).max() <= 1e-8 * (1 + np.abs(e).max()))
+        return ok
+    tol = _TOL * (1 + ca.fabs(u))
+    ok = ca.logic_and(ca.mmin(u - lb + tol) >= 0, ca.mmin(ub - u + tol) >= 0)
+    ok = ca.logic_and(ok, ca.mmin(lo * g + _TOL * Hd) >= 0)
+    ok = ca.logic_and(ok, ca.mmax(up * g - _TOL * Hd) <= 0)
+    if mode and E.shape[0]:
+        res = ca.mmax(ca.fabs(ca.mtimes(E, u) - e))
+        ok = ca.logic_and(ok, res <= 1e-8 * (1 + ca.mmax(ca.fabs(e))))
+    return ok
+
+
+def _scaled_np(X, c, W, d):
+    w, rs = QPScaling.scales(X, W, np)
+    return X * rs[:, None], c * rs, W / w, d / w, w, rs
+
+
+def qp_solve(X, c, W, d, lb, ub, lo=None, up=None, *, mode: int = 1,
+             max_iter: int = 20) -> ActiveSetResult:
+    """One problem (``mode`` 1: eq. 7, 0: the eq. 15 fallback) by the primal-dual active-set
+    method in numpy, from the warm start (lo, up) (default: no bound active). The method can
+    cycle from a poor start: ``converged`` False then (the caller starts it again from an
+    interior-point solution's active set, see :class:`~hocp.lowlevel.LowLevelController`)."""
+    X, c, W, d = (np.asarray(a, float) for a in (X, c, W, d))
+    lb, ub = np.asarray(lb, float), np.asarray(ub, float)
+    n = W.shape[0]
+    lo = (np.zeros(n, bool) if lo is None else np.asarray(lo, bool)) & np.isfinite(lb)
+    up = (np.zeros(n, bool) if up is None else np.asarray(up, bool)) & np.isfinite(ub) & ~lo
+    Xs, cs, Ws, ds, w, rs = _scaled_np(X, c, W, d)
+    H, h, E, e = _problem_data(Xs, cs, Ws, ds, mode, PENALTY_WEIGHT, np)
+    Hd = np.diag(H).copy()
+    for it in range(1, max_iter + 1):
+        u, nu, g = _masked_np(H, h, E, e, lb, ub, lo, up)
+        trial = u - g / Hd
+        lo_n, up_n = (trial < lb) & np.isfinite(lb), (trial > ub) & np.isfinite(ub)
+        if np.array_equal(lo_n, lo) and np.array_equal(up_n, up):
+            ok = _check(u, g, Hd, E, e, lb, ub, lo, up, mode, np)
+            nu_out = nu * rs * w if mode else np.zeros(X.shape[0])
+            return ActiveSetResult(u, nu_out, lo, up, ok, mode, it)
+        lo, up = lo_n, up_n
+    return ActiveSetResult(u, np.zeros(X.shape[0]), lo, up, False, mode, max_iter)
+
+
+def bound_duals(X, W, d, u, nu, lo, up, lb, ub) -> np.ndarray:
+    """The multipliers of an exact eq. 7 solution in Clarabel's convention (rows
+    [X; I (finite ub); -I (finite lb)], see :func:`hocp.lowlevel.kkt_residuals`): nu, then
+    -g on active upper and g on active lower bounds, g = W u + d + X^T nu, zero elsewhere."""
+    g = W @ u + d + X.T @ nu
+    iu, il = np.isfinite(ub), np.isfinite(lb)
+    return np.concatenate([nu, np.where(up, -g, 0.0)[iu], np.where(lo, g, 0.0)[il]])
+
+
+def masked_solve_sx(X, c, W, d, lb, ub, lo, up, mode, lam: float = PENALTY_WEIGHT):
+    """u and nu (of the scaled problem) for a given active set, as SX (differentiable in the
+    data with the set held fixed). ``mode`` 1 is eq. 7, 0 the eq. 15 fallback."""
+    w, rs = QPScaling.scales(X, W, ca)
+    Xs, cs = X * ca.repmat(rs, 1, X.shape[1]), c * rs
+    Ws, ds = W / w, d / w
+    H, h, E, e = _problem_data(Xs, cs, Ws, ds, mode, lam, ca)
+    n, m = W.shape[0], X.shape[0]
+    free = 1 - lo - up
+    b = lo * lb + up * ub
+    Df = ca.diag(free)
+    A = ca.mtimes([Df, H, Df]) + ca.diag(lo + up)
+    r = -free * (h + ca.mtimes(H, b))
+    if m:
+        DE = ca.mtimes(Df, E.T)
+        Ai = _chol_solve_sx(A, ca.horzcat(r, DE))
+        Air, AiE = Ai[:, 0], Ai[:, 1:]
+        S = ca.mtimes(E, ca.mtimes(Df, AiE)) + (mode * _EPS + (1 - mode)) * ca.SX.eye(m)
+        nu = _chol_solve_sx(S, ca.mtimes(E, ca.mtimes(Df, Air)) - (e - ca.mtimes(E, b)))
+        z = Air - ca.mtimes(AiE, nu)
+    else:
+        nu = ca.SX(0, 1)
+        z = _chol_solve_sx(A, r)
+    u = ca.mtimes(Df, z) + b
+    g = ca.mtimes(H, u) + h + (ca.mtimes(E.T, nu) if m else 0)
+    return u, nu, g, (H, E, e)
+
+
+def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERATIONS):
+    """The compiled solve: ``iterations`` active-set steps on eq. 7 from (lo0, up0) and, if
+    they do not converge to a checked solution, the same on the eq. 15 fallback. Returns
+    (u, lo, up, mode, ok) as SX; ``ok`` 0 means neither converged (the caller falls back to
+    the stepwise reference)."""
+    n = W.shape[0]
+    fin_lb = ca.DM([1.0 if np.isfinite(v) else 0.0 for v in np.asarray(lb, float).ravel()])
+    fin_ub = ca.DM([1.0 if np.isfinite(v) else 0.0 for v in np.asarray(ub, float).ravel()])
+    lbv = ca.DM(np.where(np.isfinite(lb), lb, 0.0))
+    ubv = ca.DM(np.where(np.isfinite(ub), ub, 0.0))
+    outs = []
+    for mode in (1, 0):
+        lo, up = lo0 * fin_lb, up0 * fin_ub
+        done = ca.SX(0)
+        u = g = None
+        for _ in range(iterations):
+            u_k, _, g_k, (H, E, e) = masked_solve_sx(X, c, W, d, lbv, ubv, lo, up, mode)
+            Hd = ca.diag(H)
+            trial = u_k - g_k / Hd
+            lo_n = ca.if_else(done, lo, (trial < lbv) * fin_lb)
+            up_n = ca.if_else(done, up, (trial > ubv) * fin_ub)
+            same = ca.logic_and(ca.mmax(ca.fabs(lo_n - lo)) == 0, ca.mmax(ca.fabs(up_n - up)) == 0)
+            u = u_k if u is None else ca.if_else(done, u, u_k)
+            g = g_k if g is None else ca.if_else(done, g, g_k)
+            done = ca.logic_or(done, same)
+            lo, up = lo_n, up_n
+        ok = ca.logic_and(done, _check(u, g, ca.diag(H), E, e, lbv - 1e300 * (1 - fin_lb),
+                                       ubv + 1e300 * (1 - fin_ub), lo, up, mode, ca))
+        outs.append((u, lo, up, ok))
+    (u1, lo1, up1, ok1), (u0, lo0_, up0_, ok0) = outs
+    u = ca.if_else(ok1, u1, u0)
+    lo = ca.if_else(ok1, lo1, lo0_)
+    up = ca.if_else(ok1, up1, up0_)
+    return u, lo, up, ok1, ca.logic_or(ok1, ok0)

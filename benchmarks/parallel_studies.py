@@ -31,11 +31,17 @@ def _fig6_unit(o: dict, i: int, progress=None) -> dict:
     """One fig6 target as data: reach_target without the controller objects."""
     from hocp.parallel import cached, spec_key
     from hocp.studies import fig6
-    setup = cached("fig6:" + spec_key(o), lambda: fig6.reaching_setup(o))
-    out = fig6.reach_target(o, i, setup)
+    setup, solvers = cached("fig6:" + spec_key(o), lambda: _fig6_build(o))
+    out = fig6.reach_target(o, i, setup, solvers)
     for h in out["hier"].values():
         h.pop("ctrl", None)
     return out
+
+
+def _fig6_build(o: dict):
+    from hocp.studies import fig6
+    setup = fig6.reaching_setup(o)
+    return setup, fig6.build_solvers(o, setup)
 
 
 def _executors():

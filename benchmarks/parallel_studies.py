@@ -12,7 +12,10 @@ is as alike as it can be for the three.
   executor; the assembly of the study dict and the figures (serial, a few seconds) is not
   timed. Every parallel result is checked equal to the serial one.
 
-    python benchmarks/parallel_studies.py overhead fig4 fig6
+- ``fig6_alternating``: the same units, solvers already built, serial and 2 workers
+  alternating twice.
+
+    python benchmarks/parallel_studies.py overhead fig4 fig6 fig6_alternating
 """
 from __future__ import annotations
 
@@ -104,11 +107,32 @@ def fig6() -> None:
               f"identical: {costs == ref} | unit seconds: {units} |")
 
 
+def fig6_alternating(repeats: int = 2) -> None:
+    """fig6 targets serial and on 2 workers, alternating, so that slow drifts of the load
+    other processes put on the machine hit both alike."""
+    from hocp.parallel import DaskExecutor, SerialExecutor
+    from hocp.studies import STUDIES
+    o = dict(STUDIES["fig6_arm_reaching"].defaults)
+    names = [f"target {i}" for i in range(o["n_targets"])]
+    ex2 = DaskExecutor(workers=2)
+    ex2.map(_fig6_unit, [0, 1], context=o)                  # each worker builds its solvers once
+    SerialExecutor().map(_fig6_unit, [0], context=o)        # and so does this process
+    for r in range(repeats):
+        for name, ex in (("serial", SerialExecutor()), ("2 workers", ex2)):
+            t0 = time.perf_counter()
+            ex.map(_fig6_unit, range(o["n_targets"]), context=o, names=names)
+            wall = time.perf_counter() - t0
+            print(f"| fig6 targets, warm | {name} | {wall:.1f} s | sum of unit times {sum(ex.unit_seconds):.1f} s | "
+                  f"load {open('/proc/loadavg').read().split()[0]} |")
+            sys.stdout.flush()
+    ex2.close()
+
+
 if __name__ == "__main__":
     import casadi
     import distributed
     print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}, "
           f"casadi {casadi.__version__}, distributed {distributed.__version__}, {time.strftime('%Y-%m-%d %H:%M')}")
     for what in sys.argv[1:] or ["overhead", "fig4", "fig6"]:
-        {"overhead": overhead, "fig4": fig4, "fig6": fig6}[what]()
+        {"overhead": overhead, "fig4": fig4, "fig6": fig6, "fig6_alternating": fig6_alternating}[what]()
         sys.stdout.flush()

@@ -109,9 +109,11 @@ def _raise_failures(failures: list[tuple[str, dict]], total: int) -> None:
     if first["kind"] == "spec":
         raise SpecError(first["path"], f"{first['detail']} ({name})")
     rows = [(n, f["type"], f["message"]) for n, f in failures]
-    if all(f["kind"] == "other" for _, f in failures):
-        raise RuntimeError(str(UnitError(rows, total)) + "\n" + first["traceback"])
-    raise UnitError(rows, total)
+    err: Exception = UnitError(rows, total)
+    if all(f["kind"] == "other" for _, f in failures):      # bugs, not hocp's own errors
+        err = RuntimeError(str(err))
+    err.tracebacks = {n: f["traceback"] for n, f in failures}   # type: ignore[attr-defined]
+    raise err
 
 
 class Executor:

@@ -33,7 +33,8 @@ from ..model import Plant, symbols
 from .basic import merge_params
 
 __all__ = ["planar_manipulator", "manipulator_functions", "manipulator_expressions",
-           "ManipulatorFunctions", "evaluate_batch", "MANIPULATOR_DEFAULTS", "N_MIN", "N_MAX"]
+           "ManipulatorFunctions", "evaluate_batch", "MANIPULATOR_DEFAULTS", "N_MIN", "N_MAX",
+           "HUMAN_JOINT_RANGES", "joint_range_bounds", "joint_range_violation", "two_link_ik"]
 
 N_MIN, N_MAX = 2, 10
 
@@ -45,6 +46,61 @@ MANIPULATOR_DEFAULTS: dict[str, float] = {
     "gravity": 0.0,                          # m/s^2 along -y (9.81 for the reaching task)
     "viscosity": 0.0,                        # N m s/rad, joint viscous damping
 }
+
+
+#: Physiological ranges of the 2-link arm read as a human shoulder and elbow in the sagittal
+#: plane, facing +x: q1 = -90 deg + shoulder flexion (q1 = -90 deg hangs down, 0 points forward,
+#: +90 deg straight up), q2 = elbow flexion (0 = straight, positive q2 bends the forearm
+#: counter-clockwise, as flexion does for a body facing +x). Values: the American Academy of
+#: Orthopaedic Surgeons (AAOS) normal ranges as tabulated in C. C. Norkin and D. J. White,
+#: "Measurement of Joint Motion: A Guide to Goniometry", 5th ed., F. A. Davis (2016),
+#: Appendix A, Table A.1: shoulder flexion 0-180 deg, extension 0-60 deg; elbow flexion
+#: 0-150 deg, extension 0 deg. Radians, (lower, upper) per joint.
+HUMAN_JOINT_RANGES: dict[str, tuple[float, float]] = {
+    "q1": (math.radians(-90.0 - 60.0), math.radians(-90.0 + 180.0)),   # shoulder: -150 .. 90 deg
+    "q2": (0.0, math.radians(150.0)),                                   # elbow: 0 .. 150 deg
+}
+
+
+def joint_range_bounds(n: int = 2, ranges: Mapping[str, tuple[float, float]] | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """State bounds (x_lb, x_ub) over x = [q; qd] of an n-link arm: the joint ranges on the
+    angles they name (default :data:`HUMAN_JOINT_RANGES`, defined for n = 2), velocities free.
+    Pass them to :class:`hocp.optimal.OptimalControl` as ``x_lb=``, ``x_ub=``."""
+    n = _check_n(n)
+    ranges = HUMAN_JOINT_RANGES if ranges is None else ranges
+    names = [f"q{i}" for i in range(1, n + 1)]
+    unknown = set(ranges) - set(names)
+    if unknown:
+        raise DimensionError(f"joint ranges name {sorted(unknown)}; the {n}-link arm has {names}")
+    lb, ub = np.full(2 * n, -np.inf), np.full(2 * n, np.inf)
+    for i, name in enumerate(names):
+        if name in ranges:
+            lo, hi = (float(v) for v in ranges[name])
+            if not lo < hi:
+                raise DimensionError(f"joint range of {name}: expected lower < upper, got ({lo}, {hi})")
+            lb[i], ub[i] = lo, hi
+    return lb, ub
+
+
+def joint_range_violation(q: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> float:
+    """Largest distance (rad) by which joint angles q (..., n) leave [lb, ub] (0 inside)."""
+    q = np.asarray(q, float)
+    n = q.shape[-1]
+    return float(max(np.max(lb[:n] - q, initial=0.0), np.max(q - ub[:n], initial=0.0)))
+
+
+def two_link_ik(p, link: float = 0.5) -> np.ndarray:
+    """(q1, q2) of the equal-link 2-link arm (links of length ``link``) with the hand at p:
+    the elbow-flexion solution, q2 in [0, pi], q1 in [-pi, pi); raises if p is out of reach."""
+    x, y = (float(v) for v in p)
+    c = (x * x + y * y - 2 * link**2) / (2 * link**2)
+    if not -1.0 <= c <= 1.0:
+        raise DimensionError(f"two_link_ik: hand position ({x:.3f}, {y:.3f}) m is out of the reach "
+                             f"0 .. {2 * link} m")
+    q2 = math.acos(c)
+    q1 = math.atan2(y, x) - math.atan2(link * math.sin(q2), link * (1 + math.cos(q2)))
+    return np.array([(q1 + math.pi) % (2 * math.pi) - math.pi, q2])
 
 
 def _check_n(n) -> int:

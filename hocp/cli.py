@@ -127,23 +127,11 @@ def _write_outputs(tmp: Path, study, result) -> None:
         json.dump(result.summary, fh, indent=2, allow_nan=False)
     if study.outputs["trajectories"]:
         np.savez_compressed(tmp / "trajectories.npz", **result.arrays)
-    if study.outputs["figures"] and result.figures:
+    if study.outputs["figures"]:
         import matplotlib.pyplot as plt
-        for name, fig in result.figures.items():
-            fig.savefig(tmp / f"{name}.png", dpi=100)
-            plt.close(fig)
-    if study.outputs["figures"] and study.problems:
-        from .plotting import plot_comparison, plot_ucm
-        import matplotlib.pyplot as plt
-        first = study.problems[0]
-        dets = result.noisy[0] or result.rollouts[0]
-        fig = plot_comparison(dets, list(first.task.outputs) + list(first.plant.sym.controls))
-        fig.savefig(tmp / "comparison.png", dpi=100)
-        plt.close(fig)
-        if study.analysis["ucm"] and result.noisy[0] and first.plant.n_x >= 2:
-            yt = study.y_target[0]
-            fig = plot_ucm(result.noisy[0], target_line=float(yt[0]) if yt is not None and yt.size == 1 else None)
-            fig.savefig(tmp / "ucm.png", dpi=100)
+        from .plotting import run_figures, save_figure
+        for name, fig in {**result.figures, **run_figures(study, result)}.items():
+            save_figure(fig, tmp / name)     # NAME.png and NAME.pdf
             plt.close(fig)
 
 

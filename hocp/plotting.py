@@ -1,22 +1,143 @@
-"""Matplotlib figures behind the results' ``.plot()``. The backend is left to the caller
-(inline in notebooks; the CLI selects Agg; matplotlib picks Agg itself without a screen)."""
+"""Matplotlib figures: the results' ``.plot()`` and the figures ``hocp run`` writes.
+
+Two kinds of figure:
+
+- ``Rollouts.plot()`` (:func:`plot_rollouts`) draws with pyplot, for interactive use
+  (``plt.show()`` shows it).
+- The figures of a run (:func:`run_figures`: ``comparison``, ``ucm``) and of the paper
+  studies are built on :func:`new_figure`, a bare ``matplotlib.figure.Figure`` that pyplot
+  does not track: nothing global, no second copy shown by a notebook's inline backend. Show
+  one in a notebook by making it the cell's value; save it with :func:`save_figure` (PNG for
+  quick looks, PDF for papers).
+
+Axis labels carry units: :func:`signal_units` knows the builtin plants; signals of a user's
+plant are labelled "(spec units)". Curves that coincide are said to coincide in the panel
+title (:func:`coincidences`), and each controller has its own colour, dash and marker, drawn
+widest first, so no curve hides another without the figure saying so.
+"""
 from __future__ import annotations
 
-import matplotlib.pyplot as plt
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import casadi as ca
 import numpy as np
 
-__all__ = ["plot_rollouts", "plot_comparison", "plot_ucm"]
+__all__ = ["plot_rollouts", "plot_comparison", "plot_ucm", "ucm_setup", "coincidences",
+           "signal_units", "axis_label", "new_figure", "save_figure", "set_scale", "run_figures",
+           "STYLES", "UNKNOWN_UNIT"]
+
+UNKNOWN_UNIT = "spec units"
+
+#: Units of the builtin plants' states, controls and signals (docs/plants.md).
+_PLANT_UNITS: dict[str, dict[str, str]] = {
+    "point_mass": {"p": "m", "v": "m/s", "f": "N"},
+    "redundant_sum": {"x1": "a.u.", "x2": "a.u.", "u1": "a.u./s", "u2": "a.u./s"},
+    "telescopic_arm": {"q1": "m", "q2": "m", "dq1": "m/s", "dq2": "m/s", "a1": "N", "a2": "N", "a3": "N",
+                       "one": "1", "p_star": "m", "u1": "N", "u2": "N", "u3": "N", "hand": "m", "elbow": "m",
+                       "tracking_error": "m"},
+}
+_ARM_SIGNALS = {"hand_x": "m", "hand_y": "m", "hand_vx": "m/s", "hand_vy": "m/s"}
+
+#: Controller styles, drawn in this order: the widest solid line first, thinner dashed and
+#: dotted ones with markers on top, so coinciding curves stay visible.
+STYLES = ({"color": "C0", "ls": "-", "lw": 3.2, "marker": None, "alpha": 0.55},
+          {"color": "C3", "ls": "--", "lw": 1.8, "marker": "o"},
+          {"color": "C2", "ls": ":", "lw": 2.2, "marker": "s"},
+          {"color": "C1", "ls": "-.", "lw": 1.5, "marker": "^"},
+          {"color": "C4", "ls": (0, (5, 1, 1, 1)), "lw": 1.3, "marker": "v"},
+          {"color": "C5", "ls": (0, (1, 1)), "lw": 1.3, "marker": "D"})
 
 
-def _band(ax, t, arr, label):
-    m, s = arr.mean(axis=0), arr.std(axis=0)
-    line, = ax.plot(t, m, label=label)
-    if arr.shape[0] > 1:
-        ax.fill_between(t, m - s, m + s, alpha=0.2, color=line.get_color())
+def _builtin_units(name: str) -> dict[str, str]:
+    if name in _PLANT_UNITS:
+        return dict(_PLANT_UNITS[name])
+    if name.startswith("planar_manipulator"):
+        n = int(name.rsplit("_", 1)[-1])
+        out = {f"q{i}": "rad" for i in range(1, n + 1)}
+        out.update({f"dq{i}": "rad/s" for i in range(1, n + 1)})
+        out.update({f"tau{i}": "N m" for i in range(1, n + 1)})
+        return {**out, **_ARM_SIGNALS}
+    if name.startswith("human_arm"):
+        from .plants.arm import MUSCLES
+        out = {"q1": "rad", "q2": "rad", "dq1": "rad/s", "dq2": "rad/s", **_ARM_SIGNALS}
+        out.update({f"a_{m}": "activation, 0-1" for m in MUSCLES})
+        out.update({f"u_{m}": "excitation, 0-1" for m in MUSCLES})
+        return out
+    return {}
 
 
-def plot_rollouts(ro, signals=None, ax=None):
-    """Mean +- 1 sd of named signals (default: all outputs, then all controls)."""
+def signal_units(plant, task=None) -> dict[str, str]:
+    """Unit of every state, control, signal and task output of a builtin plant.
+
+    A task output gets the unit of the state or signal it equals, or "a.u." when it only
+    involves dimensionless states; anything else is :data:`UNKNOWN_UNIT`.
+    """
+    known = _builtin_units(plant.name)
+    sym = plant.sym
+    names = list(sym.states) + list(sym.controls) + list(plant.signals)
+    units = {n: known.get(n, UNKNOWN_UNIT) for n in names}
+    if task is not None:
+        exprs = {**{n: sym.x[i] for i, n in enumerate(sym.states)}, **plant.signals}
+        for i, out in enumerate(task.outputs):
+            e = task.h_expr[i]
+            same = [n for n, ex in exprs.items() if ca.is_equal(ca.simplify(e - ex), ca.SX(0), 2)]
+            dep = [n for j, n in enumerate(sym.states) if ca.depends_on(e, sym.x[j])]
+            if same:
+                units[out] = units[same[0]]
+            elif dep and all(units[n] == "a.u." for n in dep):
+                units[out] = "a.u."
+            else:
+                units[out] = UNKNOWN_UNIT
+    return units
+
+
+def axis_label(name: str, units: Mapping[str, str] | None) -> str:
+    """'name (unit)', with :data:`UNKNOWN_UNIT` when the unit is not known."""
+    return f"{name} ({(units or {}).get(name, UNKNOWN_UNIT)})"
+
+
+def new_figure(figsize: tuple[float, float], layout: str | None = "constrained"):
+    """A Figure pyplot does not track (shown once in notebooks, freed when dropped)."""
+    from matplotlib.figure import Figure
+    return Figure(figsize=figsize, layout=layout)
+
+
+def save_figure(fig, stem: str | Path, dpi: int = 100) -> list[Path]:
+    """Write ``stem.png`` (quick look) and ``stem.pdf`` (vector); returns the paths."""
+    stem = Path(stem)
+    paths = [stem.parent / f"{stem.name}.png", stem.parent / f"{stem.name}.pdf"]
+    fig.savefig(paths[0], dpi=dpi)
+    fig.savefig(paths[1])
+    return paths
+
+
+def set_scale(ax, values, axis: str = "y", decades: float = 2.0) -> str:
+    """Log scale when the finite values are all positive and span more than ``decades``
+    decades; symlog when signed curves differ in size by as much; else linear. Returns it."""
+    v = np.concatenate([np.ravel(np.asarray(a, float)) for a in values]) if len(values) else np.zeros(1)
+    v = v[np.isfinite(v)]
+    setter = ax.set_yscale if axis == "y" else ax.set_xscale
+    if v.size and v.min() > 0 and v.max() / v.min() > 10**decades:
+        setter("log")
+        return "log"
+    amps = [float(np.nanmax(np.abs(a))) for a in values if np.size(a) and np.isfinite(a).any()]
+    amps = [a for a in amps if a > 0]
+    if v.size and v.min() < 0 and len(amps) > 1 and max(amps) / min(amps) > 10**decades:
+        setter("symlog", linthresh=min(amps))
+        return "symlog"
+    return "linear"
+
+
+def _time_and_stats(ro, name: str):
+    arr = ro.signal(name)
+    t = ro.t if arr.shape[1] == ro.t.size else ro.t[:-1]
+    return t, arr.mean(axis=0), arr.std(axis=0) if arr.shape[0] > 1 else None
+
+
+def plot_rollouts(ro, signals=None, ax=None, units=None):
+    """Mean +- 1 sd of named signals (default: all outputs, then all controls), pyplot."""
+    import matplotlib.pyplot as plt
     signals = list(signals) if signals is not None else list(ro.output_names) + list(ro.control_names)
     if ax is None:
         fig, axes = plt.subplots(len(signals), 1, figsize=(6, 1.8 * len(signals)), sharex=True, squeeze=False)
@@ -24,47 +145,259 @@ def plot_rollouts(ro, signals=None, ax=None):
     else:
         axes, fig = [ax] * len(signals), ax.figure
     for a, name in zip(axes, signals):
-        arr = ro.signal(name)
-        t = ro.t if arr.shape[1] == ro.t.size else ro.t[:-1]
-        _band(a, t, arr, f"{ro.label}: {name}")
-        a.set_ylabel(name)
+        t, m, s = _time_and_stats(ro, name)
+        line, = a.plot(t, m, label=f"{ro.label}: {name}")
+        if s is not None:
+            a.fill_between(t, m - s, m + s, alpha=0.2, color=line.get_color())
+        a.set_ylabel(axis_label(name, units))
         a.legend(fontsize=7)
-    axes[-1].set_xlabel("t [s]")
+    axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     return fig
 
 
-def plot_comparison(results: dict, signals):
-    """The same signals for several controllers, one panel per signal."""
+def coincidences(results: Mapping, signal: str, rtol: float = 1e-3) -> list[tuple[list[str], float]]:
+    """Groups of controllers whose mean curves of ``signal`` coincide: max |difference| <=
+    rtol x the largest |value| of the panel. Returns [(labels, max difference)]."""
+    means = {}
+    for label, ro in results.items():
+        try:
+            means[label] = _time_and_stats(ro, signal)[1]
+        except KeyError:
+            continue
+    scale = max((float(np.nanmax(np.abs(m))) for m in means.values()), default=0.0) or 1.0
+    labels, parent = list(means), {k: k for k in means}
+    diff: dict[str, float] = {}
+    for i, a in enumerate(labels):
+        for b in labels[i + 1:]:
+            d = float(np.nanmax(np.abs(means[a] - means[b])))
+            if np.isfinite(d) and d <= rtol * scale:
+                ra, rb = parent[a], parent[b]
+                for k, v in parent.items():
+                    if v == rb:
+                        parent[k] = ra
+                diff[ra] = max(diff.get(ra, 0.0), diff.pop(rb, 0.0), d)
+    groups = {}
+    for k in labels:
+        groups.setdefault(parent[k], []).append(k)
+    return [(g, diff.get(root, 0.0)) for root, g in groups.items() if len(g) > 1]
+
+
+def _draw_controller(ax, ro, name: str, style: dict, k: int, step: bool) -> None:
+    t, m, s = _time_and_stats(ro, name)
+    mk = style.get("marker")
+    every = (k * max(1, t.size // 40), max(1, t.size // 8))
+    ax.plot(t, m, color=style["color"], ls=style["ls"], lw=style["lw"], marker=mk, markevery=every,
+            ms=5, mfc="white" if mk else None, alpha=style.get("alpha", 1.0), label=ro.label,
+            drawstyle="steps-post" if step else "default", zorder=2 + k)
+    if s is not None:
+        ax.fill_between(t, m - s, m + s, color=style["color"], alpha=0.12, lw=0,
+                        step="post" if step else None, zorder=1)
+
+
+def plot_comparison(results: Mapping, signals: Sequence[str], *, units=None, title: str | None = None,
+                    rtol: float = 1e-3):
+    """The same signals for several controllers, one panel per signal, mean +- 1 s.d. band.
+
+    Each controller keeps one style in every panel; a panel's title names controllers whose
+    curves coincide (within ``rtol`` of the panel's scale) and those that lack the signal.
+    """
     signals = list(signals)
-    fig, axes = plt.subplots(len(signals), 1, figsize=(6, 1.8 * len(signals)), sharex=True, squeeze=False)
-    for a, name in zip(axes[:, 0], signals):
-        for ro in results.values():
-            arr = ro.signal(name)
-            t = ro.t if arr.shape[1] == ro.t.size else ro.t[:-1]
-            _band(a, t, arr, f"{ro.label}")
-        a.set_ylabel(name)
-        a.legend(fontsize=7)
-    axes[-1, 0].set_xlabel("t [s]")
-    fig.tight_layout()
+    if not results or not signals:
+        raise ValueError("plot_comparison: need at least one controller and one signal")
+    fig = new_figure((7.5, 1.9 * len(signals) + 1.2))
+    axes = fig.subplots(len(signals), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, name in zip(axes, signals):
+        have = {k: ro for k, ro in results.items() if _has(ro, name)}
+        step = any(name in ro.control_names for ro in have.values())
+        for k, (label, ro) in enumerate(have.items()):
+            _draw_controller(ax, ro, name, STYLES[list(results).index(label) % len(STYLES)], k, step)
+        scale = set_scale(ax, [_time_and_stats(ro, name)[1] for ro in have.values()])
+        ax.set_ylabel(axis_label(name, units) + (f"\n[{scale}]" if scale != "linear" else ""), fontsize=9)
+        notes = [f"{' = '.join(g)} coincide (max |difference| {d:.1e})" for g, d in coincidences(have, name, rtol)]
+        missing = [k for k in results if k not in have]
+        if missing:
+            notes.append(f"not a signal of {', '.join(missing)}")
+        ax.set_title("; ".join(notes) or " ", fontsize=8, loc="left")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    handles, labels = axes[0].get_legend_handles_labels()
+    for ax in axes[1:]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 4), fontsize=8)
+    if title:
+        fig.suptitle(_wrap(title, 95), fontsize=9)
     return fig
 
 
-def plot_ucm(results: dict, x_index=(0, 1), target_line=None):
-    """Final states of every rollout in the plane of two states (Figure 2 of the paper)."""
-    fig, ax = plt.subplots(figsize=(4.5, 4.5))
-    i, j = x_index
-    for ro in results.values():
-        ax.scatter(ro.x[:, -1, i], ro.x[:, -1, j], s=6, alpha=0.5, label=ro.label)
-    if target_line is not None:
-        lo = min(ax.get_xlim()[0], ax.get_ylim()[0])
-        hi = max(ax.get_xlim()[1], ax.get_ylim()[1])
-        s = np.linspace(lo, hi, 2)
-        ax.plot(s, target_line - s, "k--", lw=1, label="task manifold")
-    names = next(iter(results.values())).state_names
-    ax.set_xlabel(names[i])
-    ax.set_ylabel(names[j])
+def _wrap(text: str, width: int) -> str:
+    import textwrap
+    return "\n".join(textwrap.fill(line, width) for line in text.splitlines())
+
+
+def _has(ro, name: str) -> bool:
+    return name in ro.state_names or name in ro.control_names or name in ro.output_names
+
+
+# -- uncontrolled manifold ---------------------------------------------------------------------
+
+def ucm_setup(problem, units: Mapping[str, str] | None = None, rtol: float = 1e-8) -> dict | None:
+    """The elemental variables of a task and its Jacobian on them, or None without redundancy.
+
+    The elemental variables are the states the task outputs depend on; where they mix units
+    (an arm's y = [p; pd] involves angles and angular velocities), only the outputs whose
+    states share one unit are kept (the hand position: the Jacobian J = dp/dq). The task is
+    redundant in the UCM sense when there are more elemental variables than rank H at x0.
+    Returns {states (indices), rows (output indices), H (x -> full-width rows of dh/dx), unit}.
+    """
+    sym, h = problem.plant.sym, problem.task.h_expr
+    units = units or {}
+    rows, unit = [], None
+    for i in range(h.numel()):
+        dep = [j for j in range(sym.n_x) if ca.depends_on(h[i], sym.x[j])]
+        us = {units.get(sym.states[j], UNKNOWN_UNIT) for j in dep}
+        if dep and len(us) == 1 and (unit is None or us == {unit}):
+            rows.append((i, dep))
+            unit = us.pop()
+    if not rows:
+        return None
+    states = sorted({j for _, dep in rows for j in dep})
+    idx = [i for i, _ in rows]
+    Hf = ca.Function("H_ucm", [sym.x, sym.p], [ca.jacobian(h[idx], sym.x)])
+    H = lambda x: np.array(Hf(x, problem.p), float)  # noqa: E731
+    sv = np.linalg.svd(H(problem.x0)[:, states], compute_uv=False)
+    rank = int(np.sum(sv > rtol * max(sv.max(initial=0.0), 1e-300)))
+    if len(states) <= rank:
+        return None
+    return {"states": states, "rows": idx, "H": H, "unit": unit, "rank": rank,
+            "names": [sym.states[j] for j in states], "outputs": [problem.task.outputs[i] for i in idx]}
+
+
+def plot_ucm(results: Mapping, problem, *, target=None, units=None):
+    """Variance along the task and redundant (null-space) directions of the task Jacobian
+    over time (the analysis of the paper's Figure 3c) and, with two elemental variables, the
+    final states in their plane with the task manifold and 1-s.d. ellipses (Figure 2).
+    Returns None when the task has no redundant direction (see :func:`ucm_setup`)."""
+    from .analysis import ucm_variance
+    info = ucm_setup(problem, units)
+    noisy = {k: ro for k, ro in results.items() if ro.n_rollouts > 2}
+    if info is None or not noisy:
+        return None
+    plane = len(info["states"]) == 2
+    fig = new_figure((11.5 if plane else 6.5, 4.6))
+    axes = fig.subplots(1, 2 if plane else 1, squeeze=False)[0]
+    styles = {label: STYLES[list(results).index(label) % len(STYLES)] for label in noisy}
+    if plane:
+        _ucm_plane(axes[0], noisy, styles, problem, info, target)
+    ax = axes[-1]
+    curves, var_of = [], {}
+    for k, (label, ro) in enumerate(noisy.items()):
+        st = styles[label]
+        var = var_of[label] = ucm_variance(ro, info["H"], states=info["states"])
+        curves += [var["task"][1:], var["redundant"][1:]]
+        ax.plot(ro.t[1:], var["redundant"][1:], color=st["color"], ls="-", lw=2.4 - 0.4 * k, label=f"{label}: redundant")
+        ax.plot(ro.t[1:], var["task"][1:], color=st["color"], ls="--", lw=1.6, marker=st["marker"] or "x",
+                markevery=(k * 3, max(1, ro.t.size // 8)), ms=4, label=f"{label}: task")
+    set_scale(ax, curves, decades=1.0)
+    same = _same_variance(var_of)
+    ax.set(xlabel="time (s)", ylabel=f"variance per dimension ({info['unit']})$^2$",
+           title=f"variance along task (dashed) and redundant (solid) directions of "
+                 f"d({', '.join(info['outputs'])})/d({', '.join(info['names'])})"
+                 + (f"\n{same}" if same else ""))
+    ax.title.set_fontsize(9)
+    ax.legend(fontsize=7, loc="best", ncols=2 if len(noisy) > 2 else 1)
+    ax.grid(alpha=0.3)
+    ro0 = next(iter(noisy.values()))
+    fig.suptitle(f"Uncontrolled manifold ({problem.name}): {ro0.n_rollouts} rollouts, "
+                 f"{100 * ro0.sigma:g}% control-multiplicative noise; task rank {info['rank']} of "
+                 f"{len(info['states'])} elemental variables", fontsize=10)
+    return fig
+
+
+def _same_variance(var_of: Mapping, rtol: float = 1e-3) -> str:
+    """'a = b coincide' for controllers whose task and redundant variance curves coincide."""
+    labels, groups = list(var_of), []
+    for a in labels:
+        for g in groups:
+            b = var_of[g[0]]
+            scale = max(float(np.max(b["task"])), float(np.max(b["redundant"])), 1e-300)
+            if all(np.max(np.abs(var_of[a][d] - b[d])) <= rtol * scale for d in ("task", "redundant")):
+                g.append(a)
+                break
+        else:
+            groups.append([a])
+    return "; ".join(f"{' = '.join(g)} coincide" for g in groups if len(g) > 1)
+
+
+def _ucm_plane(ax, noisy: Mapping, styles: Mapping, problem, info: dict, target) -> None:
+    """Final states in the plane of the two elemental variables, 1-s.d. ellipses, manifold."""
+    i, j = info["states"]
+    pts = np.concatenate([ro.x[:, -1][:, [i, j]] for ro in noisy.values()])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = 0.15 * max(float((hi - lo).max()), 1e-6)
+    for k, (label, ro) in enumerate(noisy.items()):
+        st = styles[label]
+        xy = ro.x[:, -1][:, [i, j]]
+        if k == 0:      # hollow and larger: a controller drawn later on the same points stays visible
+            ax.scatter(*xy.T, s=22, facecolors="none", edgecolors=st["color"], lw=0.7, alpha=0.6, label=label)
+        else:
+            ax.scatter(*xy.T, s=6, alpha=0.5, color=st["color"], marker=st["marker"] or "o", lw=0, label=label)
+        _ellipse(ax, xy, st["color"], st["ls"], 3.0 if k == 0 else 1.6)
+    if target is not None and len(info["rows"]) == 1:
+        _manifold(ax, problem, info, float(np.ravel(target)[info["rows"][0]]), lo - pad, hi + pad,
+                  next(iter(noisy.values())).x[:, -1].mean(axis=0))
+    names, u = info["names"], info["unit"]
+    ax.set(xlabel=f"{names[0]} ({u})", ylabel=f"{names[1]} ({u})",
+           title="final states with 1-s.d. covariance ellipses")
+    ax.title.set_fontsize(9)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    return fig
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+
+
+def _ellipse(ax, xy: np.ndarray, color, ls, lw: float) -> None:
+    C = np.cov(xy.T)
+    w, V = np.linalg.eigh(C)
+    a = np.linspace(0, 2 * np.pi, 100)
+    pts = xy.mean(axis=0) + (V @ (np.sqrt(np.maximum(w, 0))[:, None] * np.vstack([np.cos(a), np.sin(a)]))).T
+    ax.plot(*pts.T, color=color, ls=ls, lw=lw, zorder=5)
+
+
+def _manifold(ax, problem, info: dict, level: float, lo, hi, x_ref) -> None:
+    """The task manifold h(x) = target through the plane (other states at x_ref)."""
+    i, j = info["states"]
+    g1, g2 = np.meshgrid(np.linspace(lo[0], hi[0], 80), np.linspace(lo[1], hi[1], 80))
+    X = np.tile(x_ref, (g1.size, 1))
+    X[:, i], X[:, j] = g1.ravel(), g2.ravel()
+    h = problem.task.h.map(g1.size)(X.T, np.tile(problem.p[:, None], (1, g1.size)))
+    vals = np.array(h, float)[info["rows"][0]].reshape(g1.shape)
+    cs = ax.contour(g1, g2, vals, levels=[level], colors="k", linestyles="--", linewidths=1.0)
+    if cs.allsegs and any(len(s) for s in cs.allsegs[0]):
+        ax.plot([], [], "k--", lw=1.0, label=f"task manifold {info['outputs'][0]} = {level:g}")
+
+
+def run_figures(study, result) -> dict:
+    """The figures of a controller study (``hocp run`` without ``study:``): ``comparison``
+    (outputs and controls of every controller) and ``ucm`` (only for a redundant task)."""
+    if not study.problems or not result.rollouts:
+        return {}
+    first = study.problems[0]
+    runs = result.noisy[0] or result.rollouts[0]
+    if not runs:
+        return {}
+    units = signal_units(first.plant, first.task)
+    ro0 = next(iter(runs.values()))
+    what = (f"mean +- 1 s.d. over {ro0.n_rollouts} rollouts, {100 * ro0.sigma:g}% control-multiplicative noise"
+            if ro0.n_rollouts > 1 else "deterministic rollouts")
+    desc = (study.description or "").strip().splitlines()
+    title = f"{study.name}: outputs and controls of each controller ({what})" + (f"\n{desc[0][:110]}" if desc else "")
+    figs = {"comparison": plot_comparison(runs, list(first.task.outputs) + list(first.plant.sym.controls),
+                                          units=units, title=title)}
+    if study.analysis.get("ucm") and result.noisy[0]:
+        fig = plot_ucm(result.noisy[0], first, target=study.y_target[0] if study.y_target else None, units=units)
+        if fig is not None:
+            figs["ucm"] = fig
+    return figs

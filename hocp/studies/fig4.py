@@ -1,66 +1,118 @@
 """Figure 4 / Section 5.1: energy and noise sensitivity of five methods on planar
 manipulators with n = 2..10 links (a 50,000-sample database per manipulator).
 
-summary.json ``study``: ``energy[method][n]`` and ``accel_error[method][n]`` (means over
-the database of ||tau||^2 and of ||pdd - pdd*|| under tau (1 + sigma eps)), their medians
-``energy_median`` / ``accel_error_median``, ``ranking[n]`` (methods by mean energy) and
-``seconds``.
+Per sample: the control energy ||tau||^2 (N^2 m^2) and the end-effector acceleration error
+||pdd - pdd*|| (m/s^2) under tau (1 + sigma eps). Both are heavy-tailed: near singular
+postures the torque that produces pdd* grows without bound, so the expected energy diverges
+and the means at n = 2, 3 (all methods) and for impedance control (every n) move by orders of
+magnitude with the seed. The **medians and interquartile ranges are the headline**; the
+means are kept as secondary keys.
+
+summary.json ``study``:
+
+- ``energy_median[method][n]``, ``energy_iqr[method][n]`` = [25th, 75th percentile];
+  ``accel_error_median``, ``accel_error_iqr``: the same for the error
+- ``ranking[n]``: methods by median energy; ``ranking_accel_error[n]``: by median error
+- secondary: ``energy_mean``, ``accel_error_mean`` (the paper's "averaged over the entire
+  database"), ``ranking_by_mean_energy[n]``
+- ``ns``, ``samples``, ``noise_sigma``, ``seed``, ``units``, ``seconds``
+
+trajectories.npz: ``ns`` and per method ``{m}/energy_median``, ``{m}/energy_q25``,
+``{m}/energy_q75``, ``{m}/energy_mean`` and the same for ``accel_error``. Figure ``fig4``:
+(a) the manipulator family, (b) energy, (c) error.
 """
 from __future__ import annotations
+
+import time
+from typing import Sequence
 
 import numpy as np
 
 from ..errors import SpecError
 from . import StudyOutput, StudyType, register_study
 
+__all__ = ["LABELS", "UNITS", "STATISTICS", "figure4_statistics", "run"]
+
 LABELS = {"moore_penrose": "Moore-Penrose", "dynamically_consistent": "dynamically consistent",
           "impedance": "impedance control", "operational_space": "operational space",
           "hierarchical": "hierarchical (eq. 54)"}
+UNITS = {"energy": "N^2 m^2", "accel_error": "m/s^2"}
+STATISTICS = ("median", "q25", "q75", "mean")
+
+
+def figure4_statistics(rng: np.random.Generator, ns: Sequence[int], size: int, noise_sigma: float,
+                       *, delta: float, jdot: str) -> dict:
+    """Median, quartiles and mean of energy and error per method and n.
+
+    Draws exactly what :func:`hocp.baselines.figure4_study` draws (one database, then one
+    noise draw per n, shared by all methods), so its means equal that function's.
+    Returns {quantity: {statistic: {method: array over ns}}} and ``seconds``.
+    """
+    from ..baselines import KINEMATIC, METHODS, energy_and_error, sample_batch
+    t0 = time.perf_counter()
+    out = {q: {s: {m: np.empty(len(ns)) for m in METHODS} for s in STATISTICS} for q in UNITS}
+    for i, n in enumerate(ns):
+        batch = sample_batch(n, size, rng)
+        eps = rng.standard_normal((size, n))
+        for m in METHODS:
+            opts = {"delta": delta, "jdot": jdot} if m in KINEMATIC else {}
+            r = energy_and_error(m, batch, noise_sigma, eps=eps, **opts)
+            for q, v in (("energy", r.energy), ("accel_error", r.error)):
+                q25, med, q75 = np.percentile(v, [25, 50, 75])
+                for s, val in zip(STATISTICS, (med, q25, q75, v.mean())):
+                    out[q][s][m][i] = val
+    out["seconds"] = time.perf_counter() - t0
+    return out
 
 
 def _validate(o: dict) -> None:
     if not o["ns"] or any(not 2 <= n <= 10 for n in o["ns"]):
         raise SpecError("study.ns", f"link counts must lie in 2..10, found {o['ns']}")
-    if o["samples"] < 1 or o["samples"] > 1_000_000:
-        raise SpecError("study.samples", f"must be between 1 and 1e6, found {o['samples']}")
+    if len(set(o["ns"])) != len(o["ns"]):
+        raise SpecError("study.ns", f"link counts must be distinct, found {o['ns']}")
+    if o["samples"] < 4 or o["samples"] > 1_000_000:
+        raise SpecError("study.samples", f"must be between 4 and 1e6, found {o['samples']}")
     if o["noise_sigma"] < 0:
         raise SpecError("study.noise_sigma", "must be >= 0")
     if not o["delta"] > 0:
         raise SpecError("study.delta", "must be > 0")
     if o["jdot"] not in ("compensate", "paper"):
         raise SpecError("study.jdot", f"expected compensate or paper, found {o['jdot']!r}")
+    if o["seed"] < 0:
+        raise SpecError("study.seed", f"must be >= 0, found {o['seed']}")
 
 
-def _figures(res):
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for m in res.energy:
-        axes[0].semilogy(res.ns, res.energy[m], "o-", label=LABELS[m])
-        axes[1].plot(res.ns, res.error[m], "o-", label=LABELS[m])
-    axes[0].set(xlabel="number of links n", ylabel="mean control energy ||tau||^2", title="Figure 4(b)")
-    axes[1].set(xlabel="number of links n", ylabel="mean |pdd - pdd*| under 10% noise", title="Figure 4(c)")
-    axes[1].set_ylim(0, max(3 * res.error["hierarchical"].max(), 1e-9))
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    return {"fig4": fig}
+def _per_n(ns, d: dict) -> dict:
+    return {m: {str(n): float(v[i]) for i, n in enumerate(ns)} for m, v in d.items()}
+
+
+def _iqr(ns, lo: dict, hi: dict) -> dict:
+    return {m: {str(n): [float(lo[m][i]), float(hi[m][i])] for i, n in enumerate(ns)} for m in lo}
+
+
+def _ranking(ns, d: dict) -> dict:
+    return {str(n): sorted(d, key=lambda m: d[m][i]) for i, n in enumerate(ns)}
 
 
 def run(o: dict, progress=None) -> StudyOutput:
-    from ..baselines import figure4_study
-    rng = np.random.default_rng(o["seed"])
-    res = figure4_study(rng, ns=o["ns"], size=o["samples"], noise_sigma=o["noise_sigma"],
-                        delta=o["delta"], jdot=o["jdot"])
-    per_n = lambda d: {m: {str(n): float(v[i]) for i, n in enumerate(res.ns)} for m, v in d.items()}  # noqa: E731
-    ranking = {str(n): sorted(res.energy, key=lambda m: res.energy[m][i]) for i, n in enumerate(res.ns)}
-    study = {"ns": list(res.ns), "samples": o["samples"], "noise_sigma": o["noise_sigma"],
-             "energy": per_n(res.energy), "accel_error": per_n(res.error),
-             "energy_median": per_n(res.energy_median), "accel_error_median": per_n(res.error_median),
-             "ranking": ranking, "seconds": res.seconds}
-    arrays = {"ns": np.array(res.ns)}
-    for m in res.energy:
-        arrays[f"{m}/energy"] = res.energy[m]
-        arrays[f"{m}/accel_error"] = res.error[m]
-    return StudyOutput(study=study, arrays=arrays, figures=_figures(res))
+    ns = [int(n) for n in o["ns"]]
+    st = figure4_statistics(np.random.default_rng(o["seed"]), ns, o["samples"], o["noise_sigma"],
+                            delta=o["delta"], jdot=o["jdot"])
+    e, a = st["energy"], st["accel_error"]
+    study = {"ns": ns, "samples": o["samples"], "noise_sigma": o["noise_sigma"], "seed": o["seed"],
+             "units": dict(UNITS),
+             "energy_median": _per_n(ns, e["median"]), "energy_iqr": _iqr(ns, e["q25"], e["q75"]),
+             "accel_error_median": _per_n(ns, a["median"]), "accel_error_iqr": _iqr(ns, a["q25"], a["q75"]),
+             "ranking": _ranking(ns, e["median"]), "ranking_accel_error": _ranking(ns, a["median"]),
+             "energy_mean": _per_n(ns, e["mean"]), "accel_error_mean": _per_n(ns, a["mean"]),
+             "ranking_by_mean_energy": _ranking(ns, e["mean"]), "seconds": st["seconds"]}
+    arrays = {"ns": np.array(ns)}
+    for q in UNITS:
+        for s in STATISTICS:
+            for m, v in st[q][s].items():
+                arrays[f"{m}/{q}_{s}"] = v
+    from .fig4_figures import figure
+    return StudyOutput(study=study, arrays=arrays, figures={"fig4": figure(study)})
 
 
 register_study(StudyType(

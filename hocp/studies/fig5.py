@@ -90,8 +90,9 @@ __all__ = ["DEFAULTS", "reaching_setup", "end_effector_force", "trivial_R_v", "r
            "combine_rollouts", "path_deviation", "gravity_cost", "run"]
 
 DEFAULTS = {"steps": 500, "dt": 0.001, "w": 1e-4, "gravity": 9.81, "targets": 8,
-            "target_distance": 0.3, "start_posture": [math.pi / 4, 2 * math.pi / 3],
-            "iterations": 1, "affine": True, "compute_optimum": True, "seed": 2005}
+            "target_distance": 0.3, "start_posture": [math.pi / 4, 11 * math.pi / 18],
+            "iterations": 1, "affine": True, "compute_optimum": True, "joint_limits": True,
+            "optimum_random_starts": 4, "optimum_hierarchy_starts": True, "seed": 2005}
 PAPER = {"r2_accel": 0.87, "r2_cost": 0.95, "cost_reduction": 0.23}
 CONTROLLERS = ("trivial", "adapted", "optimal")
 
@@ -199,9 +200,71 @@ def _adapt(o: dict, setup: dict):
     return hist, runs
 
 
-def _optimum(setup: dict, init_runs) -> list:
+def joint_bounds(o: dict) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """State bounds of the NLP: the physiological joint ranges (``joint_limits``) or none."""
+    if not o["joint_limits"]:
+        return None, None
+    from ..plants.manipulator import joint_range_bounds
+    return joint_range_bounds(2)
+
+
+def random_starts(o: dict, problem, index: int) -> dict:
+    """``optimum_random_starts`` deterministic NLP starts for target ``index``: the arm moves
+    from x0 to a random posture (uniform in the joint ranges, or within +-pi of the start
+    without limits) along a minimum-jerk path, zero torques; seeded by (seed, index)."""
+    lb, ub = joint_bounds(o)
+    q0 = problem.x0[:2]
+    lo, hi = (lb[:2], ub[:2]) if lb is not None else (q0 - np.pi, q0 + np.pi)
+    rng = np.random.default_rng([int(o["seed"]), index])
+    s = np.linspace(0.0, 1.0, problem.steps + 1)[:, None]
+    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+    out = {}
+    for k in range(int(o["optimum_random_starts"])):
+        q = q0 + shape * (rng.uniform(lo, hi) - q0)
+        out[f"random{k}"] = (np.hstack([q, np.gradient(q, problem.dt, axis=0)]), np.zeros((problem.steps, 2)))
+    return out
+
+
+#: two successful starts "disagree" when their costs differ by more than this (relative)
+START_RTOL = 1e-3
+
+
+def _optimum(o: dict, setup: dict, runs: dict) -> tuple[list, dict]:
+    """Multi-start reference optimum per target: the zero start, the hierarchies' trajectories
+    (``optimum_hierarchy_starts``) and the seeded random starts; the lowest cost among the
+    successful solves is the optimum. Returns (best results, the starts' record)."""
     from ..optimal import OptimalControl
-    return [OptimalControl(pr).solve(init=ro) for pr, ro in zip(setup["problems"], init_runs)]
+    lb, ub = joint_bounds(o)
+    best, record = [], []
+    for i, pr in enumerate(setup["problems"]):
+        ocp = OptimalControl(pr, x_lb=lb, x_ub=ub)
+        starts = {"zero": "zero"}
+        if o["optimum_hierarchy_starts"]:
+            starts.update({k: v[i] for k, v in runs.items()})
+        starts.update(random_starts(o, pr, i))
+        sols = {name: ocp.solve(init=init) for name, init in starts.items()}
+        ok = {k: r for k, r in sols.items() if r.success}
+        pick = min(ok, key=lambda k: ok[k].cost.total) if ok else "zero"
+        best.append(sols[pick])
+        record.append({"sols": sols, "best": pick})
+    return best, _starts_summary(record)
+
+
+def _starts_summary(record: list) -> dict:
+    names = list(record[0]["sols"])
+    cost = {k: [float(r["sols"][k].cost.total) if r["sols"][k].success else None for r in record] for k in names}
+    above, disagree = 0, 0
+    for r in record:
+        J = r["sols"][r["best"]].cost.total
+        n_above = sum(1 for s in r["sols"].values() if s.success and s.cost.total > J * (1 + START_RTOL))
+        above, disagree = above + n_above, disagree + (n_above > 0)
+    zero = [c / r["sols"][r["best"]].cost.total - 1 for c, r in zip(cost["zero"], record) if c is not None]
+    return {"names": names, "cost": cost, "status": {k: [r["sols"][k].status for r in record] for k in names},
+            "best": [r["best"] for r in record], "rtol": START_RTOL,
+            "targets_disagreeing": disagree, "solves_above_best": above,
+            "solves": len(names) * len(record),
+            "failed_solves": sum(1 for r in record for s in r["sols"].values() if not s.success),
+            "zero_start_excess_max": max(zero) if zero else None}
 
 
 def _validate(o: dict) -> None:
@@ -226,6 +289,33 @@ def _validate(o: dict) -> None:
                         f"{o['target_distance']} m away come within 0.1 m of the shoulder (the folded singularity)")
     if o["steps"] * o["targets"] < 20:
         raise SpecError("study.steps", "steps x targets must give at least 20 samples for the fit")
+    if not 0 <= o["optimum_random_starts"] <= 50:
+        raise SpecError("study.optimum_random_starts", f"must be between 0 and 50, found {o['optimum_random_starts']}")
+    if o["seed"] < 0:
+        raise SpecError("study.seed", f"must be >= 0, found {o['seed']}")
+    if o["joint_limits"]:
+        _check_joint_ranges(o)
+
+
+def _check_joint_ranges(o: dict) -> None:
+    """With joint limits, the start posture and every target must lie inside the ranges."""
+    from ..plants.manipulator import HUMAN_JOINT_RANGES, two_link_ik
+    q1, q2 = map(float, o["start_posture"])
+    rng = [HUMAN_JOINT_RANGES["q1"], HUMAN_JOINT_RANGES["q2"]]
+    deg = lambda r: f"[{math.degrees(r[0]):.0f}, {math.degrees(r[1]):.0f}] deg"  # noqa: E731
+    for name, q, r in (("q1", q1, rng[0]), ("q2", q2, rng[1])):
+        if not r[0] <= q <= r[1]:
+            raise SpecError("study.start_posture", f"{name} = {math.degrees(q):.1f} deg lies outside its "
+                            f"joint range {deg(r)} (set study.joint_limits: false to drop the ranges)")
+    start = 0.5 * np.array([math.cos(q1) + math.cos(q1 + q2), math.sin(q1) + math.sin(q1 + q2)])
+    for i in range(int(o["targets"])):
+        a = 2 * math.pi * i / o["targets"]
+        qt = two_link_ik(start + o["target_distance"] * np.array([math.cos(a), math.sin(a)]))
+        for name, q, r in (("q1", qt[0], rng[0]), ("q2", qt[1], rng[1])):
+            if not r[0] <= q <= r[1]:
+                raise SpecError("study.start_posture", f"target {i} ({math.degrees(a):.0f} deg) needs "
+                                f"{name} = {math.degrees(q):.1f} deg, outside its joint range {deg(r)}; "
+                                "move the start posture or set study.joint_limits: false")
 
 
 def run(o: dict, progress=None) -> StudyOutput:
@@ -235,14 +325,27 @@ def run(o: dict, progress=None) -> StudyOutput:
     if len(runs) < 2:
         raise SolverError(f"fig5: no adapted design to compare: {hist.stopped}")
     res = {"trivial": runs[0], "adapted": runs[-1]}
-    opt = _optimum(setup, runs[-1]) if o["compute_optimum"] else None
+    opt, starts = _optimum(o, setup, res) if o["compute_optimum"] else (None, None)
     if progress is not None:
         progress(1)
     study = _study_dict(o, setup, hist, res, opt)
+    study["optimum_starts"] = starts
+    study["joint_range_violation"] = _violations(o, setup, res, opt)
     study["seconds"] = time.perf_counter() - t0
     arrays = _arrays(setup, res, opt)
     failed = (opt is not None and any(not r.success for r in opt)) or hist.stopped is not None
+    from .fig5_figures import figure
     return StudyOutput(study=study, arrays=arrays, figures={"fig5": figure(study, arrays)}, failed=failed)
+
+
+def _violations(o: dict, setup: dict, res: dict, opt) -> dict:
+    """Largest excursion (rad) of each controller's joint angles outside the joint ranges."""
+    from ..plants.manipulator import joint_range_bounds, joint_range_violation
+    lb, ub = joint_range_bounds(2)
+    q = {k: np.array([r.x[0][:, :2] for r in v]) for k, v in res.items()}
+    if opt is not None:
+        q["optimal"] = np.array([r.x[:, :2] for r in opt])
+    return {k: joint_range_violation(v, lb, ub) for k, v in q.items()}
 
 
 def _arrays(setup: dict, res: dict, opt) -> dict:
@@ -271,6 +374,11 @@ def _per_controller(o: dict, setup: dict, res: dict, opt) -> dict:
     return out
 
 
+def _ranges_deg() -> dict:
+    from ..plants.manipulator import HUMAN_JOINT_RANGES
+    return {k: [math.degrees(v) for v in r] for k, r in HUMAN_JOINT_RANGES.items()}
+
+
 def _study_dict(o: dict, setup: dict, hist, res: dict, opt) -> dict:
     first, last = hist.reports[1], hist.reports[-1]
     pc = _per_controller(o, setup, res, opt)
@@ -289,7 +397,9 @@ def _study_dict(o: dict, setup: dict, hist, res: dict, opt) -> dict:
     g0 = gravity_cost(setup["fns"], setup["x0"][None, :2], o["w"], o["dt"]) * o["steps"]
     return {
         **{k: o[k] for k in ("steps", "dt", "w", "gravity", "targets", "target_distance", "iterations",
-                             "affine", "compute_optimum", "seed")},
+                             "affine", "compute_optimum", "joint_limits", "optimum_random_starts",
+                             "optimum_hierarchy_starts", "seed")},
+        "joint_ranges_deg": _ranges_deg(),
         "start_posture": [float(v) for v in o["start_posture"]], "start_hand": setup["start"].tolist(),
         "samples": int(first.samples), "R_torque": 2.0 * o["w"],
         "R_v_trivial": trivial_R_v(o["w"]).tolist(), "R_paper_trivial": (o["w"] * o["dt"] * np.eye(2)).tolist(),
@@ -313,64 +423,6 @@ def _study_dict(o: dict, setup: dict, hist, res: dict, opt) -> dict:
         "optimal_iterations": None if opt is None else [int(r.iterations) for r in opt],
         "paper": PAPER,
     }
-
-
-def figure(study: dict, arrays: dict):
-    """Figure 5: hand paths of the reaches, (a) trivial, (b) adapted, optimum dashed; (c) costs."""
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 3, figsize=(15, 5.4), gridspec_kw={"width_ratios": [1, 1, 1.05]})
-    start, targets = np.asarray(arrays["start_hand"]), np.asarray(arrays["targets"])
-    colours = {"trivial": "tab:blue", "adapted": "tab:red"}
-    titles = {"trivial": "(a) trivial dynamics, eq. 51 (before learning)",
-              "adapted": "(b) adapted dynamics, eq. 58 (after learning)"}
-    q1, q2 = study["start_posture"]
-    elbow = 0.5 * np.array([math.cos(q1), math.sin(q1)])
-    arm = np.array([[0.0, 0.0], elbow, elbow + 0.5 * np.array([math.cos(q1 + q2), math.sin(q1 + q2)])])
-    paths = np.concatenate([arrays[k].reshape(-1, 2) for k in arrays if k.endswith("/hand")] + [arm])
-    lo, hi = paths.min(axis=0) - 0.05, paths.max(axis=0) + 0.05
-    for ax, key in zip(axes[:2], ("trivial", "adapted")):
-        ax.plot(*arm.T, "-o", color="0.75", lw=6, ms=9, solid_capstyle="round", zorder=0,
-                label="arm at the start")
-        if "optimal/hand" in arrays:
-            for i, h in enumerate(arrays["optimal/hand"]):
-                ax.plot(h[:, 0], h[:, 1], "--", color="0.3", lw=1.2, label="optimal (NLP)" if i == 0 else None)
-        for i, h in enumerate(arrays[f"{key}/hand"]):
-            ax.plot(h[:, 0], h[:, 1], color=colours[key], lw=2.0, label=key if i == 0 else None)
-        ax.plot(*targets.T, "o", ms=9, mfc="none", mec="k", mew=1.5, label="targets")
-        ax.plot(*start, "k+", ms=12, mew=2)
-        ax.annotate("", xy=(0.93, 0.05), xytext=(0.93, 0.2), xycoords="axes fraction",
-                    arrowprops={"arrowstyle": "-|>", "color": "0.3", "lw": 1.5})
-        ax.text(0.91, 0.12, "g", transform=ax.transAxes, color="0.3", fontsize=12, ha="right")
-        ax.set_aspect("equal")
-        ax.set(xlabel="hand x (m), shoulder at 0", ylabel="hand y (m)", xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]))
-        ax.set_title(f"{titles[key]}\nJ = {study[f'cost_{key}']:.3e}, max path deviation "
-                     f"{1e3 * study['path_curvature'][key]:.1f} mm", fontsize=10)
-        ax.legend(fontsize=8, loc="lower left")
-        ax.grid(alpha=0.3)
-    _cost_bars(axes[2], study)
-    fig.suptitle(f"Figure 5 (Section 5.1): 2-link arm with gravity, {study['targets']} reaches of "
-                 f"{study['target_distance']} m in {study['steps'] * study['dt']:g} s; fit explains "
-                 f"{100 * study['r2_accel']:.0f}% of pdd and {100 * study['r2_cost']:.0f}% of r "
-                 f"(paper 87%, 95%); total cost -{100 * study['cost_reduction']:.1f}% (paper -23%)", fontsize=11)
-    fig.tight_layout()
-    return fig
-
-
-def _cost_bars(ax, study: dict) -> None:
-    pt = study["per_target"]
-    keys = [k for k in CONTROLLERS if f"cost_{k}" in pt]
-    x = np.arange(len(pt["direction_deg"]))
-    width = 0.8 / len(keys)
-    colours = {"trivial": "tab:blue", "adapted": "tab:red", "optimal": "0.45"}
-    for j, k in enumerate(keys):
-        ax.bar(x + (j - (len(keys) - 1) / 2) * width, 1e4 * np.asarray(pt[f"cost_{k}"]), width,
-               color=colours[k], label=f"{k} (mean {1e4 * study[f'cost_{k}']:.2f})")
-    ax.set_xticks(x, [f"{d:.0f}" for d in pt["direction_deg"]])
-    ax.set(xlabel="reach direction (deg, 0 = +x, 90 = up)", ylabel="total cost eq. 57 (x 1e-4)",
-           title="(c) total cost per reach")
-    ax.title.set_fontsize(10)
-    ax.legend(fontsize=9)
-    ax.grid(axis="y", alpha=0.3)
 
 
 register_study(StudyType(

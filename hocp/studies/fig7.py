@@ -354,7 +354,8 @@ def run(o: dict, progress=None) -> StudyOutput:
         arrays[f"{k}/mean_exact"] = res["exact"][k]["mean"]
     if progress is not None:
         progress(1)
-    return StudyOutput(study=study, arrays=arrays, figures=_figures(study, arrays, target, o["plot_rollouts"]))
+    from .fig7_figures import figure
+    return StudyOutput(study=study, arrays=arrays, figures={"fig7": figure(study, arrays, o["plot_rollouts"])})
 
 
 def _study_dict(o: dict, res: dict) -> dict:
@@ -390,50 +391,6 @@ def _study_dict(o: dict, res: dict) -> dict:
                    "excursion": float(target.max() - target.min()),
                    "rms_step": float(np.sqrt(np.mean(np.diff(target) ** 2)))},
     }
-
-
-def _figures(study: dict, arrays: dict, target: np.ndarray, n_plot: int) -> dict:
-    import matplotlib.pyplot as plt
-    fig = plt.figure(figsize=(12, 8))
-    gs = fig.add_gridspec(2, 10)
-    ax_h, ax_k = fig.add_subplot(gs[0, :6]), fig.add_subplot(gs[0, 6:])
-    H = np.asarray(study["H"]) / np.linalg.norm(study["H"])
-    Kh = np.sign(study["g"]) * np.asarray(study["K"]) / np.linalg.norm(study["K"])
-    _bars(ax_h, H, np.asarray(study["H_opt"]), ["q1", "q2", "dq1", "dq2", "a1", "a2", "a3", "1", "p*"],
-          ("H (task row)", "H° (optimal)"), f"(b) task vectors, |cos| = {study['cos_H']:.4f}")
-    _bars(ax_k, Kh, np.asarray(study["K_opt"]), ["u1", "u2", "u3"], ("sign(g) K (eq. 11)", "K° (optimal)"),
-          f"(b) control vectors (L ~ s K H^T), |cos| = {study['cos_K']:.4f}")
-    t = arrays["t"]
-    for j, (key, title) in enumerate((("optimal", "(c) optimal  u = L° x"),
-                                      ("hierarchical", "(d) hierarchical  u = K g H x"))):
-        ax = fig.add_subplot(gs[1, 5 * j:5 * (j + 1)])
-        X = arrays[f"{key}/x"][:n_plot]
-        for r in range(X.shape[0]):
-            ax.plot(t, X[r, :, 0] + X[r, :, 1], color="tab:blue", lw=0.8, alpha=0.7,
-                    label="H (hand)" if r == 0 else None)
-            ax.plot(t, X[r, :, 0], color="tab:orange", lw=0.8, alpha=0.7, label="E (elbow)" if r == 0 else None)
-        ax.plot(t, target, "k--", lw=1.2, label="target p*")
-        ax.set(xlabel="time (s)", ylabel="position (m)",
-               title=f"{title}\nhand RMS error {study['hand_rms_error'][key] * 1e3:.1f} mm, "
-                     f"elbow s.d. {study['elbow_std'][key] * 1e3:.1f} mm")
-        ax.legend(fontsize=8, loc="best")
-    s = study["singular_values"]
-    fig.suptitle(f"Figure 7 (Section 5.3): telescopic arm, Euler dt = {study['dt']:g} s, "
-                 f"{100 * study['noise_sigma']:g}% control-multiplicative noise, {X.shape[0]} of "
-                 f"{study['rollouts']} rollouts shown\nsingular values of L°: ({s[0]:.1f}, {s[1]:.2f}, {s[2]:.1e}); "
-                 f"paper (447.6, 1.9, 0); g = {study['g']:.4f} ({study['gain_method']})", fontsize=11)
-    fig.tight_layout()
-    return {"fig7": fig}
-
-
-def _bars(ax, a: np.ndarray, b: np.ndarray, labels, names, title) -> None:
-    x = np.arange(len(labels))
-    ax.bar(x - 0.2, a, 0.4, label=names[0], color="tab:blue")
-    ax.bar(x + 0.2, b, 0.4, label=names[1], color="tab:gray")
-    ax.axhline(0.0, color="k", lw=0.6)
-    ax.set_xticks(x, labels)
-    ax.set(title=title, ylabel="unit-vector element")
-    ax.legend(fontsize=8)
 
 
 register_study(StudyType(

@@ -228,8 +228,11 @@ def plot_comparison(results: Mapping, signals: Sequence[str], *, units=None, tit
                 handles.append(h)
                 labels.append(lab)
     fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 4), fontsize=8)
-    if title:
-        fig.suptitle(_wrap(title, 95), fontsize=9)
+    if title is None:
+        ro0 = next(iter(results.values()))
+        band = (f"mean +- 1 s.d. over {ro0.n_rollouts} rollouts" if ro0.n_rollouts > 1 else "deterministic")
+        title = f"{', '.join(signals)} of each controller ({band})"
+    fig.suptitle(_wrap(title.replace("+-", "\u00b1"), 95), fontsize=9)
     return fig
 
 
@@ -297,24 +300,33 @@ def plot_ucm(results: Mapping, problem, *, target=None, units=None):
     for k, (label, ro) in enumerate(noisy.items()):
         st = styles[label]
         var = var_of[label] = ucm_variance(ro, info["H"], states=info["states"])
-        curves += [var["task"][1:], var["redundant"][1:]]
-        ax.plot(ro.t[1:], var["redundant"][1:], color=st["color"], ls="-", lw=2.4 - 0.4 * k, label=f"{label}: redundant")
-        ax.plot(ro.t[1:], var["task"][1:], color=st["color"], ls="--", lw=1.6, marker=st["marker"] or "x",
+        k0 = _first_spread(var)
+        curves += [var["task"][k0:], var["redundant"][k0:]]
+        ax.plot(ro.t[k0:], var["redundant"][k0:], color=st["color"], ls="-", lw=2.4 - 0.4 * k,
+                label=f"{label}: redundant")
+        ax.plot(ro.t[k0:], var["task"][k0:], color=st["color"], ls="--", lw=1.6, marker=st["marker"] or "x",
                 markevery=(k * 3, max(1, ro.t.size // 8)), ms=4, label=f"{label}: task")
     set_scale(ax, curves, decades=1.0)
     same = _same_variance(var_of)
     ax.set(xlabel="time (s)", ylabel=f"variance per dimension ({info['unit']})$^2$",
-           title=f"variance along task (dashed) and redundant (solid) directions of "
+           title=f"variance along task (dashed) and redundant (solid) directions\nof "
                  f"d({', '.join(info['outputs'])})/d({', '.join(info['names'])})"
-                 + (f"\n{same}" if same else ""))
+                 + (f"; {same}" if same else ""))
     ax.title.set_fontsize(9)
     ax.legend(fontsize=7, loc="best", ncols=2 if len(noisy) > 2 else 1)
     ax.grid(alpha=0.3)
     ro0 = next(iter(noisy.values()))
-    fig.suptitle(f"Uncontrolled manifold ({problem.name}): {ro0.n_rollouts} rollouts, "
-                 f"{100 * ro0.sigma:g}% control-multiplicative noise; task rank {info['rank']} of "
-                 f"{len(info['states'])} elemental variables", fontsize=10)
+    fig.suptitle(_wrap(f"Uncontrolled manifold ({problem.name}): {ro0.n_rollouts} rollouts, "
+                       f"{100 * ro0.sigma:g}% control-multiplicative noise; task rank {info['rank']} of "
+                       f"{len(info['states'])} elemental variables", 150 if plane else 80), fontsize=10)
     return fig
+
+
+def _first_spread(var: Mapping, rtol: float = 1e-9) -> int:
+    """First step at which both variances exceed round-off (the rollouts start together)."""
+    ok = [(v > rtol * max(float(np.max(v)), 1e-300)) for v in (var["task"], var["redundant"])]
+    idx = np.flatnonzero(ok[0] & ok[1])
+    return int(idx[0]) if idx.size else 1
 
 
 def _same_variance(var_of: Mapping, rtol: float = 1e-3) -> str:
@@ -390,7 +402,7 @@ def run_figures(study, result) -> dict:
         return {}
     units = signal_units(first.plant, first.task)
     ro0 = next(iter(runs.values()))
-    what = (f"mean +- 1 s.d. over {ro0.n_rollouts} rollouts, {100 * ro0.sigma:g}% control-multiplicative noise"
+    what = (f"mean \u00b1 1 s.d. over {ro0.n_rollouts} rollouts, {100 * ro0.sigma:g}% control-multiplicative noise"
             if ro0.n_rollouts > 1 else "deterministic rollouts")
     desc = (study.description or "").strip().splitlines()
     title = f"{study.name}: outputs and controls of each controller ({what})" + (f"\n{desc[0][:110]}" if desc else "")

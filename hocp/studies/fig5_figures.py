@@ -27,9 +27,13 @@ def _paths(ax, study: dict, arrays: dict, key: str, box) -> None:
     ax.plot(*arm.T, "-o", color="0.8", lw=6, ms=9, solid_capstyle="round", zorder=0, label="arm at the start")
     if study.get("joint_limits"):
         r = math.cos(math.radians(study["joint_ranges_deg"]["q2"][1]) / 2)   # reach at the elbow limit
-        a = np.linspace(0, 2 * np.pi, 200)
-        ax.plot(r * np.cos(a), r * np.sin(a), ":", color="0.55", lw=1,
-                label=f"closest reach: elbow at {study['joint_ranges_deg']['q2'][1]:.0f} deg")
+        a = np.linspace(0, 2 * np.pi, 721)
+        arc = r * np.column_stack([np.cos(a), np.sin(a)])
+        inside = np.all((arc >= [box[0][0], box[1][0]]) & (arc <= [box[0][1], box[1][1]]), axis=1)
+        runs = np.split(np.arange(a.size), np.flatnonzero(np.diff(inside.astype(int))) + 1)
+        for k, run in enumerate(r_ for r_ in runs if inside[r_[0]]):    # only the arcs inside the box
+            ax.plot(*arc[run].T, ":", color="0.55", lw=1, label=None if k else
+                    f"closest reach: elbow at {study['joint_ranges_deg']['q2'][1]:.0f} deg")
     if "optimal/hand" in arrays:
         for i, h in enumerate(arrays["optimal/hand"]):
             ax.plot(*h.T, "--", color=COLOURS["optimal"], lw=1.3, label="optimum (NLP)" if i == 0 else None)

@@ -63,7 +63,7 @@ def _maps(fig, gs, arrays: dict, study: dict) -> None:
             im = ax.imshow(np.asarray(arrays[f"{c}/u"])[:, :, j].T, cmap="gray_r", vmin=0, vmax=vmax,
                            aspect="auto", extent=extent, interpolation="nearest")
             ax.set_xticks(dirs[:: max(1, n_t // 4)])
-            ax.tick_params(labelsize=7, labelbottom=(j == len(MUSCLES) - 1))
+            ax.tick_params(labelsize=7, labelbottom=(j == len(MUSCLES) - 1), labelleft=(col == 0))
             ax.set_yticks([0, 0.25, 0.5])
             if col == 0:
                 ax.set_ylabel(f"{MUSCLE_NAMES[m]} ({m})\ntime (s)", fontsize=8)

@@ -70,9 +70,11 @@ def figure(study: dict, arrays: dict, n_plot: int = 5):
     _schematic(ax_a)
     H = np.asarray(study["H"]) / np.linalg.norm(study["H"])
     Kh = np.sign(study["g"]) * np.asarray(study["K"]) / np.linalg.norm(study["K"])
-    _bars(ax_h, H, np.asarray(study["H_opt"]), STATE_LABELS, f"(b) task vectors over the state, |cos| = {study['cos_H']:.4f}")
+    _bars(ax_h, H, np.asarray(study["H_opt"]), STATE_LABELS, f"(b) task vectors, |cos| = {study['cos_H']:.4f}")
+    ax_h.set_xlabel("state element (x = [q; dq; a; 1; p*])")
     _bars(ax_k, Kh, np.asarray(study["K_opt"]), ["u1", "u2", "u3"],
           f"(b) control vectors, |cos| = {study['cos_K']:.4f}")
+    ax_k.set_xlabel("actuator")
     shown = 0
     for j, (key, title) in enumerate((("optimal", "(c) optimal  u = L° x"),
                                       ("hierarchical", "(d) hierarchical  u = K g H x (eq. 62)"))):

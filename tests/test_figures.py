@@ -1,0 +1,350 @@
+"""Every figure hocp writes, rendered on small data and checked for structure, not pixels:
+the number of data axes, axis labels with units, a title, no NaN in the drawn data, finite
+limits, every curve, band and bar inside its axes (no clipping), axes legends covering no
+data point, and a PDF next to the PNG."""
+import re
+
+import casadi as ca
+import matplotlib
+import numpy as np
+import pytest
+
+matplotlib.use("Agg")
+from matplotlib.collections import PathCollection, PolyCollection  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.image import AxesImage  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+import hocp  # noqa: E402
+from hocp.plotting import (coincidences, plot_comparison, plot_ucm, run_figures, save_figure,  # noqa: E402
+                           set_scale, signal_units, ucm_setup)
+from hocp.plants import make_plant  # noqa: E402
+from hocp.studies import STUDIES, fig4, fig5, fig6_figures, fig7  # noqa: E402
+from conftest import point_mass_problem  # noqa: E402
+
+UNIT = re.compile(r"\(.+\)|^number of ")     # a unit, or a count
+
+
+def data_axes(fig):
+    return [a for a in fig.axes if not hasattr(a, "_colorbar")]
+
+
+def _inside(vals, lim, log: bool) -> bool:
+    lo, hi = sorted(lim)
+    vals = np.asarray(vals, float)
+    vals = vals[np.isfinite(vals)]
+    if log:
+        vals, lo, hi = np.log10(vals[vals > 0]), np.log10(lo), np.log10(hi)
+    tol = 1e-9 * max(hi - lo, 1e-300)
+    return bool(np.all((vals >= lo - tol) & (vals <= hi + tol)))
+
+
+def _drawn_points(ax) -> np.ndarray:
+    """Display coordinates of every data vertex of lines, scatters and bar tops."""
+    pts = []
+    for ln in ax.lines:
+        xy = np.column_stack([ln.get_xdata(), ln.get_ydata()]).astype(float)
+        if xy.size:
+            pts.append(ln.get_transform().transform(xy))
+    for c in ax.collections:
+        if isinstance(c, PathCollection) and len(c.get_offsets()):
+            pts.append(c.get_offset_transform().transform(c.get_offsets()))
+    for p in ax.patches:
+        if isinstance(p, Rectangle) and p.get_height() != 0:
+            x, y, w, h = p.get_x(), p.get_y(), p.get_width(), p.get_height()
+            pts.append(ax.transData.transform([[x + w / 2, y + h]]))
+    return np.concatenate(pts) if pts else np.zeros((0, 2))
+
+
+def _numeric(text: str) -> bool:
+    t = text.replace("\u2212", "-").strip("$").replace("\\mathdefault{", "").replace("}", "")
+    try:
+        float(t.replace("^", "e").replace("{", "")) if "^" not in t else float(t.split("^")[0] or "1")
+        return True
+    except ValueError:
+        return False
+
+
+def _check_axes(ax) -> None:
+    log = {"x": ax.get_xscale() == "log", "y": ax.get_yscale() == "log"}
+    for axis, lim in (("x", ax.get_xlim()), ("y", ax.get_ylim())):
+        assert np.isfinite(lim).all() and lim[0] != lim[1], (axis, lim)
+    for name, ticks in (("x", ax.get_xticklabels()), ("y", ax.get_yticklabels())):
+        label = ax.get_xlabel() if name == "x" else ax.get_ylabel()
+        texts = [t.get_text() for t in ticks if t.get_visible() and t.get_text()]
+        if any(_numeric(t) for t in texts):          # a numeric axis needs its label and unit
+            assert label and UNIT.search(label), f"axis label without unit: {label!r} ({ax.get_title()!r})"
+        elif texts:                                   # a categorical one its label
+            assert label, f"categorical axis without label ({ax.get_title()!r})"
+    for ln in ax.lines:
+        x, y = np.asarray(ln.get_xdata(), float), np.asarray(ln.get_ydata(), float)
+        assert not np.isnan(x).any() and not np.isnan(y).any(), ln.get_label()
+        if x.size and ln.get_transform() == ax.transData:
+            assert _inside(x, ax.get_xlim(), log["x"]) and _inside(y, ax.get_ylim(), log["y"]), \
+                f"curve {ln.get_label()!r} clipped in {ax.get_title()!r}"
+    for c in ax.collections:
+        if isinstance(c, PolyCollection):
+            for path in c.get_paths():
+                v = path.vertices
+                assert np.isfinite(v).all()
+                assert _inside(v[:, 1], ax.get_ylim(), log["y"]), f"band clipped in {ax.get_title()!r}"
+    for p in ax.patches:
+        if isinstance(p, Rectangle) and p.get_height() != 0:
+            assert _inside([p.get_y(), p.get_y() + p.get_height()], ax.get_ylim(), log["y"])
+    for im in ax.images:
+        if isinstance(im, AxesImage):
+            assert np.isfinite(np.asarray(im.get_array(), float)).all()
+    leg = ax.get_legend()
+    if leg is not None:
+        box = leg.get_window_extent()
+        pts = _drawn_points(ax)
+        hidden = pts[(pts[:, 0] > box.x0) & (pts[:, 0] < box.x1) & (pts[:, 1] > box.y0) & (pts[:, 1] < box.y1)]
+        assert len(hidden) == 0, f"the legend of {ax.get_title()!r} covers {len(hidden)} data points"
+
+
+def check_figure(fig, tmp_path, name: str, n_axes: int) -> list:
+    """The structural checks; returns the data axes."""
+    assert isinstance(fig, Figure)
+    paths = save_figure(fig, tmp_path / name)          # draws the figure (legend boxes, layout)
+    assert paths[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and paths[1].read_bytes()[:5] == b"%PDF-"
+    axes = data_axes(fig)
+    assert len(axes) == n_axes, [a.get_title() for a in axes]
+    assert fig.get_suptitle() or all(a.get_title() for a in axes)
+    for ax in axes:
+        _check_axes(ax)
+    _check_text_inside(fig)
+    return axes
+
+
+def _check_text_inside(fig) -> None:
+    """Titles, labels and legends lie inside the figure (nothing cut off at the edges)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    r = canvas.get_renderer()
+    W, H = fig.bbox.width, fig.bbox.height
+    items = [fig._suptitle] if fig._suptitle is not None else []
+    items += list(fig.legends)
+    for ax in fig.axes:
+        items += [ax.title, ax._left_title, ax.xaxis.label, ax.yaxis.label]
+    for it in items:
+        if not it.get_visible() or (hasattr(it, "get_text") and not it.get_text().strip()):
+            continue
+        b = it.get_window_extent(r)
+        assert b.x0 >= -1 and b.y0 >= -1 and b.x1 <= W + 1 and b.y1 <= H + 1, \
+            f"cut off at the figure edge: {getattr(it, 'get_text', lambda: 'legend')()!r}"
+
+
+def _texts(fig) -> str:
+    out = [fig.get_suptitle()] + [t.get_text() for lg in fig.legends for t in lg.get_texts()]
+    for ax in fig.axes:
+        out += [ax.get_title(), ax.get_title(loc="left"), ax.get_xlabel(), ax.get_ylabel()] + [t.get_text() for t in ax.texts]
+        if ax.get_legend():
+            out += [t.get_text() for t in ax.get_legend().get_texts()]
+    return "\n".join(out)
+
+
+# -- the paper studies -------------------------------------------------------------------------
+
+def test_fig4_figure_and_headline_statistics(tmp_path):
+    """Figure 4: (a) family, (b) energy on a log axis, (c) error; medians inside their IQR."""
+    o = {**STUDIES["fig4_manipulators"].defaults, "samples": 400, "ns": [2, 3, 7]}
+    out = fig4.run(o)
+    s = out.study
+    for q in ("energy", "accel_error"):
+        for m, per_n in s[f"{q}_median"].items():
+            for n, med in per_n.items():
+                lo, hi = s[f"{q}_iqr"][m][n]
+                assert 0 < lo <= med <= hi
+                assert s[f"{q}_mean"][m][n] > 0
+    axes = check_figure(out.figures["fig4"], tmp_path, "fig4", 3)
+    assert axes[1].get_yscale() == "log"
+    assert "N$^2$ m$^2$" in axes[1].get_ylabel() and "m/s$^2$" in axes[2].get_ylabel()
+    assert all(f"n = {n}" in _texts(out.figures["fig4"]) for n in o["ns"])
+
+
+def test_fig4_statistics_reproduce_the_baseline_means():
+    """figure4_statistics draws what hocp.baselines.figure4_study draws: equal means."""
+    from hocp.baselines import figure4_study
+    a = fig4.figure4_statistics(np.random.default_rng(7), [3, 4], 300, 0.1, delta=0.01, jdot="compensate")
+    b = figure4_study(np.random.default_rng(7), ns=[3, 4], size=300)
+    for m in b.energy:
+        np.testing.assert_allclose(a["energy"]["mean"][m], b.energy[m], rtol=1e-12)
+        np.testing.assert_allclose(a["accel_error"]["mean"][m], b.error[m], rtol=1e-12)
+        np.testing.assert_allclose(a["energy"]["median"][m], b.energy_median[m], rtol=1e-12)
+
+
+def test_fig5_figure(tmp_path):
+    o = {**STUDIES["fig5_adaptation"].defaults, "steps": 60, "dt": 0.005, "targets": 3, "optimum_random_starts": 1}
+    out = fig5.run(o)
+    fig = out.figures["fig5"]
+    axes = check_figure(fig, tmp_path, "fig5", 3)
+    assert "paper 23%" in fig.get_suptitle() and "87%" in fig.get_suptitle()
+    assert f"disagreed on {out.study['optimum_starts']['targets_disagreeing']} of 3" in fig.get_suptitle()
+    assert [len(a.patches) for a in axes[2:]] == [9]        # 3 controllers x 3 reaches
+
+
+def _fig6_inputs(n_t=3, N=10, R=4, seed=0):
+    """Synthetic inputs restricted to the keys the fig6 figures promise to rely on."""
+    rng = np.random.default_rng(seed)
+    p0 = np.array([0.0, 0.45])
+    ang = 2 * np.pi * np.arange(n_t) / n_t
+    targets = p0 + 0.15 * np.column_stack([np.cos(ang), np.sin(ang)])
+    s = np.linspace(0, 1, N + 1)[:, None]
+    arrays = {"t": 0.05 * np.arange(N + 1), "targets": targets, "start_hand": p0}
+    C = fig6_figures.CONTROLLERS
+    for c in C:
+        hand = p0 + s[None] * (targets - p0)[:, None, :]
+        arrays[f"{c}/hand"] = hand
+        arrays[f"{c}/hand_noisy"] = hand[:, None] + 0.005 * rng.standard_normal((n_t, R, N + 1, 2))
+        arrays[f"{c}/u"] = rng.uniform(0, 1, (n_t, N, 6))
+        arrays[f"{c}/x"] = np.zeros((n_t, N + 1, 10))
+    cost = {c: list(rng.uniform(1e-6, 5e-5, n_t)) for c in C}
+    study = {"cost": {c: float(np.mean(v)) for c, v in cost.items()},
+             "cost_noisy": {c: 2 * float(np.mean(v)) for c, v in cost.items()},
+             "cost_per_target": cost, "cost_noisy_per_target": {c: [2 * v for v in cost[c]] for c in C},
+             "gap": {c: 0.5 for c in C[:2]}, "gap_noisy": {c: 0.7 for c in C[:2]},
+             "gap_per_target": {c: [0.5] * n_t for c in C[:2]}, "gap_noisy_per_target": {c: [0.7] * n_t for c in C[:2]},
+             "activation_similarity": {c: 0.5 for c in C[:2]}, "n_targets": n_t, "dt": 0.05, "r": 1e-5,
+             "noise_sigma": 1.0, "start_hand": p0.tolist(), "targets": targets.tolist()}
+    return study, arrays
+
+
+def test_fig6_figures_on_the_stable_inputs(tmp_path):
+    """Figure 6 (b, c): 3 path panels + 6 muscles x 3 controllers, a colour bar per muscle
+    row, muscle names, no internal controller names; the cost figure: 2 panels."""
+    from hocp.plants.arm import MUSCLES
+    study, arrays = _fig6_inputs()
+    fig = fig6_figures.paths_and_maps(study, arrays, n_plot=2)
+    check_figure(fig, tmp_path, "fig6", 3 + 6 * 3)
+    assert sum(hasattr(a, "_colorbar") for a in fig.axes) == 6
+    text = _texts(fig)
+    for m in MUSCLES:
+        assert f"{fig6_figures.MUSCLE_NAMES[m]} ({m})" in text
+    assert "y_p" not in text and "p_pd" not in text
+    costs = fig6_figures.cost_figure(study)
+    check_figure(costs, tmp_path, "fig6_costs", 2)
+    assert "y_p" not in _texts(costs)
+
+
+def test_fig7_figure(tmp_path):
+    o = {**STUDIES["fig7_synergies"].defaults, "horizon": 0.5, "rollouts": 3, "cost_targets": 2, "dt_sweep": []}
+    out = fig7.run(o)
+    fig = out.figures["fig7"]
+    check_figure(fig, tmp_path, "fig7", 5)
+    assert "(a) telescopic arm" in _texts(fig)
+
+
+# -- the figures of a controller study ---------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def minimal_intervention():
+    from pathlib import Path
+    spec = Path(__file__).resolve().parent.parent / "problems" / "minimal_intervention.yaml"
+    study = hocp.load_study(spec, ["noise.rollouts=40"])
+    return study, hocp.run_study(study)
+
+
+def test_comparison_and_ucm_of_figure_2(minimal_intervention, tmp_path):
+    """The hierarchy and the optimum coincide here (gap 0): the figures say so, and the
+    hierarchy keeps its own style (drawn underneath, wider) instead of vanishing."""
+    study, result = minimal_intervention
+    figs = run_figures(study, result)
+    assert set(figs) == {"comparison", "ucm"}
+    axes = check_figure(figs["comparison"], tmp_path, "comparison", 3)
+    assert all("hierarchical = optimal coincide" in a.get_title(loc="left") for a in axes)
+    styles = {ln.get_label(): (ln.get_linestyle(), ln.get_linewidth()) for ln in axes[0].lines}
+    assert styles["hierarchical"] != styles["optimal"] and styles["hierarchical"][1] > styles["optimal"][1]
+    ucm = check_figure(figs["ucm"], tmp_path, "ucm", 2)
+    assert ucm[0].get_xlabel() == "x1 (a.u.)" and ucm[1].get_yscale() == "log"
+    assert "hierarchical = optimal coincide" in ucm[1].get_title()
+
+
+def test_no_ucm_without_redundancy_and_a_missing_signal_is_named(tmp_path):
+    """Point mass, y = p: one state, one output, nothing redundant, so no ucm figure; a
+    controller without an output of the main task is named in the panel, not a KeyError."""
+    prob = point_mass_problem()
+    assert ucm_setup(prob, signal_units(prob.plant, prob.task)) is None
+    ll = hocp.LowLevelController(prob, hocp.HighLevelModel.integrator(prob.task))
+    ro = hocp.simulate(prob, hocp.design_reduced_lq(ll, R_v=[[1.0]]), label="hier")
+    other = hocp.simulate(prob, hocp.design_state_lq(prob, Q=np.zeros((2, 2)), QN=100 * np.eye(2),
+                                                     x_target=[1.0, 0.0], label="lq"), label="lq")
+    other = type(other)(**{**other.__dict__, "output_names": ("other",)})
+    fig = plot_comparison({"hier": ro, "lq": other}, ["pos", "f"], units=signal_units(prob.plant, prob.task))
+    axes = check_figure(fig, tmp_path, "comparison", 2)
+    assert "not a signal of lq" in axes[0].get_title(loc="left")
+    assert axes[0].get_ylabel() == "pos (m)" and axes[1].get_ylabel() == "f (N)"
+    assert plot_ucm({"hier": ro}, prob) is None
+
+
+def _arm_problem(n: int, outputs: str):
+    pl = make_plant("planar_manipulator", {}, extra_params=None) if n == 2 else \
+        hocp.plants.planar_manipulator(n)
+    sig = pl.signals
+    y = [sig["hand_x"], sig["hand_y"]] + ([sig["hand_vx"], sig["hand_vy"]] if outputs == "p_pd" else [])
+    task = hocp.Task(pl, ca.vertcat(*y))
+    cost = hocp.Cost(pl.sym, task=task, terminal_y=ca.sumsqr(task.y[:2] - ca.DM([0.3, 0.5])), R=1e-3)
+    x0 = np.r_[np.linspace(0.6, 0.3, n), np.zeros(n)]
+    return hocp.Problem(pl, task, cost, dt=0.01, steps=20, x0=x0)
+
+
+def test_ucm_on_the_task_jacobian_of_arms(tmp_path):
+    """Arms: the UCM uses the joint angles and the hand-position rows (J = dp/dq), never
+    angles and angular velocities mixed. Two links: no redundancy; three: one null direction."""
+    two = _arm_problem(2, "p_pd")
+    assert ucm_setup(two, signal_units(two.plant, two.task)) is None
+    three = _arm_problem(3, "p_pd")
+    units = signal_units(three.plant, three.task)
+    info = ucm_setup(three, units)
+    assert info["names"] == ["q1", "q2", "q3"] and info["rank"] == 2 and info["unit"] == "rad"
+    ll = hocp.LowLevelController(three, hocp.HighLevelModel.point_mass(three.task))
+    ro = hocp.simulate(three, hocp.design_reduced_lq(ll), sigma=0.3, rollouts=12,
+                       rng=np.random.default_rng(0), label="hierarchical")
+    fig = plot_ucm({"hierarchical": ro}, three, units=units)
+    axes = check_figure(fig, tmp_path, "ucm_arm", 1)
+    assert "(rad)$^2$" in axes[0].get_ylabel()
+
+
+def test_cli_writes_png_and_pdf(tmp_path):
+    from pathlib import Path
+    from hocp.cli import main
+    spec = Path(__file__).resolve().parent.parent / "problems" / "minimal_intervention.yaml"
+    out = tmp_path / "mi"
+    assert main(["run", str(spec), "--out", str(out), "--quiet", "--set", "noise.rollouts=20"]) == 0
+    for name in ("comparison", "ucm"):
+        assert (out / f"{name}.png").stat().st_size > 10_000
+        assert (out / f"{name}.pdf").read_bytes()[:5] == b"%PDF-"
+
+
+# -- helpers -----------------------------------------------------------------------------------
+
+def test_set_scale_and_coincidences():
+    fig = Figure()
+    ax = fig.subplots()
+    assert set_scale(ax, [np.array([1e-3, 1.0, 10.0])]) == "log"
+    assert set_scale(ax, [np.array([1.0, 5.0])]) == "linear"
+    assert set_scale(ax, [np.array([-300.0, 300.0]), np.array([-1.0, 1.0])]) == "symlog"
+
+    class R:
+        def __init__(self, y):
+            self.t, self.y = np.arange(5.0), y
+            self.state_names, self.control_names, self.output_names = (), (), ("s",)
+
+        def signal(self, name):
+            if name != "s":
+                raise KeyError(name)
+            return self.y
+
+    a = np.ones((3, 5))
+    groups = coincidences({"a": R(a), "b": R(a + 1e-9), "c": R(2 * a)}, "s")
+    assert [g for g, _ in groups] == [["a", "b"]] and groups[0][1] == pytest.approx(1e-9)
+    assert coincidences({"a": R(a), "c": R(2 * a)}, "s") == []
+
+
+def test_signal_units():
+    prob = point_mass_problem()
+    u = signal_units(prob.plant, prob.task)
+    assert u["pos"] == "m" and u["p"] == "m" and u["v"] == "m/s" and u["f"] == "N"
+    S = hocp.symbols(["z"], ["w"])
+    pl = hocp.Plant(S, -S.x, ca.DM(1.0))
+    assert signal_units(pl, hocp.Task(pl, 2 * S.x))["y0"] == "spec units"

@@ -17,15 +17,17 @@ widest first, so no curve hides another without the figure saying so.
 """
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
+from matplotlib.figure import Figure
 
 __all__ = ["plot_rollouts", "plot_comparison", "plot_ucm", "ucm_setup", "coincidences",
            "signal_units", "axis_label", "new_figure", "save_figure", "set_scale", "run_figures",
-           "STYLES", "UNKNOWN_UNIT"]
+           "HocpFigure", "STYLES", "UNKNOWN_UNIT"]
 
 UNKNOWN_UNIT = "spec units"
 
@@ -97,10 +99,19 @@ def axis_label(name: str, units: Mapping[str, str] | None) -> str:
     return f"{name} ({(units or {}).get(name, UNKNOWN_UNIT)})"
 
 
-def new_figure(figsize: tuple[float, float], layout: str | None = "constrained"):
+class HocpFigure(Figure):
+    """A Figure never tracked by pyplot that renders itself as PNG in notebooks
+    (``_repr_png_``), whether or not IPython's matplotlib integration is loaded."""
+
+    def _repr_png_(self) -> bytes:
+        buf = io.BytesIO()
+        self.savefig(buf, format="png", dpi=80)
+        return buf.getvalue()
+
+
+def new_figure(figsize: tuple[float, float], layout: str | None = "constrained") -> HocpFigure:
     """A Figure pyplot does not track (shown once in notebooks, freed when dropped)."""
-    from matplotlib.figure import Figure
-    return Figure(figsize=figsize, layout=layout)
+    return HocpFigure(figsize=figsize, layout=layout)
 
 
 def save_figure(fig, stem: str | Path, dpi: int = 100) -> list[Path]:
@@ -279,7 +290,7 @@ def ucm_setup(problem, units: Mapping[str, str] | None = None, rtol: float = 1e-
             "names": [sym.states[j] for j in states], "outputs": [problem.task.outputs[i] for i in idx]}
 
 
-def plot_ucm(results: Mapping, problem, *, target=None, units=None):
+def plot_ucm(results: Mapping, problem, *, target=None, units=None, title: str | None = None):
     """Variance along the task and redundant (null-space) directions of the task Jacobian
     over time (the analysis of the paper's Figure 3c) and, with two elemental variables, the
     final states in their plane with the task manifold and 1-s.d. ellipses (Figure 2).
@@ -302,8 +313,8 @@ def plot_ucm(results: Mapping, problem, *, target=None, units=None):
         var = var_of[label] = ucm_variance(ro, info["H"], states=info["states"])
         k0 = _first_spread(var)
         curves += [var["task"][k0:], var["redundant"][k0:]]
-        ax.plot(ro.t[k0:], var["redundant"][k0:], color=st["color"], ls="-", lw=2.4 - 0.4 * k,
-                label=f"{label}: redundant")
+        ax.plot(ro.t[k0:], var["redundant"][k0:], color=st["color"], ls="-", lw=3.4 if k == 0 else 1.6,
+                alpha=st.get("alpha", 1.0), label=f"{label}: redundant")
         ax.plot(ro.t[k0:], var["task"][k0:], color=st["color"], ls="--", lw=1.6, marker=st["marker"] or "x",
                 markevery=(k * 3, max(1, ro.t.size // 8)), ms=4, label=f"{label}: task")
     set_scale(ax, curves, decades=1.0)
@@ -316,9 +327,9 @@ def plot_ucm(results: Mapping, problem, *, target=None, units=None):
     ax.legend(fontsize=7, loc="best", ncols=2 if len(noisy) > 2 else 1)
     ax.grid(alpha=0.3)
     ro0 = next(iter(noisy.values()))
-    fig.suptitle(_wrap(f"Uncontrolled manifold ({problem.name}): {ro0.n_rollouts} rollouts, "
-                       f"{100 * ro0.sigma:g}% control-multiplicative noise; task rank {info['rank']} of "
-                       f"{len(info['states'])} elemental variables", 150 if plane else 80), fontsize=10)
+    head = (f"Uncontrolled manifold ({problem.name}): {ro0.n_rollouts} rollouts, {100 * ro0.sigma:g}% "
+            f"control-multiplicative noise; task rank {info['rank']} of {len(info['states'])} elemental variables")
+    fig.suptitle(_wrap(head + (f"\n{title}" if title else ""), 150 if plane else 80), fontsize=10)
     return fig
 
 
@@ -409,7 +420,8 @@ def run_figures(study, result) -> dict:
     figs = {"comparison": plot_comparison(runs, list(first.task.outputs) + list(first.plant.sym.controls),
                                           units=units, title=title)}
     if study.analysis.get("ucm") and result.noisy[0]:
-        fig = plot_ucm(result.noisy[0], first, target=study.y_target[0] if study.y_target else None, units=units)
+        fig = plot_ucm(result.noisy[0], first, target=study.y_target[0] if study.y_target else None, units=units,
+                       title=desc[0][:140] if desc else None)
         if fig is not None:
             figs["ucm"] = fig
     return figs

@@ -46,3 +46,9 @@ def test_notebook_runs_top_to_bottom(path, tmp_path):
     assert any(o.get("output_type") in ("display_data", "execute_result") and "image/png" in o.get("data", {})
                for c in code for o in c.outputs), "no figure was shown"
     assert nb.cells[-1].cell_type == "markdown"
+    # each figure shown once: no cell displays two images, no image appears twice
+    pngs = [o["data"]["image/png"] for c in code for o in c.outputs if "image/png" in o.get("data", {})]
+    assert len(pngs) == len(set(pngs)), "a figure is shown twice"
+    for c in code:
+        n = sum("image/png" in o.get("data", {}) for o in c.outputs)
+        assert n <= 1, f"one cell shows {n} figures: {c.source[:80]!r}"

@@ -217,6 +217,8 @@ def test_optimum_is_a_lower_bound(full):
     opt = np.asarray(pt["cost_optimal"])
     assert np.all(opt <= np.minimum(pt["cost_trivial"], pt["cost_adapted"]) * (1 + 1e-9))
     assert s["gap_trivial"] > s["gap_adapted"] > 0
+    assert s["gap_trivial"] == pytest.approx(0.5705, abs=1e-3)         # docs/reproduction.md, section 4
+    assert s["gap_adapted"] == pytest.approx(0.2788, abs=1e-3)
     assert s["joint_range_violation"] == {"trivial": 0.0, "adapted": 0.0, "optimal": 0.0}
     lb, ub = joint_range_bounds(2)
     for k in ("trivial", "adapted", "optimal"):

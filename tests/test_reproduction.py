@@ -42,10 +42,9 @@ def test_point_mass_numbers():
 def test_fig4_numbers():
     ref = VALUES["fig4_manipulators"]
     s = run("fig4_manipulators.yaml")["study"]
-    for m, v in ref["energy_n10"].items():
-        np.testing.assert_allclose(s["energy"][m]["10"], v, rtol=5e-3, err_msg=m)
-    for m, v in ref["accel_error_n10"].items():
-        np.testing.assert_allclose(s["accel_error"][m]["10"], v, rtol=5e-3, err_msg=m)
+    for key in ("energy_median", "accel_error_median", "energy_mean"):
+        for m, v in ref[f"{key}_n10"].items():
+            np.testing.assert_allclose(s[key][m]["10"], v, rtol=5e-3, err_msg=f"{key} {m}")
 
 
 def test_fig7_numbers():
@@ -56,7 +55,8 @@ def test_fig7_numbers():
     np.testing.assert_allclose([s["cos_H"], s["cos_K"]], [ref["cos_H"], ref["cos_K"]], atol=1e-4)
 
 
-def test_fig5_numbers():
+@pytest.mark.slow
+def test_fig5_numbers():        # the same numbers are asserted in tests/test_fig5.py (fast suite)
     ref = VALUES["fig5_adaptation"]
     s = run("fig5_adaptation.yaml")["study"]
     for k, v in ref.items():

@@ -31,20 +31,31 @@ LQ with the fitted R_v; the reaches are rerun. ``iterations`` > 1 repeats fit ->
 collect (Section 3.4), refitting on the newest data; "adapted" is the last model.
 
 **Optimum**: the full NLP (:class:`hocp.optimal.OptimalControl`: multiple shooting over
-states and torques, IPOPT, the same Euler step and cost) for each target, started from the
-adapted rollout, so each controller's gap J / J_opt - 1 can be read off.
+states and torques, IPOPT, the same Euler step and cost) for each target, with the shoulder
+and elbow inside the physiological ranges :data:`hocp.plants.manipulator.HUMAN_JOINT_RANGES`
+as state bounds (``joint_limits``), solved from several starts: at rest (``zero``), the
+trivial and adapted trajectories (``optimum_hierarchy_starts``) and
+``optimum_random_starts`` seeded random starts (:func:`random_starts`: a minimum-jerk path
+from x0 to a random posture in the ranges, zero torques; seeded by (``seed``, target)). The
+lowest cost among the successful solves is the optimum, so each controller's gap
+J / J_opt - 1 can be read off. Without the ranges the NLP has local optima (swings that flex
+the elbow past pi), and the starts disagree (docs/reproduction.md, section 4).
 
-Start posture: the paper does not give it. The default (q1, q2) = (pi/4, 2 pi/3) puts the
-hand 0.5 m from the shoulder at (-0.129, 0.483) m, so every target (0.3 m away) lies well
-inside the 1 m workspace; it is the posture of tests/test_highlevel.py. Targets are at
-angles 2 pi i / ``targets`` (i = 0 .. targets-1, 0 = +x) from the start hand position.
+Start posture: the paper does not give it. The default (q1, q2) = (pi/4, 11 pi/18 = 110 deg)
+puts the hand 0.574 m from the shoulder at (-0.100, 0.565) m: the elbow angle nearest the
+earlier default 2 pi/3 (in 5 deg steps) for which every target (0.3 m away) lies inside the
+joint ranges (at 2 pi/3 the 270 deg target needs 154 deg of elbow flexion). With
+``joint_limits`` the validation checks the start posture and every target's inverse
+kinematics against the ranges. Targets are at angles 2 pi i / ``targets`` (i = 0 ..
+targets-1, 0 = +x) from the start hand position.
 
 summary.json ``study`` keys:
 
 - options: ``steps``, ``dt``, ``w``, ``gravity``, ``targets``, ``target_distance``,
   ``start_posture`` [q1, q2], ``start_hand`` [x, y] (m), ``iterations``, ``affine``,
-  ``compute_optimum``, ``seed`` (the study draws no random numbers; kept for the spec
-  interface), ``samples`` (fitted samples, steps x targets)
+  ``compute_optimum``, ``joint_limits``, ``optimum_random_starts``,
+  ``optimum_hierarchy_starts``, ``seed`` (of the random starts), ``samples`` (fitted
+  samples, steps x targets), ``joint_ranges_deg`` {q1, q2: [lower, upper]}
 - ``R_torque`` (hocp's R = 2 w), ``R_v_trivial`` (2 w I), ``R_paper_trivial`` (w dt I)
 - ``r2_accel``: variance explained of pdd by the first fit, pooled over both outputs
   (1 - sum SS_res / sum SS_tot; paper 0.87); ``r2_accel_per_output`` {vx, vy};
@@ -70,7 +81,14 @@ summary.json ``study`` keys:
   first); ``r2_accel_by_iteration``, ``r2_cost_by_iteration``: of every fit;
   ``fit_loop_stopped``: None, or why the loop ended early (a refitted design whose closed
   loop diverged; "adapted" is then the last round that ran, and the study is marked failed)
-- ``optimal_status`` (per target), ``optimal_iterations``, ``seconds``
+- ``optimal_status`` (per target, of the best start), ``optimal_iterations``, ``seconds``
+- ``optimum_starts``: ``names`` of the starts, ``cost`` {start: per target, null where the
+  solve failed}, ``status`` {start: per target}, ``best`` (start per target), ``rtol``,
+  ``targets_disagreeing`` (targets where a successful start ended more than rtol above the
+  best), ``solves_above_best``, ``solves``, ``failed_solves``, ``zero_start_excess_max``
+  (max over targets of J_zero / J_best - 1); null without the optimum
+- ``joint_range_violation`` {trivial, adapted, optimal}: the largest excursion (rad) of the
+  joint angles outside the ranges (0 inside); the hierarchies are not bounded, only checked
 
 trajectories.npz: ``t``, ``targets`` (targets, 2), ``start_hand``, and per controller
 ``trivial/x``, ``adapted/x``, ``optimal/x`` (targets, steps+1, 4), ``.../u``
@@ -87,7 +105,7 @@ from ..errors import SolverError, SpecError
 from . import StudyOutput, StudyType, register_study
 
 __all__ = ["DEFAULTS", "reaching_setup", "end_effector_force", "trivial_R_v", "reach",
-           "combine_rollouts", "path_deviation", "gravity_cost", "run"]
+           "combine_rollouts", "path_deviation", "gravity_cost", "joint_bounds", "random_starts", "run"]
 
 DEFAULTS = {"steps": 500, "dt": 0.001, "w": 1e-4, "gravity": 9.81, "targets": 8,
             "target_distance": 0.3, "start_posture": [math.pi / 4, 11 * math.pi / 18],

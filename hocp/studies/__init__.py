@@ -16,7 +16,7 @@ __all__ = ["StudyType", "StudyOutput", "STUDIES", "register_study"]
 class StudyOutput:
     study: dict                                   # -> summary["study"]
     arrays: dict = field(default_factory=dict)    # -> trajectories.npz
-    figures: dict = field(default_factory=dict)   # name -> matplotlib Figure -> NAME.png
+    figures: dict = field(default_factory=dict)   # name -> matplotlib Figure -> NAME.png, NAME.pdf
     controllers: dict = field(default_factory=dict)   # optional per-controller summary entries
     failed: bool = False
 

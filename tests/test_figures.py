@@ -138,7 +138,8 @@ def _check_text_inside(fig) -> None:
 def _texts(fig) -> str:
     out = [fig.get_suptitle()] + [t.get_text() for lg in fig.legends for t in lg.get_texts()]
     for ax in fig.axes:
-        out += [ax.get_title(), ax.get_title(loc="left"), ax.get_xlabel(), ax.get_ylabel()] + [t.get_text() for t in ax.texts]
+        out += [ax.get_title(), ax.get_title(loc="left"), ax.get_xlabel(), ax.get_ylabel()]
+        out += [t.get_text() for t in ax.texts]
         if ax.get_legend():
             out += [t.get_text() for t in ax.get_legend().get_texts()]
     return "\n".join(out)

@@ -113,8 +113,7 @@ def sweep_points(base: dict, sets: list[str], grid) -> list[dict]:
 
 
 def _point_unit(_context, point: dict, progress=None) -> dict:
-    """One point: a whole ``hocp run`` in this process; figures come back as PNG bytes."""
-    import io
+    """One point: a whole ``hocp run`` in this process; figures come back as file bytes."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -125,14 +124,15 @@ def _point_unit(_context, point: dict, progress=None) -> dict:
         result = run_study(build_study(json.loads(json.dumps(point["spec"]))))
     except Exception as exc:  # noqa: BLE001 - the point is reported failed, the sweep goes on
         return {"error": f"{type(exc).__name__}: {exc}", "seconds": time.perf_counter() - t0}
-    pngs = {}
-    for name, fig in result.figures.items():
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=100)
-        plt.close(fig)
-        pngs[name] = buf.getvalue()
+    from .plotting import save_figure
+    files = {}
+    with tempfile.TemporaryDirectory() as tmp:     # the study's own figures, as hocp run writes them
+        for name, fig in result.figures.items():
+            for path in save_figure(fig, Path(tmp) / name):
+                files[path.name] = path.read_bytes()
+            plt.close(fig)
     result.figures = {}
-    return {"result": result, "pngs": pngs, "seconds": time.perf_counter() - t0}
+    return {"result": result, "files": files, "seconds": time.perf_counter() - t0}
 
 
 def _finished(folder: Path, point: dict) -> bool:
@@ -155,8 +155,8 @@ def _write_point(root: Path, point: dict, out: dict) -> None:
     tmp = Path(tempfile.mkdtemp(prefix=f".{point['name']}.", dir=root))
     try:
         _write_outputs(tmp, study, result)
-        for name, png in out["pngs"].items():
-            (tmp / f"{name}.png").write_bytes(png)
+        for name, data in out["files"].items():
+            (tmp / name).write_bytes(data)
         (tmp / "point.json").write_text(json.dumps({"values": point["values"], "run_seconds": out["seconds"]},
                                                    indent=2, default=str), encoding="utf-8")
         dest = root / point["name"]

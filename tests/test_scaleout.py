@@ -75,7 +75,7 @@ def test_dask_fig4_and_fig7_studies_identical_to_serial(cluster):
     from hocp.studies import STUDIES
     o4 = {**STUDIES["fig4_manipulators"].defaults, "ns": [2, 3, 5], "samples": 2000}
     a, b = (STUDIES["fig4_manipulators"].run(o4, None, executor=ex).study for ex in (None, cluster))
-    assert _untimed(a) == _untimed(b) and a["energy"]["hierarchical"]["5"] > 0
+    assert _untimed(a) == _untimed(b) and a["energy_median"]["hierarchical"]["5"] > 0
     o7 = {**STUDIES["fig7_synergies"].defaults, "rollouts": 4, "horizon": 1.0, "cost_targets": 2,
           "dt_sweep": [0.005, 0.02]}
     a, b = (STUDIES["fig7_synergies"].run(o7, None, executor=ex).study for ex in (None, cluster))
@@ -270,9 +270,11 @@ def test_fig4_run_prints_headline_and_writes_results_csv(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert code == 0
     rows = read_csv(out / "results.csv")
-    assert [r["controller"] for r in rows] == list(json.loads((out / "summary.json").read_text())["study"]["energy"])
-    assert {"energy_n3", "energy_n4", "accel_error_n3", "accel_error_n4"} <= set(rows[0])
-    assert "hierarchical" in printed and "energy_n4" in printed
+    study = json.loads((out / "summary.json").read_text())["study"]
+    assert [r["controller"] for r in rows] == list(study["energy_median"])
+    assert {"energy_median_n3", "energy_median_n4", "accel_error_median_n3", "accel_error_median_n4"} <= set(rows[0])
+    assert rows[-1]["energy_median_n4"] == study["energy_median"][rows[-1]["controller"]]["4"]
+    assert "hierarchical" in printed and "energy_median_n4" in printed
 
 
 class _Tty(io.StringIO):

@@ -43,18 +43,21 @@ def fig5_headline(s: dict) -> list[dict]:
 
 
 def fig4_headline(s: dict) -> list[dict]:
-    """Per method: mean energy and acceleration error at the smallest n >= 3 and the largest n."""
+    """Per method: median energy and acceleration error (the study's headline statistics; the
+    means are heavy-tailed) at the smallest n >= 3 and the largest n."""
     ns = [int(n) for n in s.get("ns", [])]
-    if not ns:
+    energy = s.get("energy_median") or s.get("energy")          # runs before the medians headline
+    error = s.get("accel_error_median") or s.get("accel_error") or {}
+    if not ns or not energy:
         return []
     picks = sorted({min([n for n in ns if n >= 3] or ns), max(ns)})
     rows = []
-    for m, by_n in (s.get("energy") or {}).items():
+    for m, by_n in energy.items():
         row = {"controller": m}
         for n in picks:
-            row[f"energy_n{n}"] = by_n.get(str(n))
+            row[f"energy_median_n{n}"] = by_n.get(str(n))
         for n in picks:
-            row[f"accel_error_n{n}"] = (s.get("accel_error") or {}).get(m, {}).get(str(n))
+            row[f"accel_error_median_n{n}"] = error.get(m, {}).get(str(n))
         row["seconds"] = s.get("seconds")
         rows.append(row)
     return rows

@@ -70,7 +70,7 @@ from ..errors import DimensionError, HocpError, SolverError
 from ..lowlevel import LowLevelController
 from ..model import CostBreakdown
 from .augmented import AugmentedPlant, Trajectory
-from .ilqr import ALPHAS, backward_pass
+from .ilqr import ALPHAS, backward_pass, convexify
 from .models import AffinePolicy
 
 __all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
@@ -278,12 +278,17 @@ class HighLevelTrajOpt:
         return None, 0.0
 
     # -- the iteration ---------------------------------------------------------------------
+    def _derivatives(self, tr: Trajectory, s: float) -> dict:
+        """The augmented plant's derivatives, state-cost Hessians made positive semidefinite
+        (:func:`hocp.highlevel.ilqr.convexify`)."""
+        return convexify(self.plant.derivatives(tr, s))
+
     def _stage(self, tr: Trajectory, s: float, history: list):
         """iLQR at control-cost weight s from ``tr``; (tr, D, bw, mu, status, message, its)."""
         mu, it, small, alpha0 = self.mu0, 0, 0, 1.0
         ftol = self.ftol if s == 1.0 else self.stage_ftol
         status, message = "max-iterations", f"{self.max_iter} accepted steps without convergence"
-        D = self.plant.derivatives(tr, s)
+        D = self._derivatives(tr, s)
         while True:
             if not all(np.isfinite(a).all() for a in D.values()):
                 return tr, D, None, mu, "error", "non-finite derivatives along the trajectory", it
@@ -306,7 +311,7 @@ class HighLevelTrajOpt:
             tr, it = new, it + 1
             if s == 1.0:
                 history.append(tr.J)
-            D = self.plant.derivatives(tr, s)
+            D = self._derivatives(tr, s)
             mu, alpha0 = self._lower_mu(mu, D), min(1.0, 4.0 * alpha)
             if small >= 2:
                 bw, mu = self._backward_regularized(D, mu)
@@ -351,7 +356,7 @@ class HighLevelTrajOpt:
         tr = self.rollout(result.v, warm=None)
         if tr is None:
             raise HocpError("trajopt policy: the result's trajectory no longer rolls out")
-        bw, _ = self._backward_regularized(self.plant.derivatives(tr, 1.0), self.mu0, noise_sigma)
+        bw, _ = self._backward_regularized(self._derivatives(tr, 1.0), self.mu0, noise_sigma)
         if bw is None:
             raise HocpError(f"trajopt policy: no positive-definite backward pass for sigma = {noise_sigma}")
         return AffinePolicy(v_bar=result.v.copy(), K=self.feedback_on_y(result.x, bw[1]),

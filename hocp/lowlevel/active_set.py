@@ -48,6 +48,9 @@ __all__ = ["QPScaling", "qp_solve", "bound_duals", "qp_solve_sx", "masked_solve_
 PENALTY_WEIGHT = 1e6
 #: active-set iterations of the compiled solve (warm-started; the set usually repeats after 1-2).
 ACTIVE_SET_ITERATIONS = 6
+#: the compiled solve takes the eq. 15 fallback only when its solution misses the scaled X u = c
+#: by more than this (relative): the QP is then certainly infeasible
+INFEASIBLE_MISS = 1e-3
 _EPS = 1e-12          # regularisation of the dual block (rows of X that vanish)
 _TOL = 1e-9           # feasibility / sign tolerances of the scaled problem
 
@@ -256,6 +259,12 @@ def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERA
                                        ubv + 1e300 * (1 - fin_ub), lo, up, mode, ca))
         outs.append((u, lo, up, ok))
     (u1, lo1, up1, ok1), (u0, lo0_, up0_, ok0) = outs
+    # the fallback answers only a clearly infeasible QP: its solution then misses X u = c by
+    # much more than its penalty leaves (~1e-6 relative); a QP whose active-set iteration did
+    # not settle but which is feasible is left to the stepwise solve (ok = 0)
+    Xs_, cs_ = X * ca.repmat(QPScaling.scales(X, W, ca)[1], 1, X.shape[1]), c * QPScaling.scales(X, W, ca)[1]
+    miss = ca.mmax(ca.fabs(ca.mtimes(Xs_, u0) - cs_)) if X.shape[0] else ca.SX(0)
+    ok0 = ca.logic_and(ok0, miss > INFEASIBLE_MISS * (1 + ca.mmax(ca.fabs(cs_))))
     u = ca.if_else(ok1, u1, u0)
     lo = ca.if_else(ok1, lo1, lo0_)
     up = ca.if_else(ok1, up1, up0_)

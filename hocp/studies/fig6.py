@@ -319,6 +319,8 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
     for key, ctrl in ctrls.items():
         prk = pr if key == "optimal" else ctrl.lowlevel.problem
         out[key] = _record(*_rollouts(prk, ctrl, o, i, opt["ctrl_det"] if key == "optimal" else None), target)
+    for key in HIERARCHIES:     # the designs' compiled trajectories against the Clarabel rollouts
+        out["hier"][key]["qp_check"] = float(np.abs(out[key]["u"] - out["hier"][key]["res"].u).max())
     if o["warm_start_check"]:
         out["warm"] = {k: _hierarchy(solvers, setup, k, target, o, best.u)[1].cost.total for k in HIERARCHIES}
     return out
@@ -359,6 +361,7 @@ def _lowlevel_summary(per, o) -> dict:
                     **{f"{m}_{what}": _merge_counts(d[m][what] for d in diag)
                        for m in ("deterministic", "noisy") for what in ("statuses", "fallbacks")},
                     "steps": int(len(per) * per[0][key]["u"].shape[0]),
+                    "compiled_vs_clarabel_max_du": max(p["hier"][key]["qp_check"] for p in per),
                     "trajopt_rollouts": _merge_counts(p["hier"][key]["res"].rollouts for p in per)}
     return out
 

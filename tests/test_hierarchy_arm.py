@@ -1,0 +1,230 @@
+"""The hierarchy on the six-muscle arm (Section 5.2): the exact low-level QP, the compiled
+closed loop against its stepwise twin, build once / solve many, the recruitment potential,
+the implied rows of y = [p; pd], the compiled backward pass and C code generation.
+
+Independent references: an enumeration of every active set of the 6-control QP (exact KKT
+solves), the QP's KKT conditions, the numpy backward pass, the CasADi VM."""
+import itertools
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import hocp
+from hocp import _codegen
+from hocp.highlevel.ilqr import CompiledBackward, backward_pass, convexify
+from hocp.highlevel.trajopt import HighLevelTrajOpt
+from hocp.lowlevel import kkt_residuals
+from hocp.lowlevel.active_set import qp_solve
+from hocp.optimal import OptimalControl
+from hocp.studies import STUDIES, fig6
+
+SMALL = {"n_targets": 2, "dt": 0.02, "rollouts": 8}
+
+
+@pytest.fixture(scope="module")
+def arm():
+    o = dict(STUDIES["fig6_arm_reaching"].defaults)
+    o.update(SMALL)
+    setup = fig6.reaching_setup(o)
+    lls = {}
+    for key in fig6.HIERARCHIES:
+        pr = fig6._problem(setup, key, setup["targets"][0])
+        lls[key] = hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(pr.task, fig6._G(key, o)),
+                                           form="qp", predictive="always")
+    return o, setup, lls
+
+
+def _enumerate(X, c, W, d, lb, ub):
+    """The QP's minimiser by trying every active set (3^6 KKT solves): independent of any
+    QP algorithm."""
+    n, best = len(d), None
+    for combo in itertools.product((0, 1, 2), repeat=n):
+        lo, up = np.array([k == 1 for k in combo]), np.array([k == 2 for k in combo])
+        b = np.where(lo, lb, 0.0) + np.where(up, ub, 0.0)
+        f = np.nonzero(~(lo | up))[0]
+        if X.shape[0] > f.size:
+            continue
+        K = np.block([[W[np.ix_(f, f)], X[:, f].T], [X[:, f], np.zeros((X.shape[0],) * 2)]])
+        try:
+            s = np.linalg.solve(K, np.concatenate([-(d + W @ b)[f], c - X @ b]))
+        except np.linalg.LinAlgError:
+            continue
+        u = b.copy()
+        u[f] = s[:f.size]
+        if (u >= lb - 1e-12).all() and (u <= ub + 1e-12).all() and np.abs(X @ u - c).max() <= 1e-9 * (1 + np.abs(c).max()):
+            J = 0.5 * u @ W @ u + d @ u
+            if best is None or J < best[0]:
+                best = (J, u)
+    return None if best is None else best[1]
+
+
+def _arm_points(ll, n=40, seed=0):
+    """States near the arm's reaches and hand-space commands of the size the optimiser uses."""
+    rng = np.random.default_rng(seed)
+    x0 = ll.problem.x0
+    for _ in range(n):
+        x = x0 + np.concatenate([0.2 * rng.standard_normal(2), rng.standard_normal(2), np.zeros(6)])
+        x[4:] = rng.uniform(0.005, 0.6, 6)
+        yield x, rng.standard_normal(ll.n_v) * rng.choice([0.03, 0.1, 0.3, 1.0])
+
+
+def test_every_arm_qp_is_exact_against_an_enumeration_of_active_sets(arm):
+    """Issue 10: on the arm's poorly scaled QP (objectives 1e-7..1e-5) Clarabel's default
+    tolerances stopped ~1e-3 inside the bounds. The low level now polishes Clarabel's active set
+    with an exact solve: every feasible QP step equals the enumerated minimiser to 1e-8, and its
+    KKT residuals are at round-off relative to the problem's scale."""
+    _, _, lls = arm
+    checked = 0
+    for key, ll in lls.items():
+        for x, v in _arm_points(ll):
+            X, c, W, d, _, _ = ll.evaluate(v, x)
+            s = ll.solve(X, c, W, d)
+            ref = _enumerate(X, c, W, d, ll.lb, ll.ub)
+            if ref is None:          # infeasible: the documented eq. 15 fallback
+                assert s.fallback is not None and s.form == "penalty"
+                continue
+            assert s.fallback is None and s.form == "qp"
+            np.testing.assert_allclose(s.u, ref, atol=1e-8)
+            r = kkt_residuals(X, c, W, d, ll.lb, ll.ub, s.u, s.duals)
+            w = np.trace(W) / 6
+            assert r["stationarity"] <= 1e-9 * w and r["primal_eq"] <= 1e-9 * (1 + np.abs(c).max())
+            assert r["primal_bounds"] == 0 and r["dual_sign"] <= 1e-12 * w
+            assert r["complementarity"] <= 1e-12 * w
+            checked += 1
+    assert checked >= 40
+
+
+def test_active_set_method_from_the_right_set_is_one_solve():
+    """The polish: started from the minimiser's active set the active-set method stops after
+    one solve, at the minimiser (random QPs of the arm's shape and scale)."""
+    rng = np.random.default_rng(3)
+    lb, ub = np.zeros(6), np.ones(6)
+    done = 0
+    while done < 20:
+        X = rng.standard_normal((2, 6)) * 10 ** rng.uniform(-3, 1)
+        W = np.diag(10 ** rng.uniform(-6, -4, 6))
+        d = -W @ rng.uniform(0, 0.3, 6)
+        c = X @ rng.uniform(-0.3, 1.2, 6)
+        ref = _enumerate(X, c, W, d, lb, ub)
+        if ref is None:
+            continue
+        r = qp_solve(X, c, W, d, lb, ub, ref <= 1e-12, ref >= 1 - 1e-12)
+        assert r.converged and r.iterations == 1
+        np.testing.assert_allclose(r.u, ref, atol=1e-9)
+        done += 1
+
+
+def test_compiled_closed_loop_equals_the_clarabel_rollout(arm):
+    """The compiled rollout (active-set QP inside one CasADi Function) and the stepwise one
+    (Clarabel + polish at every step) give the same trajectory, with feedback terms."""
+    _, _, lls = arm
+    rng = np.random.default_rng(1)
+    for key, ll in lls.items():
+        fast, slow = HighLevelTrajOpt(ll), HighLevelTrajOpt(ll, compiled=False)
+        N, n_v = ll.problem.steps, ll.n_v
+        v = 0.5 * rng.standard_normal((N, n_v))
+        ref = slow.rollout(v)
+        K = 0.05 * rng.standard_normal((N, n_v, 10))
+        for args in ((v,), (v, ref.x, rng.standard_normal((N, n_v)), K, 0.5)):
+            a, b = fast.rollout(*args), slow.rollout(*args)
+            for f in ("x", "u", "v"):
+                np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-8, atol=1e-10)
+            assert (a.lo == b.lo).all() and (a.up == b.up).all()
+        assert fast.rollout_counts["compiled"] == 2 and fast.rollout_counts["stepwise"] == 0
+
+
+def test_study_verifies_the_compiled_trajectories_against_clarabel():
+    """Every step of each hierarchy's designed trajectory is replayed with the stepwise low
+    level (Clarabel) in the study; the largest deviation is reported and is at round-off."""
+    o = dict(STUDIES["fig6_arm_reaching"].defaults)
+    o.update(n_targets=1, dt=0.025, rollouts=2, tuning_rollouts=2, warm_start_check=False, figures=False)
+    s = fig6.run(o).study
+    for key in fig6.HIERARCHIES:
+        assert s["lowlevel"][key]["compiled_vs_clarabel_max_du"] < 1e-8
+
+
+def test_implied_rows_and_recruitment_potential(arm):
+    """y = [p; pd]: the position rows are implied (p' = pd) and left out; y = p keeps both.
+    The recruitment potential's term is d_j = -a_min^2 W_jj / a_j through B~ (eq. 12):
+    checked against the formula with B~ from the derivation."""
+    _, _, lls = arm
+    assert lls["y_p_pd"].rows == (2, 3) and lls["y_p"].rows == (0, 1)
+    ll = lls["y_p"]
+    assert ll.recruitment == 0.01 and [j for j, _, _ in ll.activations] == list(range(4, 10))
+    x = ll.problem.x0.copy()
+    x[4:] = [0.02, 0.05, 0.1, 0.2, 0.3, 0.4]
+    _, _, W, d, _, _ = ll.evaluate(np.zeros(2), x)
+    Bt = ll.derivation.at(x, ll.p)["B_tilde"]
+    grad = np.zeros(10)
+    grad[4:] = -0.01 ** 2 * 0.05 * np.diag(W) / x[4:]
+    np.testing.assert_allclose(d, Bt.T @ grad, rtol=1e-12)
+    off = hocp.LowLevelController(ll.problem, ll.model, form="qp", predictive="always", recruitment=None)
+    assert off.recruitment is None and np.abs(off.evaluate(np.zeros(2), x)[3]).max() == 0
+
+
+def test_build_once_solve_many_gives_the_fresh_results(arm):
+    """bind(): the NLP, the low level and the augmented plant built for target 0 and bound to
+    target 1 give what objects built for target 1 give."""
+    o, setup, lls = arm
+    pr1 = fig6._problem(setup, "y_p", setup["targets"][1])
+    ocp0 = OptimalControl(fig6._problem(setup, "y_p", setup["targets"][0]), ipopt={"obj_scaling_factor": 0.1 / o["r"]})
+    a, b = ocp0.bind(pr1).solve(None), OptimalControl(pr1, ipopt={"obj_scaling_factor": 0.1 / o["r"]}).solve(None)
+    np.testing.assert_allclose(a.u, b.u, atol=1e-10)
+    ll0 = lls["y_p"]
+    opt0 = HighLevelTrajOpt(ll0)
+    ll1, fresh = ll0.bind(pr1), hocp.LowLevelController(pr1, hocp.HighLevelModel.implicit_model(pr1.task), form="qp",
+                                                         predictive="always")
+    v = 0.3 * np.ones((pr1.steps, 2))
+    ra = HighLevelTrajOpt(ll1, augmented=opt0.plant).rollout(v)
+    rb = HighLevelTrajOpt(fresh).rollout(v)
+    np.testing.assert_allclose(ra.x, rb.x, atol=1e-12)
+    assert ra.J == pytest.approx(rb.J, rel=1e-12)
+    with pytest.raises(hocp.DimensionError, match="share the plant"):
+        ll0.bind(fig6._problem(setup, "y_p_pd", setup["targets"][1]))
+
+
+def _random_derivatives(rng, N=7, n_x=5, n_u=3, n_v=2):
+    D = {"A": rng.standard_normal((N, n_x, n_x)) * 0.3 + np.eye(n_x), "B": rng.standard_normal((N, n_x, n_v)),
+         "Fu": rng.standard_normal((N, n_x, n_u)), "Sv": rng.standard_normal((N, n_u, n_v)),
+         "Sx": rng.standard_normal((N, n_u, n_x)), "lx": rng.standard_normal((N, n_x)),
+         "lv": rng.standard_normal((N, n_v)), "px": rng.standard_normal(n_x)}
+    M = rng.standard_normal((N, n_x, n_x))
+    D["lxx"] = M @ M.transpose(0, 2, 1)
+    M = rng.standard_normal((N, n_v, n_v))
+    D["lvv"] = M @ M.transpose(0, 2, 1) + np.eye(n_v)
+    D["lvx"] = 0.1 * rng.standard_normal((N, n_v, n_x))
+    M = rng.standard_normal((n_x, n_x))
+    D["pxx"] = M @ M.T - 2 * np.eye(n_x)          # indefinite: convexify's job
+    return D
+
+
+def test_compiled_backward_pass_equals_numpy():
+    from hocp._fast import FastFunction
+    rng = np.random.default_rng(0)
+    D = convexify(_random_derivatives(rng))
+    assert np.linalg.eigvalsh(D["pxx"]).min() >= -1e-12
+    cb = CompiledBackward(5, 3, 2, 7, FastFunction)
+    ub = rng.uniform(0, 1, (7, 3))
+    for mu, sig, u in ((0.0, 0.0, None), (0.1, 0.7, None), (0.0, 0.7, ub)):
+        a, b = backward_pass(D, mu, sig, u), cb(D, mu, sig, u)
+        for x, y in zip(a[:2], b[:2]):
+            np.testing.assert_allclose(x, y, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(a[2], b[2], rtol=1e-10)
+        np.testing.assert_allclose(a[3], b[3], rtol=1e-10, atol=1e-12)
+    bad = dict(D)
+    bad["lvv"] = -np.ones_like(D["lvv"]) * 10
+    assert backward_pass(bad, 0.0) is None and cb(bad, 0.0) is None
+
+
+def test_codegen_matches_the_vm_and_falls_back(tmp_path, monkeypatch):
+    x = ca.SX.sym("x", 3)
+    fn = ca.Function("cg_test", [x], [ca.sin(x) * ca.exp(x[0]) + ca.sumsqr(x)])
+    monkeypatch.setenv("HOCP_CACHE_DIR", str(tmp_path))
+    if _codegen.compiler() is not None:
+        c = _codegen.compiled_function(fn)
+        assert c is not fn and list(tmp_path.glob("cg_test_*.so"))
+        np.testing.assert_allclose(np.array(c([0.1, 0.2, 0.3])), np.array(fn([0.1, 0.2, 0.3])), rtol=1e-15)
+    monkeypatch.setattr(_codegen, "compiler", lambda: None)
+    with pytest.warns(UserWarning, match="no C compiler"):
+        assert _codegen.compiled_function(fn) is fn

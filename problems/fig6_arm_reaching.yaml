@@ -22,6 +22,7 @@ study:
   trajopt_max_iter: 100   # iLQR steps on v through the augmented plant (hocp.highlevel.trajopt)
   trajopt_ftol: 1.0e-3    # stop after two steps decreasing J by less than 1e-3 of J (relative)
   optimum_restarts: true  # re-solve the NLP from each hierarchy's trajectory, keep the lowest cost
+  cross_starts: true      # re-optimise each hierarchy from the other's controls, keep the lower cost
   warm_start_check: true  # also optimise each hierarchy from the optimum's controls (cost_warm)
   plot_rollouts: 5        # noisy paths drawn per target
   figures: true

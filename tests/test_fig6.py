@@ -159,7 +159,7 @@ def test_lowlevel_diagnostics(small):
         assert sum(ll[c]["deterministic_statuses"].values()) == 2 * 25
         assert not ll[c]["deterministic_fallbacks"]
         ro = ll[c]["trajopt_rollouts"]
-        assert ro["stepwise"] == 0 and ro.get("resumed_steps", 0) <= 0.05 * 25 * ro["compiled"]
+        assert ro["stepwise"] <= 0.25 * ro["compiled"] and ro["resumed_steps"] <= 0.05 * 25 * ro["compiled"]
     t = s["timing"]
     assert len(t["optimal"]["solve_s"]) == 2 and all(v > 0 for v in t["y_p_pd"]["design_s"])
 

@@ -225,6 +225,18 @@ def _hierarchy(solvers, setup, key, target, o, U_init=None):
     return opt.controller(res, LABELS[key]), res, time.perf_counter() - t0, opt
 
 
+def _cross_started(solvers, setup, target, o, designs: dict) -> dict:
+    """Cheap multi-start: each hierarchy re-optimised (no continuation) from the controls the
+    other one designed (both realise the same controls: the row spaces of their H B~ coincide),
+    keeping the lower cost; the design time includes both runs."""
+    out = {}
+    for key, other in zip(HIERARCHIES, HIERARCHIES[::-1]):
+        ctrl, res, secs, opt = designs[key]
+        c2, r2, s2, o2 = _hierarchy(solvers, setup, key, target, o, designs[other][1].u)
+        out[key] = (c2, r2, secs + s2, o2) if r2.cost.total < res.cost.total else (ctrl, res, secs + s2, opt)
+    return out
+
+
 def _tuned_hierarchy(opt, res, key, o, i) -> tuple:
     """Gains for the noise (module docstring): the policy with gains designed for each of the
     design noise levels, the one with the lowest mean cost on training rollouts (the same
@@ -302,8 +314,10 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
     setup = reaching_setup(o) if setup is None else setup
     solvers = build_solvers(o, setup) if solvers is None else solvers
     target, out = setup["targets"][i], {"hier": {}}
-    for key in HIERARCHIES:
-        _, res, secs, opt = _hierarchy(solvers, setup, key, target, o)
+    designs = {key: _hierarchy(solvers, setup, key, target, o) for key in HIERARCHIES}
+    if o["cross_starts"]:
+        designs = _cross_started(solvers, setup, target, o, designs)
+    for key, (_, res, secs, opt) in designs.items():
         t0 = time.perf_counter()
         ctrl, tuning = _tuned_hierarchy(opt, res, key, o, i)
         out["hier"][key] = {"ctrl": ctrl, "res": res, "seconds": secs, "tuning": tuning,
@@ -506,6 +520,6 @@ register_study(StudyType(
               "rollouts": 40, "seed": 2005, "noise_aware": True, "noise_aware_hierarchy": True,
               "lowlevel_p": "qp", "lowlevel_p_pd": "qp",
               "G_p_pd": "acceleration", "trajopt_max_iter": 100, "trajopt_ftol": 1e-3,
-              "optimum_restarts": True, "warm_start_check": True, "tuning_rollouts": 20,
+              "optimum_restarts": True, "warm_start_check": True, "tuning_rollouts": 20, "cross_starts": True,
               "plot_rollouts": 5, "figures": True},
     run=run, validate=_validate))

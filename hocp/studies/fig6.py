@@ -233,7 +233,9 @@ def _cross_started(solvers, setup, target, o, designs: dict) -> dict:
     for key, other in zip(HIERARCHIES, HIERARCHIES[::-1]):
         ctrl, res, secs, opt = designs[key]
         c2, r2, s2, o2 = _hierarchy(solvers, setup, key, target, o, designs[other][1].u)
-        out[key] = (c2, r2, secs + s2, o2) if r2.cost.total < res.cost.total else (ctrl, res, secs + s2, opt)
+        rollouts = {k: res.rollouts[k] + r2.rollouts[k] for k in res.rollouts}
+        best = (c2, r2, secs + s2, o2) if r2.cost.total < res.cost.total else (ctrl, res, secs + s2, opt)
+        out[key] = best + (rollouts,)
     return out
 
 
@@ -315,13 +317,13 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
     solvers = build_solvers(o, setup) if solvers is None else solvers
     target, out = setup["targets"][i], {"hier": {}}
     designs = {key: _hierarchy(solvers, setup, key, target, o) for key in HIERARCHIES}
-    if o["cross_starts"]:
-        designs = _cross_started(solvers, setup, target, o, designs)
-    for key, (_, res, secs, opt) in designs.items():
+    designs = (_cross_started(solvers, setup, target, o, designs) if o["cross_starts"]
+               else {k: d + (d[1].rollouts,) for k, d in designs.items()})
+    for key, (_, res, secs, opt, rollouts) in designs.items():
         t0 = time.perf_counter()
         ctrl, tuning = _tuned_hierarchy(opt, res, key, o, i)
         out["hier"][key] = {"ctrl": ctrl, "res": res, "seconds": secs, "tuning": tuning,
-                            "tuning_s": time.perf_counter() - t0}
+                            "tuning_s": time.perf_counter() - t0, "rollouts": rollouts}
     pr = _problem(setup, "y_p", target)
     opt = _optimum(solvers, pr, {k: h["res"] for k, h in out["hier"].items()}, o, i)
     best = opt["sols"][opt["best"]]
@@ -376,7 +378,7 @@ def _lowlevel_summary(per, o) -> dict:
                        for m in ("deterministic", "noisy") for what in ("statuses", "fallbacks")},
                     "steps": int(len(per) * per[0][key]["u"].shape[0]),
                     "compiled_vs_clarabel_max_du": max(p["hier"][key]["qp_check"] for p in per),
-                    "trajopt_rollouts": _merge_counts(p["hier"][key]["res"].rollouts for p in per)}
+                    "trajopt_rollouts": _merge_counts(p["hier"][key]["rollouts"] for p in per)}
     return out
 
 

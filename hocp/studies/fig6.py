@@ -225,6 +225,20 @@ def _hierarchy(solvers, setup, key, target, o, U_init=None):
     return opt.controller(res, LABELS[key]), res, time.perf_counter() - t0, opt
 
 
+def _cross_started(solvers, setup, target, o, designs: dict) -> dict:
+    """Cheap multi-start: each hierarchy re-optimised (no continuation) from the controls the
+    other one designed (both realise the same controls: the row spaces of their H B~ coincide),
+    keeping the lower cost; the design time includes both runs."""
+    out = {}
+    for key, other in zip(HIERARCHIES, HIERARCHIES[::-1]):
+        ctrl, res, secs, opt = designs[key]
+        c2, r2, s2, o2 = _hierarchy(solvers, setup, key, target, o, designs[other][1].u)
+        rollouts = {k: res.rollouts[k] + r2.rollouts[k] for k in res.rollouts}
+        best = (c2, r2, secs + s2, o2) if r2.cost.total < res.cost.total else (ctrl, res, secs + s2, opt)
+        out[key] = best + (rollouts,)
+    return out
+
+
 def _tuned_hierarchy(opt, res, key, o, i) -> tuple:
     """Gains for the noise (module docstring): the policy with gains designed for each of the
     design noise levels, the one with the lowest mean cost on training rollouts (the same
@@ -302,12 +316,14 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
     setup = reaching_setup(o) if setup is None else setup
     solvers = build_solvers(o, setup) if solvers is None else solvers
     target, out = setup["targets"][i], {"hier": {}}
-    for key in HIERARCHIES:
-        _, res, secs, opt = _hierarchy(solvers, setup, key, target, o)
+    designs = {key: _hierarchy(solvers, setup, key, target, o) for key in HIERARCHIES}
+    designs = (_cross_started(solvers, setup, target, o, designs) if o["cross_starts"]
+               else {k: d + (d[1].rollouts,) for k, d in designs.items()})
+    for key, (_, res, secs, opt, rollouts) in designs.items():
         t0 = time.perf_counter()
         ctrl, tuning = _tuned_hierarchy(opt, res, key, o, i)
         out["hier"][key] = {"ctrl": ctrl, "res": res, "seconds": secs, "tuning": tuning,
-                            "tuning_s": time.perf_counter() - t0}
+                            "tuning_s": time.perf_counter() - t0, "rollouts": rollouts}
     pr = _problem(setup, "y_p", target)
     opt = _optimum(solvers, pr, {k: h["res"] for k, h in out["hier"].items()}, o, i)
     best = opt["sols"][opt["best"]]
@@ -319,6 +335,8 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
     for key, ctrl in ctrls.items():
         prk = pr if key == "optimal" else ctrl.lowlevel.problem
         out[key] = _record(*_rollouts(prk, ctrl, o, i, opt["ctrl_det"] if key == "optimal" else None), target)
+    for key in HIERARCHIES:     # the designs' compiled trajectories against the Clarabel rollouts
+        out["hier"][key]["qp_check"] = float(np.abs(out[key]["u"] - out["hier"][key]["res"].u).max())
     if o["warm_start_check"]:
         out["warm"] = {k: _hierarchy(solvers, setup, k, target, o, best.u)[1].cost.total for k in HIERARCHIES}
     return out
@@ -359,7 +377,8 @@ def _lowlevel_summary(per, o) -> dict:
                     **{f"{m}_{what}": _merge_counts(d[m][what] for d in diag)
                        for m in ("deterministic", "noisy") for what in ("statuses", "fallbacks")},
                     "steps": int(len(per) * per[0][key]["u"].shape[0]),
-                    "trajopt_rollouts": _merge_counts(p["hier"][key]["res"].rollouts for p in per)}
+                    "compiled_vs_clarabel_max_du": max(p["hier"][key]["qp_check"] for p in per),
+                    "trajopt_rollouts": _merge_counts(p["hier"][key]["rollouts"] for p in per)}
     return out
 
 
@@ -503,6 +522,6 @@ register_study(StudyType(
               "rollouts": 40, "seed": 2005, "noise_aware": True, "noise_aware_hierarchy": True,
               "lowlevel_p": "qp", "lowlevel_p_pd": "qp",
               "G_p_pd": "acceleration", "trajopt_max_iter": 100, "trajopt_ftol": 1e-3,
-              "optimum_restarts": True, "warm_start_check": True, "tuning_rollouts": 20,
+              "optimum_restarts": True, "warm_start_check": True, "tuning_rollouts": 20, "cross_starts": True,
               "plot_rollouts": 5, "figures": True},
     run=run, validate=_validate))

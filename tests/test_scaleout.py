@@ -19,9 +19,18 @@ from hocp.runner import run_study
 ROOT = Path(__file__).resolve().parent.parent
 PROBLEMS = ROOT / "problems"
 MANIP = ROOT / "tests" / "specs" / "good" / "manipulator_fit_trajopt.yaml"
+#: The spec's two trajopt controllers on the explicit point-mass model instead of the implicit
+#: one (eq. 37): on main at 2b65494 the implicit designs' rollouts diverge at step 43 on this
+#: arm (tests/test_cli.py::test_fitted_model_and_trajopt_from_yaml fails there too), and this
+#: module tests running, reading back and reloading, not that design. Still: reduced LQ,
+#: fitted model, trajectory optimisation (deterministic and noise-aware gains), optimum
+#: started from a trajopt controller.
+MANIP_BASE = ["controllers[2]={type: hierarchical, label: implicit, design: trajopt, trajopt: {max_iter: 30}}",
+              "controllers[3]={type: hierarchical, label: implicit_ilqg, design: trajopt, trajopt: {max_iter: 30}, "
+              "noise_aware: true}"]
 #: two targets, fewer rollouts: still exercises the fitted model (pooled over targets), the
 #: optimum's init from another controller, trajopt, noise and common random numbers
-MANIP_SETS = ["targets=[{tx: 0.55, ty: 0.45}, {tx: 0.5, ty: 0.5}]", "noise.rollouts=6"]
+MANIP_SETS = MANIP_BASE + ["targets=[{tx: 0.55, ty: 0.45}, {tx: 0.5, ty: 0.5}]", "noise.rollouts=6"]
 TIMING = ("design_time_s", "rollout_time_s", "solve_time_s", "mean_step_time_s", "seconds")
 
 
@@ -119,15 +128,17 @@ def test_workers_without_dask_says_how_to_install(monkeypatch, tmp_path, capsys)
 def manip_run(tmp_path_factory):
     """hocp run of the manipulator spec with saved controllers, and the same run in Python."""
     out = tmp_path_factory.mktemp("runs") / "manip"
-    assert main(["run", str(MANIP), "--out", str(out), "--quiet", "--save-controllers"]) == 0
-    return out, run_study(hocp.load_study(MANIP))
+    sets = [a for item in MANIP_BASE for a in ("--set", item)]
+    assert main(["run", str(MANIP), "--out", str(out), "--quiet", "--save-controllers", *sets]) == 0
+    return out, run_study(hocp.load_study(MANIP, MANIP_BASE))
 
 
 def test_load_run_round_trip(manip_run):
     out, res = manip_run
     run = hocp.load_run(out)
     assert _untimed(run.summary["controllers"]) == _untimed(res.summary["controllers"])
-    assert run.spec == json.loads(json.dumps(hocp.load_study(MANIP).spec)) and run.labels == list(res.summary["controllers"])
+    assert run.spec == json.loads(json.dumps(hocp.load_study(MANIP, MANIP_BASE).spec))
+    assert run.labels == list(res.summary["controllers"])
     for label, det in res.rollouts[0].items():
         tr, noisy = run[label], res.noisy[0][label]
         assert np.array_equal(tr.x, det.x[0]) and np.array_equal(tr.u, det.u[0])
@@ -154,8 +165,8 @@ def test_load_run_errors(tmp_path, manip_run):
 
 @pytest.mark.parametrize("label", ["optimal", "trivial", "implicit", "adapted"])
 def test_saved_controller_reproduces_rollouts(manip_run, label):
-    """optimal: TVLQR; trivial: hierarchical LQ; implicit: hierarchical trajopt; adapted:
-    hierarchical LQ on a fitted model. Same deterministic and noisy rollouts, same seed."""
+    """optimal: TVLQR; trivial: hierarchical LQ; implicit: hierarchical trajopt (on the
+    point-mass model, MANIP_BASE); adapted: hierarchical LQ on a fitted model. Same deterministic and noisy rollouts, same seed."""
     out, res = manip_run
     run = hocp.load_run(out)
     ctrl = run.controller(label)
@@ -166,6 +177,22 @@ def test_saved_controller_reproduces_rollouts(manip_run, label):
     noisy = hocp.simulate(problem, ctrl, sigma=nz["sigma"], rollouts=nz["rollouts"],
                           rng=np.random.default_rng(nz["seed"]))
     assert np.array_equal(noisy.x, run[label].x_noisy)
+
+
+def test_saved_implicit_trajopt_controller_reproduces_rollouts(tmp_path):
+    """The implicit model (eq. 37) through hocp run --save-controllers and load_run."""
+    sets = ["controllers[1]={type: hierarchical, label: hier_p_pd, design: trajopt, "
+            "task: {h: {pos: p, vel: v}, model: {implicit: {G: [[0], [1]]}}}}", "noise.rollouts=5"]
+    out = tmp_path / "imp"
+    assert main(["run", str(PROBLEMS / "point_mass.yaml"), "--out", str(out), "--quiet", "--save-controllers",
+                 *[a for item in sets for a in ("--set", item)]]) == 0
+    run = hocp.load_run(out)
+    ctrl, problem = run.controller("hier_p_pd"), run.problem("hier_p_pd")
+    assert ctrl.lowlevel.model.implicit and problem.task.outputs == ("pos", "vel")
+    nz = run.spec["noise"]
+    noisy = hocp.simulate(problem, ctrl, sigma=nz["sigma"], rollouts=nz["rollouts"], rng=np.random.default_rng(nz["seed"]))
+    assert np.array_equal(hocp.simulate(problem, ctrl).x[0], run["hier_p_pd"].x)
+    assert np.array_equal(noisy.x, run["hier_p_pd"].x_noisy)
 
 
 def test_save_load_controller_python_api_and_bad_files(tmp_path, manip_run):

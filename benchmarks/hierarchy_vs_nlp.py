@@ -20,7 +20,15 @@ Hierarchy rows (everything from the Problem object on is timed, construction inc
 NLP rows: ``OptimalControl(problem)`` (transcription + nlpsol, expand=True) + ``solve()``;
 "solve only" excludes the construction. Ratios are NLP time / hierarchy time (medians).
 
-    python benchmarks/hierarchy_vs_nlp.py [--repeats 5]
+Figure 6 rows (``--fig6``): the study's own objects, built once (the targets are CasADi
+parameters): per target, the hierarchies' design time (continuation + iLQR on v, cross-starts
+excluded) against the NLP's zero-start IPOPT solve, side by side in the same process, with
+the CasADi VM and with C code generation (``--codegen``; the build times are reported apart).
+3-link arm rows (``--arm3``): a planar 3-link arm (no gravity), y = [p; pd], implicit model,
+4 reaches of 15 cm; design vs the NLP's solve, and the gap to the better of the NLP's zero
+and hierarchy starts.
+
+    python benchmarks/hierarchy_vs_nlp.py [--repeats 5] [--fig6] [--codegen] [--arm3]
 """
 from __future__ import annotations
 
@@ -109,11 +117,83 @@ def machine() -> str:
             f"numpy {np.__version__}, casadi {ca.__version__}, clarabel {clarabel.__version__}")
 
 
+def fig6_rows(codegen: bool) -> None:
+    """Per-target design and solve times of the Figure 6 study's objects (module docstring)."""
+    from hocp.studies import STUDIES, fig6
+    o = dict(STUDIES["fig6_arm_reaching"].defaults)
+    o["_codegen"] = codegen
+    setup = fig6.reaching_setup(o)
+    t0 = time.perf_counter()
+    solvers = fig6.build_solvers(o, setup)
+    build = time.perf_counter() - t0
+    rows = {k: [] for k in ("y_p", "y_p_pd", "nlp")}
+    gaps = {k: [] for k in fig6.HIERARCHIES}
+    for i, target in enumerate(setup["targets"]):
+        pr = fig6._problem(setup, "y_p", target)
+        sol = solvers["ocp"].bind(pr).solve(None)
+        rows["nlp"].append(sol.solve_time_s)
+        for key in fig6.HIERARCHIES:
+            _, res, secs, _ = fig6._hierarchy(solvers, setup, key, target, o)
+            rows[key].append(secs)
+            gaps[key].append(res.cost.total / sol.cost.total - 1)
+    med = {k: float(np.median(v)) for k, v in rows.items()}
+    print(f"\nFigure 6, {'C code generation' if codegen else 'CasADi VM'} (build once: {build:.1f} s for the NLP, "
+          f"two low levels and their augmented plants{', compile included' if codegen else ''}):\n")
+    print("| | median per target [ms] | min / max [ms] | median / NLP solve | median gap to the zero-start NLP |")
+    print("|---|---:|---:|---:|---:|")
+    for k in ("nlp", "y_p", "y_p_pd"):
+        g = f"{100 * np.median(gaps[k]):+.1f}%" if k in gaps else "-"
+        print(f"| {'NLP zero-start solve' if k == 'nlp' else 'design ' + k} | {1e3 * med[k]:.0f} | "
+              f"{1e3 * min(rows[k]):.0f} / {1e3 * max(rows[k]):.0f} | {med[k] / med['nlp']:.2f} | {g} |")
+
+
+def arm3_rows() -> None:
+    """The 3-link arm reaches of the module docstring."""
+    from hocp.plants import make_plant
+    n, R = 3, 2e-4
+    pl = make_plant("planar_manipulator", {"n": n})
+    S, sig = pl.sym, pl.signals
+    task = hocp.Task(pl, ca.vertcat(sig["hand_x"], sig["hand_y"], sig["hand_vx"], sig["hand_vy"]),
+                     outputs=["px", "py", "vx", "vy"])
+    x0 = np.concatenate([[0.3, 0.9, 0.9], np.zeros(n)])
+    p0 = np.array(ca.Function("p", [S.x, S.p], [ca.vertcat(sig["hand_x"], sig["hand_y"])])(x0, S.param_vector())).ravel()
+    G = ca.vertcat(ca.SX.zeros(2, 2), ca.SX.eye(2))
+    print("\n3-link arm, y = [p; pd], implicit model (eq. 37), 100 steps of 5 ms:\n")
+    print("| reach | design [ms] | NLP solve [ms] | ratio | gap |")
+    print("|---|---:|---:|---:|---:|")
+    for ang in np.linspace(0, 2 * np.pi, 4, endpoint=False):
+        tgt = p0 + 0.15 * np.array([np.cos(ang), np.sin(ang)])
+        y = task.y
+        cost = hocp.Cost(S, task=task, terminal_y=10 * ((y[0] - tgt[0]) ** 2 + (y[1] - tgt[1]) ** 2)
+                         + 0.1 * (y[2] ** 2 + y[3] ** 2), R=R)
+        pr = hocp.Problem(pl, task, cost, dt=0.005, steps=100, x0=x0)
+        ll = hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(task, G))
+        t0 = time.perf_counter()
+        res = HighLevelTrajOpt(ll, ftol=1e-4).solve()
+        td = time.perf_counter() - t0
+        oc = OptimalControl(pr)
+        s0, s1 = oc.solve(None), oc.solve((res.x, res.u))
+        Jo = min(s.cost.total for s in (s0, s1) if s.success)
+        print(f"| {np.degrees(ang):.0f} deg | {1e3 * td:.0f} | {1e3 * s0.solve_time_s:.0f} | "
+              f"{td / s0.solve_time_s:.2f} | {100 * (res.cost.total / Jo - 1):+.1f}% |")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--fig6", action="store_true", help="the Figure 6 rows")
+    ap.add_argument("--codegen", action="store_true", help="Figure 6 with C code generation too")
+    ap.add_argument("--arm3", action="store_true", help="the 3-link arm rows")
     args = ap.parse_args(argv)
     print(f"Machine: {machine()}. Run on {time.strftime('%Y-%m-%d')}; medians of {args.repeats}.\n")
+    if args.fig6:
+        fig6_rows(False)
+        if args.codegen:
+            fig6_rows(True)
+    if args.arm3:
+        arm3_rows()
+    if args.fig6 or args.arm3:
+        return
     print("| plant | hierarchy | hierarchy solve [ms] | + rollout = total [ms] | J hierarchy | "
           "NLP build+solve [ms] | NLP solve only [ms] | J NLP | ratio total | ratio solve only | notes |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")

@@ -50,7 +50,7 @@ PENALTY_WEIGHT = 1e6
 ACTIVE_SET_ITERATIONS = 6
 #: the compiled solve takes the eq. 15 fallback only when its solution misses the scaled X u = c
 #: by more than this (relative): the QP is then certainly infeasible
-INFEASIBLE_MISS = 1e-3
+INFEASIBLE_MISS = 1e-5
 _EPS = 1e-12          # regularisation of the dual block (rows of X that vanish)
 _TOL = 1e-9           # feasibility / sign tolerances of the scaled problem
 
@@ -229,43 +229,49 @@ def masked_solve_sx(X, c, W, d, lb, ub, lo, up, mode, lam: float = PENALTY_WEIGH
     return u, nu, g, (H, E, e)
 
 
+def _pdas_sx(X, c, W, d, lbv, ubv, fin_lb, fin_ub, lo, up, mode: int, iterations: int):
+    """``iterations`` active-set steps from (lo, up), frozen once the set repeats; (u, lo, up,
+    ok) with ok the checked convergence."""
+    done = ca.SX(0)
+    u = g = None
+    for _ in range(iterations):
+        u_k, _, g_k, (H, E, e) = masked_solve_sx(X, c, W, d, lbv, ubv, lo, up, mode)
+        trial = u_k - g_k / ca.diag(H)
+        lo_n = ca.if_else(done, lo, (trial < lbv) * fin_lb)
+        up_n = ca.if_else(done, up, (trial > ubv) * fin_ub)
+        same = ca.logic_and(ca.mmax(ca.fabs(lo_n - lo)) == 0, ca.mmax(ca.fabs(up_n - up)) == 0)
+        u = u_k if u is None else ca.if_else(done, u, u_k)
+        g = g_k if g is None else ca.if_else(done, g, g_k)
+        done = ca.logic_or(done, same)
+        lo, up = lo_n, up_n
+    ok = ca.logic_and(done, _check(u, g, ca.diag(H), E, e, lbv - 1e300 * (1 - fin_lb),
+                                   ubv + 1e300 * (1 - fin_ub), lo, up, mode, ca))
+    return u, lo, up, ok
+
+
 def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERATIONS):
-    """The compiled solve: ``iterations`` active-set steps on eq. 7 from (lo0, up0) and, if
-    they do not converge to a checked solution, the same on the eq. 15 fallback. Returns
-    (u, lo, up, mode, ok) as SX; ``ok`` 0 means neither converged (the caller falls back to
-    the stepwise reference)."""
+    """The compiled solve: active-set steps on eq. 7 from the warm start (lo0, up0), then, if
+    they do not converge to a checked solution, from no active bound (a warm start from a
+    quite different step can cycle where a cold one settles in 2-3 steps), then the eq. 15
+    fallback. Returns (u, lo, up, mode, ok) as SX; ``ok`` 0 means nothing checked out (the
+    caller falls back to the stepwise reference)."""
     n = W.shape[0]
     fin_lb = ca.DM([1.0 if np.isfinite(v) else 0.0 for v in np.asarray(lb, float).ravel()])
     fin_ub = ca.DM([1.0 if np.isfinite(v) else 0.0 for v in np.asarray(ub, float).ravel()])
     lbv = ca.DM(np.where(np.isfinite(lb), lb, 0.0))
     ubv = ca.DM(np.where(np.isfinite(ub), ub, 0.0))
-    outs = []
-    for mode in (1, 0):
-        lo, up = lo0 * fin_lb, up0 * fin_ub
-        done = ca.SX(0)
-        u = g = None
-        for _ in range(iterations):
-            u_k, _, g_k, (H, E, e) = masked_solve_sx(X, c, W, d, lbv, ubv, lo, up, mode)
-            Hd = ca.diag(H)
-            trial = u_k - g_k / Hd
-            lo_n = ca.if_else(done, lo, (trial < lbv) * fin_lb)
-            up_n = ca.if_else(done, up, (trial > ubv) * fin_ub)
-            same = ca.logic_and(ca.mmax(ca.fabs(lo_n - lo)) == 0, ca.mmax(ca.fabs(up_n - up)) == 0)
-            u = u_k if u is None else ca.if_else(done, u, u_k)
-            g = g_k if g is None else ca.if_else(done, g, g_k)
-            done = ca.logic_or(done, same)
-            lo, up = lo_n, up_n
-        ok = ca.logic_and(done, _check(u, g, ca.diag(H), E, e, lbv - 1e300 * (1 - fin_lb),
-                                       ubv + 1e300 * (1 - fin_ub), lo, up, mode, ca))
-        outs.append((u, lo, up, ok))
-    (u1, lo1, up1, ok1), (u0, lo0_, up0_, ok0) = outs
+    zero = ca.SX.zeros(n, 1)
+    args = (X, c, W, d, lbv, ubv, fin_lb, fin_ub)
+    uw, low, upw, okw = _pdas_sx(*args, lo0 * fin_lb, up0 * fin_ub, 1, iterations)
+    uc, loc, upc, okc = _pdas_sx(*args, zero, zero, 1, iterations)
+    u0, lo0_, up0_, ok0 = _pdas_sx(*args, zero, zero, 0, iterations)
     # the fallback answers only a clearly infeasible QP: its solution then misses X u = c by
     # much more than its penalty leaves (~1e-6 relative); a QP whose active-set iteration did
     # not settle but which is feasible is left to the stepwise solve (ok = 0)
-    Xs_, cs_ = X * ca.repmat(QPScaling.scales(X, W, ca)[1], 1, X.shape[1]), c * QPScaling.scales(X, W, ca)[1]
+    rs = QPScaling.scales(X, W, ca)[1]
+    Xs_, cs_ = X * ca.repmat(rs, 1, X.shape[1]), c * rs
     miss = ca.mmax(ca.fabs(ca.mtimes(Xs_, u0) - cs_)) if X.shape[0] else ca.SX(0)
     ok0 = ca.logic_and(ok0, miss > INFEASIBLE_MISS * (1 + ca.mmax(ca.fabs(cs_))))
-    u = ca.if_else(ok1, u1, u0)
-    lo = ca.if_else(ok1, lo1, lo0_)
-    up = ca.if_else(ok1, up1, up0_)
-    return u, lo, up, ok1, ca.logic_or(ok1, ok0)
+    ok1 = ca.logic_or(okw, okc)
+    pick = lambda a, b, z: ca.if_else(okw, a, ca.if_else(okc, b, z))  # noqa: E731
+    return pick(uw, uc, u0), pick(low, loc, lo0_), pick(upw, upc, up0_), ok1, ca.logic_or(ok1, ok0)

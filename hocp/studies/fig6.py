@@ -17,36 +17,36 @@ with a small co-contraction: a0 = argmin ||a - ``rest_activation``||^2 s.t. join
 m(q) T(a, l(q), 0) = 0 (IPOPT), so x0 = [q_start, 0, 0, a0] is an equilibrium of
 u = a0. Every controller starts from this x0.
 
+Built once per study (``build_solvers``; the targets are CasADi parameters, every object is
+bound to each target with ``bind``): the NLP, and per hierarchy its low level and the
+augmented plant of its trajectory optimiser (compiled Functions; C code with ``--codegen``).
+
 Controllers (per target):
 
-- ``y_p``: y = p (hand position), implicit model (eq. 37) y' = H a~ + v (G = I, v: the
-  control-induced hand velocity of one step), predictive a~, B~ (H B = 0 for this
-  third-order plant), low level ``lowlevel_p`` (default ``qp``: eq. 7 with u in [0, 1] by
-  Clarabel, falling back to the penalty form eq. 15 where infeasible; counts reported).
-- ``y_p_pd``: y = [p; pd]. With one activation time constant H B~ = L(x) D(x) with D the
-  2 x 6 map dqdd/da, so rank 2 < 4: with ``G_p_pd`` = ``acceleration`` (default, G = [0; I],
-  v a 2-D hand-acceleration ("force") command, eq. 51; n_v = 2 = rank H B~) the QP is
-  infeasible at (almost) every step (``qp_infeasible_steps`` reports the check), so the
-  default low level ``lowlevel_p_pd`` is the penalty form eq. 15, which the paper prescribes
-  for a rank-deficient H B (it equals the QP-with-fallback to 1e-5 relative, without a
-  failed QP per step). ``identity`` gives G = I (4 high-level controls, 2 without effect).
-  Since the row spaces of H B~ for y = p and y = [p; pd] coincide, both hierarchies can
-  realise the same controls u = argmin u^T R u s.t. D u = w; they differ in what the high
-  level sees (feedback on p only, or on p and pd) and in the optimiser's path.
+- ``y_p``: y = p (hand position), implicit model (eq. 37) with G = I (v: the control-induced
+  hand velocity of one step), predictive a~, B~ (H B = 0 for this third-order plant).
+- ``y_p_pd``: y = [p; pd], implicit model with ``G_p_pd`` = ``acceleration`` (default,
+  G = [0; I]: v a 2-D hand-acceleration ("force") command, eq. 51) or ``identity``. The
+  position rows are implied by the velocity rows (p' = pd, eq. 52) and left out of the
+  constraint (hocp.lowlevel), so the QP is feasible; since the row spaces of H B~ for y = p
+  and y = [p; pd] coincide, both hierarchies can realise the same controls; they differ in
+  what the high level sees (feedback on p only, or on p and pd).
+- Both low levels (``lowlevel_p``, ``lowlevel_p_pd``, default ``qp``): the bounded QP of
+  eq. 7, exact (Clarabel then the active-set polish; eq. 15 with hard bounds where it is
+  infeasible), with the recruitment potential of eq. 12 (a_min = 0.01) on the activations.
 - Both high levels: trajectory optimisation of v through the augmented plant
-  (:class:`hocp.highlevel.trajopt.HighLevelTrajOpt`, iLQR with KKT sensitivities), started from the
-  v that reproduces the rest activation a0 (the "hold" command; the penalty form has zero
-  gradient at u = 0), at most ``trajopt_max_iter`` steps, ftol = ``trajopt_ftol`` times the
-  optimum's cost (J is O(1e-5): hocp's default absolute ftol would stop at once). Feedback
-  v = v_bar + K_y (y - y_bar), K_y = K_x H^+ (hocp.highlevel.trajopt), K_x from a last backward pass
-  at the least regularisation that keeps Q_vv positive definite, iLQG-style noise-aware for
-  sigma = ``noise_sigma`` when ``noise_aware_hierarchy`` (the paper pairs the implicit method
-  with its iLQG method, Section 3.4).
+  (:class:`hocp.highlevel.trajopt.HighLevelTrajOpt`: iLQR, continuation on the control-cost
+  weight 1000 ... 1), from v = 0, at most ``trajopt_max_iter`` steps per stage, relative
+  ftol ``trajopt_ftol``; with ``cross_starts`` each is then re-optimised from the other's
+  controls and keeps the lower cost. Feedback v = v_bar + K_y (y - y_bar), K_y = K_x H^+;
+  with ``noise_aware_hierarchy`` the gains are the best on ``tuning_rollouts`` training
+  rollouts (seeds apart from the evaluation's) among gains designed for sigma in 0, 0.5, 1, 2.
 - ``optimal``: the full NLP (:class:`hocp.optimal.OptimalControl`, IPOPT, objective scaled
   by 0.1 / r) solved from u = 0 and re-solved from each hierarchy's trajectory; the lowest
-  cost is the optimum (the NLP has local minima). Feedback: time-varying LQR around it,
-  iLQG-style noise-aware gains with sigma = ``noise_sigma`` when ``noise_aware`` (the paper's
-  optimum is iLQG under 100% noise).
+  cost is the optimum (the NLP has local minima). Its deterministic rollout is that optimum;
+  under noise (``noise_aware``) its feedback is the best on the training rollouts among TVLQR
+  gains for the same sigmas and the iLQG nominal with its gains
+  (:func:`hocp.optimal.noise_tuned_feedback`).
 - ``warm_start_check``: each hierarchy is also optimised from the v that reproduces the
   optimum's u (``cost_warm``): how close the hierarchical family can get to the optimum.
 
@@ -56,25 +56,28 @@ to [0, 1], common random numbers across controllers (seed ``[seed, target]``).
 summary.json ``study`` keys (costs in hocp's convention, J above; lengths in m):
 
 - ``cost``, ``cost_noisy`` {y_p, y_p_pd, optimal}: means over targets (deterministic; noisy
-  means over rollouts and targets); ``cost_per_target``, ``cost_noisy_per_target`` (lists)
+  means over rollouts and targets); ``cost_per_target``, ``cost_noisy_per_target``,
+  ``cost_noisy_median_per_target`` (lists)
 - ``gap``, ``gap_noisy`` {y_p, y_p_pd}: mean cost / mean optimal cost - 1;
-  ``gap_per_target``, ``gap_noisy_per_target``
+  ``gap_per_target``, ``gap_noisy_per_target``, ``gap_noisy_median_over_targets``
 - ``cost_warm``, ``gap_warm`` {y_p, y_p_pd} (with ``warm_start_check``)
 - ``activation_similarity`` {y_p, y_p_pd}: Pearson correlation of the deterministic
   (open-loop) control maps u (targets x time x muscles, flattened) with the optimum's;
   ``activation_similarity_temporal``: mean over muscles and targets of the correlation of the
   time courses (where both vary); ``activation_similarity_muscle`` {c: {muscle: r}}
 - ``final_error``, ``final_error_noisy`` {c}: mean |p(T) - p*|; ``final_error_per_target``
-- ``lowlevel`` {y_p, y_p_pd}: form, G, statuses and fallbacks of the deterministic and
-  noisy rollouts (counts of steps), ``qp_infeasible_steps`` / ``steps`` (QP check along the
-  deterministic y_p_pd trajectories)
+- ``lowlevel`` {y_p, y_p_pd}: form, G, statuses and fallbacks of the deterministic and noisy
+  rollouts (counts of steps), ``steps``, ``trajopt_rollouts`` (compiled / stepwise / resumed
+  steps), ``compiled_vs_clarabel_max_du`` (the designed, compiled trajectories replayed with
+  Clarabel at every step)
 - ``u_range`` {c}: [min, max] of the commanded and applied controls over all rollouts
-- ``cost_y_p_penalty``, ``gap_y_p_penalty`` (with ``y_p_penalty_check``): y = p with the
-  penalty low level, the form y = [p; pd] uses (isolates the choice of y from the form)
-- ``trajopt`` {y_p, y_p_pd}: statuses (counts), iterations, final_mu (the optimiser's last
-  regularisation), feedback_mu (the one of the gains used) and gains_noise_sigma (the
-  sigma the gains were designed for; 0 if that pass failed) per target, seconds
-- ``optimal_nlp``: statuses of the zero start, ``best_start`` per target, seconds
+- ``trajopt`` {y_p, y_p_pd}: statuses (counts), iterations and iterations per stage,
+  feedback_mu, the chosen gains and their training costs, per target
+- ``optimal_nlp``: statuses of the zero start, ``best_start`` per target, the chosen feedback
+  and its training costs
+- ``timing``: {y_p, y_p_pd: {build_s, design_s, feedback_s}, optimal: {build_s, solve_s (the
+  zero-start NLP), restarts_s, feedback_s}} (lists per target), ``design_over_solve`` (ratio
+  of the medians)
 - ``targets`` (n x 2), ``start_hand``, ``x0``, ``rest_activation``, ``R_hocp`` (diag of
   R_h), ``dt``, ``steps``, ``r``, ``noise_sigma``, ``rollouts``, ``seed``, ``seconds``
 """
@@ -241,21 +244,30 @@ def _cross_started(solvers, setup, target, o, designs: dict) -> dict:
 
 def _tuned_hierarchy(opt, res, key, o, i) -> tuple:
     """Gains for the noise (module docstring): the policy with gains designed for each of the
-    design noise levels, the one with the lowest mean cost on training rollouts (the same
-    procedure as the optimum's); (controller, record)."""
+    design noise levels, the one with the lowest mean cost on training rollouts (seeds apart
+    from the evaluation's; the same procedure as the optimum's), the rollouts run by the
+    compiled closed loop (a rollout with a step that does not check out: stepwise);
+    (controller, record)."""
     from ..controllers import HierarchicalController
-    from ..simulate import best_under_noise
     if not (o["noise_aware_hierarchy"] and o["noise_sigma"] > 0):
         return opt.controller(res, LABELS[key]), {"chosen": "gains_sigma_0", "mean_cost": {}}
-    cands = {}
+    pols = {}
     for sd in TUNING_SIGMAS:
         try:
-            cands[f"gains_sigma_{sd:g}"] = HierarchicalController(opt.lowlevel, opt.policy(res, sd), label=LABELS[key])
+            pols[f"gains_sigma_{sd:g}"] = opt.policy(res, sd)
         except HocpError:
             continue
-    seed = int(np.random.default_rng([o["seed"], i, 2]).integers(2**62))
-    name, means = best_under_noise(opt.lowlevel.problem, cands, o["noise_sigma"], rollouts=o["tuning_rollouts"], seed=seed)
-    return cands[name], {"chosen": name, "mean_cost": means}
+    rng = np.random.default_rng(int(np.random.default_rng([o["seed"], i, 2]).integers(2**62)))
+    eps = rng.standard_normal((o["tuning_rollouts"], opt.N, opt.n_u))
+    means = {}
+    for name, pol in pols.items():
+        J, good = opt.plant.noisy_costs(pol, o["noise_sigma"], eps)
+        for r in np.nonzero(~good)[0]:
+            J[r] = opt.plant.noisy_cost_stepwise(pol, o["noise_sigma"], eps[r])
+        means[name] = float(np.mean(J))
+    name = min(means, key=means.get)
+    return (HierarchicalController(opt.lowlevel, pols[name], label=LABELS[key]),
+            {"chosen": name, "mean_cost": means})
 
 
 def _best(sols: dict) -> str:

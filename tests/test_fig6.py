@@ -209,3 +209,12 @@ def test_full_size_study():
         assert s["gap"][c] < 0.05
     assert s["gap_noisy"]["y_p_pd"] < s["gap_noisy"]["y_p"]
     assert s["final_error"]["optimal"] < 0.01
+    # the numbers docs/reproduction.md states (its machine-readable block)
+    import re
+    import yaml
+    doc = (ROOT / "docs" / "reproduction.md").read_text()
+    ref = yaml.safe_load(re.findall(r"## Machine-readable values\s+```yaml\n(.*?)```", doc, re.S)[0])["fig6_arm_reaching"]
+    for key in ("gap", "gap_noisy", "activation_similarity"):
+        for c in fig6.HIERARCHIES:
+            np.testing.assert_allclose(s[key][c], ref[key][c], rtol=2e-3, atol=1e-4)
+    np.testing.assert_allclose(s["cost"]["optimal"], ref["cost_optimal"], rtol=1e-3)

@@ -62,6 +62,25 @@ class Trajectory:
         return self.lo | self.up
 
 
+def _well_conditioned(X, W):
+    """1 when X W^-1 X^T has a Cholesky factor whose smallest squared pivot exceeds 1e-10 of
+    the largest (and of its largest entry): the test of the stepwise explicit solve."""
+    S = ca.mtimes(X, ca.solve(W, X.T))
+    n = S.shape[0]
+    L = [[ca.SX(0)] * n for _ in range(n)]
+    piv = []
+    for j in range(n):
+        s = S[j, j] - sum((L[j][k] ** 2 for k in range(j)), ca.SX(0))
+        piv.append(s)
+        r = ca.sqrt(ca.fmax(s, 1e-300))
+        L[j][j] = r
+        for i in range(j + 1, n):
+            L[i][j] = (S[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / r
+    piv = ca.vertcat(*piv)
+    return ca.logic_and(ca.mmin(piv) > 0,
+                        ca.mmin(piv) > 1e-10 * ca.fmax(ca.mmax(piv), ca.mmax(ca.fabs(S))))
+
+
 class AugmentedPlant:
     """Rollouts, costs and derivatives of the plant closed by ``lowlevel`` (module doc)."""
 
@@ -168,9 +187,9 @@ class AugmentedPlant:
             zero = ca.SX.zeros(n_u, 1)
             u, _ = sensitivity_expressions(ll, x, v, p, zero, zero, ca.SX(1))
             lo, up, mode = zero, zero, ca.SX(1)
-            res = ca.mmax(ca.fabs(ca.mtimes(X, u) - c)) if X.shape[0] else ca.SX(0)
-            scale = ca.mmax(ca.fabs(c)) + ca.mmax(ca.fabs(X)) * ca.mmax(ca.fabs(u)) + 1e-300
-            ok = res <= 1e-9 * scale
+            # the stepwise twin takes a pseudo-inverse where X W^-1 X^T is near singular (relative
+            # pivot <= 1e-10, hocp.lowlevel.solvers): those steps are left to it
+            ok = _well_conditioned(X, W) if X.shape[0] else ca.SX(1)
         xn = pr.F(x, u, p)
         return ca.Function("closed_loop_step", [x, col, alpha, p, t, s],
                            [xn, u, v, lo, up, mode, ok, self._running(t, x, u, p, s)])

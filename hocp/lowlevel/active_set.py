@@ -118,26 +118,26 @@ def _problem_data(X, c, W, d, mode, lam, lib):
 
 
 def _masked_np(H, h, E, e, lb, ub, lo, up):
-    """u, nu and the reduced gradient g for one active set (numpy)."""
+    """u, nu and the reduced gradient g for one active set (numpy; one KKT solve)."""
     free = ~(lo | up)
     b = np.where(lo, lb, 0.0) + np.where(up, ub, 0.0)
-    b = np.where(free, 0.0, b)
+    b[free] = 0.0
     u = b.copy()
     f = np.nonzero(free)[0]
-    nu = np.zeros(E.shape[0])
+    m = E.shape[0]
+    nu = np.zeros(m)
     if f.size:
-        Hff = H[np.ix_(f, f)]
-        r = -(h + H @ b)[f]
-        if E.shape[0]:
+        K = np.empty((f.size + m, f.size + m))
+        K[:f.size, :f.size] = H[np.ix_(f, f)]
+        if m:
             Ef = E[:, f]
-            HiE = np.linalg.solve(Hff, Ef.T)
-            S = Ef @ HiE + _EPS * np.eye(E.shape[0])
-            nu = np.linalg.solve(S, Ef @ np.linalg.solve(Hff, r) - (e - E @ b))
-            u[f] = np.linalg.solve(Hff, r) - HiE @ nu
-        else:
-            u[f] = np.linalg.solve(Hff, r)
-    elif E.shape[0]:
-        nu = np.linalg.lstsq(E @ E.T + _EPS * np.eye(E.shape[0]), -(E @ (H @ u + h)), rcond=None)[0]
+            K[:f.size, f.size:], K[f.size:, :f.size] = Ef.T, Ef
+            K[f.size:, f.size:] = -_EPS * np.eye(m)
+        rhs = np.concatenate([-(h + H @ b)[f], e - E @ b]) if m else -(h + H @ b)[f]
+        s = np.linalg.solve(K, rhs)
+        u[f], nu = s[:f.size], s[f.size:]
+    elif m:
+        nu = np.linalg.lstsq(E @ E.T + _EPS * np.eye(m), -(E @ (H @ u + h)), rcond=None)[0]
     g = H @ u + h + E.T @ nu
     return u, nu, g
 
@@ -167,29 +167,33 @@ def _scaled_np(X, c, W, d):
 
 
 def qp_solve(X, c, W, d, lb, ub, lo=None, up=None, *, mode: int = 1,
-             max_iter: int = 20) -> ActiveSetResult:
+             max_iter: int = 20, scaled=None) -> ActiveSetResult:
     """One problem (``mode`` 1: eq. 7, 0: the eq. 15 fallback) by the primal-dual active-set
     method in numpy, from the warm start (lo, up) (default: no bound active). The method can
     cycle from a poor start: ``converged`` False then (the caller starts it again from an
-    interior-point solution's active set, see :class:`~hocp.lowlevel.LowLevelController`)."""
-    X, c, W, d = (np.asarray(a, float) for a in (X, c, W, d))
+    interior-point solution's active set, see :class:`~hocp.lowlevel.LowLevelController`).
+    ``scaled``: the output of :func:`_scaled_np` for these data, when the caller has it."""
     lb, ub = np.asarray(lb, float), np.asarray(ub, float)
-    n = W.shape[0]
+    if scaled is None:
+        X, c, W, d = (np.asarray(a, float) for a in (X, c, W, d))
+        scaled = _scaled_np(X, c, W, d)
+    Xs, cs, Ws, ds, w, rs = scaled
+    n = Ws.shape[0]
     lo = (np.zeros(n, bool) if lo is None else np.asarray(lo, bool)) & np.isfinite(lb)
     up = (np.zeros(n, bool) if up is None else np.asarray(up, bool)) & np.isfinite(ub) & ~lo
-    Xs, cs, Ws, ds, w, rs = _scaled_np(X, c, W, d)
     H, h, E, e = _problem_data(Xs, cs, Ws, ds, mode, PENALTY_WEIGHT, np)
     Hd = np.diag(H).copy()
+    fin_lb, fin_ub = np.isfinite(lb), np.isfinite(ub)
     for it in range(1, max_iter + 1):
         u, nu, g = _masked_np(H, h, E, e, lb, ub, lo, up)
         trial = u - g / Hd
-        lo_n, up_n = (trial < lb) & np.isfinite(lb), (trial > ub) & np.isfinite(ub)
+        lo_n, up_n = (trial < lb) & fin_lb, (trial > ub) & fin_ub
         if np.array_equal(lo_n, lo) and np.array_equal(up_n, up):
             ok = _check(u, g, Hd, E, e, lb, ub, lo, up, mode, np)
-            nu_out = nu * rs * w if mode else np.zeros(X.shape[0])
+            nu_out = nu * rs * w if mode else np.zeros(Xs.shape[0])
             return ActiveSetResult(u, nu_out, lo, up, ok, mode, it)
         lo, up = lo_n, up_n
-    return ActiveSetResult(u, np.zeros(X.shape[0]), lo, up, False, mode, max_iter)
+    return ActiveSetResult(u, np.zeros(Xs.shape[0]), lo, up, False, mode, max_iter)
 
 
 def bound_duals(X, W, d, u, nu, lo, up, lb, ub) -> np.ndarray:

@@ -238,11 +238,12 @@ class LowLevelController:
         """Eq. 7 exactly: Clarabel on the scaled QP, then the active-set solve from its active
         set (exact, KKT checked); the eq. 15 fallback (hard bounds) the same way when the QP
         is infeasible. (u, lo, up, status, fallback, duals, mode)."""
-        Xs, cs, Ws, ds, _, _ = _scaled_np(X, c, W, d)
+        scaled = _scaled_np(X, c, W, d)
+        Xs, cs, Ws, ds, _, _ = scaled
         u, z, status = self._qp.solve(Xs, cs, Ws, ds)
         if status in ("optimal", "inaccurate") and np.isfinite(u).all():
             lo, up = self._qp.active_guess(u, z)
-            r = qp_solve(X, c, W, d, self.lb, self.ub, lo, up, mode=1)
+            r = qp_solve(X, c, W, d, self.lb, self.ub, lo, up, mode=1, scaled=scaled)
             if r.converged:
                 duals = bound_duals(X, W, d, r.u, r.nu, r.lo, r.up, self.lb, self.ub)
                 return r.u, r.lo, r.up, "optimal", None, duals, 1
@@ -251,7 +252,7 @@ class LowLevelController:
         u0, z0, st0 = self._qp_fallback.solve(np.zeros((0, len(d))), np.zeros(0), H, h)
         lo, up = (self._qp_fallback.active_guess(u0, z0) if np.isfinite(u0).all()
                   else (np.zeros(len(d), bool),) * 2)
-        r = qp_solve(X, c, W, d, self.lb, self.ub, lo, up, mode=0)
+        r = qp_solve(X, c, W, d, self.lb, self.ub, lo, up, mode=0, scaled=scaled)
         u = r.u if r.converged else np.clip(np.nan_to_num(u0), self.lb, self.ub)
         return u, r.lo, r.up, status, f"qp {status}", None, 0
 

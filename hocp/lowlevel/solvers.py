@@ -15,8 +15,8 @@ _RANK_RTOL = 1e-10
 
 #: Clarabel tolerances for the scaled low-level QP (its defaults are 1e-8 absolute, which on
 #: the unscaled arm QP, objectives 1e-7 to 1e-5, stopped ~1e-3 inside the bounds)
-CLARABEL_TOLERANCES = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11,
-                       "tol_ktratio": 1e-9, "max_iter": 100}
+CLARABEL_TOLERANCES = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9,
+                       "tol_ktratio": 1e-7, "max_iter": 100}
 
 #: Clarabel status -> hocp status vocabulary (DESIGN.md, house style 3).
 CLARABEL_STATUS = {

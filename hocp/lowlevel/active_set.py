@@ -50,7 +50,7 @@ PENALTY_WEIGHT = 1e6
 ACTIVE_SET_ITERATIONS = 6
 #: the compiled solve takes the eq. 15 fallback only when its solution misses the scaled X u = c
 #: by more than this (relative): the QP is then certainly infeasible
-INFEASIBLE_MISS = 1e-3
+INFEASIBLE_MISS = 1e-5
 _EPS = 1e-12          # regularisation of the dual block (rows of X that vanish)
 _TOL = 1e-9           # feasibility / sign tolerances of the scaled problem
 
@@ -118,26 +118,26 @@ def _problem_data(X, c, W, d, mode, lam, lib):
 
 
 def _masked_np(H, h, E, e, lb, ub, lo, up):
-    """u, nu and the reduced gradient g for one active set (numpy)."""
+    """u, nu and the reduced gradient g for one active set (numpy; one KKT solve)."""
     free = ~(lo | up)
     b = np.where(lo, lb, 0.0) + np.where(up, ub, 0.0)
-    b = np.where(free, 0.0, b)
+    b[free] = 0.0
     u = b.copy()
     f = np.nonzero(free)[0]
-    nu = np.zeros(E.shape[0])
+    m = E.shape[0]
+    nu = np.zeros(m)
     if f.size:
-        Hff = H[np.ix_(f, f)]
-        r = -(h + H @ b)[f]
-        if E.shape[0]:
+        K = np.empty((f.size + m, f.size + m))
+        K[:f.size, :f.size] = H[np.ix_(f, f)]
+        if m:
             Ef = E[:, f]
-            HiE = np.linalg.solve(Hff, Ef.T)
-            S = Ef @ HiE + _EPS * np.eye(E.shape[0])
-            nu = np.linalg.solve(S, Ef @ np.linalg.solve(Hff, r) - (e - E @ b))
-            u[f] = np.linalg.solve(Hff, r) - HiE @ nu
-        else:
-            u[f] = np.linalg.solve(Hff, r)
-    elif E.shape[0]:
-        nu = np.linalg.lstsq(E @ E.T + _EPS * np.eye(E.shape[0]), -(E @ (H @ u + h)), rcond=None)[0]
+            K[:f.size, f.size:], K[f.size:, :f.size] = Ef.T, Ef
+            K[f.size:, f.size:] = -_EPS * np.eye(m)
+        rhs = np.concatenate([-(h + H @ b)[f], e - E @ b]) if m else -(h + H @ b)[f]
+        s = np.linalg.solve(K, rhs)
+        u[f], nu = s[:f.size], s[f.size:]
+    elif m:
+        nu = np.linalg.lstsq(E @ E.T + _EPS * np.eye(m), -(E @ (H @ u + h)), rcond=None)[0]
     g = H @ u + h + E.T @ nu
     return u, nu, g
 
@@ -167,29 +167,33 @@ def _scaled_np(X, c, W, d):
 
 
 def qp_solve(X, c, W, d, lb, ub, lo=None, up=None, *, mode: int = 1,
-             max_iter: int = 20) -> ActiveSetResult:
+             max_iter: int = 20, scaled=None) -> ActiveSetResult:
     """One problem (``mode`` 1: eq. 7, 0: the eq. 15 fallback) by the primal-dual active-set
     method in numpy, from the warm start (lo, up) (default: no bound active). The method can
     cycle from a poor start: ``converged`` False then (the caller starts it again from an
-    interior-point solution's active set, see :class:`~hocp.lowlevel.LowLevelController`)."""
-    X, c, W, d = (np.asarray(a, float) for a in (X, c, W, d))
+    interior-point solution's active set, see :class:`~hocp.lowlevel.LowLevelController`).
+    ``scaled``: the output of :func:`_scaled_np` for these data, when the caller has it."""
     lb, ub = np.asarray(lb, float), np.asarray(ub, float)
-    n = W.shape[0]
+    if scaled is None:
+        X, c, W, d = (np.asarray(a, float) for a in (X, c, W, d))
+        scaled = _scaled_np(X, c, W, d)
+    Xs, cs, Ws, ds, w, rs = scaled
+    n = Ws.shape[0]
     lo = (np.zeros(n, bool) if lo is None else np.asarray(lo, bool)) & np.isfinite(lb)
     up = (np.zeros(n, bool) if up is None else np.asarray(up, bool)) & np.isfinite(ub) & ~lo
-    Xs, cs, Ws, ds, w, rs = _scaled_np(X, c, W, d)
     H, h, E, e = _problem_data(Xs, cs, Ws, ds, mode, PENALTY_WEIGHT, np)
     Hd = np.diag(H).copy()
+    fin_lb, fin_ub = np.isfinite(lb), np.isfinite(ub)
     for it in range(1, max_iter + 1):
         u, nu, g = _masked_np(H, h, E, e, lb, ub, lo, up)
         trial = u - g / Hd
-        lo_n, up_n = (trial < lb) & np.isfinite(lb), (trial > ub) & np.isfinite(ub)
+        lo_n, up_n = (trial < lb) & fin_lb, (trial > ub) & fin_ub
         if np.array_equal(lo_n, lo) and np.array_equal(up_n, up):
             ok = _check(u, g, Hd, E, e, lb, ub, lo, up, mode, np)
-            nu_out = nu * rs * w if mode else np.zeros(X.shape[0])
+            nu_out = nu * rs * w if mode else np.zeros(Xs.shape[0])
             return ActiveSetResult(u, nu_out, lo, up, ok, mode, it)
         lo, up = lo_n, up_n
-    return ActiveSetResult(u, np.zeros(X.shape[0]), lo, up, False, mode, max_iter)
+    return ActiveSetResult(u, np.zeros(Xs.shape[0]), lo, up, False, mode, max_iter)
 
 
 def bound_duals(X, W, d, u, nu, lo, up, lb, ub) -> np.ndarray:
@@ -229,43 +233,49 @@ def masked_solve_sx(X, c, W, d, lb, ub, lo, up, mode, lam: float = PENALTY_WEIGH
     return u, nu, g, (H, E, e)
 
 
+def _pdas_sx(X, c, W, d, lbv, ubv, fin_lb, fin_ub, lo, up, mode: int, iterations: int):
+    """``iterations`` active-set steps from (lo, up), frozen once the set repeats; (u, lo, up,
+    ok) with ok the checked convergence."""
+    done = ca.SX(0)
+    u = g = None
+    for _ in range(iterations):
+        u_k, _, g_k, (H, E, e) = masked_solve_sx(X, c, W, d, lbv, ubv, lo, up, mode)
+        trial = u_k - g_k / ca.diag(H)
+        lo_n = ca.if_else(done, lo, (trial < lbv) * fin_lb)
+        up_n = ca.if_else(done, up, (trial > ubv) * fin_ub)
+        same = ca.logic_and(ca.mmax(ca.fabs(lo_n - lo)) == 0, ca.mmax(ca.fabs(up_n - up)) == 0)
+        u = u_k if u is None else ca.if_else(done, u, u_k)
+        g = g_k if g is None else ca.if_else(done, g, g_k)
+        done = ca.logic_or(done, same)
+        lo, up = lo_n, up_n
+    ok = ca.logic_and(done, _check(u, g, ca.diag(H), E, e, lbv - 1e300 * (1 - fin_lb),
+                                   ubv + 1e300 * (1 - fin_ub), lo, up, mode, ca))
+    return u, lo, up, ok
+
+
 def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERATIONS):
-    """The compiled solve: ``iterations`` active-set steps on eq. 7 from (lo0, up0) and, if
-    they do not converge to a checked solution, the same on the eq. 15 fallback. Returns
-    (u, lo, up, mode, ok) as SX; ``ok`` 0 means neither converged (the caller falls back to
-    the stepwise reference)."""
+    """The compiled solve: active-set steps on eq. 7 from the warm start (lo0, up0), then, if
+    they do not converge to a checked solution, from no active bound (a warm start from a
+    quite different step can cycle where a cold one settles in 2-3 steps), then the eq. 15
+    fallback. Returns (u, lo, up, mode, ok) as SX; ``ok`` 0 means nothing checked out (the
+    caller falls back to the stepwise reference)."""
     n = W.shape[0]
     fin_lb = ca.DM([1.0 if np.isfinite(v) else 0.0 for v in np.asarray(lb, float).ravel()])
     fin_ub = ca.DM([1.0 if np.isfinite(v) else 0.0 for v in np.asarray(ub, float).ravel()])
     lbv = ca.DM(np.where(np.isfinite(lb), lb, 0.0))
     ubv = ca.DM(np.where(np.isfinite(ub), ub, 0.0))
-    outs = []
-    for mode in (1, 0):
-        lo, up = lo0 * fin_lb, up0 * fin_ub
-        done = ca.SX(0)
-        u = g = None
-        for _ in range(iterations):
-            u_k, _, g_k, (H, E, e) = masked_solve_sx(X, c, W, d, lbv, ubv, lo, up, mode)
-            Hd = ca.diag(H)
-            trial = u_k - g_k / Hd
-            lo_n = ca.if_else(done, lo, (trial < lbv) * fin_lb)
-            up_n = ca.if_else(done, up, (trial > ubv) * fin_ub)
-            same = ca.logic_and(ca.mmax(ca.fabs(lo_n - lo)) == 0, ca.mmax(ca.fabs(up_n - up)) == 0)
-            u = u_k if u is None else ca.if_else(done, u, u_k)
-            g = g_k if g is None else ca.if_else(done, g, g_k)
-            done = ca.logic_or(done, same)
-            lo, up = lo_n, up_n
-        ok = ca.logic_and(done, _check(u, g, ca.diag(H), E, e, lbv - 1e300 * (1 - fin_lb),
-                                       ubv + 1e300 * (1 - fin_ub), lo, up, mode, ca))
-        outs.append((u, lo, up, ok))
-    (u1, lo1, up1, ok1), (u0, lo0_, up0_, ok0) = outs
+    zero = ca.SX.zeros(n, 1)
+    args = (X, c, W, d, lbv, ubv, fin_lb, fin_ub)
+    uw, low, upw, okw = _pdas_sx(*args, lo0 * fin_lb, up0 * fin_ub, 1, iterations)
+    uc, loc, upc, okc = _pdas_sx(*args, zero, zero, 1, iterations)
+    u0, lo0_, up0_, ok0 = _pdas_sx(*args, zero, zero, 0, iterations)
     # the fallback answers only a clearly infeasible QP: its solution then misses X u = c by
     # much more than its penalty leaves (~1e-6 relative); a QP whose active-set iteration did
     # not settle but which is feasible is left to the stepwise solve (ok = 0)
-    Xs_, cs_ = X * ca.repmat(QPScaling.scales(X, W, ca)[1], 1, X.shape[1]), c * QPScaling.scales(X, W, ca)[1]
+    rs = QPScaling.scales(X, W, ca)[1]
+    Xs_, cs_ = X * ca.repmat(rs, 1, X.shape[1]), c * rs
     miss = ca.mmax(ca.fabs(ca.mtimes(Xs_, u0) - cs_)) if X.shape[0] else ca.SX(0)
     ok0 = ca.logic_and(ok0, miss > INFEASIBLE_MISS * (1 + ca.mmax(ca.fabs(cs_))))
-    u = ca.if_else(ok1, u1, u0)
-    lo = ca.if_else(ok1, lo1, lo0_)
-    up = ca.if_else(ok1, up1, up0_)
-    return u, lo, up, ok1, ca.logic_or(ok1, ok0)
+    ok1 = ca.logic_or(okw, okc)
+    pick = lambda a, b, z: ca.if_else(okw, a, ca.if_else(okc, b, z))  # noqa: E731
+    return pick(uw, uc, u0), pick(low, loc, lo0_), pick(upw, upc, up0_), ok1, ca.logic_or(ok1, ok0)

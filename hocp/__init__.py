@@ -17,6 +17,7 @@ from .lqr import tvlqr
 from .model import Cost, CostBreakdown, Plant, Problem, Symbols, Task, discretize, symbols
 from .optimal import OptimalControl, OptimalResult, optimal_feedback, solve_optimal
 from .simulate import Rollouts, simulate
+from .plants import from_biomod, from_urdf
 from .spec import load_study
 from .runner import run_study
 
@@ -31,5 +32,5 @@ __all__ = [
     "symbols", "tvlqr", "ucm_variance", "load_study", "run_study", "__version__",
     "FitHistory", "FitReport", "fit_highlevel", "fit_rollouts", "iterate_fit", "passive_compatibility",
     "HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
-    "LowLevelSensitivity", "Sensitivity", "lowlevel_sensitivity",
+    "LowLevelSensitivity", "Sensitivity", "lowlevel_sensitivity", "from_urdf", "from_biomod",
 ]

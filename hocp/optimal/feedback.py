@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from ..controllers import StateFeedback
-from ..errors import DimensionError, HocpError
+from ..errors import DimensionError, HocpError, SolverError
 from ..lqr import tvlqr
 from ..model import Problem
 from .nlp import OptimalResult
@@ -108,7 +108,8 @@ def optimal_feedback(problem: Problem, result: OptimalResult, *, noise_sigma: fl
     bounds are not represented in the feedback. ``info`` holds the LQRSolution, the active
     mask and the result's status. Raises :class:`~hocp.errors.SolverError` (from ``tvlqr``)
     if a control Hessian R + B^T P B is not positive definite (a cost non-convex enough
-    along the trajectory).
+    along the trajectory) even after one retry with the state-cost Hessians projected onto
+    the positive semidefinite cone (``info["convexified"]`` says whether it was used).
     """
     N, plant = problem.steps, problem.plant
     if result.x.shape != (N + 1, plant.n_x) or result.u.shape != (N, plant.n_u):
@@ -127,8 +128,23 @@ def optimal_feedback(problem: Problem, result: OptimalResult, *, noise_sigma: fl
     S = lq.S * free[:, :, None]
     # decouple held controls from free ones in R, so du_held = 0 exactly (no cross terms)
     same = (free[:, :, None] == free[:, None, :])
-    sol = tvlqr(lq.A, B, lq.Q, lq.R * same, lq.QN, S=S, N=N, control_noise=noise_sigma)
+    convexified = False
+    try:
+        sol = tvlqr(lq.A, B, lq.Q, lq.R * same, lq.QN, S=S, N=N, control_noise=noise_sigma)
+    except SolverError:
+        # The state-cost Hessians of a nonlinear task map (e.g. |k(q) - p*|^2) are indefinite
+        # along the redundant directions; with a small R that makes R + B^T P B indefinite.
+        # Retry once with every Q, QN projected onto the PSD cone (Gauss-Newton-like).
+        sol = tvlqr(lq.A, B, _psd(lq.Q), lq.R * same, _psd(lq.QN), S=S, N=N, control_noise=noise_sigma)
+        convexified = True
     return StateFeedback(u_bar=u_bar, K=-sol.K, x_bar=result.x[:-1].copy(), lb=plant.u_lb,
                          ub=plant.u_ub, label=label,
                          info={"lqr": sol, "active": active, "noise_sigma": float(noise_sigma),
-                               "status": result.status, "cost_optimal": result.cost.total})
+                               "status": result.status, "cost_optimal": result.cost.total,
+                               "convexified": convexified})
+
+
+def _psd(Q: np.ndarray) -> np.ndarray:
+    """Symmetric matrices (one, or a stack) with their negative eigenvalues set to 0."""
+    w, V = np.linalg.eigh(0.5 * (Q + np.swapaxes(Q, -1, -2)))
+    return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)

@@ -1,19 +1,22 @@
 """Plants from URDF files: fixed-base serial or tree robots through adam-robotics' CasADi
 backend (``adam.casadi.KinDynComputations``), as in the paper's eq. 43 and 50:
 
-    M(q) qdd + h(q, qd) + D qd = S u,       x = [q; qd],
+    (M(q) + I_a) qdd + h(q, qd) + D qd = S u,       x = [q; qd],
     a(x) = [qd; -M^-1 (h + D qd)],   B(x) = [0; M^-1 S].
 
 h are adam's bias forces (Coriolis, centrifugal and gravity, its RNEA with the base at rest;
 the joint rows of the floating-base quantities with the base transform I and base velocity
-0), D the diagonal joint viscous damping, S the actuator map (S = I: u are the joint
+0), I_a the diagonal armature (reflected rotor inertia, not part of URDF; 0 by default),
+D the diagonal joint viscous damping, S the actuator map (S = I: u are the joint
 torques). M^-1 is never formed: a and B come from one ``casadi.solve(M, [-(h + D qd), S])``.
 All expressions are SX (adam builds them from SX symbols).
 
 Names: states ``q_<joint>`` and ``dq_<joint>``, controls ``tau_<joint>`` (or the actuator
 names), signals ``<frame>_x``, ``<frame>_y``, ``<frame>_z`` (the frame origin in the world
 frame) and ``<frame>_vx``, ``<frame>_vy``, ``<frame>_vz`` (its velocity J qd, J the linear
-rows of the frame Jacobian). Joint ranges and velocity limits become the state bounds
+rows of the frame Jacobian) and ``kinetic_energy`` (1/2 qd^T M qd: as a null-space potential
+g, eq. 12, its qd-gradient gives the low level d = B^T grad g = qd, joint damping in the
+redundant directions). Joint ranges and velocity limits become the state bounds
 ``plant.x_lb`` / ``plant.x_ub``; effort limits the control bounds (joint torques only).
 """
 from __future__ import annotations
@@ -188,8 +191,9 @@ def _kindyn(text: str, joints: tuple[str, ...], gravity: np.ndarray, file):
         raise ModelFileError(file, "path", f"adam could not build the model ({type(exc).__name__}: {exc})"[:400]) from None
 
 
-def _expressions(kd, frame: str, q: ca.SX, qd: ca.SX, file) -> dict[str, ca.SX]:
-    """Fixed-base M (n x n), h (n), frame position p (3) and Jacobian J (3 x n) from adam."""
+def _expressions(kd, frame: str, q: ca.SX, qd: ca.SX, file, armature=None) -> dict[str, ca.SX]:
+    """Fixed-base M (n x n, plus the diagonal ``armature``), h (n), frame position p (3) and
+    Jacobian J (3 x n) from adam."""
     n = q.shape[0]
     H, vb = ca.SX.eye(4), ca.SX.zeros(6)
     try:
@@ -201,7 +205,8 @@ def _expressions(kd, frame: str, q: ca.SX, qd: ca.SX, file) -> dict[str, ca.SX]:
         raise ModelFileError(file, "path", f"adam could not evaluate the model ({type(exc).__name__}: {exc})"[:400]) from None
     if M.shape != (n, n) or J.shape != (3, n):
         raise ModelFileError(file, "joints", f"adam returned M {M.shape}, J {J.shape} for {n} joints")
-    return {"M": ca.SX(M), "h": ca.SX(h), "p": ca.SX(p), "J": ca.SX(J)}
+    M = ca.SX(M) + (ca.diag(ca.SX(armature)) if armature is not None else 0)
+    return {"M": M, "h": ca.SX(h), "p": ca.SX(p), "J": ca.SX(J)}
 
 
 def _load(path, joints, frame, gravity):
@@ -220,7 +225,7 @@ def _state_bounds(desc: UrdfDescription, joints: tuple[str, ...]) -> tuple[np.nd
 
 
 def from_urdf(path: str | Path, joints: Sequence[str], frame: str, *,
-              gravity=DEFAULT_GRAVITY, damping=None, actuators: Mapping | None = None,
+              gravity=DEFAULT_GRAVITY, damping=None, armature=None, actuators: Mapping | None = None,
               u_lb=None, u_ub=None, effort_limits: bool = True, name: str | None = None,
               extra_params: dict | None = None) -> ModelPlant:
     """A fixed-base robot from a URDF file as a control-affine plant (eq. 50).
@@ -229,7 +234,9 @@ def from_urdf(path: str | Path, joints: Sequence[str], frame: str, *,
     ``frame``: the link whose origin is the hand (signals ``<frame>_x`` ... ``_vz``);
     ``gravity``: m/s^2, a number (along -z) or a world-frame 3-vector; ``damping``: joint
     viscous damping (N m s/rad), a number or one per joint, default the URDF's
-    ``<dynamics damping>``; ``actuators``: ``{control: {joint: gain}}`` (tau = S u),
+    ``<dynamics damping>``; ``armature``: reflected rotor inertia added to M's diagonal
+    (kg m^2 or kg; a number or one per joint; URDF has no field for it; default 0);
+    ``actuators``: ``{control: {joint: gain}}`` (tau = S u),
     default one torque per joint; ``u_lb`` / ``u_ub``: control bounds, default
     -effort / +effort from the URDF (when ``effort_limits`` and one torque per joint).
     ``extra_params`` adds study parameters to the plant's symbols.
@@ -239,12 +246,13 @@ def from_urdf(path: str | Path, joints: Sequence[str], frame: str, *,
     desc, joints, kd = _load(path, joints, frame, gravity)
     n = len(joints)
     D = _per_joint(damping, n, np.array([desc.joints[j].damping for j in joints]), "damping")
+    Ia = _per_joint(armature, n, np.zeros(n), "armature")
     controls, S = _actuator_map(actuators, joints, path)
     js = [signal_prefix(j) for j in joints]
     sym = symbols([f"q_{j}" for j in js] + [f"dq_{j}" for j in js], controls,
                   merge_params({}, {}, extra_params, "urdf"))
     q, qd = sym.x[:n], sym.x[n:]
-    e = _expressions(kd, frame, q, qd, path)
+    e = _expressions(kd, frame, q, qd, path, Ia)
     rhs = ca.solve(e["M"], ca.horzcat(-(e["h"] + D * qd), ca.SX(S)))
     a = ca.vertcat(qd, rhs[:, 0])
     B = ca.vertcat(ca.SX.zeros(n, S.shape[1]), rhs[:, 1:])
@@ -256,6 +264,7 @@ def from_urdf(path: str | Path, joints: Sequence[str], frame: str, *,
     pre = signal_prefix(frame)
     signals = {f"{pre}_{c}": e["p"][i] for i, c in enumerate("xyz")}
     signals.update({f"{pre}_v{c}": v[i] for i, c in enumerate("xyz")})
+    signals["kinetic_energy"] = 0.5 * ca.bilin(e["M"], qd, qd)
     x_lb, x_ub = _state_bounds(desc, joints)
     return ModelPlant(sym, a, B, u_lb=u_lb, u_ub=u_ub, name=name or desc.name, signals=signals,
                       x_lb=x_lb, x_ub=x_ub, source=str(path), joints=joints)
@@ -279,13 +288,14 @@ class UrdfFunctions:
 
 
 def urdf_functions(path: str | Path, joints: Sequence[str], frame: str, *,
-                   gravity=DEFAULT_GRAVITY, damping=None) -> UrdfFunctions:
+                   gravity=DEFAULT_GRAVITY, damping=None, armature=None) -> UrdfFunctions:
     """The dynamics and kinematics of :func:`from_urdf` as numeric Functions."""
     desc, joints, kd = _load(path, joints, frame, gravity)
     n = len(joints)
     D = _per_joint(damping, n, np.array([desc.joints[j].damping for j in joints]), "damping")
+    Ia = _per_joint(armature, n, np.zeros(n), "armature")
     q, qd, tau = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("tau", n)
-    e = _expressions(kd, frame, q, qd, path)
+    e = _expressions(kd, frame, q, qd, path, Ia)
     bias = e["h"] + D * qd
     jdot = ca.mtimes(ca.jacobian(ca.mtimes(e["J"], qd), q), qd)
     f = {"M": ca.Function("M", [q], [e["M"]], ["q"], ["M"]),

@@ -17,6 +17,7 @@ import yaml
 from ..errors import DimensionError, HocpError, ModelError, SpecError
 from ..highlevel import HighLevelModel
 from ..model import INTEGRATORS, Plant, Problem, Task
+from .models import apply_state_bounds, build_file_plant, is_file_plant
 from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
 from .validate import _keys, _need, _number, _number_map
 
@@ -399,8 +400,11 @@ def _build_paper_study(doc: dict) -> Study:
                  analysis={"ucm": False}, paper_study=(typ, opts))
 
 
-def build_study(doc: dict) -> Study:
-    """Validate a spec document and build its objects. Raises SpecError on any problem."""
+def build_study(doc: dict, base_dir: str | Path | None = None) -> Study:
+    """Validate a spec document and build its objects. Raises SpecError on any problem.
+
+    ``base_dir``: the directory model files (``plant: {urdf: ...}``) are resolved in, the spec
+    file's own directory when loaded with :func:`load_study`."""
     if isinstance(doc, dict) and "study" in doc:
         return _build_paper_study(doc)
     _keys(doc, TOP_KEYS | {"study"}, "", {"plant", "task", "horizon", "x0"})
@@ -408,7 +412,8 @@ def build_study(doc: dict) -> Study:
     if not isinstance(name, str):
         raise SpecError("name", f"expected a string, found {name!r}")
     params = _number_map(doc.get("parameters", {}) or {}, "parameters")
-    plant = _build_plant(doc["plant"], params)
+    plant = (build_file_plant(doc["plant"], params, base_dir) if is_file_plant(doc["plant"])
+             else _build_plant(doc["plant"], params))
     task, target = _build_task(_need(doc["task"], dict, "task", "task"), plant)
     model_spec = doc["task"].get("model")
     lowlevel = _lowlevel(doc["task"].get("lowlevel"))
@@ -423,6 +428,7 @@ def build_study(doc: dict) -> Study:
     if integ not in INTEGRATORS:
         raise SpecError("integrator", f"expected one of {', '.join(INTEGRATORS)}, found {integ!r}")
     controllers = _controllers(doc.get("controllers"))
+    apply_state_bounds(controllers, plant)
     plant_params = {k: v for k, v in zip(plant.sym.params, plant.sym.defaults)}
     problems, models, y_targets, tparams = [], [], [], _targets(doc, params)
     for i, tp in enumerate(tparams):
@@ -489,7 +495,7 @@ def load_study(path: str | Path, overrides: list[str] | None = None) -> Study:
     """Read, override (``--set``) and build a spec."""
     doc = apply_overrides(load_spec(path), overrides or [])
     try:
-        return build_study(doc)
+        return build_study(doc, Path(path).parent)
     except SpecError:
         raise
     except HocpError as exc:

@@ -16,7 +16,9 @@
     public Drake iiwa14 URDF cited above, which its authors state are adjusted from (and
     heavier than) KUKA's CAD values; total moving mass 25.5 kg (the data sheet gives
     about 30 kg for the whole robot including the base).
-  - Joint viscous damping 0.5 N m s/rad per joint: the value of the same public URDF.
+  - Joint viscous damping 0.05 N m s/rad per joint, chosen for hocp: the public URDF's
+    0.5 gives the light wrist (joint 7) a 2 ms time constant (eigenvalue -520 1/s of
+    da/dx), too stiff for the 10 ms Euler steps of the studies; 0.05 gives -52 1/s.
   docs/plants.md lists every number with its source.
 -->
 <robot name="arm7">
@@ -40,7 +42,7 @@
     <origin xyz="0 0 0.1575" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.9670597" upper="2.9670597" effort="320" velocity="1.4835299"/>
-    <dynamics damping="0.5"/>
+    <dynamics damping="0.05"/>
   </joint>
   <link name="link1">
     <inertial>
@@ -56,7 +58,7 @@
     <origin xyz="0 0 0.2025" rpy="1.5707963267948966 0 3.141592653589793"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.0943951" upper="2.0943951" effort="320" velocity="1.4835299"/>
-    <dynamics damping="0.5"/>
+    <dynamics damping="0.05"/>
   </joint>
   <link name="link2">
     <inertial>
@@ -72,7 +74,7 @@
     <origin xyz="0 0.2045 0" rpy="1.5707963267948966 0 3.141592653589793"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.9670597" upper="2.9670597" effort="176" velocity="1.7453293"/>
-    <dynamics damping="0.5"/>
+    <dynamics damping="0.05"/>
   </joint>
   <link name="link3">
     <inertial>
@@ -88,7 +90,7 @@
     <origin xyz="0 0 0.2155" rpy="1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.0943951" upper="2.0943951" effort="176" velocity="1.3089969"/>
-    <dynamics damping="0.5"/>
+    <dynamics damping="0.05"/>
   </joint>
   <link name="link4">
     <inertial>
@@ -104,7 +106,7 @@
     <origin xyz="0 0.1845 0" rpy="-1.5707963267948966 3.141592653589793 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.9670597" upper="2.9670597" effort="110" velocity="2.2689280"/>
-    <dynamics damping="0.5"/>
+    <dynamics damping="0.05"/>
   </joint>
   <link name="link5">
     <inertial>
@@ -120,7 +122,7 @@
     <origin xyz="0 0 0.2155" rpy="1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.0943951" upper="2.0943951" effort="40" velocity="2.3561945"/>
-    <dynamics damping="0.5"/>
+    <dynamics damping="0.05"/>
   </joint>
   <link name="link6">
     <inertial>
@@ -136,7 +138,7 @@
     <origin xyz="0 0.081 0" rpy="-1.5707963267948966 3.141592653589793 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-3.0543262" upper="3.0543262" effort="40" velocity="2.3561945"/>
-    <dynamics damping="0.5"/>
+    <dynamics damping="0.05"/>
   </joint>
   <link name="link7">
     <inertial>

@@ -9,7 +9,8 @@ the joint rows of the floating-base quantities with the base transform I and bas
 0), I_a the diagonal armature (reflected rotor inertia, not part of URDF; 0 by default),
 D the diagonal joint viscous damping, S the actuator map (S = I: u are the joint
 torques). M^-1 is never formed: a and B come from one ``casadi.solve(M, [-(h + D qd), S])``.
-All expressions are SX (adam builds them from SX symbols).
+All expressions are SX (adam builds them from SX symbols). Joints: revolute and continuous
+(prismatic joints are refused: adam-robotics 0.5 cannot form their dynamics).
 
 Names: states ``q_<joint>`` and ``dq_<joint>``, controls ``tau_<joint>`` (or the actuator
 names), signals ``<frame>_x``, ``<frame>_y``, ``<frame>_z`` (the frame origin in the world
@@ -40,6 +41,10 @@ __all__ = ["from_urdf", "urdf_functions", "UrdfJoint", "UrdfDescription", "parse
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)       # m/s^2, world frame, z up
 _MOVING = ("revolute", "continuous", "prismatic")
+#: adam-robotics 0.5's CasADi backend builds a 12-row motion subspace for prismatic joints
+#: (a shape bug: M, h and J cannot be formed), so hocp refuses them with a clear message
+_UNSUPPORTED = {"prismatic": "adam-robotics 0.5 cannot form the dynamics of prismatic joints "
+                             "(its CasADi backend builds a 12-row motion subspace for them)"}
 
 
 @dataclass(frozen=True)
@@ -131,9 +136,12 @@ def _check_names(desc: UrdfDescription, joints: Sequence[str], frame: str, file)
         if n not in desc.joints:
             raise ModelFileError(file, "joints", f"unknown joint {n!r}; the URDF's moving joints: "
                                  f"{', '.join(moving) or '(none)'}")
-        if desc.joints[n].type not in _MOVING:
-            raise ModelFileError(file, "joints", f"joint {n!r} is {desc.joints[n].type}; hocp takes "
-                                 f"revolute, continuous and prismatic joints")
+        typ = desc.joints[n].type
+        if typ not in _MOVING:
+            raise ModelFileError(file, "joints", f"joint {n!r} is {typ}; hocp takes revolute and "
+                                 "continuous joints")
+        if typ in _UNSUPPORTED:
+            raise ModelFileError(file, "joints", f"joint {n!r} is {typ}: {_UNSUPPORTED[typ]}")
     if len(set(joints)) != len(joints):
         raise ModelFileError(file, "joints", "a joint is listed twice")
     if not isinstance(frame, str) or frame not in desc.links:

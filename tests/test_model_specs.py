@@ -1,0 +1,194 @@
+"""YAML plants from model files (hocp.spec.models): paths confined to the spec's directory,
+every bad model file / name / missing extra an exit-2 spec error naming the key and the
+file, and the two shipped studies run at reduced size."""
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hocp.cli import main
+from hocp.plants import ModelPlant, modelfile
+from hocp.spec import build_study, load_study
+from hocp.errors import SpecError
+
+ROOT = Path(__file__).resolve().parent.parent
+PROBLEMS = ROOT / "problems"
+
+URDF_SPEC = """name: t
+plant: {{urdf: {path}, joints: [j1, j2, j3, j4, j5, j6, j7], frame: ee{extra}}}
+task: {{h: {{px: ee_x, py: ee_y, pz: ee_z}}}}
+cost: {{terminal: "(px - 0.5)**2 + py**2 + (pz - 0.4)**2", R: 1.0e-5}}
+horizon: {{steps: 5, dt: 0.01}}
+x0: [0, 0.5, 0, -1.6, 0, 0.8, 0, 0, 0, 0, 0, 0, 0, 0]
+controllers: [hierarchical, {{type: optimal, label: optimal}}]
+"""
+BIOMOD_SPEC = """name: b
+plant: {{biomod: {path}{extra}}}
+task: {{h: {{px: hand_x, py: hand_y}}}}
+cost: {{terminal: "px**2 + py**2", R: 1.0e-3}}
+horizon: {{steps: 5, dt: 0.01}}
+x0: [0.78, 1.57, 0, 0, 0, 0, 0, 0, 0, 0]
+"""
+
+
+@pytest.fixture
+def specdir(tmp_path):
+    """A spec directory with copies of the shipped models under models/."""
+    d = tmp_path / "specs"
+    (d / "models").mkdir(parents=True)
+    for f in ("arm7.urdf", "arm6.bioMod"):
+        shutil.copy(PROBLEMS / "models" / f, d / "models" / f)
+    return d
+
+
+def _validate(specdir, text, capsys):
+    spec = specdir / "s.yaml"
+    spec.write_text(text)
+    code = main(["validate", str(spec)])
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return code, err
+
+
+def test_urdf_and_biomod_specs_load_with_joint_limits_for_the_optimum(specdir):
+    (specdir / "u.yaml").write_text(URDF_SPEC.format(path="models/arm7.urdf", extra=""))
+    st = load_study(specdir / "u.yaml")
+    plant = st.problems[0].plant
+    assert isinstance(plant, ModelPlant) and plant.n_x == 14
+    opt = st.controllers[1].options
+    np.testing.assert_allclose(opt["x_ub"][:2], np.deg2rad([170, 120]), rtol=1e-7)
+    assert opt["x_ub"][7] == pytest.approx(np.deg2rad(85), rel=1e-7)
+    (specdir / "u2.yaml").write_text(URDF_SPEC.format(path="models/arm7.urdf", extra=", joint_limits: false"))
+    assert all(math.isinf(v) for v in load_study(specdir / "u2.yaml").controllers[1].options["x_ub"])
+    (specdir / "b.yaml").write_text(BIOMOD_SPEC.format(path="models/arm6.bioMod", extra=", tau: 0.04"))
+    assert load_study(specdir / "b.yaml").problems[0].plant.n_u == 6
+
+
+@pytest.mark.parametrize("path, key, msg", [
+    ("models/none.urdf", "plant.urdf", "not found"),
+    ("/etc/passwd", "plant.urdf", "absolute paths are not allowed"),
+    ("../outside.urdf", "plant.urdf", "resolves outside"),
+    ("models/../../outside.urdf", "plant.urdf", "resolves outside"),
+    ("models/link.urdf", "plant.urdf", "resolves outside"),           # a symlink out of the tree
+    ("models/big.urdf", "plant.urdf", "larger than"),
+    ("models/broken.urdf", "plant.urdf", "malformed XML"),
+    ("models", "plant.urdf", "not a regular file"),
+    ("''", "plant.urdf", "expected a file path"),
+])
+def test_model_paths_are_confined_and_checked(specdir, capsys, path, key, msg):
+    (specdir.parent / "outside.urdf").write_text((PROBLEMS / "models" / "arm7.urdf").read_text())
+    os.symlink(specdir.parent / "outside.urdf", specdir / "models" / "link.urdf")
+    with open(specdir / "models" / "big.urdf", "wb") as fh:
+        fh.truncate(5_000_000)
+    (specdir / "models" / "broken.urdf").write_text("<robot name='x'><link name='a'>")
+    code, err = _validate(specdir, URDF_SPEC.format(path=path, extra=""), capsys)
+    assert code == 2 and key in err and msg in err, err
+
+
+J7 = "joints: [j1, j2, j3, j4, j5, j6, j7]"
+
+
+@pytest.mark.parametrize("body, key, msg", [
+    (f"{J7}, frame: hand", "plant.frame", "unknown frame (link) 'hand'"),
+    ("joints: [j1, j8], frame: ee", "plant.joints", "unknown joint 'j8'"),
+    ("joints: j1, frame: ee", "plant.joints", "expected a list"),
+    (f"{J7}", "plant.frame", "required key is missing"),
+    (f"{J7}, frame: ee, gravity: [0, 0]", "plant.gravity", "3 numbers"),
+    (f"{J7}, frame: ee, damping: bad", "plant.damping", "expected a number"),
+    (f"{J7}, frame: ee, actuators: {{u1: {{j9: 1.0}}}}", "plant.actuators", "'j9' is not one of the joints"),
+    (f"{J7}, frame: ee, colour: red", "plant.colour", "unknown key"),
+    (f"{J7}, frame: ee, effort_limits: 1", "plant.effort_limits", "true or false"),
+])
+def test_bad_urdf_plant_keys_are_spec_errors(specdir, capsys, body, key, msg):
+    text = URDF_SPEC.format(path="models/arm7.urdf", extra="").replace(f"{J7}, frame: ee", body)
+    code, err = _validate(specdir, text, capsys)
+    assert code == 2 and key in err and msg in err, err
+    if key in ("plant.frame", "plant.joints", "plant.actuators") and "required" not in msg and "list" not in msg:
+        assert "arm7.urdf" in err, err
+
+
+@pytest.mark.parametrize("content, extra, key, msg", [
+    (None, ", markers: [wrist]", "plant.markers", "unknown marker 'wrist'"),
+    ("version 4\nsegment a\n    meshfile /dev/zero\n    rotations x\nendsegment\n", "", "plant.biomod", "meshfile"),
+    ("version 4\nsegment a\n    rotations xyzw\nendsegment\n", "", "plant.biomod", "Wrong sequence"),
+    (None, ", tau: -1", "plant.tau", "must be > 0"),
+])
+def test_bad_biomod_plants_are_spec_errors(specdir, capsys, content, extra, key, msg):
+    path = "models/arm6.bioMod"
+    if content is not None:
+        (specdir / "models" / "bad.bioMod").write_text(content)
+        path = "models/bad.bioMod"
+    code, err = _validate(specdir, BIOMOD_SPEC.format(path=path, extra=extra), capsys)
+    assert code == 2 and key in err and msg in err, err
+    assert ".bioMod" in err or key == "plant.tau", err          # file errors name the file
+
+
+@pytest.mark.parametrize("module, kind", [("adam", "urdf"), ("biorbd_casadi", "biomod")])
+def test_missing_extra_is_exit_2_with_the_install_command(specdir, capsys, monkeypatch, module, kind):
+    real = modelfile.importlib.import_module
+
+    def fake(name, *args):
+        if name.startswith(module):
+            raise ImportError(f"No module named {module!r}")
+        return real(name, *args)
+    monkeypatch.setattr(modelfile.importlib, "import_module", fake)
+    text = (URDF_SPEC.format(path="models/arm7.urdf", extra="") if kind == "urdf"
+            else BIOMOD_SPEC.format(path="models/arm6.bioMod", extra=""))
+    code, err = _validate(specdir, text, capsys)
+    assert code == 2 and f"plant.{kind}" in err and 'pip install "hocp[models]"' in err, err
+
+
+def test_build_study_without_a_spec_directory_refuses_model_files():
+    import yaml
+    doc = yaml.safe_load(URDF_SPEC.format(path="models/arm7.urdf", extra=""))
+    with pytest.raises(SpecError, match="relative to the spec file's directory") as ei:
+        build_study(doc)
+    assert ei.value.path == "plant.urdf"
+
+
+def _run(spec, out, capsys, *sets):
+    args = ["run", str(PROBLEMS / spec), "--out", str(out), "--quiet"]
+    for s in sets:
+        args += ["--set", s]
+    code = main(args)
+    assert code == 0, capsys.readouterr().err
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_arm7_reach_hierarchy_reduced(tmp_path, capsys):
+    """Reduced arm7_reach: the reduced-LQ hierarchy reaches the target with bounded torques;
+    under noise the state varies more along the redundant directions than along the task's
+    (the uncontrolled manifold, the paper's Figures 2-3)."""
+    s = _run("arm7_reach.yaml", tmp_path / "a7", capsys, "targets=[{tx: 0.577, ty: 0.2, tz: 0.404}]",
+             "controllers=[{type: hierarchical, label: hier_lq, design: lq}]", "noise.rollouts=8")
+    e = s["controllers"]["hier_lq"]
+    assert e["status"] == "optimal" and not s["failed"]
+    assert e["lowlevel"]["fallbacks"] == {} and e["lowlevel"]["max_constraint_residual"] < 1e-6
+    assert e["final_error"] < 0.03                   # m and m/s at t = 0.5 s (measured 0.018)
+    assert e["var_redundant"] > 10 * e["var_task"]   # measured ratio ~40
+
+
+@pytest.mark.slow
+def test_arm7_reach_hierarchy_vs_optimum_reduced(tmp_path, capsys):
+    s = _run("arm7_reach.yaml", tmp_path / "a7", capsys, "targets=[{tx: 0.577, ty: 0.2, tz: 0.404}]",
+             "noise.rollouts=4")
+    c = s["controllers"]
+    assert c["optimal"]["status"] == "optimal" and c["optimal_limits"]["status"] == "optimal"
+    for label in ("hier_lq", "hier_trajopt"):
+        assert c[label]["gap"] > -1e-6                # nothing beats the optimum under the same bounds
+    # the joint ranges and velocity limits cost something
+    assert c["optimal_limits"]["cost_total"] > c["optimal"]["cost_total"]
+
+
+def test_biomod_arm_reach_reduced(tmp_path, capsys):
+    s = _run("biomod_arm_reach.yaml", tmp_path / "bm", capsys, "targets=[{tx: 0.1288, ty: 0.4455}]",
+             "noise.rollouts=4", "controllers=[{type: hierarchical, label: hier_implicit, design: trajopt, "
+             "trajopt: {max_iter: 60, ftol: 1.0e-4, cost_scale: 1.0e-5}}, {type: optimal, label: optimal, init: hier_implicit}]")
+    c = s["controllers"]
+    assert c["optimal"]["status"] == "optimal" and c["hier_implicit"]["status"] in ("optimal", "inaccurate")
+    assert -1e-6 < c["hier_implicit"]["gap"] < 0.01   # measured 2e-6 for this target
+    assert c["hier_implicit"]["noisy"]["cost_total"] >= c["hier_implicit"]["cost_total"] * 0.5

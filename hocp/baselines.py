@@ -2,7 +2,9 @@
 
 Each method maps a desired end-effector acceleration pdd* at a state (q, qd) of a planar
 manipulator (eq. 43, M qdd + n = tau) to a joint torque tau. Arrays carry a leading batch
-axis: q, qd (batch, n), pdd* (batch, 2), tau (batch, n).
+axis: q, qd (batch, n), pdd* (batch, m), tau (batch, n), with m = 2 for the planar arms
+(any robot whose Functions have the same interface works, e.g. a URDF robot's
+:func:`hocp.plants.urdf_functions` with m = 3).
 
 Dynamic methods (computed directly):
 
@@ -43,14 +45,13 @@ import casadi as ca
 import numpy as np
 
 from .errors import DimensionError
-from .plants.manipulator import (ManipulatorFunctions, evaluate_batch, manipulator_expressions,
-                                 manipulator_functions)
+from .plants.manipulator import ManipulatorFunctions, evaluate_batch, manipulator_functions
 
 __all__ = ["Batch", "make_batch", "sample_batch", "moore_penrose", "dynamically_consistent",
            "impedance", "operational_space", "hierarchical", "METHODS", "KINEMATIC",
            "torque", "achieved_acceleration", "EnergyError", "energy_and_error",
            "Figure4Result", "figure4_study", "impedance_weight_function", "JDOT_MODES",
-           "IMPEDANCE_READINGS", "DELTA"]
+           "IMPEDANCE_READINGS", "DELTA", "compare_methods"]
 
 DELTA = 0.01                      # s, the velocity step of Section 5.1
 JDOT_MODES = ("compensate", "paper")
@@ -88,9 +89,10 @@ def make_batch(functions: ManipulatorFunctions, q, qd, pdd_star) -> Batch:
     qd = np.atleast_2d(np.asarray(qd, float))
     pdd = np.atleast_2d(np.asarray(pdd_star, float))
     N, n = q.shape
-    if n != functions.n or qd.shape != (N, n) or pdd.shape != (N, 2):
+    m = functions.J.size1_out(0)
+    if n != functions.n or qd.shape != (N, n) or pdd.shape != (N, m):
         raise DimensionError(f"make_batch: expected q, qd of shape (batch, {functions.n}) and "
-                             f"pdd_star (batch, 2), got {q.shape}, {qd.shape}, {pdd.shape}")
+                             f"pdd_star (batch, {m}), got {q.shape}, {qd.shape}, {pdd.shape}")
     d = functions.batch(q, qd)
     return Batch(functions, q, qd, pdd, d["M"], d["bias"], d["J"], d["Jdot_qd"])
 
@@ -106,7 +108,7 @@ def sample_batch(n: int, size: int = 50_000, rng: np.random.Generator | None = N
         raise DimensionError(f"sample_batch: functions are for n={fns.n}, asked for n={n}")
     q = rng.uniform(-q_range, q_range, (size, n))
     qd = rng.uniform(-qd_range, qd_range, (size, n))
-    pdd = rng.uniform(-pdd_range, pdd_range, (size, 2))
+    pdd = rng.uniform(-pdd_range, pdd_range, (size, fns.J.size1_out(0)))
     return make_batch(fns, q, qd, pdd)
 
 
@@ -121,7 +123,7 @@ def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def achieved_acceleration(batch: Batch, tau: np.ndarray) -> np.ndarray:
-    """pdd = J M^-1 (tau - n) + Jdot qd, shape (batch, 2)."""
+    """pdd = J M^-1 (tau - n) + Jdot qd, shape (batch, m)."""
     tau = np.asarray(tau, float)
     if tau.shape != (batch.size, batch.n):
         raise DimensionError(f"achieved_acceleration: expected tau of shape "
@@ -139,11 +141,11 @@ def _velocity_step(batch: Batch, W: np.ndarray, delta: float, jdot: str) -> np.n
         raise ValueError(f"jdot: expected one of {JDOT_MODES}, got {jdot!r}")
     if not delta > 0:
         raise ValueError(f"delta: must be > 0, got {delta!r}")
-    N, n = batch.size, batch.n
+    N, n, m = batch.size, batch.n, batch.J.shape[1]
     target = _mv(batch.J, batch.qd) + delta * batch.pdd_star
     if jdot == "compensate":
         target = target - delta * batch.Jdot_qd
-    K = np.zeros((N, n + 2, n + 2))
+    K = np.zeros((N, n + m, n + m))
     K[:, :n, :n] = W
     K[:, :n, n:] = batch.J.transpose(0, 2, 1)
     K[:, n:, :n] = batch.J
@@ -179,8 +181,9 @@ def impedance_weight_function(functions: ManipulatorFunctions, q0=None,
     q0 = np.zeros(n) if q0 is None else np.asarray(q0, float).reshape(-1)
     if q0.shape != (n,):
         raise DimensionError(f"impedance q0: expected {n} joint angles, got {q0.size}")
-    q, qd, f = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("f", 2)
-    J = manipulator_expressions(n, q, qd, functions.params)["J"]
+    q = ca.SX.sym("q", n)
+    J = functions.J(q)
+    f = ca.SX.sym("f", J.shape[0])
     f_bar = ca.solve(ca.mtimes(J, J.T), ca.mtimes(J, q0 - q))      # (J^T)^+ (q0 - q)
     if reading == "fixed_force":
         W = ca.SX.eye(n) - ca.substitute(ca.jacobian(ca.mtimes(J.T, f), q), f, f_bar)
@@ -321,3 +324,24 @@ def figure4_study(rng: np.random.Generator, ns: Sequence[int] = range(2, 11),
                                     np.median(r.energy), np.median(r.error))):
                 d[m][i] = v
     return Figure4Result(tuple(ns), *stats, seconds=time.perf_counter() - start)
+
+
+def compare_methods(batch: Batch, noise_sigma: float = 0.1, rng: np.random.Generator | None = None, *,
+                    methods: Sequence[str] = tuple(METHODS), q0=None, delta: float = DELTA,
+                    jdot: str = "compensate") -> dict[str, dict[str, float]]:
+    """The Section 5.1 comparison on one database (any robot, e.g. a URDF arm's batch):
+    method -> mean / median energy ||tau||^2 and error ||pdd - pdd*|| under tau (1 + sigma eps),
+    one noise draw shared by all methods (common random numbers), and the noise-free residual."""
+    if rng is None:
+        raise TypeError("compare_methods: pass a numpy Generator as rng (the seed is yours)")
+    eps = rng.standard_normal((batch.size, batch.n))
+    out = {}
+    for m in methods:
+        opts: dict = {"delta": delta, "jdot": jdot} if m in KINEMATIC else {}
+        if m == "impedance":
+            opts["q0"] = q0
+        r = energy_and_error(m, batch, noise_sigma, eps=eps, **opts)
+        out[m] = {"energy": float(r.energy.mean()), "energy_median": float(np.median(r.energy)),
+                  "error": float(r.error.mean()), "error_median": float(np.median(r.error)),
+                  "residual": float(r.residual.max())}
+    return out

@@ -221,3 +221,24 @@ def test_missing_adam_says_how_to_install(monkeypatch):
     monkeypatch.setattr(modelfile.importlib, "import_module", fake)
     with pytest.raises(MissingDependencyError, match=r'pip install "hocp\[models\]"'):
         from_urdf(ARM7, JOINTS, "ee")
+
+
+def test_section_5_1_methods_on_the_7dof_arm():
+    """The comparison of Section 5.1 (eq. 54-56) on the URDF arm's database (joint angles in
+    the URDF ranges, qd in [-1, 1], pdd* in [-10, 10]^3, no gravity as in Figure 4): every
+    method achieves pdd* without noise; the hierarchical method (eq. 54) needs the least
+    energy and the dynamic methods less than the kinematic ones (measured at 20,000
+    samples: 3841 / 4497 vs 13280 / 16870 / 1.2e8; docs/plants.md)."""
+    from hocp.baselines import compare_methods, make_batch
+    F = urdf_functions(ARM7, JOINTS, "ee", gravity=0.0, armature=0.5)
+    plant = from_urdf(ARM7, JOINTS, "ee")
+    rng = np.random.default_rng(2005)
+    N = 3000
+    batch = make_batch(F, rng.uniform(plant.x_lb[:7], plant.x_ub[:7], (N, 7)), rng.uniform(-1, 1, (N, 7)),
+                       rng.uniform(-10, 10, (N, 3)))
+    res = compare_methods(batch, 0.1, rng, q0=np.array([0, 0.5, 0, -1.6, 0, 0.8, 0]))
+    assert max(r["residual"] for r in res.values()) < 1e-8
+    e = {m: r["energy"] for m, r in res.items()}
+    assert min(e, key=e.get) == "hierarchical"
+    assert max(e["hierarchical"], e["operational_space"]) < min(e["moore_penrose"], e["dynamically_consistent"],
+                                                                  e["impedance"])

@@ -34,9 +34,10 @@ import numpy as np
 from ..errors import DimensionError
 from ..model import symbols
 from .basic import merge_params
+from .manipulator import evaluate_batch
 from .modelfile import ModelFileError, ModelPlant, import_optional, read_model_text, signal_prefix
 
-__all__ = ["from_urdf", "urdf_functions", "UrdfJoint", "UrdfDescription", "parse_urdf",
+__all__ = ["from_urdf", "urdf_functions", "UrdfFunctions", "UrdfJoint", "UrdfDescription", "parse_urdf",
            "DEFAULT_GRAVITY"]
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)       # m/s^2, world frame, z up
@@ -293,6 +294,16 @@ class UrdfFunctions:
     Jdot_qd: ca.Function
     qdd: ca.Function
     all: ca.Function
+
+    def batch(self, q, qd) -> dict[str, np.ndarray]:
+        """M (batch, n, n), bias (batch, n), fk (batch, 3), J (batch, 3, n), Jdot_qd (batch, 3)
+        on arrays q, qd of shape (batch, n) (as ``ManipulatorFunctions.batch``)."""
+        q, qd = np.atleast_2d(np.asarray(q, float)), np.atleast_2d(np.asarray(qd, float))
+        if q.shape != qd.shape or q.shape[1] != self.n:
+            raise DimensionError(f"UrdfFunctions.batch: expected q and qd of shape (batch, {self.n}), "
+                                 f"got {q.shape} and {qd.shape}")
+        M, bias, fk, J, jd = evaluate_batch(self.all, [q, qd])
+        return {"M": M.transpose(0, 2, 1), "bias": bias, "fk": fk, "J": J.transpose(0, 2, 1), "Jdot_qd": jd}
 
 
 def urdf_functions(path: str | Path, joints: Sequence[str], frame: str, *,

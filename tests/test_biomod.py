@@ -4,6 +4,8 @@ torques, forward dynamics and markers to 1e-9; the shipped arm's skeleton agains
 closed form of the paper's arm (Section 5.2)."""
 from pathlib import Path
 
+import locale
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -49,6 +51,21 @@ marker tip
     position 0.3 0 0
 endmarker
 """
+
+
+@pytest.fixture(autouse=True)
+def _keep_locale():
+    """biorbd's model reader sets LC_ALL to "C" and keeps it (which makes Python's default
+    text encoding ASCII); hocp restores it, and so must these tests after biorbd.Model."""
+    saved = locale.setlocale(locale.LC_ALL)
+    yield
+    locale.setlocale(locale.LC_ALL, saved)
+
+
+def test_loading_a_biomod_keeps_the_locale():
+    before = locale.setlocale(locale.LC_ALL)
+    from_biomod(ARM6)
+    assert locale.setlocale(locale.LC_ALL) == before
 
 
 def _numeric(model, q, qd, act, tau):

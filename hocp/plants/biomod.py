@@ -23,6 +23,7 @@ refused, and biorbd parses a private copy of the checked text.
 """
 from __future__ import annotations
 
+import locale
 import re
 import tempfile
 from dataclasses import dataclass
@@ -62,14 +63,17 @@ def _model(path):
     """biorbd_casadi's Model of the checked text (parsed from a private copy)."""
     brc = import_optional("biorbd_casadi", "biorbd-casadi", "plants from bioMod files (from_biomod)")
     text = _checked_text(path)
-    with tempfile.TemporaryDirectory(prefix="hocp-biomod-") as tmp:
-        copy = Path(tmp) / "model.bioMod"
+    saved = locale.setlocale(locale.LC_ALL)      # biorbd's reader sets LC_ALL to "C" and keeps it,
+    with tempfile.TemporaryDirectory(prefix="hocp-biomod-") as tmp:   # which would make Python's
+        copy = Path(tmp) / "model.bioMod"                            # default text encoding ASCII
         copy.write_text(text, encoding="utf-8")
         try:
             model = brc.Model(str(copy))
         except Exception as exc:  # noqa: BLE001 - biorbd raises RuntimeError with its message
             msg = str(exc).replace(str(copy), Path(path).name)
             raise ModelFileError(path, "path", f"biorbd could not read the model: {msg}"[:400]) from None
+        finally:
+            locale.setlocale(locale.LC_ALL, saved)
     if model.nbQ() == 0:
         raise ModelFileError(path, "path", "the bioMod has no degree of freedom")
     if model.nbQ() != model.nbQdot():

@@ -87,7 +87,7 @@ def _actuators(v, path: str) -> dict:
     return v
 
 
-def _bool(d: dict, k: str, default: bool, kind: str) -> bool:
+def _bool(d: dict, k: str, default: bool) -> bool:
     v = d.get(k, default)
     if not isinstance(v, bool):
         raise SpecError(f"plant.{k}", f"expected true or false, found {v!r}"[:200])
@@ -97,7 +97,7 @@ def _bool(d: dict, k: str, default: bool, kind: str) -> bool:
 def _urdf_kwargs(d: dict) -> dict:
     joints = _names(d["joints"], "plant.joints", "joint names")
     frame = _need(d["frame"], str, "plant.frame", "frame (link) name")
-    kw: dict = {"joints": joints, "frame": frame, "effort_limits": _bool(d, "effort_limits", True, "urdf")}
+    kw: dict = {"joints": joints, "frame": frame, "effort_limits": _bool(d, "effort_limits", True)}
     if "gravity" in d:
         kw["gravity"] = _numbers(d["gravity"], "plant.gravity", 3)
     for k in ("damping", "armature"):
@@ -154,7 +154,7 @@ def build_file_plant(d: dict, extra: dict, base_dir: str | Path | None) -> Model
         raise SpecError("parameters", str(exc.args[0])) from None
     except DimensionError as exc:
         raise SpecError("plant", f"{raw}: {exc}") from None
-    if not _bool(d, "joint_limits", True, kind):
+    if not _bool(d, "joint_limits", True):
         plant.x_lb[:] = -math.inf
         plant.x_ub[:] = math.inf
     return plant

@@ -521,8 +521,10 @@ def test_casadi_swallows_an_interrupt_and_the_guard_raises_it():
         solver(x0=1.0)
     except KeyboardInterrupt:  # pragma: no cover - a CasADi that no longer swallows it
         pass
-    else:
-        assert not solver.stats()["success"]
+    else:                      # CasADi 3.8.2 aborts (NonIpopt_Exception_Thrown); 3.8.1 (which
+        # hocp[models] brings with biorbd-casadi) treats it as a failed gradient evaluation and
+        # IPOPT recovers (Solve_Succeeded): either way the solve returns and Ctrl-C is lost
+        assert solver.stats()["return_status"] in ("NonIpopt_Exception_Thrown", "Solve_Succeeded")
     cb.sent = False
     with pytest.raises(KeyboardInterrupt):
         with _interrupt.guard():

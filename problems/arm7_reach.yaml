@@ -33,8 +33,8 @@ controllers:
   - type: optimal                 # full NLP (IPOPT) + TVLQR feedback, under the hierarchy's constraints
     label: optimal                # (torque limits only): the reference of every gap
     init: hier_trajopt
-    x_lb: -1.0e6                  # no state bounds: the hierarchy does not see the joint ranges either
-    x_ub: 1.0e6
+    x_lb: -1.0e+6                 # no state bounds: the hierarchy does not see the joint ranges either
+    x_ub: 1.0e+6
   - {type: optimal, label: optimal_limits, init: hier_trajopt}   # + the URDF's joint ranges and velocity limits
 noise: {sigma: 0.2, rollouts: 20, seed: 13}
 analysis: {ucm: true}

@@ -15,8 +15,8 @@ task:
   h: {px: hand_x, py: hand_y, vx: hand_vx, vy: hand_vy}
   target: [tx, ty, 0, 0]
   model: {implicit: {G: [[0, 0], [0, 0], [1, 0], [0, 1]]}}   # eq. 37, v = hand acceleration (as fig6_arm_reaching)
-  lowlevel: {form: qp}            # bounded QP (eq. 7); H B~ has rank 2 < 4, so it is mostly infeasible and the
-                                  # documented penalty form (eq. 15) is used at those steps (summary: lowlevel.fallbacks)
+  lowlevel: {form: qp}            # bounded QP (eq. 7) on the velocity rows (the implied p' = pd rows are left
+                                  # out, eq. 52), with the recruitment potential (eq. 12) of activation plants
 cost:                             # eq. 60: s(t) |p - p*|^2 + u^T R u, R = r diag(PCSA cm^2)
   q: "if_else(t > 0.4, 1, 0) * ((px - tx)**2 + (py - ty)**2)"
   # hocp's R_h = 2 r PCSA with r = 1e-3, 100 x the fig6 study's 1e-5: biorbd's muscles are linear in the
@@ -24,9 +24,11 @@ cost:                             # eq. 60: s(t) |p - p*|^2 + u^T R u, R = r dia
   # excitations below 0.1 and the control cost is negligible (docs/plants.md)
   R: [4.4e-2, 2.4e-2, 3.6e-2, 2.8e-2, 1.0e-2, 2.0e-2]
 horizon: {steps: 50, dt: 0.01}    # 0.5 s, Euler
-x0: [0.7853981633974483, 1.5707963267948966, 0, 0, 0, 0, 0, 0, 0, 0]   # (pi/4, pi/2) at rest, activations 0
+x0: [0.7853981633974483, 1.5707963267948966, 0, 0, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01]
+# (pi/4, pi/2), at rest, activations at the low level's recruitment floor a_min = 0.01 (its potential
+# -log a needs a > 0; the passive plus 1% active joint torques are 0.22 / 0.07 N m)
 controllers:
-  - type: hierarchical            # v optimised through the augmented plant (hocp.hltrajopt)
+  - type: hierarchical            # v optimised through the augmented plant (hocp.highlevel.trajopt)
     label: hier_implicit
     design: trajopt
     trajopt: {max_iter: 60, ftol: 1.0e-4, cost_scale: 1.0e-5}   # tolerances relative to the cost's ~1e-5 scale

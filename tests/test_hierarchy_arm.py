@@ -12,7 +12,7 @@ import pytest
 
 import hocp
 from hocp import _codegen
-from hocp.highlevel.ilqr import CompiledBackward, backward_pass, convexify
+from hocp.highlevel.ilqr import CompiledBackward, backward_pass
 from hocp.highlevel.trajopt import HighLevelTrajOpt
 from hocp.lowlevel import kkt_residuals
 from hocp.lowlevel.active_set import qp_solve
@@ -195,15 +195,14 @@ def _random_derivatives(rng, N=7, n_x=5, n_u=3, n_v=2):
     D["lvv"] = M @ M.transpose(0, 2, 1) + np.eye(n_v)
     D["lvx"] = 0.1 * rng.standard_normal((N, n_v, n_x))
     M = rng.standard_normal((n_x, n_x))
-    D["pxx"] = M @ M.T - 2 * np.eye(n_x)          # indefinite: convexify's job
+    D["pxx"] = M @ M.T
     return D
 
 
 def test_compiled_backward_pass_equals_numpy():
     from hocp._fast import FastFunction
     rng = np.random.default_rng(0)
-    D = convexify(_random_derivatives(rng))
-    assert np.linalg.eigvalsh(D["pxx"]).min() >= -1e-12
+    D = _random_derivatives(rng)
     cb = CompiledBackward(5, 3, 2, 7, FastFunction)
     ub = rng.uniform(0, 1, (7, 3))
     for mu, sig, u in ((0.0, 0.0, None), (0.1, 0.7, None), (0.0, 0.7, ub)):

@@ -22,36 +22,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
-__all__ = ["backward_pass", "noise_diagonals", "ALPHAS", "backward_function", "CompiledBackward",
-           "convexify"]
+__all__ = ["backward_pass", "noise_diagonals", "ALPHAS", "backward_function", "CompiledBackward"]
 
 #: line-search step lengths tried, from the largest allowed down
 ALPHAS = tuple(0.5 ** i for i in range(11))
-
-
-def _psd(M: np.ndarray) -> np.ndarray:
-    """The nearest positive semidefinite matrices (eigenvalues clipped at 0) of a stack."""
-    w, V = np.linalg.eigh(0.5 * (M + np.swapaxes(M, -1, -2)))
-    return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)
-
-
-def convexify(D: dict) -> dict:
-    """Gauss-Newton for the state cost too: the stage blocks [[l_xx, l_vx^T], [l_vx, l_vv]]
-    and the terminal Hessian projected onto the positive semidefinite cone.
-
-    The Hessians of q(t, x) and phi(x) contain second derivatives of the task map (the
-    forward kinematics in ||p(x) - p*||^2), which make them indefinite far from the target; the
-    Levenberg-Marquardt term mu I on Q_vv that would then be needed is scaled to Q_vv, which can
-    be 1e8 times smaller than the indefiniteness (a light arm with a cheap control), and the
-    steps shrink to gradient steps. With the projection the Riccati recursion keeps V_xx
-    positive semidefinite and Q_vv positive definite, and mu stays 0."""
-    n_x = D["lxx"].shape[1]
-    blk = np.block([[D["lxx"], np.swapaxes(D["lvx"], 1, 2)], [D["lvx"], D["lvv"]]])
-    blk = _psd(blk)
-    out = dict(D)
-    out["lxx"], out["lvx"], out["lvv"] = blk[:, :n_x, :n_x], blk[:, n_x:, :n_x], blk[:, n_x:, n_x:]
-    out["pxx"] = _psd(D["pxx"])
-    return out
 
 
 def noise_diagonals(Fu: np.ndarray, Vxx_next: np.ndarray, sigma: float) -> np.ndarray:

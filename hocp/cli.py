@@ -163,12 +163,14 @@ def _run(args) -> int:
     bar = run_progress(study, quiet=args.quiet)
     try:
         with open_executor(args.workers, args.scheduler) as ex:
-            result = run_study(study, progress=bar, executor=ex, save_controllers=args.save_controllers)
+            result = run_study(study, progress=bar, executor=ex, save_controllers=args.save_controllers,
+                               base_dir=Path(args.spec).resolve().parent)
         _interrupt.check()     # an interrupt a solver swallowed still stops the run
     finally:
         bar.close()
     result.summary.update({"versions": _versions(), "seed": study.noise["seed"],
-                           "spec": json.loads(json.dumps(study.spec, default=str))})
+                           "spec": json.loads(json.dumps(study.spec, default=str)),
+                           "spec_dir": str(Path(args.spec).resolve().parent)})
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:

@@ -80,10 +80,11 @@ def remember(key: str, obj: Any) -> None:
         _CACHE.popitem(last=False)
 
 
-def cached_study(doc: dict):
-    """The :class:`~hocp.spec.Study` of a spec document, built once per process."""
+def cached_study(doc: dict, base_dir: str | None = None):
+    """The :class:`~hocp.spec.Study` of a spec document, built once per process (``base_dir``:
+    where its model files are resolved, the spec file's directory)."""
     from .spec.loader import build_study
-    return cached("study:" + spec_key(doc), lambda: build_study(copy.deepcopy(doc)))
+    return cached("study:" + spec_key([doc, base_dir]), lambda: build_study(copy.deepcopy(doc), base_dir))
 
 
 def _failure(exc: BaseException) -> dict:

@@ -6,6 +6,7 @@ import json
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -190,20 +191,22 @@ def _gaps(entries: dict, study: Study) -> None:
             e["gap_noisy"] = gap(e["noisy"]["cost_total"], ref["noisy"]["cost_total"])
 
 
-def _recipe(study: Study) -> dict:
-    """What a worker needs to rebuild the study: the spec document (data, no CasADi)."""
+def _recipe(study: Study, base_dir=None) -> dict:
+    """What a worker needs to rebuild the study: the spec document (data, no CasADi) and the
+    directory its model files are resolved in."""
     from .parallel import remember, spec_key
     doc = json.loads(json.dumps(study.spec, default=str))
-    remember("study:" + spec_key(doc), study)      # in process: reuse the study already built
-    return doc
+    base = None if base_dir is None else str(Path(base_dir).resolve())
+    remember("study:" + spec_key([doc, base]), study)      # in process: reuse the study already built
+    return {"doc": doc, "base_dir": base}
 
 
-def _controller_unit(doc: dict, item: tuple, progress=None):
+def _controller_unit(recipe: dict, item: tuple, progress=None):
     """One (controller, target) unit, in process or on a worker: (entry, det, noisy, saved)."""
     from .parallel import cached_study
     from .persist import controller_payload, model_from_data
     ci, ti, done, fitted_data, save = item
-    study = cached_study(doc)
+    study = cached_study(recipe["doc"], recipe["base_dir"])
     spec = study.controllers[ci]
     fitted = None
     if fitted_data is not None:
@@ -274,13 +277,16 @@ def _run_paper_study(study: Study, progress, executor=None) -> StudyResult:
     return res
 
 
-def run_study(study: Study, *, progress=None, executor=None, save_controllers: bool = False) -> StudyResult:
+def run_study(study: Study, *, progress=None, executor=None, save_controllers: bool = False,
+              base_dir=None) -> StudyResult:
     """Design, simulate and analyse every controller for every target.
 
     ``executor`` (:mod:`hocp.parallel`; default serial) runs the targets of each controller
     as independent units, each rebuilt from the spec; results are identical to the serial
     run. ``save_controllers``: keep every designed controller's saved form (:mod:`hocp.persist`)
-    in ``result.controllers`` (``LABEL``, or ``targetI/LABEL`` with several targets)."""
+    in ``result.controllers`` (``LABEL``, or ``targetI/LABEL`` with several targets).
+    ``base_dir``: where the spec's model files (``plant: {urdf: ...}``) are resolved on the
+    workers, the spec file's directory (``load_study`` resolves them there too)."""
     if study.paper_study is not None:
         return _run_paper_study(study, progress, executor)
     n_t = len(study.problems)
@@ -292,7 +298,7 @@ def run_study(study: Study, *, progress=None, executor=None, save_controllers: b
     noisy_all: dict[str, list] = {}
     saved: dict = {}
     ex = executor if executor is not None else SerialExecutor()
-    recipe = _recipe(study)
+    recipe = _recipe(study, base_dir)
     for ci, spec in enumerate(study.controllers):
         fitted = _fit(spec, study, done_all, noisy_all)
         outs = _map_targets(ex, recipe, ci, spec, study, done_all, fitted, progress, save_controllers)

@@ -95,7 +95,7 @@ def _slug(key: str, value: str) -> str:
     return re.sub(r"[^A-Za-z0-9._=-]+", "_", f"{key.split('.')[-1]}={value}")[:40]
 
 
-def sweep_points(base: dict, sets: list[str], grid) -> list[dict]:
+def sweep_points(base: dict, sets: list[str], grid, base_dir: str | None = None) -> list[dict]:
     """Every point: name, swept values (parsed), and its spec (validated by building it)."""
     from .spec.loader import _yaml, apply_overrides, build_study
     points = []
@@ -103,12 +103,12 @@ def sweep_points(base: dict, sets: list[str], grid) -> list[dict]:
         over = [f"{k}={v}" for (k, _), v in zip(grid, combo)]
         doc = apply_overrides(base, list(sets) + over)
         try:
-            build_study(json.loads(json.dumps(doc, default=str)))
+            build_study(json.loads(json.dumps(doc, default=str)), base_dir)
         except SpecError as exc:
             raise SpecError(exc.path, f"{exc.detail} (sweep point {', '.join(over)})") from None
         name = "-".join([f"{i:03d}"] + [_slug(k, v) for (k, _), v in zip(grid, combo)])
         points.append({"name": name, "values": {k: _yaml(v) for (k, _), v in zip(grid, combo)},
-                       "spec": json.loads(json.dumps(doc, default=str))})
+                       "spec": json.loads(json.dumps(doc, default=str)), "base_dir": base_dir})
     return points
 
 
@@ -121,7 +121,7 @@ def _point_unit(_context, point: dict, progress=None) -> dict:
     from .spec.loader import build_study
     t0 = time.perf_counter()
     try:
-        result = run_study(build_study(json.loads(json.dumps(point["spec"]))))
+        result = run_study(build_study(json.loads(json.dumps(point["spec"])), point["base_dir"]))
     except Exception as exc:  # noqa: BLE001 - the point is reported failed, the sweep goes on
         return {"error": f"{type(exc).__name__}: {exc}", "seconds": time.perf_counter() - t0}
     from .plotting import save_figure
@@ -150,8 +150,9 @@ def _write_point(root: Path, point: dict, out: dict) -> None:
     from .cli import _versions, _write_outputs
     from .spec.loader import build_study
     result = out["result"]
-    study = build_study(json.loads(json.dumps(point["spec"])))
-    result.summary.update({"versions": _versions(), "seed": study.noise["seed"], "spec": point["spec"]})
+    study = build_study(json.loads(json.dumps(point["spec"])), point["base_dir"])
+    result.summary.update({"versions": _versions(), "seed": study.noise["seed"], "spec": point["spec"],
+                           "spec_dir": point["base_dir"]})
     tmp = Path(tempfile.mkdtemp(prefix=f".{point['name']}.", dir=root))
     try:
         _write_outputs(tmp, study, result)
@@ -194,7 +195,7 @@ def run_sweep(spec_path, out, grid: list[str], *, sets=(), executor=None, resume
     from .results import write_csv
     from .spec.loader import load_spec
     root = Path(out)
-    points = sweep_points(load_spec(spec_path), list(sets), parse_grid(grid))
+    points = sweep_points(load_spec(spec_path), list(sets), parse_grid(grid), str(Path(spec_path).resolve().parent))
     if root.exists() and any(root.iterdir()) and not (resume or force):
         raise SpecError("--out", f"{root} exists; pass --resume to keep its finished points or --force to start over")
     if force and root.exists():

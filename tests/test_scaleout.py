@@ -115,6 +115,21 @@ def test_run_on_an_existing_scheduler_equals_serial(cluster, tmp_path):
     assert all(np.array_equal(za[k], zb[k]) for k in za.files)
 
 
+def test_model_file_spec_on_workers_and_read_back(cluster, tmp_path):
+    """A URDF plant (relative to its spec file) rebuilt on the workers and by load_run."""
+    pytest.importorskip("adam")
+    args = ["run", str(PROBLEMS / "arm7_reach.yaml"), "--quiet",
+            "--set", "targets=[{tx: 0.577, ty: 0.2, tz: 0.404}, {tx: 0.577, ty: -0.2, tz: 0.404}]",
+            "--set", "controllers=[{type: hierarchical, label: hier_lq, design: lq}]", "--set", "noise.rollouts=3"]
+    assert main(args + ["--out", str(tmp_path / "serial")]) == 0
+    assert main(args + ["--out", str(tmp_path / "dist"), "--scheduler", cluster.client.scheduler.address]) == 0
+    a, b = (hocp.load_run(tmp_path / d) for d in ("serial", "dist"))
+    assert _untimed(a.summary["targets"]) == _untimed(b.summary["targets"])
+    tr = b["hier_lq", 1]
+    assert np.array_equal(tr.x, a["hier_lq", 1].x)
+    assert np.array_equal(tr.signal("ee_y"), tr.signal("py"))     # a plant signal, rebuilt from the URDF
+
+
 def test_workers_without_dask_says_how_to_install(monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(sys.modules, "distributed", None)       # import distributed -> ImportError
     code = main(["run", str(PROBLEMS / "point_mass.yaml"), "--out", str(tmp_path / "o"), "--workers", "2"])

@@ -349,3 +349,16 @@ def test_api_doc_covers_every_public_name():
     text = (ROOT / "docs" / "api.md").read_text(encoding="utf-8")
     missing = [n for n in hocp.__all__ if n != "__version__" and f"`{n}" not in text]
     assert not missing, f"docs/api.md lacks {missing}"
+
+
+def test_dask_fig6_study_identical_to_serial(cluster):
+    """Figure 6's targets as units on two workers (each worker builds the setup and solvers
+    once, from the options): the same numbers as the serial run, to the last bit."""
+    from hocp.studies import STUDIES
+    o6 = {**STUDIES["fig6_arm_reaching"].defaults, "n_targets": 2, "dt": 0.025, "rollouts": 2,
+          "tuning_rollouts": 2, "warm_start_check": False, "figures": False}
+    a, b = (STUDIES["fig6_arm_reaching"].run(o6, None, executor=ex).study for ex in (None, cluster))
+    assert set(a["timing"]) == set(b["timing"])
+    a.pop("timing"), b.pop("timing")
+    np.testing.assert_equal(_untimed(a), _untimed(b))      # NaN (an unused muscle's r) equals NaN
+    assert a["gap"]["y_p_pd"] < 0.2

@@ -475,15 +475,37 @@ def _arrays(setup, per) -> dict:
     return a
 
 
-def run(o: dict, progress=None) -> StudyOutput:
-    t0 = time.perf_counter()
+def _build(o: dict) -> tuple[dict, dict]:
     setup = reaching_setup(o)
-    solvers = build_solvers(o, setup)
-    per = []
-    for i in range(o["n_targets"]):
-        per.append(reach_target(o, i, setup, solvers))
-        if progress is not None:
-            progress(1)
+    return setup, build_solvers(o, setup)
+
+
+def _target_unit(o: dict, i: int, progress=None) -> dict:
+    """One target as an independent work unit (hocp.parallel): the setup and solvers are
+    built once per process (cached on the study's options), the result is data only."""
+    from ..parallel import cached, spec_key
+    setup, solvers = cached("fig6:" + spec_key(o), lambda: _build(o))
+    out = reach_target(o, i, setup, solvers)
+    for h in out["hier"].values():
+        h.pop("ctrl", None)            # no CasADi objects cross processes
+    if progress is not None:
+        progress(1)
+    return out
+
+
+def run(o: dict, progress=None, executor=None) -> StudyOutput:
+    from ..parallel import remember, spec_key
+    from ..progress import as_progress
+    from . import executor_or_serial
+    t0 = time.perf_counter()
+    progress = as_progress(progress)
+    progress.reset(o["n_targets"], desc="fig6: targets", unit="target")
+    built = _build(o)
+    setup, solvers = built
+    remember("fig6:" + spec_key(o), built)
+    per = executor_or_serial(executor).map(_target_unit, range(o["n_targets"]), context=o,
+                                           names=[f"target {i}" for i in range(o["n_targets"])],
+                                           progress=progress)
     study = _study_dict(o, setup, per, solvers["build_s"])
     study["seconds"] = time.perf_counter() - t0
     failed = (any(p["best_status"] not in _OK for p in per)

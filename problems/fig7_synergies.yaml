@@ -2,7 +2,7 @@ name: fig7_synergies
 description: Figure 7 - synergies of the optimal and hierarchical tracking controllers of the telescopic arm (Section 5.3)
 study:
   type: fig7_synergies
-  dt: 0.01                # Euler step; the paper gives none (models.md section 3: 0.01 s gives the same structure)
+  dt: 0.01                # Euler step; the paper gives none (docs/plants.md, telescopic_arm: 0.01 s gives the same structure)
   R: 1.0e-5               # control cost u^T R u; Q = H^T H, H = [1, 1, 0, 0, 0, 0, 0, 0, -1]
   horizon: 5.0            # s of noisy simulation, Figure 7(c, d)
   noise_sigma: 1.0        # 100% control-multiplicative noise u (1 + eps)

@@ -2,7 +2,7 @@
 
 The paper-size study (8 reaches x 500 steps, optimum included) runs once through the CLI;
 its numbers are checked against independent references written here: the 2-link dynamics
-and kinematics by hand (uniform cylinders, models.md section 1), eq. 57 summed by hand, the
+and kinematics by hand (uniform cylinders, docs/plants.md, planar_manipulator), eq. 57 summed by hand, the
 closed-form optimum of the discrete point mass (eq. 51, 59), and an exact fit at rest.
 """
 import json
@@ -61,7 +61,7 @@ def full(tmp_path_factory):
 
 
 def test_hand_model_matches_the_plant():
-    """The hand-written M(q) (models.md: M_11(0) = 0.333958) and g(q) equal the library's."""
+    """The hand-written M(q) (docs/plants.md: M_11(0) = 0.333958) and g(q) equal the library's."""
     assert mass_matrix([0.0, 0.0])[0, 0] == pytest.approx(0.333958, abs=1e-6)
     fns = hocp.plants.manipulator_functions(2, gravity=GRAV)
     rng = np.random.default_rng(0)

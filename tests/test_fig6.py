@@ -1,7 +1,7 @@
 """Figure 6 / Section 5.2: hierarchical (y = p, y = [p; pd]) vs optimal reaching with the
 six-muscle arm. A reduced study (2 targets, dt = 0.02 s, 8 rollouts; ~10 s) is checked
 against independent references: eq. 60 evaluated by hand from the hand path (numpy forward
-kinematics, PCSA of models.md section 2), the predictive B~ from scipy's expm, the rest
+kinematics, PCSA of docs/plants.md, human_arm), the predictive B~ from scipy's expm, the rest
 condition from the plant's own dynamics. The full-size claims are in the slow test."""
 import json
 from pathlib import Path
@@ -15,8 +15,8 @@ from hocp.cli import main
 from hocp.studies import STUDIES, fig6
 
 ROOT = Path(__file__).resolve().parent.parent
-PCSA = np.array([22.0, 12.0, 18.0, 14.0, 5.0, 10.0])     # cm^2, models.md section 2
-L1, L2 = 0.30, 0.33                                       # m, models.md section 2
+PCSA = np.array([22.0, 12.0, 18.0, 14.0, 5.0, 10.0])     # cm^2, docs/plants.md, human_arm
+L1, L2 = 0.30, 0.33                                       # m, docs/plants.md, human_arm
 SMALL = {"n_targets": 2, "dt": 0.02, "rollouts": 8}
 
 

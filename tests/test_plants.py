@@ -1,7 +1,7 @@
 """Plant library: planar manipulators (Section 5.1), human arm (5.2), telescopic arm (5.3).
 
 References: pinocchio (independent rigid-body dynamics), finite differences, hand-derived
-equations, and the sanity values of /work/shared/reference/models.md.
+equations, and the sanity values of docs/plants.md.
 """
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ def test_manipulator_viscosity_adds_to_bias():
 
 @pytest.mark.parametrize("n", range(2, 11))
 def test_manipulator_M11_straight_pose(n):
-    # models.md section 1: M_11(q = 0) = 0.333958 kg m^2 for every n (= 1/3 + r^2/4)
+    # docs/plants.md, planar_manipulator: M_11(q = 0) = 0.333958 kg m^2 for every n (= 1/3 + r^2/4)
     M = np.array(manipulator_functions(n).M(np.zeros(n)))
     assert M[0, 0] == pytest.approx(1 / 3 + RADIUS**2 / 4, abs=1e-12)
     assert round(M[0, 0], 6) == 0.333958
@@ -386,7 +386,7 @@ def test_telescopic_optimal_gain_is_rank_one_plus():
 
 
 def test_figure_6a_data_is_the_reference_sheet_formula():
-    """The Figure 6(a) curves (tension at a = 1, moment arms) against models.md section 2
+    """The Figure 6(a) curves (tension at a = 1, moment arms) against docs/plants.md, human_arm
     written out here in numpy with its literal constants."""
     import matplotlib.figure
 

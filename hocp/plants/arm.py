@@ -1,4 +1,4 @@
-"""Six-muscle planar human arm of the paper's Section 5.2 (Figure 6), models.md section 2.
+"""Six-muscle planar human arm of the paper's Section 5.2 (Figure 6), docs/plants.md, human_arm.
 
 Skeleton (Li & Todorov 2004; horizontal plane, no gravity):
 
@@ -20,7 +20,7 @@ Muscle tension (Brown, Cheng & Loeb fits), l normalised length, v normalised vel
 Moment arms m_ij(q_j) = a + b cos(c q_j) (metres, flexors positive), tau = m(q) T.
 Muscle length: the length change is minus the integral of the moment arms,
 dL_i(q) = -sum_j (a_ij q_j + b_ij / c_ij sin(c_ij q_j)), mapped linearly onto the range
-[lmin_i, lmax_i] of models.md between the postures q = (0, 0) and q = (pi, pi):
+[lmin_i, lmax_i] of docs/plants.md between the postures q = (0, 0) and q = (pi, pi):
 l_i = l_i(0) + beta_i dL_i(q) with beta_i = (lmax_i - lmin_i) / |dL_i(pi, pi)| and
 l_i(0) = lmax_i for a muscle that shortens from (0, 0) to (pi, pi) (the flexors), lmin_i
 otherwise. The velocity is the same map's slope applied to the length rate:
@@ -83,7 +83,7 @@ def _defaults() -> dict[str, float]:
     return d
 
 
-#: Every number of models.md section 2, by parameter name (all CasADi parameters).
+#: Every number of docs/plants.md, human_arm, by parameter name (all CasADi parameters).
 ARM_DEFAULTS: dict[str, float] = _defaults()
 
 
@@ -205,7 +205,7 @@ def human_arm(extra_params: dict | None = None, *, passive_inside: bool = True,
               **params) -> Plant:
     """The Section 5.2 arm: 10 states, 6 muscle controls u_SF..u_BX in [0, 1].
 
-    Every number of models.md section 2 is a CasADi parameter with the sheet's default (see
+    Every number of docs/plants.md, human_arm is a CasADi parameter with the documented default (see
     :data:`ARM_DEFAULTS`). ``passive_inside`` (factory argument, default True, the common
     reading) puts F_P inside A(a, l); False adds F_P outside. Signals: hand_x, hand_y,
     hand_vx, hand_vy (shoulder at the origin).

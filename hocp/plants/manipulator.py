@@ -6,7 +6,7 @@ Equations of motion (eq. 43) and first-order form (eq. 50):
     a(x) = [qd; -M^-1 n],   B(x) = [0; M^-1],   x = [q; qd].
 
 q are relative joint angles (q_1 from the x axis, q_i from link i-1); link i points along
-phi_i = q_1 + ... + q_i. The links are equal uniform cylinders (models.md section 1,
+phi_i = q_1 + ... + q_i. The links are equal uniform cylinders (docs/plants.md, planar_manipulator,
 straight-pose reading): length L = total_length / n, mass m = total_mass / n, radius
 r = sqrt(m / (density pi L)) (0.05 m for every n with the defaults), centroidal inertia
 I_c = m (3 r^2 + L^2) / 12. M and n come from the Lagrangian form
@@ -38,7 +38,7 @@ __all__ = ["planar_manipulator", "manipulator_functions", "manipulator_expressio
 
 N_MIN, N_MAX = 2, 10
 
-#: Defaults of models.md section 1; every one is a CasADi parameter of the plant.
+#: Defaults of docs/plants.md, planar_manipulator; every one is a CasADi parameter of the plant.
 MANIPULATOR_DEFAULTS: dict[str, float] = {
     "total_length": 1.0,                     # m, end effector 1 m from the base (straight)
     "total_mass": 1.0,                       # kg, sum of the link masses

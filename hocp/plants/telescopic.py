@@ -1,4 +1,4 @@
-"""The linear "telescopic arm" of the paper's Section 5.3 (Figure 7), models.md section 3.
+"""The linear "telescopic arm" of the paper's Section 5.3 (Figure 7), docs/plants.md, telescopic_arm.
 
 Two point masses E ("elbow", position q1) and H ("hand", position q1 + q2) on a line, driven
 by three actuators that push their ends apart: actuator 1 from the base to E (length q1),
@@ -24,7 +24,7 @@ __all__ = ["telescopic_arm", "telescopic_task_row", "TELESCOPIC_DEFAULTS", "TELE
 
 TELESCOPIC_STATES = ("q1", "q2", "dq1", "dq2", "a1", "a2", "a3", "one", "p_star")
 
-#: models.md section 3 (paper Section 5.3): b = k = 10, rest length 0.3, tau = 40 ms, unit masses.
+#: docs/plants.md, telescopic_arm (paper Section 5.3): b = k = 10, rest length 0.3, tau = 40 ms, unit masses.
 TELESCOPIC_DEFAULTS: dict[str, float] = {
     "damping": 10.0,        # b, N s/m
     "stiffness": 10.0,      # k, N/m

@@ -1,7 +1,7 @@
 """Figure 5 / Section 5.1 (second half, eq. 57-59): adapting the high-level dynamics.
 
 The 2-link member of the Section 5.1 family (:func:`hocp.plants.planar_manipulator`, n = 2,
-equal uniform cylinders, 1 m, 1 kg; models.md section 1) moves in a vertical plane with
+equal uniform cylinders, 1 m, 1 kg; docs/plants.md, planar_manipulator) moves in a vertical plane with
 gravity ``gravity`` along -y. Task y = [p; pd] = (hand_x, hand_y, hand_vx, hand_vy).
 
 **Total cost, eq. 57**, ||p(T) - p*||^2 + w Delta sum_t ||tau(t)||^2. In hocp's convention

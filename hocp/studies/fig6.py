@@ -1,5 +1,5 @@
 """Figure 6 / Section 5.2: hierarchical (y = p, y = [p; pd]) vs optimal reaching with the
-six-muscle arm (:func:`hocp.plants.arm.human_arm`, models.md section 2).
+six-muscle arm (:func:`hocp.plants.arm.human_arm`, docs/plants.md, human_arm).
 
 Task (paper eq. 60): start at rest at (q1, q2) = ``q_start``, reach one of ``n_targets``
 targets on a ``radius`` circle around the start hand position in ``duration`` s, per-step

@@ -1,6 +1,6 @@
 """Figure 7 / Section 5.3: internal dynamics and sensorimotor synergies of the telescopic arm.
 
-The plant is :func:`hocp.plants.telescopic.telescopic_arm` (models.md section 3), linear:
+The plant is :func:`hocp.plants.telescopic.telescopic_arm` (docs/plants.md, telescopic_arm), linear:
 x' = A x + B u, discretised with Euler at ``dt`` (Ad = I + dt A, Bd = dt B, eq. 16).
 
 1. **Optimal gain L°** (3x9): infinite-horizon discrete LQR for the per-step cost

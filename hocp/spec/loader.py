@@ -19,7 +19,10 @@ from ..highlevel import HighLevelModel
 from ..model import INTEGRATORS, Plant, Problem, Task
 from .models import apply_state_bounds, build_file_plant, is_file_plant
 from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
-from .validate import _keys, _need, _number, _number_map
+from .options import CLARABEL_OPTIONS, IPOPT_OPTIONS, check_matrix, check_solver_options, check_vector, number_or_inf
+from .safeyaml import MAX_SPEC_BYTES, brief, parse_yaml, read_yaml_file
+from .validate import (MAX_CONTROLLERS, MAX_ROLLOUTS, MAX_SIM_STEPS, MAX_STEPS, MAX_TARGETS,
+                       MAX_TRAJECTORY_VALUES, _keys, _need, _number, _number_map, check_document)
 
 __all__ = ["Study", "ControllerSpec", "load_spec", "load_study", "build_study", "apply_overrides",
            "CONTROLLER_TYPES"]
@@ -78,64 +81,45 @@ class Study:
     paper_study: tuple[str, dict] | None = None     # (study type, validated options)
 
 
-class _SpecLoader(yaml.SafeLoader):
-    """PyYAML's safe loader with YAML 1.2 floats: ``1e-5`` and ``2E3`` are numbers (YAML 1.1,
-    PyYAML's default, reads them as strings and wants ``1.0e-5``). Nothing else changes."""
-
-
-_FLOAT_12 = re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
-                         |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
-                         |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
-                         |[-+]?\.(?:inf|Inf|INF)
-                         |\.(?:nan|NaN|NAN))$""", re.X)
-_SpecLoader.yaml_implicit_resolvers = {k: [r for r in v if r[0] != "tag:yaml.org,2002:float"]
-                                       for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
-_SpecLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
-
-
 def _yaml(text: str):
-    return yaml.load(text, Loader=_SpecLoader)     # noqa: S506 - a SafeLoader subclass
+    """Parse a YAML value (a spec or a ``--set`` value) with the bounded YAML 1.2 loader
+    (:mod:`hocp.spec.safeyaml`); errors are SpecError."""
+    return parse_yaml(text)
 
 
 def load_spec(path: str | Path) -> dict:
-    """Read a YAML file with the safe loader (YAML 1.2 floats); errors become SpecError."""
-    p = Path(path)
-    if not p.is_file():
-        raise SpecError("", f"spec file not found: {p}")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError("", f"cannot read {p}: {exc}") from None
-    if len(text) > 2_000_000:
-        raise SpecError("", f"{p}: spec larger than 2 MB")
-    try:
-        doc = _yaml(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
-        raise SpecError("", f"{p}: malformed YAML{where}: {getattr(exc, 'problem', exc)}") from None
-    except RecursionError:
-        raise SpecError("", f"{p}: YAML nested too deeply") from None
+    """Read a YAML spec file (size checked before reading, bounded YAML 1.2 loader: no alias
+    bombs, duplicate keys or YAML 1.1 number forms); errors become SpecError."""
+    doc = read_yaml_file(path)
     if not isinstance(doc, dict):
-        raise SpecError("(top level)", f"{p}: the spec must be a YAML mapping, found {type(doc).__name__}")
+        raise SpecError("(top level)", f"{path}: the spec must be a YAML mapping, found {type(doc).__name__}")
     return doc
 
 
+_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
 def _split_path(path: str) -> list:
+    """``a.b[0].c`` -> ['a', 'b', 0, 'c']; anything malformed is a SpecError."""
+    if not path:
+        raise SpecError("--set", "empty key path (expected key.path=value)")
+    if len(path) > 500:
+        raise SpecError("--set", "key path longer than 500 characters")
     parts: list = []
     for chunk in path.split("."):
-        while "[" in chunk:
-            head, rest = chunk.split("[", 1)
-            if head:
-                parts.append(head)
-            idx, chunk = rest.split("]", 1)
-            if not idx.isdigit():
-                raise SpecError(path, f"--set: index {idx!r} is not a non-negative integer")
-            parts.append(int(idx))
-        if chunk:
-            parts.append(chunk)
-    if not parts:
-        raise SpecError(path, "--set: empty key path")
+        if not chunk:
+            raise SpecError(path, "--set: empty key between dots (expected key.path[index]=value)")
+        m = _KEY.match(chunk)
+        if not m:
+            raise SpecError(path, f"--set: {chunk!r} does not start with a key name (letters, digits, _ and -)")
+        parts.append(m.group(0))
+        rest = chunk[m.end():]
+        while rest:
+            im = re.match(r"\[(\d{1,9})\]", rest)
+            if not im:
+                raise SpecError(path, f"--set: malformed index {brief(rest, 40)} (expected [non-negative integer])")
+            parts.append(int(im.group(1)))
+            rest = rest[im.end():]
     return parts
 
 
@@ -143,14 +127,15 @@ def apply_overrides(doc: dict, overrides: list[str]) -> dict:
     """Apply ``key.path=value`` overrides (value parsed as YAML) to a copy of ``doc``."""
     doc = copy.deepcopy(doc)
     for item in overrides or []:
-        if "=" not in item:
-            raise SpecError(item, "--set expects key.path=value")
+        if not isinstance(item, str) or "=" not in item:
+            raise SpecError(brief(item, 60), "--set expects key.path=value")
         key, raw = item.split("=", 1)
+        key = key.strip()
+        parts = _split_path(key)
         try:
-            value = _yaml(raw)
-        except yaml.YAMLError:
-            raise SpecError(key, f"--set: cannot parse value {raw!r} as YAML") from None
-        parts = _split_path(key.strip())
+            value = parse_yaml(raw, f"--set {key}")
+        except SpecError as exc:
+            raise SpecError(key, f"--set: cannot use the value: {exc.detail}") from None
         node = doc
         for i, part in enumerate(parts[:-1]):
             nxt = parts[i + 1]
@@ -172,12 +157,14 @@ def apply_overrides(doc: dict, overrides: list[str]) -> dict:
     return doc
 
 
-def _controllers(v) -> list[ControllerSpec]:
+def _controllers(v, plant: Plant | None = None) -> list[ControllerSpec]:
     if v is None:
         v = ["hierarchical"]
     _need(v, list, "controllers", "controllers")
     if not v:
         raise SpecError("controllers", "at least one controller is required")
+    if len(v) > MAX_CONTROLLERS:
+        raise SpecError("controllers", f"{len(v)} controllers (limit {MAX_CONTROLLERS})")
     out, labels = [], set()
     for i, c in enumerate(v):
         path = f"controllers[{i}]"
@@ -189,34 +176,48 @@ def _controllers(v) -> list[ControllerSpec]:
             raise SpecError(f"{path}.type", f"expected one of {', '.join(CONTROLLER_TYPES)}, found {typ!r}")
         _keys(c, _CONTROLLER_KEYS[typ], path)
         label = c.get("label", typ)
-        if not isinstance(label, str) or not label or not all(ch.isalnum() or ch in "_-" for ch in label):
-            raise SpecError(f"{path}.label", f"labels are non-empty and use letters, digits, _ and -; found {label!r}")
+        if (not isinstance(label, str) or not label or len(label) > 100 or not label.isascii()
+                or not all(ch.isalnum() or ch in "_-" for ch in label)):
+            raise SpecError(f"{path}.label", f"labels are non-empty (at most 100 characters) and use letters, "
+                            f"digits, _ and -; found {brief(label)}")
         if label in labels:
             raise SpecError(f"{path}.label", f"label {label!r} used twice; give each controller its own label")
         if typ == "hierarchical":
             _check_hierarchical(c, path, labels)
         if typ == "optimal":
-            _check_optimal(c, path)
+            c = _check_optimal(c, path, plant)
+        if typ == "state_lq":
+            c = _check_state_lq(c, path, plant)
         init = c.get("init", "zero")
         if typ == "optimal" and (not isinstance(init, str) or init not in {"zero", *labels}):
             raise SpecError(f"{path}.init", f"expected 'zero' or the label of a controller listed "
-                            f"before this one ({', '.join(sorted(labels)) or 'none'}), found {c.get('init')!r}")
+                            f"before this one ({', '.join(sorted(labels)) or 'none'}), found {brief(c.get('init'))}")
         labels.add(label)
         out.append(ControllerSpec(typ, label, {k: val for k, val in c.items() if k not in ("type", "label")}, path))
     return out
 
 
 def _check_hierarchical(c: dict, path: str, labels: set) -> None:
-    if c.get("design", "lq") not in ("lq", "trajopt"):
-        raise SpecError(f"{path}.design", f"expected lq or trajopt, found {c.get('design')!r}")
+    design = c.get("design", "lq")
+    if not isinstance(design, str) or design not in ("lq", "trajopt"):
+        raise SpecError(f"{path}.design", f"expected lq or trajopt, found {brief(design)}")
     tro = c.get("trajopt")
     if tro is not None:
         _need(tro, dict, f"{path}.trajopt", "trajectory-optimisation options")
         _keys(tro, set(TRAJOPT_KEYS), f"{path}.trajopt")
+        if design != "trajopt":
+            raise SpecError(f"{path}.trajopt", "trajopt options need design: trajopt")
         for k, v in tro.items():
             _number(v, f"{path}.trajopt.{k}", positive=k not in ("mu0", "ftol"), integer=TRAJOPT_KEYS[k] is int)
             if v < 0:
-                raise SpecError(f"{path}.trajopt.{k}", f"must be >= 0, found {v!r}")
+                raise SpecError(f"{path}.trajopt.{k}", f"must be >= 0, found {brief(v)}")
+        if tro.get("max_iter", 1) > 100_000:
+            raise SpecError(f"{path}.trajopt.max_iter", f"must be at most 100000, found {tro['max_iter']}")
+        mu0, mu_max = tro.get("mu0", 0.0), tro.get("mu_max", 1e10)     # HighLevelTrajOpt's defaults
+        if not mu0 < mu_max:
+            raise SpecError(f"{path}.trajopt.{'mu0' if 'mu0' in tro else 'mu_max'}",
+                            f"need mu0 < mu_max (the regularisation's start below its cap), found mu0 = {mu0:g}, "
+                            f"mu_max = {mu_max:g}")
     _check_noise_aware(c, path)
     if c.get("noise_aware", False) is not False and c.get("design", "lq") != "trajopt":
         raise SpecError(f"{path}.noise_aware", "noise-aware gains need design: trajopt (the reduced LQ "
@@ -247,20 +248,50 @@ def noise_aware_sigma(options: dict, noise: dict) -> float:
     return float(na)
 
 
-def _check_optimal(c: dict, path: str) -> None:
+def _check_optimal(c: dict, path: str, plant: Plant | None) -> dict:
+    """An ``optimal`` controller: vetted IPOPT options (:data:`~hocp.spec.options.IPOPT_OPTIONS`;
+    no file or library options), state bounds (a number or one per state, +-inf allowed,
+    lower <= upper). Returns the entry with its bounds as float lists."""
+    c = dict(c)
     if c.get("ipopt") is not None:
-        _need(c["ipopt"], dict, f"{path}.ipopt", "IPOPT options")
+        c["ipopt"] = check_solver_options(c["ipopt"], IPOPT_OPTIONS, f"{path}.ipopt", "IPOPT")
     if not isinstance(c.get("expand", True), bool):
-        raise SpecError(f"{path}.expand", f"expected true or false, found {c['expand']!r}")
+        raise SpecError(f"{path}.expand", f"expected true or false, found {brief(c['expand'])}")
     _check_noise_aware(c, path)
+    n_x = plant.n_x if plant is not None else None
+    bounds = {}
     for k in ("x_lb", "x_ub"):
         if c.get(k) is not None:
             v = c[k]
             if isinstance(v, list):
-                for i, e in enumerate(v):
-                    _number(e, f"{path}.{k}[{i}]")
+                if n_x is not None and len(v) != n_x:
+                    raise SpecError(f"{path}.{k}", f"expected a number or {n_x} numbers (one per state), found {len(v)}")
+                bounds[k] = [number_or_inf(e, f"{path}.{k}[{i}]", inf_ok=True) for i, e in enumerate(v)]
             else:
-                _number(v, f"{path}.{k}")
+                bounds[k] = [number_or_inf(v, f"{path}.{k}", inf_ok=True)] * (n_x or 1)
+            c[k] = bounds[k] if n_x is not None else (bounds[k] if isinstance(v, list) else bounds[k][0])
+    if "x_lb" in bounds and "x_ub" in bounds:
+        lb, ub = bounds["x_lb"], bounds["x_ub"]
+        for i in range(min(len(lb), len(ub))):
+            if lb[i] > ub[i]:
+                name = plant.sym.states[i] if plant is not None else str(i)
+                raise SpecError(f"{path}.x_lb[{i}]", f"lower bound {lb[i]:g} > upper bound {ub[i]:g} for state {name!r}")
+    return c
+
+
+def _check_state_lq(c: dict, path: str, plant: Plant | None) -> dict:
+    """A ``state_lq`` controller: ``x_target`` n_x numbers, ``Q`` / ``QN`` symmetric positive
+    semidefinite n_x x n_x (a number or a diagonal list also accepted), as float lists."""
+    if plant is None:
+        return c
+    c = dict(c)
+    n = plant.n_x
+    if c.get("x_target") is not None:
+        c["x_target"] = check_vector(c["x_target"], n, f"{path}.x_target", "x_target (one value per state)")
+    for k in ("Q", "QN"):
+        if c.get(k) is not None:
+            c[k] = check_matrix(c[k], n, f"{path}.{k}", f"{k} (state-cost Hessian)", definite="psd").tolist()
+    return c
 
 
 def _fitted_spec(d, task: Task, path: str) -> FittedSpec:
@@ -300,14 +331,14 @@ def _noise(v) -> dict:
     if sigma < 0:
         raise SpecError("noise.sigma", f"must be >= 0, found {sigma}")
     rollouts = int(_number(v.get("rollouts", 100 if sigma > 0 else 0), "noise.rollouts", integer=True))
-    if rollouts < 0 or rollouts > 1_000_000:
-        raise SpecError("noise.rollouts", f"must be between 0 and 1e6, found {rollouts}")
+    if rollouts < 0 or rollouts > MAX_ROLLOUTS:
+        raise SpecError("noise.rollouts", f"must be between 0 and {MAX_ROLLOUTS} (limit), found {rollouts}")
     seed = int(_number(v.get("seed", 0), "noise.seed", integer=True))
-    if seed < 0:
-        raise SpecError("noise.seed", "must be >= 0")
+    if not 0 <= seed < 2**63:
+        raise SpecError("noise.seed", f"must be an integer between 0 and 2**63 - 1, found {brief(seed)}")
     clip = v.get("clip", True)
     if not isinstance(clip, bool):
-        raise SpecError("noise.clip", f"expected true or false, found {clip!r}")
+        raise SpecError("noise.clip", f"expected true or false, found {brief(clip)}")
     return {"sigma": sigma, "rollouts": rollouts, "seed": seed, "clip": clip}
 
 
@@ -317,7 +348,7 @@ def _flags(v, path: str, allowed: dict) -> dict:
     out = dict(allowed)
     for k, val in v.items():
         if not isinstance(val, type(allowed[k])) or isinstance(val, bool) != isinstance(allowed[k], bool):
-            raise SpecError(f"{path}.{k}", f"expected {type(allowed[k]).__name__}, found {val!r}"[:200])
+            raise SpecError(f"{path}.{k}", f"expected {type(allowed[k]).__name__}, found {brief(val)}")
         out[k] = val
     return out
 
@@ -327,16 +358,18 @@ def _lowlevel(v, path: str = "task.lowlevel") -> dict:
     _keys(v, {"form", "predictive", "lambda1", "lambda2", "clarabel"}, path)
     from ..lowlevel import FORMS
     from ..derive import PREDICTIVE_MODES
-    if v.get("form") is not None and v["form"] not in FORMS:
-        raise SpecError(f"{path}.form", f"expected one of {', '.join(FORMS)}, found {v['form']!r}")
-    if v.get("predictive", "auto") not in PREDICTIVE_MODES:
-        raise SpecError(f"{path}.predictive", f"expected one of {', '.join(PREDICTIVE_MODES)}, found {v['predictive']!r}")
+    if v.get("form") is not None and (not isinstance(v["form"], str) or v["form"] not in FORMS):
+        raise SpecError(f"{path}.form", f"expected one of {', '.join(FORMS)}, found {brief(v['form'])}")
+    pm = v.get("predictive", "auto")
+    if not isinstance(pm, str) or pm not in PREDICTIVE_MODES:
+        raise SpecError(f"{path}.predictive", f"expected one of {', '.join(PREDICTIVE_MODES)}, found {brief(pm)}")
     for k in ("lambda1", "lambda2"):
         if v.get(k) is not None:
             _number(v[k], f"{path}.{k}", positive=True)
+    v = dict(v)
     if v.get("clarabel") is not None:
-        _need(v["clarabel"], dict, f"{path}.clarabel", "Clarabel settings")
-    return dict(v)
+        v["clarabel"] = check_solver_options(v["clarabel"], CLARABEL_OPTIONS, f"{path}.clarabel", "Clarabel")
+    return v
 
 
 def _targets(doc: dict, params: dict) -> list[dict]:
@@ -346,9 +379,12 @@ def _targets(doc: dict, params: dict) -> list[dict]:
     _need(t, list, "targets", "targets")
     if not t:
         raise SpecError("targets", "the list of targets is empty")
+    if len(t) > MAX_TARGETS:
+        raise SpecError("targets", f"{len(t)} targets (limit {MAX_TARGETS})")
     out = []
     for i, entry in enumerate(t):
-        m = _number_map(entry, f"targets[{i}]")
+        m = _number_map(_need(entry, dict, f"targets[{i}]", "target (a mapping parameter -> value)"),
+                        f"targets[{i}]", names=False)
         unknown = set(m) - set(params)
         if unknown:
             raise SpecError(f"targets[{i}].{sorted(unknown)[0]}", f"not a declared study parameter; "
@@ -362,12 +398,18 @@ def _check_option(value, default, path: str):
         return value
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise SpecError(path, f"expected true or false, found {value!r}"[:200])
+            raise SpecError(path, f"expected true or false, found {brief(value)}")
     elif isinstance(default, (int, float)):
         kind = int if isinstance(default, int) else (int, float)
         if isinstance(value, bool) or not isinstance(value, kind):
-            raise SpecError(path, f"expected {'an integer' if kind is int else 'a number'}, found {value!r}"[:200])
+            raise SpecError(path, f"expected {'an integer' if kind is int else 'a number'}, found {brief(value)}")
         _number(value, path)
+        key = path.rsplit(".", 1)[-1]
+        if (key == "seed" or key.endswith("_seed")) and not 0 <= value < 2**63:
+            raise SpecError(path, f"a seed is an integer between 0 and 2**63 - 1, found {brief(value)}")
+        if (key in ("rollouts", "samples", "steps", "targets", "n_targets") or key.endswith("_rollouts")
+                or key.endswith("_starts") or key.endswith("_iter") or key.endswith("_restarts")) and value < 0:
+            raise SpecError(path, f"must be >= 0, found {brief(value)}")
     elif isinstance(default, list):
         _need(value, list, path, "list")
         if default:
@@ -386,32 +428,55 @@ def _build_paper_study(doc: dict) -> Study:
     st = _need(doc["study"], dict, "study", "study")
     typ = st.get("type")
     if not isinstance(typ, str) or typ not in STUDIES:
-        raise SpecError("study.type", f"expected one of {', '.join(sorted(STUDIES))}, found {typ!r}")
+        raise SpecError("study.type", f"expected one of {', '.join(sorted(STUDIES))}, found {brief(typ)}")
     spec_t = STUDIES[typ]
     _keys(st, {"type", *spec_t.defaults}, "study")
     opts = {k: _check_option(st.get(k, d), d, f"study.{k}") for k, d in spec_t.defaults.items()}
     if spec_t.validate is not None:
         spec_t.validate(opts)
-    name = doc.get("name", typ)
-    return Study(name=str(name), description=str(doc.get("description", "")), spec=doc, problems=[],
+    name, description = _name_description(doc, typ)
+    return Study(name=name, description=description, spec=doc, problems=[],
                  target_params=[], models=[], lowlevel={}, controllers=[], noise={"seed": opts.get("seed"),
                  "rollouts": 0, "sigma": 0.0, "clip": True},
                  outputs=_flags(doc.get("outputs"), "outputs", {"figures": True, "trajectories": True}),
                  analysis={"ucm": False}, paper_study=(typ, opts))
 
 
+MAX_NAME_CHARS = 200
+MAX_DESCRIPTION_CHARS = 20_000
+
+
+def _name_description(doc: dict, default: str) -> tuple[str, str]:
+    name = doc.get("name", default)
+    if not isinstance(name, str) or not name.strip():
+        raise SpecError("name", f"expected a non-empty string, found {type(name).__name__} {brief(name)}")
+    if len(name) > MAX_NAME_CHARS:
+        raise SpecError("name", f"longer than {MAX_NAME_CHARS} characters ({len(name):,})")
+    desc = doc.get("description", "")
+    if desc is None:
+        desc = ""
+    if not isinstance(desc, str):
+        raise SpecError("description", f"expected a string, found {type(desc).__name__} {brief(desc)}")
+    if len(desc) > MAX_DESCRIPTION_CHARS:
+        raise SpecError("description", f"longer than {MAX_DESCRIPTION_CHARS:,} characters ({len(desc):,})")
+    return name, desc
+
+
 def build_study(doc: dict, base_dir: str | Path | None = None) -> Study:
     """Validate a spec document and build its objects. Raises SpecError on any problem.
 
     ``base_dir``: the directory model files (``plant: {urdf: ...}``) are resolved in, the spec
-    file's own directory when loaded with :func:`load_study`."""
-    if isinstance(doc, dict) and "study" in doc:
+    file's own directory when loaded with :func:`load_study`. The document is checked as a
+    whole first (:func:`~hocp.spec.validate.check_document`: size, no NaN, +-inf only in
+    bounds); ``Study.spec`` is its JSON-safe copy (infinite bounds as "inf" / "-inf")."""
+    if not isinstance(doc, dict):
+        raise SpecError("(top level)", f"the spec must be a mapping, found {type(doc).__name__} {brief(doc)}")
+    doc = check_document(doc)
+    if "study" in doc:
         return _build_paper_study(doc)
     _keys(doc, TOP_KEYS | {"study"}, "", {"plant", "task", "horizon", "x0"})
-    name = doc.get("name", "problem")
-    if not isinstance(name, str):
-        raise SpecError("name", f"expected a string, found {name!r}")
-    params = _number_map(doc.get("parameters", {}) or {}, "parameters")
+    name, description = _name_description(doc, "problem")
+    params = _number_map(doc.get("parameters"), "parameters")
     plant = (build_file_plant(doc["plant"], params, base_dir) if is_file_plant(doc["plant"])
              else _build_plant(doc["plant"], params))
     task, target = _build_task(_need(doc["task"], dict, "task", "task"), plant)
@@ -421,13 +486,15 @@ def build_study(doc: dict, base_dir: str | Path | None = None) -> Study:
     hz = doc["horizon"]
     _keys(hz, {"steps", "dt"}, "horizon", {"steps", "dt"})
     steps = int(_number(hz["steps"], "horizon.steps", integer=True))
-    if not 1 <= steps <= 10_000_000:
-        raise SpecError("horizon.steps", f"must be an integer between 1 and 1e7, found {steps}")
+    if not 1 <= steps <= MAX_STEPS:
+        raise SpecError("horizon.steps", f"must be an integer between 1 and {MAX_STEPS:,} (limit), found {steps}")
     dt = float(_number(hz["dt"], "horizon.dt", positive=True))
     integ = doc.get("integrator", "euler")
-    if integ not in INTEGRATORS:
-        raise SpecError("integrator", f"expected one of {', '.join(INTEGRATORS)}, found {integ!r}")
-    controllers = _controllers(doc.get("controllers"))
+    if not isinstance(integ, str) or integ not in INTEGRATORS:
+        raise SpecError("integrator", f"expected one of {', '.join(INTEGRATORS)}, found {brief(integ)}")
+    controllers = _controllers(doc.get("controllers"), plant)
+    noise = _noise(doc.get("noise"))
+    _check_work(doc, plant, task, steps, controllers, noise)
     apply_state_bounds(controllers, plant)
     plant_params = {k: v for k, v in zip(plant.sym.params, plant.sym.defaults)}
     problems, models, y_targets, tparams = [], [], [], _targets(doc, params)
@@ -449,12 +516,77 @@ def build_study(doc: dict, base_dir: str | Path | None = None) -> Study:
     for c in controllers:
         if c.type == "hierarchical":
             _hierarchical_variant(c, doc, plant, task, problems, model_spec, lowlevel)
-    return Study(name=name, description=str(doc.get("description", "")), spec=doc,
+            _check_hierarchical_design(c, problems, models[0])
+    return Study(name=name, description=description, spec=doc,
                  problems=problems, target_params=tparams, models=models, lowlevel=lowlevel,
-                 controllers=controllers, noise=_noise(doc.get("noise")),
+                 controllers=controllers, noise=noise,
                  outputs=_flags(doc.get("outputs"), "outputs", {"figures": True, "trajectories": True}),
                  analysis=_flags(doc.get("analysis"), "analysis", {"ucm": False}),
                  y_target=y_targets)
+
+
+def _check_work(doc: dict, plant: Plant, task: Task, steps: int, controllers: list, noise: dict) -> None:
+    """Estimate the run's work and memory up front (limits in :mod:`hocp.spec.validate`)."""
+    n_targets = len(doc["targets"]) if isinstance(doc.get("targets"), list) else 1
+    rollouts = noise["rollouts"] if noise["sigma"] > 0 else 0
+    sim = steps * (1 + rollouts) * n_targets * len(controllers)
+    if sim > MAX_SIM_STEPS:
+        raise SpecError("horizon.steps", f"horizon.steps x (1 + noise.rollouts) x targets x controllers = "
+                        f"{steps:,} x {1 + rollouts:,} x {n_targets} x {len(controllers)} = {sim:.3g} simulated "
+                        f"steps (limit {MAX_SIM_STEPS:.3g}); reduce horizon.steps, noise.rollouts or targets")
+    width = plant.n_x + plant.n_u + task.n_y
+    values = rollouts * (steps + 1) * width
+    if values > MAX_TRAJECTORY_VALUES:
+        raise SpecError("noise.rollouts", f"noise.rollouts x (horizon.steps + 1) x (n_x + n_u + n_y) = {rollouts:,} x "
+                        f"{steps + 1:,} x {width} = {values:.3g} stored values per controller ({8 * values / 2**30:.3g} "
+                        f"GiB; limit {MAX_TRAJECTORY_VALUES:.3g}); reduce noise.rollouts or horizon.steps")
+
+
+def _check_hierarchical_design(c: ControllerSpec, problems: list[Problem], main_model) -> None:
+    """What the runner would refuse only after computing: R_v's shape and definiteness, the
+    reduced LQ design's needs (an explicit model, costs on y), the low-level form's needs
+    (``potential``: a g(x); ``clarabel:`` settings: the qp form), a fitted v~'s size."""
+    o = c.options
+    prob = o.get("_problems", problems)[0]
+    plant, task = prob.plant, prob.task
+    fitted = o.get("_fitted")
+    model = o.get("_model", main_model)
+    n_v = int(fitted.v_tilde.numel()) if fitted is not None else model.n_v
+    if fitted is not None:
+        vpath = f"{c.path}.model.fitted.v_tilde" if o.get("model") is not None else f"{c.path}.task.model.fitted.v_tilde"
+        if n_v > plant.n_u:
+            raise SpecError(vpath, f"{n_v} entries for {plant.n_u} controls: v~ is a function of the controls "
+                            "and cannot have more independent entries than there are controls")
+        if fitted.rows is not None and fitted.base_model is not None:
+            base = fitted.base_model(task)
+            kept = [i for i, n in enumerate(task.outputs) if n not in fitted.rows]
+            if base.n_v != n_v and any(not base.G_expr[i, :].is_zero() for i in kept):
+                raise SpecError(vpath, f"{n_v} entries, but the base model's G has {base.n_v} columns in the "
+                                "rows that are not fitted; give as many entries as the base model's v")
+    if o.get("R_v") is not None:
+        o["R_v"] = check_matrix(o["R_v"], n_v, f"{c.path}.R_v", "R_v (high-level control-cost Hessian)",
+                                definite="pd").tolist()
+    design = o.get("design", "lq")
+    if design == "lq":
+        if fitted is None and model.implicit:
+            raise SpecError(f"{c.path}.design", "design: lq (the reduced LQ, eq. 59) needs an explicit high-level "
+                            "model; the implicit model has no f(y): use design: trajopt")
+        cost = prob.cost
+        if cost.q_y_expr is None and not ca.SX(cost.q_expr).is_zero():
+            raise SpecError("cost.q", f"{c.path} (design: lq) needs the running cost written on the task outputs "
+                            f"({', '.join(task.outputs)}), eq. 4; it is on the states; use design: trajopt")
+        if cost.terminal_y_expr is None and not ca.SX(cost.terminal_expr).is_zero():
+            raise SpecError("cost.terminal", f"{c.path} (design: lq) needs the terminal cost written on the task "
+                            f"outputs ({', '.join(task.outputs)}); it is on the states; use design: trajopt")
+    ll = o.get("_lowlevel", {})
+    form = ll.get("form") or ("qp" if plant.bounded else "explicit")
+    where = f"{c.path}.lowlevel" if (o.get("lowlevel") or {}) else (f"{c.path}.task.lowlevel" if o.get("task") else "task.lowlevel")
+    if ll.get("clarabel") and form != "qp":
+        raise SpecError(f"{where}.clarabel", f"Clarabel settings need the qp low-level form; the form is {form!r}")
+    if form == "potential" and task.g_expr is None:
+        from ..derive import activation_states
+        if not activation_states(plant, prob.x0, prob.p):
+            raise SpecError(f"{where}.form", "form: potential needs a task potential g (task.g, eq. 12-14)")
 
 
 def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task,
@@ -499,4 +631,9 @@ def load_study(path: str | Path, overrides: list[str] | None = None) -> Study:
     except SpecError:
         raise
     except HocpError as exc:
-        raise SpecError("", str(exc)) from None
+        raise SpecError("", brief(str(exc), 500)) from None
+    except RecursionError:
+        raise SpecError("", "the spec is nested too deeply") from None
+    except (ValueError, TypeError, KeyError, IndexError, ArithmeticError) as exc:
+        # an untrusted spec reaching a check the loader lacks: still a spec error, never a traceback
+        raise SpecError("", f"invalid spec ({type(exc).__name__}: {brief(str(exc), 300)})") from None

@@ -9,7 +9,10 @@ from ..highlevel import HighLevelModel
 from ..model import Cost, Plant, Task, symbols
 from ..plants import PLANTS, make_plant
 from .expr import parse_expr
-from .validate import _keys, _need, _number, _number_map
+from .options import number_or_inf
+from .safeyaml import brief
+from .validate import (MAX_CONTROLS, MAX_OUTPUTS, MAX_STATES, _keys, _need, _number, _number_map,
+                       check_name, check_names)
 
 __all__ = ["_build_plant", "_build_task", "_build_model", "_build_cost", "_x0", "_vector_of_exprs",
            "_matrix_of_exprs"]
@@ -43,8 +46,8 @@ def _build_plant(d: dict, extra: dict) -> Plant:
         name = _need(d["builtin"], str, "plant.builtin", "builtin plant name")
         if name not in PLANTS:
             raise SpecError("plant.builtin", f"unknown builtin plant {name!r}; available: {', '.join(sorted(PLANTS))}")
-        raw = d.get("params", {}) or {}
-        params = _number_map(raw, "plant.params")
+        raw = d.get("params") or {}
+        params = _number_map(d.get("params"), "plant.params")
         params = {k: (raw[k] if isinstance(raw[k], int) and not isinstance(raw[k], bool) else v)
                   for k, v in params.items()}          # structural integers (e.g. links n) stay int
         try:
@@ -55,12 +58,20 @@ def _build_plant(d: dict, extra: dict) -> Plant:
             raise SpecError("plant.params", str(exc)) from None
     _keys(d, {"states", "controls", "params", "a", "B", "u_lb", "u_ub", "name"}, path,
           {"states", "controls", "a", "B"})
-    states = [_need(s, str, f"plant.states[{i}]", "state name") for i, s in enumerate(_need(d["states"], list, "plant.states", "states"))]
-    controls = [_need(s, str, f"plant.controls[{i}]", "control name") for i, s in enumerate(_need(d["controls"], list, "plant.controls", "controls"))]
-    params = _number_map(d.get("params", {}) or {}, "plant.params")
+    states = check_names(d["states"], "plant.states", "state", MAX_STATES)
+    controls = check_names(d["controls"], "plant.controls", "control", MAX_CONTROLS,
+                           {n: "state" for n in states})
+    params = _number_map(d.get("params"), "plant.params")
+    taken = {**{n: "state" for n in states}, **{n: "control" for n in controls}}
+    for k in params:
+        if k in taken:
+            raise SpecError(f"plant.params.{k}", f"parameter name {k!r} is already declared as a {taken[k]}")
+    for k in extra:
+        if k in taken:
+            raise SpecError(f"parameters.{k}", f"parameter name {k!r} is already declared as a plant {taken[k]}")
     clash = set(params) & set(extra)
     if clash:
-        raise SpecError("parameters", f"{sorted(clash)[0]!r} is already a plant parameter")
+        raise SpecError(f"parameters.{sorted(clash)[0]}", f"{sorted(clash)[0]!r} is already a plant parameter")
     try:
         S = symbols(states, controls, {**params, **extra})
     except DimensionError as exc:
@@ -77,24 +88,14 @@ def _build_plant(d: dict, extra: dict) -> Plant:
 
 
 def _bound(v, n: int, path: str):
+    """A number (every control) or one per control; +-inf (or "inf" / "-inf") is unbounded."""
     if v is None:
         return None
-    if isinstance(v, float) and np.isinf(v):
-        return [v] * n
-    if isinstance(v, (int, float)) and not isinstance(v, bool):
-        return [float(_number(v, path))] * n
-    _need(v, list, path, "bounds")
+    if not isinstance(v, list):
+        return [number_or_inf(v, path, inf_ok=True)] * n
     if len(v) != n:
         raise SpecError(path, f"expected {n} entries (one per control), found {len(v)}")
-    out = []
-    for i, e in enumerate(v):
-        if isinstance(e, str) and e.strip() in ("inf", "-inf", ".inf", "-.inf"):
-            out.append(float(e.replace(".", "")))
-        elif isinstance(e, float) and np.isinf(e):
-            out.append(e)
-        else:
-            out.append(float(_number(e, f"{path}[{i}]")))
-    return out
+    return [number_or_inf(e, f"{path}[{i}]", inf_ok=True) for i, e in enumerate(v)]
 
 
 def _x_names(plant: Plant) -> dict[str, ca.SX]:
@@ -106,19 +107,38 @@ def _build_task(d: dict, plant: Plant, path: str = "task") -> tuple[Task, list |
     _keys(d, {"h", "outputs", "model", "lowlevel", "g", "target"}, path, {"h"})
     names = _x_names(plant)
     h = d["h"]
+    S = plant.sym
+    taken = {**{n: "state" for n in S.states}, **{n: "control" for n in S.controls},
+             **{n: "parameter" for n in S.params}, **{n: "plant signal" for n in plant.signals}}
+    outs_given = d.get("outputs")
     if isinstance(h, dict):
-        outs = list(h)
+        if outs_given is not None:
+            raise SpecError(f"{path}.outputs", "give output names either as the keys of a mapping h or as "
+                            "outputs: [...] beside a list h, not both")
+        if len(h) > MAX_OUTPUTS:
+            raise SpecError(f"{path}.h", f"{len(h)} outputs (limit {MAX_OUTPUTS})")
+        outs = check_names(list(h), f"{path}.h", "output", MAX_OUTPUTS, taken)
         exprs = [parse_expr(e, names, f"{path}.h.{k}") for k, e in h.items()]
-    elif isinstance(h, list):
-        outs = d.get("outputs") or [f"y{i}" for i in range(len(h))]
-        exprs = _vector_of_exprs(h, None, names, f"{path}.h")
     else:
-        exprs, outs = [parse_expr(h, names, f"{path}.h")], d.get("outputs") or ["y"]
+        if isinstance(h, list):
+            if len(h) > MAX_OUTPUTS:
+                raise SpecError(f"{path}.h", f"{len(h)} outputs (limit {MAX_OUTPUTS})")
+            exprs = _vector_of_exprs(h, None, names, f"{path}.h")
+        else:
+            exprs = [parse_expr(h, names, f"{path}.h")]
+        if outs_given is None:
+            outs = [f"y{i}" for i in range(len(exprs))] if isinstance(h, list) else ["y"]
+            for i, o in enumerate(outs):
+                if o in taken:
+                    raise SpecError(f"{path}.outputs", f"the default output name {o!r} is already a {taken[o]}; "
+                                    "name the outputs (outputs: [...] or a mapping h)")
+        else:
+            outs = check_names(outs_given, f"{path}.outputs", "output", MAX_OUTPUTS, taken)
+            if len(outs) != len(exprs):
+                raise SpecError(f"{path}.outputs", f"expected {len(exprs)} output names (one per entry of h), "
+                                f"found {len(outs)}")
     if not exprs:
         raise SpecError(f"{path}.h", "the task needs at least one output")
-    for o in outs:
-        if not isinstance(o, str) or not o.isidentifier() or o in names or o == "t":
-            raise SpecError(f"{path}.h", f"output name {o!r} must be a new identifier (not a state, parameter or signal)")
     g = parse_expr(d["g"], names, f"{path}.g") if d.get("g") is not None else None
     try:
         task = Task(plant, ca.vertcat(*exprs), outputs=outs, g=g)
@@ -168,24 +188,37 @@ def _model_G(G_raw, task: Task, path: str) -> ca.SX:
 
 
 def _cost_expr(v, task: Task, path: str, time_ok: bool):
-    """(expr, on_y): try the expression on y (+ params, t) first, then on x."""
+    """(expr, on_y): the expression on y (outputs, parameters, t) when it can be written so,
+    else on x.
+
+    Outputs, states, plant signals, parameters (and ``t`` in ``q``) may all be used in one
+    expression. An expression in outputs and parameters only is on y (the form the reduced LQ
+    design needs, eq. 4). A mixed one is rewritten on y when every state or signal in it is
+    itself one of the task's outputs (``hand_vx`` where an output is ``vx: hand_vx``), else on
+    x with each output replaced by its h(x) — so y = p and y = [p; pd] variants share one cost."""
     S = task.plant.sym
     pn = {n: S[n] for n in S.params}
     tn = {"t": S.t} if time_ok else {}
-    y_names = {**{n: task.y[i] for i, n in enumerate(task.outputs)}, **pn, **tn}
-    try:
-        return parse_expr(v, y_names, path), True
-    except SpecError as exc_y:
-        if "unknown name" not in exc_y.detail:
-            raise
-    try:
-        return parse_expr(v, {**_x_names(task.plant), **tn}, path), False
-    except SpecError as exc:
-        if "unknown name" in exc.detail:
-            allowed = sorted(set(y_names) | set(_x_names(task.plant)))
-            raise SpecError(path, exc.detail.split(";")[0] + "; use outputs or states (not both), "
-                            f"parameters{' and t' if time_ok else ''}; declared: {', '.join(allowed)}") from None
-        raise
+    yn = {n: task.y[i] for i, n in enumerate(task.outputs)}
+    xn = _x_names(task.plant)
+    e = parse_expr(v, {**yn, **xn, **tn}, path)       # its "unknown name" lists every usable name
+    on_x, on_y = ca.depends_on(e, S.x), ca.depends_on(e, task.y)
+    if not on_x:
+        return e, True
+    if not on_y:
+        return e, False
+    # mixed: states / signals equal to an output's h(x) become that output
+    h = task.h_expr
+    as_y = {}
+    for n, ex in xn.items():
+        for i in range(task.n_y):
+            if ex.shape == (1, 1) and ca.is_equal(ca.SX(ex), h[i], 20):
+                as_y[n] = task.y[i]
+                break
+    e2 = parse_expr(v, {**yn, **xn, **as_y, **tn}, path)
+    if not ca.depends_on(e2, S.x):
+        return e2, True
+    return ca.substitute(e, task.y, h), False
 
 
 def _build_R(v, plant: Plant, path: str):

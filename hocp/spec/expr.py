@@ -158,7 +158,7 @@ def parse_expr(value, names: Mapping[str, ca.SX], path: str) -> ca.SX:
     try:
         tree = ast.parse(value.strip(), mode="eval")
     except SyntaxError as exc:
-        raise SpecError(path, f"syntax error in expression {value!r}: {exc.msg}") from None
+        raise SpecError(path, f"syntax error in expression {value[:200]!r}: {exc.msg}") from None
     except (RecursionError, MemoryError, ValueError):
         raise SpecError(path, "expression too deeply nested or too large") from None
     try:
@@ -166,5 +166,5 @@ def parse_expr(value, names: Mapping[str, ca.SX], path: str) -> ca.SX:
     except RecursionError:
         raise SpecError(path, "expression too deeply nested") from None
     if out.is_constant() and not math.isfinite(float(ca.evalf(out))):
-        raise SpecError(path, f"expression {value!r} evaluates to a non-finite number")
+        raise SpecError(path, f"expression {value[:200]!r} evaluates to a non-finite number")
     return out

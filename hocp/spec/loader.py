@@ -173,7 +173,7 @@ def _controllers(v, plant: Plant | None = None) -> list[ControllerSpec]:
         _need(c, dict, path, "controller")
         typ = c.get("type")
         if typ not in CONTROLLER_TYPES:
-            raise SpecError(f"{path}.type", f"expected one of {', '.join(CONTROLLER_TYPES)}, found {typ!r}")
+            raise SpecError(f"{path}.type", f"expected one of {', '.join(CONTROLLER_TYPES)}, found {brief(typ)}")
         _keys(c, _CONTROLLER_KEYS[typ], path)
         label = c.get("label", typ)
         if (not isinstance(label, str) or not label or len(label) > 100 or not label.isascii()
@@ -227,7 +227,7 @@ def _check_hierarchical(c: dict, path: str, labels: set) -> None:
             data = where["fitted"].get("data") if isinstance(where["fitted"], dict) else None
             if not isinstance(data, str) or data not in labels:
                 raise SpecError(f"{path}.model.fitted.data", f"expected the label of a controller listed before "
-                                f"this one ({', '.join(sorted(labels)) or 'none'}), found {data!r}")
+                                f"this one ({', '.join(sorted(labels)) or 'none'}), found {brief(data)}")
 
 
 def _check_noise_aware(c: dict, path: str) -> None:
@@ -236,7 +236,7 @@ def _check_noise_aware(c: dict, path: str) -> None:
     if not isinstance(na, bool):
         _number(na, f"{path}.noise_aware")
         if na < 0:
-            raise SpecError(f"{path}.noise_aware", f"expected true, false or a sigma >= 0, found {na!r}")
+            raise SpecError(f"{path}.noise_aware", f"expected true, false or a sigma >= 0, found {brief(na)}")
 
 
 def noise_aware_sigma(options: dict, noise: dict) -> float:
@@ -298,7 +298,7 @@ def _fitted_spec(d, task: Task, path: str) -> FittedSpec:
     _keys(d, {"v_tilde", "rows", "base", "data", "controls", "affine", "source"}, path, {"v_tilde", "data"})
     source = d.get("source", "deterministic")
     if source not in ("deterministic", "noisy"):
-        raise SpecError(f"{path}.source", f"expected deterministic or noisy, found {source!r}")
+        raise SpecError(f"{path}.source", f"expected deterministic or noisy, found {brief(source)}")
     S = task.plant.sym
     names = {**{n: S[n] for n in S.states + S.controls + S.params}, **task.plant.signals}
     v = ca.vertcat(*_vector_of_exprs(d["v_tilde"], None, names, f"{path}.v_tilde"))
@@ -307,20 +307,20 @@ def _fitted_spec(d, task: Task, path: str) -> FittedSpec:
         _need(rows, list, f"{path}.rows", "list of output names")
         bad = [r for r in rows if r not in task.outputs]
         if bad:
-            raise SpecError(f"{path}.rows", f"unknown output {bad[0]!r}; outputs: {', '.join(task.outputs)}")
+            raise SpecError(f"{path}.rows", f"unknown output {brief(bad[0])}; outputs: {', '.join(task.outputs)}")
         rows = tuple(rows)
     base = d.get("base")
     bases = {None: None, "point_mass": HighLevelModel.point_mass, "integrator": HighLevelModel.integrator}
     if not (base is None or isinstance(base, str)) or base not in bases:
-        raise SpecError(f"{path}.base", f"expected point_mass or integrator, found {base!r}")
+        raise SpecError(f"{path}.base", f"expected point_mass or integrator, found {brief(base)}")
     if rows is not None and base is None:
         raise SpecError(f"{path}.base", "fitting only some rows needs a base model for the others")
     controls = d.get("controls", "applied")
     if controls not in ("applied", "commanded"):
-        raise SpecError(f"{path}.controls", f"expected applied or commanded, found {controls!r}")
+        raise SpecError(f"{path}.controls", f"expected applied or commanded, found {brief(controls)}")
     affine = d.get("affine", True)
     if not isinstance(affine, bool):
-        raise SpecError(f"{path}.affine", f"expected true or false, found {affine!r}")
+        raise SpecError(f"{path}.affine", f"expected true or false, found {brief(affine)}")
     return FittedSpec(v, rows, bases[base], d["data"], controls, affine, source)
 
 
@@ -494,10 +494,11 @@ def build_study(doc: dict, base_dir: str | Path | None = None) -> Study:
         raise SpecError("integrator", f"expected one of {', '.join(INTEGRATORS)}, found {brief(integ)}")
     controllers = _controllers(doc.get("controllers"), plant)
     noise = _noise(doc.get("noise"))
+    tparams = _targets(doc, params)
     _check_work(doc, plant, task, steps, controllers, noise)
     apply_state_bounds(controllers, plant)
     plant_params = {k: v for k, v in zip(plant.sym.params, plant.sym.defaults)}
-    problems, models, y_targets, tparams = [], [], [], _targets(doc, params)
+    problems, models, y_targets = [], [], []
     for i, tp in enumerate(tparams):
         p = plant.sym.param_vector({**plant_params, **tp})
         try:

@@ -14,6 +14,8 @@ from pathlib import Path
 
 from ..errors import DimensionError, SpecError
 from ..plants.modelfile import MissingDependencyError, ModelFileError, ModelPlant
+from .options import number_or_inf
+from .safeyaml import brief
 from .validate import _keys, _need, _number
 
 __all__ = ["FILE_PLANT_KINDS", "is_file_plant", "build_file_plant", "resolve_model_path",
@@ -35,7 +37,7 @@ def is_file_plant(d) -> bool:
 def resolve_model_path(raw, base_dir: str | Path | None, key: str) -> Path:
     """The model file ``raw`` (relative to ``base_dir``), refused unless it stays inside."""
     if not isinstance(raw, str) or not raw.strip() or "\x00" in raw:
-        raise SpecError(key, f"expected a file path relative to the spec file, found {raw!r}"[:200])
+        raise SpecError(key, f"expected a file path relative to the spec file, found {brief(raw)}")
     if base_dir is None:
         raise SpecError(key, "a model file is found relative to the spec file's directory: load the "
                         "spec with hocp.load_study(path) (or pass base_dir to build_study)")
@@ -66,8 +68,8 @@ def _names(v, path: str, what: str) -> list[str]:
 def _numbers(v, path: str, n: int | None = None, *, inf_ok: bool = False) -> float | list[float]:
     """A number or a list of numbers (``inf`` / ``-inf`` allowed where ``inf_ok``)."""
     def one(e, p):
-        if inf_ok and isinstance(e, float) and math.isinf(e):
-            return e
+        if inf_ok:
+            return number_or_inf(e, p, inf_ok=True)     # +-inf, also as "inf" / "-inf" (summary.json's form)
         return float(_number(e, p))
     if not isinstance(v, list):
         return one(v, path)
@@ -90,7 +92,7 @@ def _actuators(v, path: str) -> dict:
 def _bool(d: dict, k: str, default: bool) -> bool:
     v = d.get(k, default)
     if not isinstance(v, bool):
-        raise SpecError(f"plant.{k}", f"expected true or false, found {v!r}"[:200])
+        raise SpecError(f"plant.{k}", f"expected true or false, found {brief(v)}")
     return v
 
 

@@ -213,6 +213,14 @@ def _check_nodes(root, where: str) -> None:
             if node.tag not in _CORE_TAGS:
                 raise fail(node, path, f"the tag {brief(node.tag, 60)} is not allowed in a spec (plain YAML "
                            "values only)")
+            if node.tag == "tag:yaml.org,2002:int":
+                if _AMBIGUOUS_INT.match(node.value):
+                    raise fail(node, path, f"ambiguous integer {node.value!r} (YAML 1.1 reads a leading 0 as octal, "
+                               "YAML 1.2 as decimal): write it without the leading zero, or 0o... for octal")
+                if len(node.value) > 400:
+                    raise fail(node, path, f"an integer of {len(node.value):,} digits (limit 400)")
+            if node.tag == "tag:yaml.org,2002:float" and len(node.value) > 400:
+                raise fail(node, path, f"a number of {len(node.value):,} characters (limit 400)")
             size[nid], height[nid], state[nid] = 1, 0, 2
             continue
         if isinstance(node, yaml.SequenceNode):

@@ -173,7 +173,7 @@ def _build_model(d, task: Task, path: str) -> HighLevelModel:
         f = ca.vertcat(*_vector_of_exprs(pd_["f"], task.n_y, names, f"{path}.prescribed.f"))
         return HighLevelModel(task, f, _model_G(pd_["G"], task, f"{path}.prescribed.G"))
     raise SpecError(path, f"expected integrator, point_mass, implicit, {{implicit: {{G}}}} or "
-                    f"{{prescribed: {{f, G}}}}, found {d!r}"[:200])
+                    f"{{prescribed: {{f, G}}}}, found {brief(d)}")
 
 
 def _model_G(G_raw, task: Task, path: str) -> ca.SX:
@@ -231,7 +231,7 @@ def _build_R(v, plant: Plant, path: str):
         return ca.diag(ca.vertcat(*_vector_of_exprs(v, S.n_u, _x_names(plant), path)))
     if isinstance(v, str):
         return parse_expr(v, _x_names(plant), path)
-    raise SpecError(path, f"expected a number, a diagonal list, a matrix or an expression, found {v!r}"[:200])
+    raise SpecError(path, f"expected a number, a diagonal list, a matrix or an expression, found {brief(v)}")
 
 
 def _build_cost(d: dict, task: Task) -> Cost:

@@ -81,7 +81,8 @@ def check_names(names, path: str, what: str, limit: int, taken: dict | None = No
     for i, n in enumerate(names):
         check_name(n, f"{path}[{i}]", what)
         if n in taken:
-            raise SpecError(f"{path}[{i}]", f"{what} name {n!r} is already declared as a {taken[n]}")
+            kind = taken[n]
+            raise SpecError(f"{path}[{i}]", f"{what} name {n!r} is already declared as a{'n' * (kind[0] in 'aeiou')} {kind}")
         taken[n] = what
     return list(names)
 

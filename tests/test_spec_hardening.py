@@ -640,3 +640,43 @@ def test_cli_validate_exits_2_without_traceback(name, make, sets, tmp_path):
     assert len(r.stderr) < 2000
     assert time.perf_counter() - t0 < 20
     assert not Path("/tmp/hocp_pwned").exists()
+
+
+def test_schema_lists_exactly_the_vetted_solver_options():
+    import jsonschema
+    from importlib import resources
+    schema = json.loads(resources.files("hocp.spec").joinpath("schema.json").read_text())
+    found = []
+
+    def walk(x):
+        if isinstance(x, dict):
+            for k, v in x.items():
+                if k in ("ipopt", "clarabel") and isinstance(v, dict) and "properties" in v:
+                    found.append((k, v))
+                walk(v)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v)
+    walk(schema)
+    assert {k for k, _ in found} == {"ipopt", "clarabel"}
+    for k, v in found:
+        table = IPOPT_OPTIONS if k == "ipopt" else CLARABEL_OPTIONS
+        assert set(v["properties"]) == set(table) and v["additionalProperties"] is False
+    doc = _doc(PM)
+    doc["controllers"][2]["ipopt"] = {"output_file": "/tmp/x"}
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(doc, schema)
+    doc["controllers"][2]["ipopt"] = {"max_iter": 10}
+    jsonschema.validate(doc, schema)
+
+
+def test_limits_are_named_constants_the_bundled_problems_respect():
+    from hocp.spec import validate as V
+    for name in ("MAX_STATES", "MAX_OUTPUTS", "MAX_TARGETS", "MAX_STEPS", "MAX_ROLLOUTS", "MAX_SIM_STEPS",
+                 "MAX_TRAJECTORY_VALUES"):
+        assert isinstance(getattr(V, name), int) and getattr(V, name) > 0
+    for spec in PROBLEMS + GOOD:
+        st = load_study(spec)
+        for pr in st.problems:
+            assert pr.plant.n_x <= V.MAX_STATES and pr.steps <= V.MAX_STEPS
+        assert st.noise["rollouts"] <= V.MAX_ROLLOUTS

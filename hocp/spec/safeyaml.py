@@ -20,6 +20,7 @@ ambiguous. Tags outside the core schema (``!!binary``, ``!!set``, ``!!timestamp`
 """
 from __future__ import annotations
 
+import math
 import os
 import re
 from pathlib import Path
@@ -34,11 +35,11 @@ __all__ = ["MAX_SPEC_BYTES", "MAX_NODES", "MAX_NESTING", "MAX_COLLECTION", "MAX_
 #: largest spec file read (bytes), checked with os.stat before reading
 MAX_SPEC_BYTES = 2_000_000
 #: nodes of a document after alias expansion (a billion-laughs document has ~1e9)
-MAX_NODES = 1_000_000
+MAX_NODES = 200_000
 #: nesting depth of lists and mappings
 MAX_NESTING = 64
 #: entries of one list or mapping
-MAX_COLLECTION = 100_000
+MAX_COLLECTION = 20_000
 #: characters of one scalar (an expression is at most 20,000; a description may be longer)
 MAX_SCALAR_CHARS = 200_000
 
@@ -89,73 +90,52 @@ def brief(value, limit: int = 80) -> str:
 
 # ---------------------------------------------------------------- YAML 1.2 core schema resolver
 
-class _Resolver(yaml.resolver.Resolver):
-    """Implicit tags of the YAML 1.2 core schema (plus ``<<`` merge keys)."""
-
-
-_Resolver.yaml_implicit_resolvers = {}
+_T = "tag:yaml.org,2002:"
+_STR, _SEQ, _MAP, _INT, _FLOAT, _BOOL, _NULL, _MERGE = (_T + t for t in
+                                                      ("str", "seq", "map", "int", "float", "bool", "null", "merge"))
 _CORE = [
-    ("tag:yaml.org,2002:bool", r"^(?:true|True|TRUE|false|False|FALSE)$", list("tTfF")),
-    ("tag:yaml.org,2002:null", r"^(?:~|null|Null|NULL|)$", ["~", "n", "N", ""]),
-    ("tag:yaml.org,2002:int", r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$", list("-+0123456789")),
-    ("tag:yaml.org,2002:float", r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?"
-                                r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$", list("-+0123456789.")),
-    ("tag:yaml.org,2002:merge", r"^<<$", ["<"]),
+    (_BOOL, r"^(?:true|True|TRUE|false|False|FALSE)$", "tTfF"),
+    (_NULL, r"^(?:~|null|Null|NULL)$", "~nN"),
+    (_INT, r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$", "-+0123456789"),
+    (_FLOAT, r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?"
+             r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$", "-+0123456789."),
+    (_MERGE, r"^<<$", "<"),
 ]
+_IMPLICIT: dict[str, list] = {}
 for _tag, _rx, _first in _CORE:
-    _Resolver.add_implicit_resolver(_tag, re.compile(_rx), _first)
+    for _ch in _first:
+        _IMPLICIT.setdefault(_ch, []).append((_tag, re.compile(_rx)))
 
-_CORE_TAGS = {"tag:yaml.org,2002:" + t for t in ("str", "int", "float", "bool", "null", "seq", "map", "merge")}
+
+class _Resolver(yaml.resolver.BaseResolver):
+    """Implicit tags of the YAML 1.2 core schema (plus ``<<`` merge keys); no path resolvers."""
+
+    _count = 0
+
+    def resolve(self, kind, value, implicit):
+        self._count += 1                  # once per parsed node: stop a huge document early
+        if self._count > MAX_NODES:
+            raise SpecError("", f"the document has more than {MAX_NODES:,} values (limit)")
+        if kind is yaml.ScalarNode:
+            if implicit[0]:
+                if value == "":
+                    return _NULL
+                for tag, rx in _IMPLICIT.get(value[0], ()):
+                    if rx.match(value):
+                        return tag
+            return _STR
+        return _SEQ if kind is yaml.SequenceNode else _MAP
+
+    def descend_resolver(self, current_node, current_index):
+        return None
+
+    def ascend_resolver(self):
+        return None
+
+
+_CORE_TAGS = {_STR, _SEQ, _MAP, _INT, _FLOAT, _BOOL, _NULL, _MERGE}
 _AMBIGUOUS_INT = re.compile(r"^[-+]?0[0-9]+$")
-
-
-class _Constructor(yaml.constructor.SafeConstructor):
-    """SafeConstructor with YAML 1.2 core int / float / bool; other tags refused."""
-
-    def construct_yaml_int(self, node):
-        text = self.construct_scalar(node)
-        if _AMBIGUOUS_INT.match(text):
-            raise yaml.constructor.ConstructorError(
-                None, None, f"ambiguous integer {text!r} (YAML 1.1 reads a leading 0 as octal, YAML 1.2 "
-                "as decimal): write it without the leading zero, or 0o... for octal", node.start_mark)
-        sign = -1 if text.startswith("-") else 1
-        body = text.lstrip("+-")
-        if len(body) > 400:
-            raise yaml.constructor.ConstructorError(None, None, "integer with more than 400 digits",
-                                                    node.start_mark)
-        if body.startswith("0o"):
-            return sign * int(body[2:], 8)
-        if body.startswith("0x"):
-            return sign * int(body[2:], 16)
-        return sign * int(body)
-
-    def construct_yaml_float(self, node):
-        text = self.construct_scalar(node).lower()
-        if text.lstrip("+-") == ".inf":
-            return float("-inf") if text.startswith("-") else float("inf")
-        if text == ".nan":
-            return float("nan")
-        if len(text) > 400:
-            raise yaml.constructor.ConstructorError(None, None, "number with more than 400 characters",
-                                                    node.start_mark)
-        return float(text)
-
-    def construct_yaml_bool(self, node):
-        return self.construct_scalar(node).lower() == "true"
-
-    def construct_refused(self, node):
-        raise yaml.constructor.ConstructorError(
-            None, None, f"the tag {node.tag!r} is not allowed in a spec (plain YAML values only)",
-            node.start_mark)
-
-
-_Constructor.yaml_constructors = dict(yaml.constructor.SafeConstructor.yaml_constructors)
-for _t in ("timestamp", "binary", "set", "omap", "pairs"):
-    _Constructor.yaml_constructors.pop("tag:yaml.org,2002:" + _t, None)
-_Constructor.add_constructor("tag:yaml.org,2002:int", _Constructor.construct_yaml_int)
-_Constructor.add_constructor("tag:yaml.org,2002:float", _Constructor.construct_yaml_float)
-_Constructor.add_constructor("tag:yaml.org,2002:bool", _Constructor.construct_yaml_bool)
-_Constructor.add_constructor(None, _Constructor.construct_refused)
+_INF = {".inf": math.inf, "+.inf": math.inf, "-.inf": -math.inf}
 
 
 try:
@@ -164,20 +144,18 @@ except ImportError:  # pragma: no cover - PyYAML without libyaml
     _CParser = None
 
 if _CParser is not None:
-    class _Loader(_CParser, _Constructor, _Resolver):
+    class _Loader(_CParser, _Resolver):
         def __init__(self, stream):
             _CParser.__init__(self, stream)
-            _Constructor.__init__(self)
             _Resolver.__init__(self)
 else:  # pragma: no cover - PyYAML without libyaml
     class _Loader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, yaml.composer.Composer,
-                  _Constructor, _Resolver):
+                  _Resolver):
         def __init__(self, stream):
             yaml.reader.Reader.__init__(self, stream)
             yaml.scanner.Scanner.__init__(self)
             yaml.parser.Parser.__init__(self)
             yaml.composer.Composer.__init__(self)
-            _Constructor.__init__(self)
             _Resolver.__init__(self)
 
 
@@ -186,90 +164,181 @@ def _where(node, where: str) -> str:
     return f"{where} (line {m.line + 1}, column {m.column + 1})" if m is not None else where
 
 
-def _key_id(node):
-    if isinstance(node, yaml.ScalarNode):
-        return (node.tag, node.value)
-    return None          # complex keys are not used in specs; the loader rejects them later
+def _scalar_problem(node) -> str | None:
+    v, tag = node.value, node.tag
+    if len(v) > MAX_SCALAR_CHARS:
+        return f"a value of {len(v):,} characters (limit {MAX_SCALAR_CHARS:,})"
+    if tag not in _CORE_TAGS or tag in (_SEQ, _MAP):
+        return f"the tag {brief(tag, 60)} is not allowed in a spec (plain YAML values only)"
+    if tag == _INT:
+        if _AMBIGUOUS_INT.match(v):
+            return (f"ambiguous integer {v!r} (YAML 1.1 reads a leading 0 as octal, YAML 1.2 as decimal): "
+                    "write it without the leading zero, or 0o... for octal")
+        if len(v) > 400:
+            return f"an integer of {len(v):,} digits (limit 400)"
+    elif tag == _FLOAT and len(v) > 400:
+        return f"a number of {len(v):,} characters (limit 400)"
+    return None
 
 
 def _check_nodes(root, where: str) -> None:
     """Measure the node graph (aliases are shared nodes): expanded size, depth, collection
-    lengths, cycles (recursive aliases) and duplicate keys, without expanding anything."""
+    lengths, cycles (recursive aliases), duplicate keys and scalar forms, without expanding
+    anything. Paths are formatted only for an error."""
+    Scalar, Seq = yaml.ScalarNode, yaml.SequenceNode
     size: dict[int, int] = {}      # id -> expanded node count
     height: dict[int, int] = {}
-    state: dict[int, int] = {}     # 1 = on the stack, 2 = done
-    stack = [(root, False, "")]
+    state: dict[int, int] = {}     # 1 = on the stack (an ancestor), 2 = done
 
     def fail(node, path, msg):
         return SpecError(path, f"{_where(node, where)}: {msg}")
 
+    def child_path(path, node, i):
+        if node.__class__ is Seq:
+            return f"{path}[{i}]"
+        k = node.value[i // 2][0]
+        name = k.value[:60] if k.__class__ is Scalar else brief(k.value, 40)
+        return path if i % 2 == 0 else (f"{path}.{name}" if path else name)
+
     recursive = "a recursive alias (a list or mapping that contains itself) is not allowed"
+    if root.__class__ is Scalar:
+        msg = _scalar_problem(root)
+        if msg:
+            raise fail(root, "", msg)
+        return
+    stack = [(root, False, "")]
     while stack:
         node, post, path = stack.pop()
         nid = id(node)
-        if isinstance(node, yaml.ScalarNode):
-            if len(node.value) > MAX_SCALAR_CHARS:
-                raise fail(node, path, f"a value of {len(node.value):,} characters (limit {MAX_SCALAR_CHARS:,})")
-            if node.tag not in _CORE_TAGS:
-                raise fail(node, path, f"the tag {brief(node.tag, 60)} is not allowed in a spec (plain YAML "
-                           "values only)")
-            if node.tag == "tag:yaml.org,2002:int":
-                if _AMBIGUOUS_INT.match(node.value):
-                    raise fail(node, path, f"ambiguous integer {node.value!r} (YAML 1.1 reads a leading 0 as octal, "
-                               "YAML 1.2 as decimal): write it without the leading zero, or 0o... for octal")
-                if len(node.value) > 400:
-                    raise fail(node, path, f"an integer of {len(node.value):,} digits (limit 400)")
-            if node.tag == "tag:yaml.org,2002:float" and len(node.value) > 400:
-                raise fail(node, path, f"a number of {len(node.value):,} characters (limit 400)")
-            size[nid], height[nid], state[nid] = 1, 0, 2
-            continue
-        if isinstance(node, yaml.SequenceNode):
-            children = [(c, f"{path}[{i}]") for i, c in enumerate(node.value)]
-        else:
-            children = []
-            for k, v in node.value:
-                name = brief(k.value, 40) if not isinstance(k, yaml.ScalarNode) else k.value[:60]
-                children += [(k, path), (v, f"{path}.{name}" if path else name)]
+        children = node.value if node.__class__ is Seq else [c for kv in node.value for c in kv]
         if post:
-            s = 1 + sum(size[id(c)] for c, _ in children)
+            s, h = 1, 0
+            for c in children:
+                if c.__class__ is Scalar:
+                    s += 1
+                else:
+                    s += size[id(c)]
+                    h = max(h, height[id(c)])
             if s > MAX_NODES:
-                raise fail(node, path, f"the document expands to more than {MAX_NODES:,} values (YAML "
-                           "aliases repeating a large value, a 'billion laughs' document?)")
-            size[nid] = s
-            height[nid] = 1 + max((height[id(c)] for c, _ in children), default=0)
-            if height[nid] > MAX_NESTING:
+                raise fail(node, path, f"the document expands to more than {MAX_NODES:,} values (YAML aliases "
+                           "repeating a large value, a 'billion laughs' document?)")
+            size[nid], height[nid], state[nid] = s, h + 1, 2
+            if h + 1 > MAX_NESTING:
                 raise fail(node, path, f"lists and mappings nested deeper than {MAX_NESTING} levels")
-            state[nid] = 2
             continue
         st = state.get(nid)
         if st == 2:
             continue
         if st == 1:
             raise fail(node, path, recursive)
-        if node.tag not in _CORE_TAGS:
-            raise fail(node, path, f"the tag {brief(node.tag, 60)} is not allowed in a spec (plain YAML "
-                       "values only)")
+        if node.tag not in (_SEQ, _MAP):
+            raise fail(node, path, f"the tag {brief(node.tag, 60)} is not allowed in a spec (plain YAML values only)")
         if len(node.value) > MAX_COLLECTION:
             raise fail(node, path, f"a list or mapping of {len(node.value):,} entries (limit {MAX_COLLECTION:,})")
-        if isinstance(node, yaml.MappingNode):
+        if node.__class__ is not Seq:
             seen: dict = {}
             for k, _ in node.value:
-                kid = _key_id(k)
-                if kid is None or kid[0] == "tag:yaml.org,2002:merge":
+                if k.__class__ is not Scalar or k.tag == _MERGE:
                     continue
-                kpath = f"{path}.{k.value[:60]}" if path else k.value[:60]
+                kid = (k.tag, k.value)
                 if kid in seen:
-                    raise fail(k, kpath, f"duplicate key {brief(k.value, 60)} (first at line {seen[kid] + 1}); "
-                               "each key may appear once in a mapping")
+                    kname = k.value[:60]
+                    raise fail(k, f"{path}.{kname}" if path else kname,
+                               f"duplicate key {brief(k.value, 60)} (first at line {seen[kid] + 1}); each key "
+                               "may appear once in a mapping")
                 seen[kid] = k.start_mark.line if k.start_mark is not None else -1
         state[nid] = 1
         stack.append((node, True, path))
-        for c, cpath in children:
+        for i, c in enumerate(children):
+            if c.__class__ is Scalar:
+                if len(c.value) > 400 or c.tag is not _STR:
+                    msg = _scalar_problem(c)
+                    if msg:
+                        raise fail(c, child_path(path, node, i), msg)
+                continue
             cst = state.get(id(c))
             if cst == 1:
-                raise fail(c, cpath, recursive)
+                raise fail(c, child_path(path, node, i), recursive)
             if cst != 2:
-                stack.append((c, False, cpath))
+                stack.append((c, False, child_path(path, node, i)))
+
+
+def _scalar(node):
+    v, tag = node.value, node.tag
+    if tag is _STR or tag == _STR:
+        return v
+    if tag == _INT:
+        sign, body = (-1, v[1:]) if v[:1] == "-" else (1, v[1:] if v[:1] == "+" else v)
+        if body.startswith("0o"):
+            return sign * int(body[2:], 8)
+        if body.startswith("0x"):
+            return sign * int(body[2:], 16)
+        return sign * int(body)
+    if tag == _FLOAT:
+        low = v.lower()
+        if low in _INF:
+            return _INF[low]
+        if low == ".nan":
+            return math.nan
+        return float(v)
+    if tag == _BOOL:
+        return v.lower() == "true"
+    if tag == _NULL:
+        return None
+    if tag == _MERGE:
+        return "<<"
+    raise ValueError(f"the tag {tag!r} is not allowed")   # refused by _check_nodes already
+
+
+def _construct(root, where: str):
+    """Python values of a checked node graph (iterative; a shared node is one object)."""
+    Scalar, Seq = yaml.ScalarNode, yaml.SequenceNode
+
+    def scalar(n):
+        try:
+            return _scalar(n)
+        except (ValueError, OverflowError):
+            raise SpecError("", f"{_where(n, where)}: {brief(n.value, 60)} is not a valid {n.tag.rsplit(':', 1)[-1]}") \
+                from None
+
+    if root.__class__ is Scalar:
+        return scalar(root)
+    memo: dict[int, object] = {}
+    stack = [(root, False)]
+    while stack:
+        node, post = stack.pop()
+        nid = id(node)
+        if not post:
+            if nid in memo:
+                continue
+            stack.append((node, True))
+            kids = node.value if node.__class__ is Seq else [c for kv in node.value for c in kv]
+            for c in kids:
+                if c.__class__ is not Scalar and id(c) not in memo:
+                    stack.append((c, False))
+            continue
+        if nid in memo:
+            continue
+        val = (lambda c: scalar(c) if c.__class__ is Scalar else memo[id(c)])
+        if node.__class__ is Seq:
+            memo[nid] = [val(c) for c in node.value]
+            continue
+        merged: dict = {}
+        own: dict = {}
+        for k, v in node.value:
+            if k.__class__ is Scalar and k.tag == _MERGE:
+                srcs = [v] if v.__class__ is not Seq else list(v.value)
+                for src in reversed(srcs):           # earlier mappings take precedence
+                    if src.__class__ is Scalar or src.__class__ is Seq:
+                        raise SpecError("", f"{_where(src, where)}: a merge key '<<' needs a mapping (or a list of mappings)")
+                    merged.update(memo[id(src)])
+                continue
+            key = val(k)
+            if isinstance(key, (list, dict)):
+                raise SpecError("", f"{_where(k, where)}: a mapping key must be a plain value, not a list or mapping")
+            own[key] = val(v)
+        memo[nid] = {**merged, **own} if merged else own
+    return memo[id(root)]
 
 
 def parse_yaml(text: str | bytes, where: str = "spec"):
@@ -282,7 +351,7 @@ def parse_yaml(text: str | bytes, where: str = "spec"):
         if node is None:
             return None
         _check_nodes(node, where)
-        return loader.construct_document(node)
+        return _construct(node, where)
     except SpecError:
         raise
     except yaml.MarkedYAMLError as exc:

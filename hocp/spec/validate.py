@@ -206,9 +206,13 @@ def check_document(doc):
                                     f"mapping keys must be strings, found {type(k).__name__} {brief(k, 40)}")
                 out[k] = walk(e, f"{path}.{k}" if path else k)
             return out
+        if isinstance(v, np.ndarray) and v.ndim <= MAX_NESTING and v.size <= MAX_COLLECTION:
+            v = v.tolist()                       # the Python API may pass arrays
         if isinstance(v, (list, tuple)):
             return [walk(e, f"{path}[{i}]") for i, e in enumerate(v)]
-        if isinstance(v, bool) or v is None or isinstance(v, str):
+        if isinstance(v, (bool, np.bool_)):
+            return bool(v)
+        if v is None or isinstance(v, str):
             return v
         if isinstance(v, (int, np.integer)):
             return int(v)

@@ -229,6 +229,12 @@ def _cases():
         add("run-crash", f"{fig}-seed-negative", _set(fig, ["study", "seed"], -1))
         add("run-crash", f"{fig}-seed-string", _set(fig, ["study", "seed"], "2005"))
     add("run-crash", "noise-seed-negative", _set(PM, ["noise", "seed"], -5))
+    add("run-crash", "dt-1e300", _set(PM, ["horizon", "dt"], 1e300))
+    add("run-crash", "sigma-1e300", _set(PM, ["noise", "sigma"], 1e300))
+    add("run-crash", "noise_aware-1e300", _ctrl(PM, 2, noise_aware=1e300))
+    add("run-crash", "R-negative-matrix", _set(PM, ["cost", "R"], [[-1.0]]))
+    add("run-crash", "R-nonsymmetric", _set(MF, ["cost", "R"], [[1.0, 0.5], [0.0, 1.0]]))
+    add("run-crash", "mass-zero", _set(PM, ["plant", "params", "mass"], 0.0))
     add("run-crash", "task-outputs-5", _mut(PMC, lambda d: d["task"].update(h=["p"], outputs=5)))
     add("run-crash", "top-outputs-5", _set(PM, ["outputs"], 5))
     add("run-crash", "x_lb>x_ub", _ctrl(PM, 2, x_lb=[1.0, 1.0], x_ub=[0.0, 2.0]))
@@ -680,3 +686,14 @@ def test_limits_are_named_constants_the_bundled_problems_respect():
         for pr in st.problems:
             assert pr.plant.n_x <= V.MAX_STATES and pr.steps <= V.MAX_STEPS
         assert st.noise["rollouts"] <= V.MAX_ROLLOUTS
+
+
+def test_schema_accepts_the_spec_a_run_embeds(tmp_path):
+    """summary.json's spec (infinite bounds as "inf" / "-inf") still matches the schema."""
+    import jsonschema
+    from importlib import resources
+    schema = json.loads(resources.files("hocp.spec").joinpath("schema.json").read_text())
+    st = load_study(_write(tmp_path, "inf", _mut(CP, lambda d: d["plant"].update(u_lb=-math.inf, u_ub=[math.inf]))))
+    jsonschema.validate(json.loads(json.dumps(st.spec)), schema)
+    st = load_study(_write(tmp_path, "x", _ctrl(PM, 2, x_lb=[-math.inf, -1.0], x_ub=math.inf)))
+    jsonschema.validate(json.loads(json.dumps(st.spec)), schema)

@@ -21,7 +21,7 @@ from .models import apply_state_bounds, build_file_plant, is_file_plant
 from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
 from .options import CLARABEL_OPTIONS, IPOPT_OPTIONS, check_matrix, check_solver_options, check_vector, number_or_inf
 from .safeyaml import MAX_SPEC_BYTES, brief, parse_yaml, read_yaml_file
-from .validate import (MAX_CONTROLLERS, MAX_ROLLOUTS, MAX_SIM_STEPS, MAX_STEPS, MAX_TARGETS,
+from .validate import (MAX_CONTROLLERS, MAX_DT, MAX_ROLLOUTS, MAX_SIGMA, MAX_SIM_STEPS, MAX_STEPS, MAX_TARGETS,
                        MAX_TRAJECTORY_VALUES, _keys, _need, _number, _number_map, check_document)
 
 __all__ = ["Study", "ControllerSpec", "load_spec", "load_study", "build_study", "apply_overrides",
@@ -235,8 +235,8 @@ def _check_noise_aware(c: dict, path: str) -> None:
     na = c.get("noise_aware", False)
     if not isinstance(na, bool):
         _number(na, f"{path}.noise_aware")
-        if na < 0:
-            raise SpecError(f"{path}.noise_aware", f"expected true, false or a sigma >= 0, found {brief(na)}")
+        if not 0 <= na <= MAX_SIGMA:
+            raise SpecError(f"{path}.noise_aware", f"expected true, false or a sigma in [0, {MAX_SIGMA:g}], found {brief(na)}")
 
 
 def noise_aware_sigma(options: dict, noise: dict) -> float:
@@ -328,8 +328,8 @@ def _noise(v) -> dict:
     v = {} if v is None else v
     _keys(v, {"sigma", "rollouts", "seed", "clip"}, "noise")
     sigma = float(_number(v.get("sigma", 0.0), "noise.sigma"))
-    if sigma < 0:
-        raise SpecError("noise.sigma", f"must be >= 0, found {sigma}")
+    if not 0 <= sigma <= MAX_SIGMA:
+        raise SpecError("noise.sigma", f"must be between 0 and {MAX_SIGMA:g} (limit), found {sigma:g}")
     rollouts = int(_number(v.get("rollouts", 100 if sigma > 0 else 0), "noise.rollouts", integer=True))
     if rollouts < 0 or rollouts > MAX_ROLLOUTS:
         raise SpecError("noise.rollouts", f"must be between 0 and {MAX_ROLLOUTS} (limit), found {rollouts}")
@@ -412,6 +412,8 @@ def _check_option(value, default, path: str):
             raise SpecError(path, f"must be >= 0, found {brief(value)}")
     elif isinstance(default, list):
         _need(value, list, path, "list")
+        if len(value) > 1000:
+            raise SpecError(path, f"a list of {len(value):,} entries (limit 1000)")
         if default:
             for i, v in enumerate(value):
                 _check_option(v, default[0], f"{path}[{i}]")
@@ -489,6 +491,8 @@ def build_study(doc: dict, base_dir: str | Path | None = None) -> Study:
     if not 1 <= steps <= MAX_STEPS:
         raise SpecError("horizon.steps", f"must be an integer between 1 and {MAX_STEPS:,} (limit), found {steps}")
     dt = float(_number(hz["dt"], "horizon.dt", positive=True))
+    if dt > MAX_DT:
+        raise SpecError("horizon.dt", f"must be at most {MAX_DT:g} s (limit), found {dt:g}")
     integ = doc.get("integrator", "euler")
     if not isinstance(integ, str) or integ not in INTEGRATORS:
         raise SpecError("integrator", f"expected one of {', '.join(INTEGRATORS)}, found {brief(integ)}")
@@ -588,6 +592,14 @@ def _check_hierarchical_design(c: ControllerSpec, problems: list[Problem], main_
         from ..derive import activation_states
         if not activation_states(plant, prob.x0, prob.p):
             raise SpecError(f"{where}.form", "form: potential needs a task potential g (task.g, eq. 12-14)")
+    if fitted is None:
+        # build the low level once (cheap: no solve) so that whatever its constructor refuses
+        # is a spec error now, not a failure after the earlier controllers ran
+        from ..lowlevel import LowLevelController
+        try:
+            LowLevelController(prob, model, **dict(ll))
+        except (HocpError, ValueError, TypeError) as exc:
+            raise SpecError(where, f"{c.path}: the low level cannot be built: {brief(str(exc), 300)}") from None
 
 
 def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task,

@@ -16,7 +16,7 @@ from ..errors import DimensionError, SpecError
 from ..plants.modelfile import MissingDependencyError, ModelFileError, ModelPlant
 from .options import number_or_inf
 from .safeyaml import brief
-from .validate import _keys, _need, _number
+from .validate import _keys, _need, _number, check_name
 
 __all__ = ["FILE_PLANT_KINDS", "is_file_plant", "build_file_plant", "resolve_model_path",
            "apply_state_bounds"]
@@ -81,8 +81,7 @@ def _numbers(v, path: str, n: int | None = None, *, inf_ok: bool = False) -> flo
 def _actuators(v, path: str) -> dict:
     _need(v, dict, path, "actuator map (control name -> {joint: gain})")
     for name, gains in v.items():
-        if not isinstance(name, str) or not name.isidentifier() or name.startswith("__"):
-            raise SpecError(f"{path}.{name}", "control names must be identifiers")
+        check_name(name, f"{path}.{name if isinstance(name, str) else brief(name, 40)}", "control")
         _need(gains, dict, f"{path}.{name}", "joint -> gain mapping")
         for j, g in gains.items():
             _number(g, f"{path}.{name}.{j}")

@@ -16,7 +16,7 @@ from .safeyaml import MAX_COLLECTION, MAX_NESTING, MAX_NODES, brief
 
 __all__ = ["_need", "_keys", "_number", "_number_map", "check_name", "check_names", "check_document",
            "MAX_STATES", "MAX_CONTROLS", "MAX_OUTPUTS", "MAX_PARAMS", "MAX_TARGETS", "MAX_CONTROLLERS",
-           "MAX_STEPS", "MAX_ROLLOUTS", "MAX_SIM_STEPS", "MAX_TRAJECTORY_VALUES", "RESERVED_NAMES"]
+           "MAX_STEPS", "MAX_ROLLOUTS", "MAX_DT", "MAX_SIGMA", "MAX_SIM_STEPS", "MAX_TRAJECTORY_VALUES", "RESERVED_NAMES"]
 
 #: states of a plant
 MAX_STATES = 500
@@ -36,6 +36,10 @@ MAX_STEPS = 1_000_000
 MAX_ROLLOUTS = 100_000
 #: simulated steps of a whole run: steps x (1 + rollouts) x targets x controllers
 MAX_SIM_STEPS = 2_000_000_000
+#: ``horizon.dt`` (s); beyond it every integrator step overflows
+MAX_DT = 1e4
+#: ``noise.sigma`` and a controller's ``noise_aware`` sigma (u (1 + sigma eps))
+MAX_SIGMA = 1e3
 #: values held for one controller's Monte Carlo rollouts: rollouts x (steps + 1) x (n_x + n_u + n_y)
 #: (8 bytes each: 2.5e8 values are 2 GB)
 MAX_TRAJECTORY_VALUES = 250_000_000

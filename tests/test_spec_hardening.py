@@ -697,3 +697,11 @@ def test_schema_accepts_the_spec_a_run_embeds(tmp_path):
     jsonschema.validate(json.loads(json.dumps(st.spec)), schema)
     st = load_study(_write(tmp_path, "x", _ctrl(PM, 2, x_lb=[-math.inf, -1.0], x_ub=math.inf)))
     jsonschema.validate(json.loads(json.dumps(st.spec)), schema)
+
+
+def test_set_changes_one_place_of_an_aliased_value(tmp_path):
+    from hocp.spec import load_spec
+    text = _text(PM).replace("x0: [0.0, 0.0]", "x0: &z [0.0, 0.0]\nxx: *z")
+    doc = load_spec(_write(tmp_path, "alias", text))
+    out = apply_overrides(doc, ["x0[0]=5"])
+    assert out["x0"] == [5, 0.0] and out["xx"] == [0.0, 0.0]

@@ -93,7 +93,17 @@ def load_spec(path: str | Path) -> dict:
     doc = read_yaml_file(path)
     if not isinstance(doc, dict):
         raise SpecError("(top level)", f"{path}: the spec must be a YAML mapping, found {type(doc).__name__}")
-    return doc
+    return _unshare(doc)
+
+
+def _unshare(v):
+    """A copy in which a YAML alias is its own copy of the anchored value (bounded: the reader
+    refused documents that expand beyond MAX_NODES), so that ``--set`` changes one place only."""
+    if isinstance(v, dict):
+        return {k: _unshare(e) for k, e in v.items()}
+    if isinstance(v, list):
+        return [_unshare(e) for e in v]
+    return v
 
 
 _KEY = re.compile(r"[A-Za-z0-9_-]+")

@@ -12,15 +12,15 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-import yaml
 
 from ..errors import DimensionError, HocpError, ModelError, SpecError
 from ..highlevel import HighLevelModel
 from ..model import INTEGRATORS, Plant, Problem, Task
 from .models import apply_state_bounds, build_file_plant, is_file_plant
 from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
-from .options import CLARABEL_OPTIONS, IPOPT_OPTIONS, check_matrix, check_solver_options, check_vector, number_or_inf
-from .safeyaml import MAX_SPEC_BYTES, brief, parse_yaml, read_yaml_file
+from .options import (CLARABEL_OPTIONS, IPOPT_OPTIONS, check_matrix, check_solver_options, check_vector,
+                      number_or_inf)
+from .safeyaml import brief, parse_yaml, read_yaml_file
 from .validate import (MAX_CONTROLLERS, MAX_DT, MAX_ROLLOUTS, MAX_SIGMA, MAX_SIM_STEPS, MAX_STEPS, MAX_TARGETS,
                        MAX_TRAJECTORY_VALUES, _keys, _need, _number, _number_map, check_document)
 

@@ -12,7 +12,7 @@ from .expr import parse_expr
 from .options import number_or_inf
 from .safeyaml import brief
 from .validate import (MAX_CONTROLS, MAX_OUTPUTS, MAX_STATES, _keys, _need, _number, _number_map,
-                       check_name, check_names)
+                       check_names)
 
 __all__ = ["_build_plant", "_build_task", "_build_model", "_build_cost", "_x0", "_vector_of_exprs",
            "_matrix_of_exprs"]

@@ -13,18 +13,24 @@ import numpy as np
 
 from .analysis import gap, ucm_variance
 from .controllers import design_state_lq
-from .errors import DimensionError, SolverError, SpecError
+from .errors import HocpError, SpecError
 from .highlevel.lq import design_reduced_lq
 from .lowlevel import LowLevelController
 from .model import Problem
 from .parallel import SerialExecutor
 from .progress import as_progress
-from .simulate import Rollouts, simulate
+from .simulate import BLOWUP, Rollouts, simulate
 from .spec.loader import ControllerSpec, Study, noise_aware_sigma
 
-__all__ = ["run_study", "StudyResult", "FAILED_STATUSES"]
+__all__ = ["run_study", "StudyResult", "FAILED_STATUSES", "OK_STATUSES"]
 
-FAILED_STATUSES = ("infeasible", "max-iterations", "error")
+#: statuses of a usable result (``optimal_inaccurate``: IPOPT stopped short of its tolerance
+#: at a feasible point, docs/outputs.md)
+OK_STATUSES = ("optimal", "inaccurate", "optimal_inaccurate")
+#: statuses that mark the run failed (exit code 3); the last five come from the checks every
+#: entry passes (:func:`_verdict`), whatever the solver said
+FAILED_STATUSES = ("infeasible", "max-iterations", "error", "diverged", "non_finite",
+                   "indefinite_cost", "unreached")
 
 
 @dataclass
@@ -71,6 +77,9 @@ def _fit(spec: ControllerSpec, study: Study, done_all: dict, noisy_all: dict):
     pool = noisy_all if fs.source == "noisy" else done_all
     runs = [ro for ro in pool.get(fs.data, []) if ro is not None]
     if not runs:
+        if fs.data in pool:        # it ran and failed: this controller fails with it, the run goes on
+            raise HocpError(f"controller {fs.data!r} (model.fitted.data) produced no rollouts to fit on: "
+                            "its design or rollouts failed")
         raise SpecError(f"{spec.path}.model.fitted.data", f"controller {fs.data!r} produced no rollouts to fit on")
     problem = spec.options.get("_problems", study.problems)[0]
     x = np.concatenate([ro.x[:, :-1].reshape(-1, ro.x.shape[2]) for ro in runs])
@@ -125,18 +134,31 @@ def _clean(obj):
 
 def _failed_entry(status: str, message: str, t_design: float) -> dict:
     keys = ("cost_total", "cost_state", "cost_control", "cost_terminal", "final_error", "rollout_time_s")
-    return {**{k: None for k in keys}, "status": status, "message": message,
+    return {**{k: None for k in keys}, "status": status, "message": message, "failed": True,
             "design_time_s": t_design, "solve_time_s": t_design}
+
+
+def _caught(exc: Exception, what: str) -> dict:
+    """A failure of one controller's design or rollout as its entry (the run goes on)."""
+    from . import _interrupt
+    if _interrupt.requested():          # a solver turned Ctrl-C / SIGTERM into an error
+        raise KeyboardInterrupt
+    return _failed_entry("error", f"{what} failed: {type(exc).__name__}: {exc}", 0.0)
 
 
 def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, on_design=None):
     problem = spec.options.get("_problems", study.problems)[ti]
-    ctrl, status, message, t_design = _design(spec, problem, study, done, fitted)
+    try:
+        ctrl, status, message, t_design = _design(spec, problem, study, done, fitted)
+    except SpecError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any solver's failure becomes this controller's entry
+        return _caught(exc, f"design of {spec.label!r}"), None, None
     if ctrl is None:
         return _failed_entry(status, message, t_design), None, None
     if on_design is not None:          # e.g. keep the controller's saved form (--save-controllers)
         on_design(ctrl, problem)
-    det = simulate(problem, ctrl, label=spec.label)
+    det = simulate(problem, ctrl, label=spec.label, on_diverge="record")
     done[spec.label] = det
     d = det.summary()
     entry = {k: d[k] for k in ("cost_total", "cost_state", "cost_control", "cost_terminal")}
@@ -145,6 +167,8 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
                  solve_time_s=t_design + det.wall_time_s,
                  lowlevel={k: d[k] for k in ("statuses", "fallbacks", "max_constraint_residual",
                                              "mean_step_time_s", "min_singular_ratio")})
+    warnings: list[str] = []
+    _lowlevel_counts(entry, det, warnings)
     if spec.type == "optimal" or spec.options.get("design") == "trajopt":
         entry["gains_noise_sigma"] = noise_aware_sigma(spec.options, study.noise)
     if fitted is not None:
@@ -154,19 +178,157 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
     if nz["sigma"] > 0 and nz["rollouts"] > 0:
         rng = np.random.default_rng(nz["seed"] + 7919 * ti)   # common random numbers across controllers
         noisy = simulate(problem, ctrl, sigma=nz["sigma"], rollouts=nz["rollouts"], rng=rng,
-                         clip=nz["clip"], label=spec.label, progress=progress)
-        s = noisy.summary()
-        entry["noisy"] = {k: s[k] for k in ("cost_total", "cost_state", "cost_control", "cost_terminal",
-                                            "cost_total_std", "rollouts", "sigma")}
-        entry["noisy"]["final_error"] = _final_error(noisy, study.y_target[ti], main_problem)
-        if study.analysis["ucm"]:
-            H = _H_function(main_problem)
-            var = ucm_variance(noisy, H)
-            entry["var_task"] = float(var["task"][-1])
-            entry["var_redundant"] = float(var["redundant"][-1])
-            entry["var_task_mean"] = float(var["task"].mean())
-            entry["var_redundant_mean"] = float(var["redundant"].mean())
+                         clip=nz["clip"], label=spec.label, progress=progress, on_diverge="record")
+        _noisy_entry(entry, noisy, study, ti, main_problem, warnings)
+    _verdict(entry, det, problem, main_problem, study.y_target[ti], spec.label, warnings)
+    all_bad = entry.pop("_all_noisy_diverged", None)
+    if all_bad:
+        msg = f"{spec.label!r}: {all_bad}"
+        if entry["status"] not in FAILED_STATUSES:
+            entry["status"] = "diverged"
+            entry["message"] = _join(msg, entry["message"] and f"solver: {entry['message']}")
+        else:
+            entry["message"] = _join(entry["message"], msg)
+    if warnings:
+        entry["warnings"] = warnings
+    entry["failed"] = entry["status"] in FAILED_STATUSES
     return entry, det, noisy
+
+
+def _noisy_entry(entry: dict, noisy: Rollouts, study: Study, ti: int, main_problem, warnings: list) -> None:
+    """The Monte Carlo numbers, over the rollouts that did not diverge (how many did is kept)."""
+    s = noisy.summary()
+    entry["noisy"] = {k: s[k] for k in ("cost_total", "cost_state", "cost_control", "cost_terminal",
+                                        "cost_total_std", "rollouts", "sigma")}
+    good = noisy.finite()
+    n_bad = noisy.n_rollouts - (0 if good is None else good.n_rollouts)
+    entry["noisy"]["diverged_rollouts"] = n_bad
+    entry["noisy"]["final_error"] = None if good is None else _final_error(good, study.y_target[ti], main_problem)
+    if noisy.fallback_steps is not None and noisy.fallback_steps.any():
+        entry["noisy"]["fallback_steps_max"] = int(noisy.fallback_steps.max())
+        entry["noisy"]["fallback_steps_mean"] = float(noisy.fallback_steps.mean())
+    if n_bad:
+        first = noisy.divergence[0]
+        warnings.append(f"{n_bad} of {noisy.n_rollouts} noisy rollouts diverged (first: rollout "
+                        f"{first['rollout']}: {first['reason']}); the noisy statistics are over the "
+                        f"{noisy.n_rollouts - n_bad} finite ones")
+    if good is None:           # no noisy number at all: the entry cannot stay ok (after _verdict)
+        entry["_all_noisy_diverged"] = f"every noisy rollout diverged (first: {noisy.divergence[0]['reason']})"
+        return
+    if study.analysis["ucm"]:
+        H = _H_function(main_problem)
+        var = ucm_variance(good, H)
+        entry["var_task"] = float(var["task"][-1])
+        entry["var_redundant"] = float(var["redundant"][-1])
+        entry["var_task_mean"] = float(var["task"].mean())
+        entry["var_redundant_mean"] = float(var["redundant"].mean())
+
+
+def _lowlevel_counts(entry: dict, det: Rollouts, warnings: list) -> None:
+    """Low-level steps of the deterministic rollout that fell back (QP infeasible, rank-deficient
+    X...): counted in ``lowlevel`` and, when any, warned about."""
+    fb = det.diagnostics.get("fallbacks") or {}
+    n_steps = sum((det.diagnostics.get("statuses") or {}).values())
+    if not n_steps:
+        return
+    qp_bad = sum(n for why, n in fb.items() if why.startswith("qp "))
+    entry["lowlevel"]["fallback_steps"] = int(sum(fb.values()))
+    entry["lowlevel"]["qp_infeasible_steps"] = int(qp_bad)
+    if qp_bad:
+        warnings.append(f"the bounded low-level QP was infeasible or failed at {qp_bad} of {n_steps} steps "
+                        "of the deterministic rollout; those steps used the penalty fallback (eq. 15), "
+                        "so the task constraint X u = c holds only approximately there")
+    elif fb:
+        warnings.append(f"the low level fell back to the penalty form at {sum(fb.values())} of {n_steps} "
+                        f"steps ({', '.join(f'{k}: {v}' for k, v in fb.items())})")
+
+
+def _join(*parts) -> str:
+    return "; ".join(p for p in parts if p)
+
+
+_COSTS = ("cost_total", "cost_state", "cost_control", "cost_terminal")
+
+
+def _verdict(entry: dict, det: Rollouts, problem: Problem, main_problem: Problem, y_target,
+             label: str, warnings: list) -> None:
+    """The checks every entry passes, whatever its solver said (docs/outputs.md, "status"):
+    a diverged or non-finite deterministic rollout (states, controls, outputs, costs; by
+    :data:`~hocp.simulate.BLOWUP`), R(x) not positive definite along it (a negative control
+    cost), a final error no smaller than the initial one. The first that applies sets
+    ``status`` and prefixes ``message``; a non-finite number in the entry never keeps an
+    ok status."""
+    verdict = None
+    if det.divergence:
+        d = det.divergence[0]
+        status = "non_finite" if d["kind"] == "non_finite" else "diverged"
+        verdict = (status, f"{label!r}: the deterministic rollout {'has non-finite values' if status == 'non_finite' else 'diverged'}"
+                           f" at step {d['step']} (t = {d['t']:g}): {d['reason']}")
+    if verdict is None:
+        verdict = _indefinite_R(det, problem, label)
+    if verdict is None:
+        bad = [k for k in _COSTS + ("final_error",) if entry.get(k) is not None and not np.isfinite(entry[k])]
+        if bad:
+            verdict = ("non_finite", f"{label!r}: {', '.join(bad)} not finite")
+    if verdict is None:
+        verdict = _unreached(entry, det, main_problem, y_target, label)
+    if entry["cost_total"] is not None and np.isfinite(entry["cost_total"]) and entry["cost_total"] < 0:
+        warnings.append(f"the total cost {entry['cost_total']:.6g} is negative (q or the terminal cost take "
+                        "negative values); gaps to the optimum are not meaningful ratios")
+    if verdict is not None and entry["status"] not in FAILED_STATUSES:
+        entry["status"] = verdict[0]
+        entry["message"] = _join(verdict[1], entry["message"] and f"solver: {entry['message']}")
+    elif verdict is not None:
+        entry["message"] = _join(entry["message"], verdict[1])
+
+
+def _indefinite_R(det: Rollouts, problem: Problem, label: str):
+    """R(x_k) along the deterministic rollout: a negative eigenvalue makes the control cost
+    unbounded below (a negative total cost is then no optimum)."""
+    x = det.x[0, :-1]
+    if not np.isfinite(x).all():
+        return None
+    N = x.shape[0]
+    with np.errstate(all="ignore"):
+        Rs = np.array(problem.cost.R.map(N)(x.T, np.repeat(problem.p.reshape(-1, 1), N, axis=1)), float)
+    n_u = problem.plant.n_u
+    Rs = Rs.reshape(n_u, N, n_u).transpose(1, 0, 2) if Rs.shape != (N, n_u, n_u) else Rs
+    if not np.isfinite(Rs).all():
+        k = int(np.argmax(~np.isfinite(Rs).reshape(N, -1).any(axis=1)))
+        return ("non_finite", f"{label!r}: R(x) is not finite at step {k} (t = {k * problem.dt:g}; "
+                              f"{_state_text(problem, x[k])})")
+    Rsym = 0.5 * (Rs + Rs.transpose(0, 2, 1))
+    eig = np.linalg.eigvalsh(Rsym)[:, 0]
+    scale = np.abs(Rsym).max(axis=(1, 2)) + 1e-300
+    bad = eig < -1e-12 * scale
+    if not bad.any():
+        return None
+    k = int(np.argmax(bad))
+    return ("indefinite_cost", f"{label!r}: R(x) is not positive definite along the rollout (from step {k}, "
+                               f"t = {k * problem.dt:g}: smallest eigenvalue {eig[k]:.3g} at "
+                               f"{_state_text(problem, x[k])}; {int(bad.sum())} of {N} steps): the control "
+                               f"cost is unbounded below there (cost_control = {det.cost_control[0]:.6g})")
+
+
+def _state_text(problem: Problem, x) -> str:
+    return ", ".join(f"{n} = {v:.3g}" for n, v in zip(problem.plant.sym.states, x))
+
+
+#: ``unreached``: the final error is at least this fraction of the initial one
+UNREACHED_RATIO = 0.999
+
+
+def _unreached(entry: dict, det: Rollouts, main_problem: Problem, y_target, label: str):
+    """The output did not move toward its target at all (the controls cannot reach it)."""
+    fe = entry.get("final_error")
+    if y_target is None or fe is None or not np.isfinite(fe):
+        return None
+    y0 = np.array(main_problem.task.h(det.x[0, 0], main_problem.p), float).ravel()
+    e0 = float(np.linalg.norm(y0 - y_target))
+    if e0 <= 1e-9 * (1.0 + float(np.linalg.norm(y_target))) or fe < UNREACHED_RATIO * e0:
+        return None
+    return ("unreached", f"{label!r}: the output did not move toward its target: final error {fe:.6g} "
+                         f">= initial error {e0:.6g} (can the controls reach the output?)")
 
 
 def _H_function(problem: Problem):
@@ -181,13 +343,13 @@ def _gaps(entries: dict, study: Study) -> None:
     if not opt:
         return
     ref = entries[opt[0]]
-    if ref["cost_total"] is None:
+    if ref["cost_total"] is None or ref["status"] in FAILED_STATUSES:     # no gap to a failed optimum
         return
     for label, e in entries.items():
-        if label == opt[0] or e["cost_total"] is None:
+        if label == opt[0] or e["cost_total"] is None or e["status"] in FAILED_STATUSES:
             continue
         e["gap"] = gap(e["cost_total"], ref["cost_total"])
-        if "noisy" in e and "noisy" in ref:
+        if "noisy" in e and "noisy" in ref and None not in (e["noisy"]["cost_total"], ref["noisy"]["cost_total"]):
             e["gap_noisy"] = gap(e["noisy"]["cost_total"], ref["noisy"]["cost_total"])
 
 
@@ -220,8 +382,10 @@ def _controller_unit(recipe: dict, item: tuple, progress=None):
     with bar.sub(name, n_roll or None, "rollout") as sub:     # the noisy rollouts of this unit
         try:
             entry, det, noisy = _one_controller(spec, study.problems[ti], study, ti, done, sub, fitted, keep)
-        except (SolverError, DimensionError) as exc:     # a diverging rollout, a singular design
-            entry, det, noisy = _failed_entry("error", f"{type(exc).__name__}: {exc}", 0.0), None, None
+        except SpecError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a diverging rollout, a singular design, a solver's error
+            entry, det, noisy = _caught(exc, f"controller {spec.label!r}"), None, None
     bar(1)
     return entry, det, noisy, (saved[0] if saved else None)
 
@@ -240,7 +404,8 @@ def _map_targets(ex, doc, ci, spec, study, done_all, fitted, progress, save=Fals
     return ex.map(_controller_unit, items, context=doc, names=names, progress=progress)
 
 
-_SEVERITY = ("optimal", "inaccurate", "max-iterations", "infeasible", "error")
+_SEVERITY = ("optimal", "optimal_inaccurate", "inaccurate", "max-iterations", "infeasible", "unreached",
+             "indefinite_cost", "non_finite", "diverged", "error")
 
 
 def _mean_entries(per_target: list[dict]) -> dict:
@@ -251,6 +416,11 @@ def _mean_entries(per_target: list[dict]) -> dict:
         sts = [t[label]["status"] for t in per_target]
         e["status"] = max(sts, key=lambda st: _SEVERITY.index(st) if st in _SEVERITY else len(_SEVERITY))
         e["message"] = "; ".join(sorted({t[label]["message"] for t in per_target if t[label]["message"]}))
+        e["failed"] = any(t[label].get("failed", False) for t in per_target)
+        warns = [f"target {ti}: {w}" for ti, t in enumerate(per_target) for w in t[label].get("warnings", [])]
+        e.pop("warnings", None)
+        if warns:
+            e["warnings"] = warns
     return out
 
 
@@ -300,8 +470,14 @@ def run_study(study: Study, *, progress=None, executor=None, save_controllers: b
     ex = executor if executor is not None else SerialExecutor()
     recipe = _recipe(study, base_dir)
     for ci, spec in enumerate(study.controllers):
-        fitted = _fit(spec, study, done_all, noisy_all)
-        outs = _map_targets(ex, recipe, ci, spec, study, done_all, fitted, progress, save_controllers)
+        try:
+            fitted = _fit(spec, study, done_all, noisy_all)
+        except SpecError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - the fit failed: this controller's entries say so
+            outs = [(_caught(exc, f"fitting the model of {spec.label!r}"), None, None, None)] * n_t
+        else:
+            outs = _map_targets(ex, recipe, ci, spec, study, done_all, fitted, progress, save_controllers)
         mine, mine_noisy = [], []
         for ti, (entry, det, noisy, payload) in enumerate(outs):
             per_target[ti][spec.label] = entry
@@ -326,7 +502,7 @@ def run_study(study: Study, *, progress=None, executor=None, save_controllers: b
     arrays["state_names"] = np.array(first.plant.sym.states)
     arrays["control_names"] = np.array(first.plant.sym.controls)
     arrays["output_names"] = np.array(first.task.outputs)
-    failed = any(e["status"] in FAILED_STATUSES for t in per_target for e in t.values())
+    failed = any(e["status"] in FAILED_STATUSES or e.get("failed") for t in per_target for e in t.values())
     summary = {"problem": study.name, "description": study.description,
                "controllers": per_target[0] if len(per_target) == 1 else _mean_entries(per_target),
                "failed": failed}

@@ -4,9 +4,18 @@ u_applied = u (1 + sigma eps), eps ~ N(0, I) per control and step, drawn from th
 passed in (never a global one). With ``clip=True`` (default) the applied control is clipped
 to the plant's bounds: an actuator cannot exceed its range. The cost is charged on the
 commanded control u (the iLQG convention: noise corrupts the dynamics, not the command).
+
+Divergence: by default (``on_diverge="raise"``) a non-finite state or a failing controller
+step raises :class:`~hocp.errors.SolverError`. With ``on_diverge="record"`` (what ``hocp run``
+uses) the rollout instead stops at that step, its remaining samples are NaN, and the event is
+kept in ``Rollouts.divergence`` (rollout, step, time, signal, value, reason); a rollout also
+stops when a state, control or output exceeds :data:`BLOWUP` in magnitude. The other
+rollouts go on; ``summary()`` then averages over the finite rollouts only and says how many
+diverged (``diverged_rollouts``).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -17,7 +26,11 @@ from ._fast import FastFunction
 from .errors import DimensionError, SolverError
 from .model import Problem
 
-__all__ = ["simulate", "Rollouts", "best_under_noise"]
+__all__ = ["simulate", "Rollouts", "best_under_noise", "BLOWUP"]
+
+#: a state, control, output or cost beyond this magnitude is a blow-up (a diverged rollout);
+#: far beyond any physical signal of a well-posed problem in SI units (docs/outputs.md)
+BLOWUP = 1e10
 
 
 @dataclass(frozen=True)
@@ -39,10 +52,37 @@ class Rollouts:
     sigma: float
     diagnostics: dict = field(default_factory=dict)
     wall_time_s: float = 0.0
+    #: with ``on_diverge="record"``: one dict per diverged rollout (rollout, step, t, signal,
+    #: value, reason); its samples after ``step`` are NaN
+    divergence: tuple = ()
+    #: per rollout: low-level steps that used a documented fallback (a QP infeasible...)
+    fallback_steps: np.ndarray | None = None
 
     @property
     def n_rollouts(self) -> int:
         return self.x.shape[0]
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """(R,) bool: the rollouts that diverged (recorded in ``divergence``)."""
+        mask = np.zeros(self.n_rollouts, bool)
+        for d in self.divergence:
+            mask[d["rollout"]] = True
+        return mask
+
+    def finite(self) -> "Rollouts | None":
+        """The rollouts that did not diverge (self when none did; None when all did)."""
+        keep = ~self.diverged
+        if keep.all():
+            return self
+        if not keep.any():
+            return None
+        fb = None if self.fallback_steps is None else self.fallback_steps[keep]
+        return dataclasses.replace(self, x=self.x[keep], u=self.u[keep], u_applied=self.u_applied[keep],
+                                   y=self.y[keep], cost_state=self.cost_state[keep],
+                                   cost_control=self.cost_control[keep],
+                                   cost_terminal=self.cost_terminal[keep], divergence=(),
+                                   fallback_steps=fb)
 
     @property
     def cost_total(self) -> np.ndarray:
@@ -57,17 +97,24 @@ class Rollouts:
         raise KeyError(f"unknown signal {name!r}; have {self.state_names + self.control_names + self.output_names}")
 
     def summary(self) -> dict:
-        """Mean costs and diagnostics as plain floats (summary.json entries)."""
-        return {
-            "cost_total": float(self.cost_total.mean()),
-            "cost_state": float(self.cost_state.mean()),
-            "cost_control": float(self.cost_control.mean()),
-            "cost_terminal": float(self.cost_terminal.mean()),
-            "cost_total_std": float(self.cost_total.std()),
+        """Mean costs and diagnostics as plain floats (summary.json entries). With diverged
+        rollouts the means are over the finite ones (NaN when none is), and
+        ``diverged_rollouts`` says how many were left out."""
+        ok = ~self.diverged
+        mean = (lambda a: float(a[ok].mean())) if ok.any() else (lambda a: float("nan"))  # noqa: E731
+        out = {
+            "cost_total": mean(self.cost_total),
+            "cost_state": mean(self.cost_state),
+            "cost_control": mean(self.cost_control),
+            "cost_terminal": mean(self.cost_terminal),
+            "cost_total_std": float(self.cost_total[ok].std()) if ok.any() else float("nan"),
             "rollouts": self.n_rollouts,
             "sigma": self.sigma,
             **self.diagnostics,
         }
+        if self.divergence:
+            out["diverged_rollouts"] = int((~ok).sum())
+        return out
 
     def plot(self, signals=None, ax=None):
         """Mean and +-1 sd band of named signals over time; returns the figure."""
@@ -95,12 +142,16 @@ def _min_singular_ratio(matrices: list) -> float | None:
 
 def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int = 1,
              rng: np.random.Generator | None = None, clip: bool = True,
-             label: str | None = None, x0=None, progress=None) -> Rollouts:
+             label: str | None = None, x0=None, progress=None, on_diverge: str = "raise") -> Rollouts:
     """Run ``rollouts`` closed-loop rollouts of ``controller`` on ``problem``.
 
     ``rng`` is required when sigma > 0. ``progress`` is an optional callable called once per
-    finished rollout (the CLI passes a progress bar's ``update``).
+    finished rollout (the CLI passes a progress bar's ``update``). ``on_diverge``: ``"raise"``
+    (a SolverError) or ``"record"`` (the module docstring).
     """
+    if on_diverge not in ("raise", "record"):
+        raise ValueError(f"simulate: on_diverge must be 'raise' or 'record', got {on_diverge!r}")
+    record = on_diverge == "record"
     if sigma < 0 or not np.isfinite(sigma):
         raise DimensionError(f"sigma: must be a finite number >= 0, got {sigma}")
     if rollouts < 1:
@@ -119,6 +170,9 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
     constraint_matrices = []           # X of every low-level step, for the conditioning
     F = FastFunction(problem.F)
     t_start = time.perf_counter()
+    divergence: list[dict] = []
+    fb_steps = np.zeros(rollouts, int)
+    name = label or getattr(controller, "label", "controller")
     for r in range(rollouts):
         controller.reset()
         x = x0.copy()
@@ -127,13 +181,17 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
             try:
                 u, info = controller.step(x, k)
             except SolverError as exc:
-                raise SolverError(f"simulation of {label or controller.label!r}, rollout {r}, step {k} "
-                                  f"(t = {k * problem.dt:g}, max |x| = {np.abs(x).max():.3g}): {exc}") from None
+                if not record:
+                    raise SolverError(f"simulation of {name!r}, rollout {r}, step {k} "
+                                      f"(t = {k * problem.dt:g}, max |x| = {np.abs(x).max():.3g}): {exc}") from None
+                _stop(X, U, UA, r, k, divergence, problem, None, None, f"{type(exc).__name__}: {exc}")
+                break
             u = np.asarray(u, float).reshape(n_u)
             if info is not None:
                 statuses[info.status] += 1
                 if info.fallback:
                     fallbacks[info.fallback] += 1
+                    fb_steps[r] += 1
                 max_residual = max(max_residual, info.residual)
                 step_time += info.time_s
                 if getattr(info, "X", None) is not None:
@@ -142,10 +200,14 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
             if clip:
                 ua = np.clip(ua, plant.u_lb, plant.u_ub)
             x = F(x, ua, p)[0].ravel()
-            if not np.isfinite(x).all():
-                raise SolverError(f"simulation of {label or controller.label!r} diverged at step {k} "
+            bad = _bad_signal(x, u, plant) if record else None
+            if not record and not np.isfinite(x).all():
+                raise SolverError(f"simulation of {name!r} diverged at step {k} "
                                   f"of rollout {r} (non-finite state)")
             U[r, k], UA[r, k], X[r, k + 1] = u, ua, x
+            if bad is not None:
+                _stop(X, U, UA, r, k, divergence, problem, *bad)
+                break
         if progress is not None:
             progress(1)
     wall = time.perf_counter() - t_start
@@ -155,8 +217,12 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
     cs = np.array([c.state for c in costs])
     cc = np.array([c.control for c in costs])
     ct = np.array([c.terminal for c in costs])
+    if record:
+        with np.errstate(all="ignore"):
+            _check_outputs_and_costs(problem, X, U, Y, (cs, cc, ct), divergence)
     n_steps = rollouts * N
-    diag = {"controller_steps": n_steps, "mean_step_time_s": (step_time / n_steps) if statuses else None,
+    n_run = sum(statuses.values())
+    diag = {"controller_steps": n_steps, "mean_step_time_s": (step_time / n_run) if n_run else None,
             "statuses": dict(statuses), "fallbacks": dict(fallbacks),
             "max_constraint_residual": max_residual if statuses else None,
             "min_singular_ratio": _min_singular_ratio(constraint_matrices)}
@@ -164,7 +230,74 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
                     x=X, u=U, u_applied=UA, y=Y, state_names=plant.sym.states,
                     control_names=plant.sym.controls, output_names=task.outputs,
                     cost_state=cs, cost_control=cc, cost_terminal=ct, sigma=float(sigma),
-                    diagnostics=diag, wall_time_s=wall)
+                    diagnostics=diag, wall_time_s=wall, divergence=tuple(divergence),
+                    fallback_steps=fb_steps)
+
+
+def _bad_signal(x: np.ndarray, u: np.ndarray, plant) -> tuple[str, float] | None:
+    """(name, value) of the first non-finite or blown-up (|.| > BLOWUP) state or control."""
+    for names, vals in ((plant.sym.states, x), (plant.sym.controls, u)):
+        bad = ~np.isfinite(vals) | (np.abs(np.nan_to_num(vals, nan=0.0)) > BLOWUP)
+        if bad.any():
+            i = int(np.argmax(bad))
+            return names[i], float(vals[i])
+    return None
+
+
+def _stop(X, U, UA, r: int, k: int, divergence: list, problem: Problem, signal, value, reason=None) -> None:
+    """Record that rollout r diverged at step k; its later samples become NaN."""
+    if reason is None:
+        what = "non-finite" if not np.isfinite(value) else f"|{signal}| > {BLOWUP:g} (blow-up)"
+        reason = f"{signal} = {value:.3g} after step {k} ({what})"
+        X[r, k + 2:] = np.nan
+        U[r, k + 1:] = UA[r, k + 1:] = np.nan
+    else:
+        X[r, k + 1:] = np.nan
+        U[r, k:] = UA[r, k:] = np.nan
+    kind = "error" if signal is None else "non_finite" if not np.isfinite(value) else "blow_up"
+    divergence.append({"rollout": r, "step": k, "t": k * problem.dt, "signal": signal,
+                       "value": value, "reason": reason, "kind": kind})
+
+
+def _first_bad(vals: np.ndarray) -> int | None:
+    bad = ~np.isfinite(vals) | (np.abs(np.nan_to_num(vals, nan=0.0)) > BLOWUP)
+    return int(np.argwhere(bad)[0][0]) if bad.any() else None
+
+
+def _check_outputs_and_costs(problem: Problem, X, U, Y, costs, divergence: list) -> None:
+    """Record rollouts (not yet diverged) whose outputs or costs are non-finite or blown up,
+    naming the signal and the first step where it happens (q and r per step)."""
+    done = {d["rollout"] for d in divergence}
+    N, dt = problem.steps, problem.dt
+    qm, rm = problem._cost_fns
+    P = np.repeat(problem.p.reshape(-1, 1), N, axis=1)
+    outs = problem.task.outputs
+    for r in range(X.shape[0]):
+        if r in done:
+            continue
+        found = None
+        k = _first_bad(Y[r])
+        if k is not None:
+            j = int(np.argmax(~np.isfinite(Y[r, k]) | (np.abs(np.nan_to_num(Y[r, k])) > BLOWUP)))
+            found = (k, outs[j], float(Y[r, k, j]), "output")
+        elif not all(np.isfinite(c[r]) and abs(c[r]) <= BLOWUP for c in costs):
+            q = np.array(qm(problem.times[:-1].reshape(1, -1), X[r, :-1].T, P), float).ravel()
+            rr = np.array(rm(X[r, :-1].T, U[r].T, P), float).ravel()
+            kq, kr = _first_bad(q), _first_bad(rr)
+            if kq is not None and (kr is None or kq <= kr):
+                found = (kq, "running cost q", float(q[kq] / dt), "cost")
+            elif kr is not None:
+                found = (kr, "control cost 1/2 u'R(x)u", float(rr[kr] / dt), "cost")
+            else:
+                found = (N, "terminal cost", float(costs[2][r]), "cost")
+        if found is None:
+            continue
+        k, sig, val, what = found
+        state = ", ".join(f"{n} = {v:.3g}" for n, v in zip(problem.plant.sym.states, X[r, min(k, N)]))
+        kind = "non_finite" if not np.isfinite(val) else "blow_up"
+        desc = "not finite" if kind == "non_finite" else f"beyond {BLOWUP:g} in magnitude (blow-up)"
+        divergence.append({"rollout": r, "step": k, "t": k * dt, "signal": sig, "value": val, "kind": kind,
+                           "reason": f"{what} {sig} = {val:.3g} is {desc} at step {k} (t = {k * dt:g}; {state})"})
 
 
 def best_under_noise(problem: Problem, candidates: dict, sigma: float, *, rollouts: int,

@@ -17,6 +17,7 @@ from .errors import HocpError, SpecError
 from .highlevel.lq import design_reduced_lq
 from .lowlevel import LowLevelController
 from .model import Problem
+from .optimal.nlp import OK_STATUSES
 from .parallel import SerialExecutor
 from .progress import as_progress
 from .simulate import BLOWUP, Rollouts, simulate
@@ -24,9 +25,6 @@ from .spec.loader import ControllerSpec, Study, noise_aware_sigma
 
 __all__ = ["run_study", "StudyResult", "FAILED_STATUSES", "OK_STATUSES"]
 
-#: statuses of a usable result (``optimal_inaccurate``: IPOPT stopped short of its tolerance
-#: at a feasible point, docs/outputs.md)
-OK_STATUSES = ("optimal", "inaccurate", "optimal_inaccurate")
 #: statuses that mark the run failed (exit code 3); the last five come from the checks every
 #: entry passes (:func:`_verdict`), whatever the solver said
 FAILED_STATUSES = ("infeasible", "max-iterations", "error", "diverged", "non_finite",

@@ -6,9 +6,9 @@ from __future__ import annotations
 from .feedback import TrajectoryLQ, active_bounds, optimal_feedback, trajectory_lq
 from .noise import (NoiseAwareResult, noise_aware_feedback, noise_aware_optimum,
                     noise_tuned_feedback)
-from .nlp import (DEFAULT_IPOPT, IPOPT_STATUS, OptimalControl, OptimalResult, ipopt_defaults,
-                  solve_optimal)
+from .nlp import (DEFAULT_IPOPT, IPOPT_STATUS, OK_STATUSES, OptimalControl, OptimalResult, classify_ipopt,
+                  ipopt_defaults, solve_optimal)
 
 __all__ = ["OptimalControl", "OptimalResult", "TrajectoryLQ", "IPOPT_STATUS", "DEFAULT_IPOPT",
            "active_bounds", "ipopt_defaults", "optimal_feedback", "solve_optimal", "trajectory_lq",
-           "NoiseAwareResult", "noise_aware_optimum", "noise_aware_feedback", "noise_tuned_feedback"]
+           "OK_STATUSES", "classify_ipopt", "NoiseAwareResult", "noise_aware_optimum", "noise_aware_feedback", "noise_tuned_feedback"]

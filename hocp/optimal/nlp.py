@@ -21,6 +21,14 @@ dynamics, box bounds, exact derivatives) its failure means it found no feasible 
 IPOPT name is kept in ``message`` for anyone who wants to tell the two apart. Any status not
 in the map is ``error``, and so is any non-finite solution, whatever IPOPT said.
 
+Inaccurate but feasible: IPOPT stops with ``Search_Direction_Becomes_Too_Small`` (or
+``Feasible_Point_Found``, ``Error_In_Step_Computation``) when it cannot improve any more,
+typically at the optimum within round-off. Such a stop is ``optimal_inaccurate`` (usable,
+like ``optimal``; :data:`OK_STATUSES`) when the returned point is finite and feasible: its
+max constraint violation (dynamics, x0, bounds) is at most :data:`FEASIBLE_TOL` x (1 + max
+|w|). The message then says so and gives the violation and IPOPT's last dual infeasibility.
+Otherwise it stays ``error``.
+
 The feedback around the optimum lives in :mod:`hocp.optimal.feedback`.
 """
 from __future__ import annotations
@@ -39,7 +47,7 @@ from ..model import CostBreakdown, Problem
 from ..simulate import Rollouts
 
 __all__ = ["OptimalControl", "OptimalResult", "IPOPT_STATUS", "DEFAULT_IPOPT", "ipopt_defaults",
-           "solve_optimal"]
+           "solve_optimal", "OK_STATUSES", "INACCURATE_FEASIBLE", "classify_ipopt"]
 
 #: IPOPT ``return_status`` -> hocp status. Anything not listed is ``error``.
 IPOPT_STATUS: dict[str, str] = {
@@ -65,6 +73,13 @@ IPOPT_STATUS: dict[str, str] = {
     "Internal_Error": "error",
 }
 
+#: IPOPT stops that are usable when the point is feasible (``optimal_inaccurate``)
+INACCURATE_FEASIBLE = ("Search_Direction_Becomes_Too_Small", "Feasible_Point_Found", "Error_In_Step_Computation")
+#: the relative constraint violation up to which such a point counts as feasible
+FEASIBLE_TOL = 1e-6
+#: statuses of a usable solve (``OptimalResult.success``; best-of selections keep them)
+OK_STATUSES = ("optimal", "inaccurate", "optimal_inaccurate")
+
 #: hocp's IPOPT defaults; each is overridden by the same key in ``ipopt=``. A reference
 #: optimum should be tighter than the controllers it judges: ``tol`` 1e-10 (IPOPT: 1e-8).
 #: With ``bound_relax_factor`` 0 the iterates never leave the bounds, so the returned optimum
@@ -88,7 +103,7 @@ def ipopt_defaults(problem: Problem) -> dict:
 class OptimalResult:
     """One NLP solve: hocp status, IPOPT's message, the trajectory and its cost breakdown."""
 
-    status: str                  # optimal | inaccurate | infeasible | max-iterations | error
+    status: str                  # optimal | inaccurate | optimal_inaccurate | infeasible | max-iterations | error
     message: str                 # IPOPT's return_status (or casadi's exception text)
     iterations: int
     solve_time_s: float
@@ -103,7 +118,7 @@ class OptimalResult:
 
     @property
     def success(self) -> bool:
-        return self.status in ("optimal", "inaccurate")
+        return self.status in OK_STATUSES
 
     def signal(self, name: str) -> np.ndarray:
         """A named state (N+1,) or control (N,)."""
@@ -270,10 +285,13 @@ class OptimalControl:
         xs, us = self.initial_guess(init)
         w0 = np.concatenate([xs.reshape(-1), us.reshape(-1)])
         t0 = time.perf_counter()
+        self._inf_du = None
         try:
             with _interrupt.guard():    # Ctrl-C during IPOPT is raised, not reported as a failure
                 sol = self.solver(x0=w0, **self._bounds)
             stats = self.solver.stats()
+            inf_du = (stats.get("iterations") or {}).get("inf_du") or []
+            self._inf_du = float(inf_du[-1]) if len(inf_du) else None
             message = str(stats.get("return_status", "unknown"))
             w = np.array(sol["x"], float).reshape(-1)
             f, g = float(sol["f"]), np.array(sol["g"], float).reshape(-1)
@@ -296,6 +314,8 @@ class OptimalControl:
         b = self._bounds
         viol = np.concatenate([np.abs(g), np.maximum(b["lbx"] - w, 0),
                                np.maximum(w - b["ubx"], 0)])
+        if status == "error" and message in INACCURATE_FEASIBLE:
+            status, message = classify_ipopt(message, w, viol, getattr(self, "_inf_du", None))
         return OptimalResult(status=status, message=message, iterations=iterations,
                              solve_time_s=elapsed, t=pr.times, x=x, u=u, cost=cost,
                              state_names=pr.plant.sym.states,
@@ -306,6 +326,18 @@ class OptimalControl:
         bounded = bool(np.isfinite(self.x_lb).any() or np.isfinite(self.x_ub).any())
         return (f"OptimalControl({self.problem.name!r}, steps={self.problem.steps}, "
                 f"expand={self.expand}, state_bounds={bounded})")
+
+
+def classify_ipopt(message: str, w: np.ndarray, viol: np.ndarray, inf_du: float | None = None) -> tuple[str, str]:
+    """(status, message) of an IPOPT stop in :data:`INACCURATE_FEASIBLE`: ``optimal_inaccurate``
+    at a finite, feasible point (module docstring), else ``error``; the message says which."""
+    v = float(np.max(viol)) if np.size(viol) else 0.0
+    tol = FEASIBLE_TOL * (1.0 + (float(np.max(np.abs(w))) if np.size(w) else 0.0))
+    du = "" if inf_du is None else f", last dual infeasibility {inf_du:.3g}"
+    if np.isfinite(w).all() and np.isfinite(v) and v <= tol:
+        return "optimal_inaccurate", (f"{message}: IPOPT stopped short of its tolerance at a feasible point "
+                                      f"(max constraint violation {v:.3g}{du}); kept as optimal_inaccurate")
+    return "error", f"{message} at an infeasible point (max constraint violation {v:.3g}{du})"
 
 
 def solve_optimal(problem: Problem, *, init=None, expand: bool = True,

@@ -91,6 +91,7 @@ import numpy as np
 
 from .. import _interrupt
 from ..errors import HocpError, SpecError
+from ..optimal.nlp import OK_STATUSES
 from . import StudyOutput, StudyType, register_study
 
 __all__ = ["CONTROLLERS", "rest_activation", "reaching_setup", "eq60_cost", "reach_target",
@@ -99,7 +100,7 @@ __all__ = ["CONTROLLERS", "rest_activation", "reaching_setup", "eq60_cost", "rea
 CONTROLLERS = ("y_p", "y_p_pd", "optimal")
 LABELS = {"y_p": "hierarchical y = p", "y_p_pd": "hierarchical y = [p; pd]", "optimal": "optimal"}
 HIERARCHIES = ("y_p", "y_p_pd")
-_OK = ("optimal", "inaccurate")
+_OK = OK_STATUSES        # usable solves, optimal_inaccurate included (hocp.optimal.nlp)
 #: design noise levels of the candidate feedback gains, for the optimum and the hierarchies
 TUNING_SIGMAS = (0.0, 0.5, 1.0, 2.0)
 

@@ -20,8 +20,11 @@ Levenberg-Marquardt regularisation mu I on Q_vv, 0 (a pure Gauss-Newton step) wh
 works, raised to 1e-6 times the mean diagonal of l_vv and then x10 on a non-positive-definite
 Q_vv or a failed line search, lowered x0.1 after a success; a backtracking line search
 (alpha from 1 down to 1e-3, starting at 4x the last accepted alpha) accepts a step only if the
-cost decreases (Armijo ratio > 1e-4). A trial rollout that diverges, or whose low level
-fails, counts as a failed trial: the step shrinks.
+cost decreases (Armijo ratio > 1e-4). A trial rollout that diverges (a non-finite state or
+one beyond :data:`~hocp.simulate.BLOWUP`), whose low level fails (any solver error), whose
+cost is not finite, or along which the derivatives are not finite counts as a failed trial:
+the step shrinks. When no step is accepted, the message names the last failed trial: its
+alpha, the step and the state where it failed.
 
 Globalisation (``continuation``): the optimiser first solves the problem with the control
 cost weighted by s > 1 and then, each stage started from the last one's v, with s lowered to
@@ -40,7 +43,8 @@ is valid only until the active set changes, so steps shrink instead of the expec
 vanishing; the message says which); ``max-iterations``; ``inaccurate`` when no step decreases
 the cost with mu up to ``mu_max``; ``error`` for non-finite derivatives. The tolerances are
 relative (``cost_scale`` 0 by default is only a floor). A non-finite initial rollout raises
-:class:`~hocp.errors.HocpError` naming the step.
+:class:`~hocp.errors.HocpError` naming the step; non-finite derivatives along the initial
+trajectory are ``error`` naming the step and the state.
 
 Feedback on y: iLQR returns dv = K_x dx. The high level sees only y, so dx is replaced by the
 minimum-norm state deviation consistent with dy, dx = H(x_bar_k)^+ dy, giving K_y = K_x H^+
@@ -201,11 +205,56 @@ class HighLevelTrajOpt:
     def rollout(self, v_bar, x_bar=None, k_ff=None, K=None, alpha: float = 1.0, s: float = 1.0,
                 warm=None) -> Trajectory | None:
         """Closed-loop rollout v_k = v_bar_k + alpha k_k + K_k (x_k - x_bar_k); None when the
-        state becomes non-finite or the low level fails."""
+        state becomes non-finite or blows up (|x| > BLOWUP) or the low level fails (the trial
+        is kept in ``last_failed_trial`` to be explained by :meth:`explain_trial`)."""
+        from .. import _interrupt
+        from ..simulate import BLOWUP
         try:
-            return self.plant.rollout(v_bar, x_bar, k_ff, K, alpha, s, warm)
-        except SolverError:
-            return None
+            with np.errstate(all="ignore"):
+                tr = self.plant.rollout(v_bar, x_bar, k_ff, K, alpha, s, warm)
+        except (HocpError, ValueError, ArithmeticError, RuntimeError) as exc:   # LinAlgError is a ValueError
+            if _interrupt.requested():
+                raise KeyboardInterrupt from None
+            tr, why = None, f"{type(exc).__name__}: {exc}"
+        else:
+            why = None
+        if tr is not None and (not np.isfinite(tr.J) or np.abs(tr.x).max() > BLOWUP):
+            tr, why = None, "non-finite cost or a state beyond the blow-up threshold"
+        if tr is None:
+            self.last_failed_trial = (v_bar, x_bar, k_ff, K, alpha, why)
+        return tr
+
+    last_failed_trial = None
+
+    def explain_trial(self, trial=None) -> str:
+        """Where a failed trial rollout left the finite states: the step, time and state,
+        found stepwise (only when a message needs it)."""
+        from ..simulate import BLOWUP
+        trial = trial or self.last_failed_trial
+        if trial is None:
+            return ""
+        v_bar, x_bar, k_ff, K, alpha, why = trial
+        x = self.problem.x0.copy()
+        F, p, names = FastFunction(self.problem.F), self.plant.p, self.problem.plant.sym.states
+        state = lambda x: ", ".join(f"{n} = {v:.3g}" for n, v in zip(names, x))  # noqa: E731
+        for k in range(self.N):
+            v = v_bar[k].copy()
+            if k_ff is not None:
+                v = v + alpha * k_ff[k] + K[k] @ (x - x_bar[k])
+            try:
+                with np.errstate(all="ignore"):
+                    u = self.lowlevel.step(v, x).u
+                    xn = F(x, u, p)[0].ravel()
+            except Exception as exc:  # noqa: BLE001 - described, not raised
+                return (f"the trial rollout with alpha = {alpha:g} failed at step {k} (t = {k * self.problem.dt:g}; "
+                        f"{state(x)}): {type(exc).__name__}: {exc}")
+            bad = ~np.isfinite(xn) | (np.abs(np.nan_to_num(xn)) > BLOWUP)
+            if bad.any():
+                i = int(np.argmax(bad))
+                return (f"the trial rollout with alpha = {alpha:g} diverged at step {k} (t = {k * self.problem.dt:g}): "
+                        f"{names[i]} = {xn[i]:.3g} after the step, from {state(x)}")
+            x = xn
+        return f"the trial rollout with alpha = {alpha:g} failed ({why or 'no step identified'})"
 
     def _initial(self, v_init, s: float) -> Trajectory:
         N, n_v = self.N, self.n_v
@@ -266,7 +315,9 @@ class HighLevelTrajOpt:
         return None, mu
 
     def _line_search(self, tr: Trajectory, bw, s: float, alpha0: float = 1.0):
-        """Backtracking from ``alpha0``; (new trajectory, alpha) or (None, 0)."""
+        """Backtracking from ``alpha0``; (new trajectory, alpha, its derivatives) or (None, 0,
+        None). A trial that fails (see :meth:`rollout`) or along which the derivatives are not
+        finite is a failed trial: alpha shrinks."""
         k_ff, K, (d1, d2) = bw
         for alpha in (a for a in ALPHAS if a <= alpha0 * (1 + 1e-12)):
             new = self.rollout(tr.v, tr.x, k_ff, K, alpha, s, warm=(tr.lo, tr.up))
@@ -274,8 +325,22 @@ class HighLevelTrajOpt:
                 continue
             expected = -(alpha * d1 + alpha**2 * d2)
             if np.isfinite(new.J) and new.J < tr.J and (expected <= 0 or (tr.J - new.J) > 1e-4 * expected):
-                return new, alpha
-        return None, 0.0
+                D = self._derivatives(new, s)
+                bad = _nonfinite_step(D)
+                if bad is None:
+                    return new, alpha, D
+                self.last_failed_trial = None
+                self._derivative_failure = self._derivative_message(new, bad, f"the trial with alpha = {alpha:g}")
+        return None, 0.0, None
+
+    _derivative_failure = None
+
+    def _derivative_message(self, tr: Trajectory, bad: tuple, what: str) -> str:
+        k, key = bad
+        names = self.problem.plant.sym.states
+        state = ", ".join(f"{n} = {v:.3g}" for n, v in zip(names, tr.x[min(k, self.N)]))
+        where = "the terminal cost" if k == self.N else f"step {k} (t = {k * self.problem.dt:g})"
+        return f"non-finite derivatives ({key}) along {what} at {where}; {state}"
 
     # -- the iteration ---------------------------------------------------------------------
     def _derivatives(self, tr: Trajectory, s: float) -> dict:
@@ -292,9 +357,11 @@ class HighLevelTrajOpt:
         ftol = self.ftol if s == 1.0 else self.stage_ftol
         status, message = "max-iterations", f"{self.max_iter} accepted steps without convergence"
         D = self._derivatives(tr, s)
+        self.last_failed_trial = self._derivative_failure = None
         while True:
-            if not all(np.isfinite(a).all() for a in D.values()):
-                return tr, D, None, mu, "error", "non-finite derivatives along the trajectory", it
+            bad = _nonfinite_step(D)
+            if bad is not None:
+                return tr, D, None, mu, "error", self._derivative_message(tr, bad, "the trajectory"), it
             bw, mu = self._backward_regularized(D, mu)
             if bw is None:
                 return tr, D, None, mu, "inaccurate", "Q_vv not positive definite up to mu_max", it
@@ -303,18 +370,20 @@ class HighLevelTrajOpt:
                 return tr, D, bw, mu, "optimal", "expected decrease below tolerance", it
             if it >= self.max_iter:
                 return tr, D, bw, mu, status, message, it
-            new, alpha = self._line_search(tr, bw, s, alpha0)
+            new, alpha, D_new = self._line_search(tr, bw, s, alpha0)
             if new is None:
                 mu, alpha0 = self._raise_mu(mu, D), 1.0
                 if mu > self.mu_max:
                     bw, mu = self._backward_regularized(D, self.mu0)
-                    return tr, D, bw, mu, "inaccurate", "no step decreased the cost with mu up to mu_max", it
+                    why = self._derivative_failure or self.explain_trial()
+                    return tr, D, bw, mu, "inaccurate", ("no step decreased the cost with mu up to mu_max"
+                                                         + (f"; the last failed trial: {why}" if why else "")), it
                 continue
             small = small + 1 if (tr.J - new.J) <= ftol * scale else 0
             tr, it = new, it + 1
             if s == 1.0:
                 history.append(tr.J)
-            D = self._derivatives(tr, s)
+            D = D_new
             mu, alpha0 = self._lower_mu(mu, D), min(1.0, 4.0 * alpha)
             if small >= 2:
                 bw, mu = self._backward_regularized(D, mu)
@@ -395,6 +464,19 @@ class HighLevelTrajOpt:
     def __repr__(self) -> str:
         return (f"HighLevelTrajOpt({self.lowlevel!r}, steps={self.N}, max_iter={self.max_iter}, "
                 f"continuation={self.schedule})")
+
+
+def _nonfinite_step(D: dict) -> tuple[int, str] | None:
+    """(first step, derivative name) where a derivative is not finite; step N: the terminal."""
+    first = None
+    for key, a in D.items():
+        a = np.asarray(a)
+        if np.isfinite(a).all():
+            continue
+        k = D["A"].shape[0] if key in ("px", "pxx") else int(np.argwhere(~np.isfinite(a))[0][0])
+        if first is None or k < first[0]:
+            first = (k, key)
+    return first
 
 
 def solve_trajopt(lowlevel: LowLevelController, *, v_init=None, **options) -> TrajOptResult:

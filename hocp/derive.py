@@ -15,7 +15,7 @@ its number of squarings is fixed when the expression is built.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import casadi as ca
@@ -108,21 +108,35 @@ def numeric_rank(M: np.ndarray, rtol: float = 1e-9) -> int:
 
 @dataclass(frozen=True)
 class CompatibilityReport:
-    """Dynamic compatibility at a state (Section 3.2)."""
+    """Dynamic compatibility at a state (Section 3.2).
+
+    ``rank_HB``, ``rank_HB_tilde``: ranks of all n_y rows. The low level constrains only the
+    *effective* rows (``rows``): an output whose derivative is another output and that no
+    command enters (p' = pd of y = [p; pd], eq. 47 and 52) is implied by the dynamics, its
+    row of H B is zero and it is dropped (``implied``: {row: the output it is the integral
+    of}). ``compatible``: the effective rows of the form used (H B, or H B~ when
+    ``predictive``) have full row rank, i.e. the low level can meet every command exactly."""
 
     n_y: int
     rank_HB: int
     rank_HB_tilde: int
     mode: str
     predictive: bool
+    rows: tuple = ()
+    implied: dict = field(default_factory=dict)
+    rank_effective: int = -1
 
     @property
     def compatible(self) -> bool:
-        return (self.rank_HB_tilde if self.predictive else self.rank_HB) == self.n_y
+        if self.rank_effective < 0:        # built without the effective rows: all rows count
+            return (self.rank_HB_tilde if self.predictive else self.rank_HB) == self.n_y
+        return self.rank_effective == len(self.rows)
 
     def as_dict(self) -> dict:
         return {"n_y": self.n_y, "rank_HB": self.rank_HB, "rank_HB_tilde": self.rank_HB_tilde,
-                "mode": self.mode, "predictive": self.predictive, "compatible": self.compatible}
+                "mode": self.mode, "predictive": self.predictive, "effective_rows": list(self.rows),
+                "implied_rows": {str(k): v for k, v in self.implied.items()},
+                "rank_effective": self.rank_effective, "compatible": self.compatible}
 
 
 class Derivation:
@@ -243,13 +257,15 @@ class Derivation:
                     break
         return out
 
-    def compatibility(self, x, p=None, mode: str = "auto") -> CompatibilityReport:
-        """Ranks of H B and H B~ at ``x`` and whether the predictive form is used.
+    def compatibility(self, x, p=None, mode: str = "auto", rows=None) -> CompatibilityReport:
+        """Ranks of H B and H B~ at ``x``, whether the predictive form is used, and whether
+        the effective rows have full rank (:class:`CompatibilityReport`).
 
         ``auto`` uses a~, B~ when H B is rank deficient at ``x`` (Section 3.2) and H B~ has
         a higher rank; when prediction does not raise the rank (y = [p; pd] of a second-order
         plant, where the rows of H B that vanish are satisfied identically, eq. 52) the
-        instantaneous a, B are kept.
+        instantaneous a, B are kept. ``rows``: the effective rows (the low level passes the
+        rows it keeps); by default all but :meth:`implied_outputs` at ``x``.
         """
         if mode not in PREDICTIVE_MODES:
             raise ValueError(f"predictive: expected one of {PREDICTIVE_MODES}, got {mode!r}")
@@ -257,7 +273,14 @@ class Derivation:
         n_y = self.task.n_y
         r, rt = numeric_rank(d["HB"]), numeric_rank(d["HB_tilde"])
         use = mode == "always" or (mode == "auto" and r < n_y and rt > r)
-        return CompatibilityReport(n_y, r, rt, mode, use)
+        implied = self.implied_outputs(x, p)
+        if rows is None:
+            rows = tuple(i for i in range(n_y) if i not in implied)
+        rows = tuple(int(i) for i in rows)
+        M = d["HB_tilde"] if use else d["HB"]
+        r_eff = numeric_rank(M[list(rows), :]) if rows else 0
+        return CompatibilityReport(n_y, r, rt, mode, use, rows,
+                                   {i: j for i, j in implied.items() if i not in rows}, r_eff)
 
 
 def _sample_states(x_ref: np.ndarray, samples: int) -> list[np.ndarray]:

@@ -123,6 +123,7 @@ class LowLevelController:
         self.derivation = Derivation(task, problem.dt, x_ref=x_ref, p_ref=self.p)
         self.report = self.derivation.compatibility(x_ref, self.p, predictive)
         self.rows = self._kept_rows(x_ref)
+        self.report = self.derivation.compatibility(x_ref, self.p, predictive, rows=self.rows)
         self.recruitment, self.activations = self._recruitment(recruitment, x_ref)
         if form == "potential" and task.g_expr is None and not self.activations:
             raise DimensionError("low-level form 'potential' needs a task potential g(x)")

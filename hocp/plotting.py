@@ -25,7 +25,7 @@ import casadi as ca
 import numpy as np
 from matplotlib.figure import Figure
 
-__all__ = ["plot_rollouts", "plot_comparison", "plot_ucm", "ucm_setup", "coincidences",
+__all__ = ["plot_rollouts", "plot_comparison", "plot_ucm", "ucm_setup", "coincidences", "failed_figure",
            "signal_units", "axis_label", "new_figure", "save_figure", "set_scale", "run_figures",
            "HocpFigure", "STYLES", "UNKNOWN_UNIT"]
 
@@ -115,12 +115,30 @@ def new_figure(figsize: tuple[float, float], layout: str | None = "constrained")
 
 
 def save_figure(fig, stem: str | Path, dpi: int = 100) -> list[Path]:
-    """Write ``stem.png`` (quick look) and ``stem.pdf`` (vector); returns the paths."""
+    """Write ``stem.png`` (quick look) and ``stem.pdf`` (vector); returns the paths. A figure
+    that fails to render is replaced by a note naming the error (and a warning on stderr):
+    a figure never loses the results written beside it."""
     stem = Path(stem)
     paths = [stem.parent / f"{stem.name}.png", stem.parent / f"{stem.name}.pdf"]
-    fig.savefig(paths[0], dpi=dpi)
-    fig.savefig(paths[1])
+    try:
+        fig.savefig(paths[0], dpi=dpi)
+        fig.savefig(paths[1])
+    except Exception as exc:  # noqa: BLE001 - the note says what failed
+        note = failed_figure(stem.name, exc)
+        note.savefig(paths[0], dpi=dpi)
+        note.savefig(paths[1])
     return paths
+
+
+def failed_figure(name: str, exc: BaseException) -> HocpFigure:
+    """A figure that says figure ``name`` could not be drawn and why (warned on stderr)."""
+    import sys
+    msg = f"figure {name!r} could not be drawn: {type(exc).__name__}: {exc}"
+    print(f"hocp: warning: {msg} (the results are written; this figure holds the note)", file=sys.stderr)
+    fig = new_figure((7.5, 2.0))
+    fig.text(0.02, 0.5, _wrap(msg, 100), fontsize=9, va="center", ha="left")
+    fig.failed = msg
+    return fig
 
 
 def set_scale(ax, values, axis: str = "y", decades: float = 2.0) -> str:
@@ -404,24 +422,62 @@ def _manifold(ax, problem, info: dict, level: float, lo, hi, x_ref) -> None:
 
 def run_figures(study, result) -> dict:
     """The figures of a controller study (``hocp run`` without ``study:``): ``comparison``
-    (outputs and controls of every controller) and ``ucm`` (only for a redundant task)."""
+    (outputs and controls of every controller) and ``ucm`` (only for a redundant task).
+
+    Rollouts that diverged are left out (the title says whose); a controller without one of
+    the signals is left out of that panel (its title says so). A figure that fails anyway
+    becomes a note naming the error (:func:`failed_figure`), never an exception."""
     if not study.problems or not result.rollouts:
         return {}
+    figs = {}
+    for name, make in (("comparison", _comparison_figure), ("ucm", _ucm_figure)):
+        try:
+            fig = make(study, result)
+        except Exception as exc:  # noqa: BLE001 - a figure must not lose the computed results
+            fig = failed_figure(name, exc)
+        if fig is not None:
+            figs[name] = fig
+    return figs
+
+
+def _finite_runs(runs: Mapping) -> tuple[dict, list[str]]:
+    """The rollouts of each controller that did not diverge; labels with none left."""
+    out, gone = {}, []
+    for label, ro in runs.items():
+        good = ro.finite() if hasattr(ro, "finite") else ro
+        if good is None:
+            gone.append(label)
+        else:
+            out[label] = good
+    return out, gone
+
+
+def _comparison_figure(study, result):
     first = study.problems[0]
-    runs = result.noisy[0] or result.rollouts[0]
+    runs, gone = _finite_runs(result.noisy[0] or result.rollouts[0])
     if not runs:
-        return {}
+        return None
     units = signal_units(first.plant, first.task)
     ro0 = next(iter(runs.values()))
     what = (f"mean \u00b1 1 s.d. over {ro0.n_rollouts} rollouts, {100 * ro0.sigma:g}% control-multiplicative noise"
             if ro0.n_rollouts > 1 else "deterministic rollouts")
     desc = (study.description or "").strip().splitlines()
     title = f"{study.name}: outputs and controls of each controller ({what})" + (f"\n{desc[0][:110]}" if desc else "")
-    figs = {"comparison": plot_comparison(runs, list(first.task.outputs) + list(first.plant.sym.controls),
-                                          units=units, title=title)}
-    if study.analysis.get("ucm") and result.noisy[0]:
-        fig = plot_ucm(result.noisy[0], first, target=study.y_target[0] if study.y_target else None, units=units,
-                       title=desc[0][:140] if desc else None)
-        if fig is not None:
-            figs["ucm"] = fig
-    return figs
+    left_out = {label: ro.n_rollouts - runs[label].n_rollouts for label, ro in (result.noisy[0] or {}).items()
+                if label in runs and runs[label].n_rollouts < ro.n_rollouts}
+    if gone or left_out:
+        title += "\n" + "; ".join([f"{', '.join(gone)}: diverged, not shown"] * bool(gone) +
+                                  [f"{k}: {n} diverged rollouts left out" for k, n in left_out.items()])
+    return plot_comparison(runs, list(first.task.outputs) + list(first.plant.sym.controls), units=units, title=title)
+
+
+def _ucm_figure(study, result):
+    if not (study.analysis.get("ucm") and result.noisy[0]):
+        return None
+    first = study.problems[0]
+    runs, _ = _finite_runs(result.noisy[0])
+    if not runs:
+        return None
+    desc = (study.description or "").strip().splitlines()
+    return plot_ucm(runs, first, target=study.y_target[0] if study.y_target else None,
+                    units=signal_units(first.plant, first.task), title=desc[0][:140] if desc else None)

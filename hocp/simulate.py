@@ -15,6 +15,7 @@ diverged (``diverged_rollouts``).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from collections import Counter
@@ -173,43 +174,45 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
     divergence: list[dict] = []
     fb_steps = np.zeros(rollouts, int)
     name = label or getattr(controller, "label", "controller")
-    for r in range(rollouts):
-        controller.reset()
-        x = x0.copy()
-        X[r, 0] = x
-        for k in range(N):
-            try:
-                u, info = controller.step(x, k)
-            except SolverError as exc:
-                if not record:
-                    raise SolverError(f"simulation of {name!r}, rollout {r}, step {k} "
-                                      f"(t = {k * problem.dt:g}, max |x| = {np.abs(x).max():.3g}): {exc}") from None
-                _stop(X, U, UA, r, k, divergence, problem, None, None, f"{type(exc).__name__}: {exc}")
-                break
-            u = np.asarray(u, float).reshape(n_u)
-            if info is not None:
-                statuses[info.status] += 1
-                if info.fallback:
-                    fallbacks[info.fallback] += 1
-                    fb_steps[r] += 1
-                max_residual = max(max_residual, info.residual)
-                step_time += info.time_s
-                if getattr(info, "X", None) is not None:
-                    constraint_matrices.append(info.X)
-            ua = u * (1.0 + sigma * rng.standard_normal(n_u)) if sigma > 0 else u
-            if clip:
-                ua = np.clip(ua, plant.u_lb, plant.u_ub)
-            x = F(x, ua, p)[0].ravel()
-            bad = _bad_signal(x, u, plant) if record else None
-            if not record and not np.isfinite(x).all():
-                raise SolverError(f"simulation of {name!r} diverged at step {k} "
-                                  f"of rollout {r} (non-finite state)")
-            U[r, k], UA[r, k], X[r, k + 1] = u, ua, x
-            if bad is not None:
-                _stop(X, U, UA, r, k, divergence, problem, *bad)
-                break
-        if progress is not None:
-            progress(1)
+    # a recorded divergence is reported once, in the result, not as numpy warnings on the way
+    with np.errstate(over="ignore", invalid="ignore") if record else contextlib.nullcontext():
+        for r in range(rollouts):
+            controller.reset()
+            x = x0.copy()
+            X[r, 0] = x
+            for k in range(N):
+                try:
+                    u, info = controller.step(x, k)
+                except SolverError as exc:
+                    if not record:
+                        raise SolverError(f"simulation of {name!r}, rollout {r}, step {k} "
+                                          f"(t = {k * problem.dt:g}, max |x| = {np.abs(x).max():.3g}): {exc}") from None
+                    _stop(X, U, UA, r, k, divergence, problem, None, None, f"{type(exc).__name__}: {exc}")
+                    break
+                u = np.asarray(u, float).reshape(n_u)
+                if info is not None:
+                    statuses[info.status] += 1
+                    if info.fallback:
+                        fallbacks[info.fallback] += 1
+                        fb_steps[r] += 1
+                    max_residual = max(max_residual, info.residual)
+                    step_time += info.time_s
+                    if getattr(info, "X", None) is not None:
+                        constraint_matrices.append(info.X)
+                ua = u * (1.0 + sigma * rng.standard_normal(n_u)) if sigma > 0 else u
+                if clip:
+                    ua = np.clip(ua, plant.u_lb, plant.u_ub)
+                x = F(x, ua, p)[0].ravel()
+                bad = _bad_signal(x, u, plant) if record else None
+                if not record and not np.isfinite(x).all():
+                    raise SolverError(f"simulation of {name!r} diverged at step {k} "
+                                      f"of rollout {r} (non-finite state)")
+                U[r, k], UA[r, k], X[r, k + 1] = u, ua, x
+                if bad is not None:
+                    _stop(X, U, UA, r, k, divergence, problem, *bad)
+                    break
+            if progress is not None:
+                progress(1)
     wall = time.perf_counter() - t_start
     Y = np.array(task.h.map(rollouts * (N + 1))(X.reshape(-1, n_x).T, np.repeat(
         p.reshape(-1, 1), rollouts * (N + 1), axis=1)), float).T.reshape(rollouts, N + 1, n_y)

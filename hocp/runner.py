@@ -73,7 +73,8 @@ def _fit(spec: ControllerSpec, study: Study, done_all: dict, noisy_all: dict):
         return None
     from .highlevel.fitting import fit_highlevel
     pool = noisy_all if fs.source == "noisy" else done_all
-    runs = [ro for ro in pool.get(fs.data, []) if ro is not None]
+    runs = [ro.finite() for ro in pool.get(fs.data, []) if ro is not None]    # diverged rollouts left out
+    runs = [ro for ro in runs if ro is not None]
     if not runs:
         if fs.data in pool:        # it ran and failed: this controller fails with it, the run goes on
             raise HocpError(f"controller {fs.data!r} (model.fitted.data) produced no rollouts to fit on: "
@@ -91,17 +92,21 @@ def _design_optimal(spec: ControllerSpec, problem: Problem, study: Study, done: 
     o = spec.options
     ocp = OptimalControl(problem, expand=o.get("expand", True), ipopt=o.get("ipopt"),
                          x_lb=o.get("x_lb"), x_ub=o.get("x_ub"))
-    init = o.get("init", "zero")
+    init, note = o.get("init", "zero"), ""
+    labels = [c.label for c in study.controllers]
+    if init != "zero" and init not in done and init in labels[:labels.index(spec.label)]:
+        init, note = "zero", f"init: controller {o.get('init')!r} has no rollout (it failed); started from zero"
     if init != "zero":
         if init not in done:
             raise SpecError(f"{spec.path}.init", f"'zero' or the label of a controller listed before "
                             f"this one; found {init!r} (have {', '.join(done) or 'none'})")
         init = done[init]
     res = ocp.solve(init=init)
+    message = _join(res.message, note)
     if not np.isfinite(res.x).all() or not np.isfinite(res.u).all():
-        return None, res.status, res.message, time.perf_counter() - t0
+        return None, res.status, message, time.perf_counter() - t0
     ctrl = optimal_feedback(problem, res, noise_sigma=noise_aware_sigma(o, study.noise), label=spec.label)
-    return ctrl, res.status, res.message, time.perf_counter() - t0
+    return ctrl, res.status, message, time.perf_counter() - t0
 
 
 def _final_error(ro: Rollouts, y_target, problem: Problem) -> float | None:
@@ -157,7 +162,8 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
     if on_design is not None:          # e.g. keep the controller's saved form (--save-controllers)
         on_design(ctrl, problem)
     det = simulate(problem, ctrl, label=spec.label, on_diverge="record")
-    done[spec.label] = det
+    if not det.divergence:             # an init for later controllers only when it is finite
+        done[spec.label] = det
     d = det.summary()
     entry = {k: d[k] for k in ("cost_total", "cost_state", "cost_control", "cost_terminal")}
     entry.update(final_error=_final_error(det, study.y_target[ti], main_problem), status=status, message=message,
@@ -396,6 +402,8 @@ def _map_targets(ex, doc, ci, spec, study, done_all, fitted, progress, save=Fals
     items = []
     for ti in range(len(study.problems)):
         prev = done_all.get(init, [None] * (ti + 1))[ti] if init != "zero" else None
+        if prev is not None and prev.divergence:     # a diverged rollout is no initial guess
+            prev = None
         items.append((ci, ti, {init: prev} if prev is not None else {}, shipped, save))
     n_t = len(study.problems)
     names = [f"controller {spec.label!r}" + (f", target {ti}" if n_t > 1 else "") for ti in range(n_t)]

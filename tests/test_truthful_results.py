@@ -136,6 +136,22 @@ def test_failing_design_on_the_executor_path_several_targets():
     assert_truthful(res.summary)
 
 
+def test_failing_design_on_dask_workers_is_an_entry():
+    """The same on a Dask cluster: the unit catches on the worker, the entry comes back."""
+    pytest.importorskip("dask.distributed")
+    from hocp.parallel import DaskExecutor
+    doc = spec(cost_R="0.01 - p", targets=[{"target": 0.5}, {"target": 1.0}], noise={"sigma": 0.0, "rollouts": 0})
+    serial = run(doc)
+    with DaskExecutor(workers=2) as ex:
+        res = run_study(build_study(copy.deepcopy(doc), None), executor=ex)
+    assert res.failed and res.summary["controllers"]["slq"]["status"] == "error"
+    for a, b in zip(res.summary["targets"], serial.summary["targets"]):
+        for label in ("slq", "hier"):
+            ea, eb = a["controllers"][label], b["controllers"][label]
+            assert (ea["status"], ea["message"], ea["cost_total"]) == (eb["status"], eb["message"], eb["cost_total"])
+    assert_truthful(res.summary)
+
+
 # -- 2. silent garbage is flagged -----------------------------------------------------------------
 
 GARBAGE = {

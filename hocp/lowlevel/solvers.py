@@ -92,12 +92,11 @@ def penalty_solve(X, c, W, d, lb, ub, lambda1: float, lambda2: float,
     """Eq. 15 with c(u) = |max(0, u - ub)|^2 + |max(0, lb - u)|^2, by semismooth Newton.
 
     The objective is convex piecewise quadratic; the active-set iteration terminates in
-    finitely many steps. Returns u and the number of iterations.
+    finitely many steps. Returns u and the number of iterations. Each step solves
+    (W' + 2 l1 X^T X) u = 2 l1 X^T c - d' in its well-conditioned dual form (:func:`_penalty_step`).
     """
-    H0 = W + 2.0 * lambda1 * X.T @ X
-    g0 = 2.0 * lambda1 * X.T @ c - d
     bounded = np.isfinite(lb).any() or np.isfinite(ub).any()
-    u = np.linalg.solve(H0, g0)
+    u = _penalty_step(X, c, W, d, lambda1)
     if not bounded:
         return u, 1
     active_prev = None
@@ -109,8 +108,22 @@ def penalty_solve(X, c, W, d, lb, ub, lambda1: float, lambda2: float,
         active_prev = key
         D = (lo | hi).astype(float)
         target = np.where(lo, lb, 0.0) + np.where(hi, ub, 0.0)
-        u = np.linalg.solve(H0 + 2.0 * lambda2 * np.diag(D), g0 + 2.0 * lambda2 * D * target)
+        u = _penalty_step(X, c, W + 2.0 * lambda2 * np.diag(D), d - 2.0 * lambda2 * D * target, lambda1)
     return u, max_iter
+
+
+def _penalty_step(X, c, W, d, lambda1: float) -> np.ndarray:
+    """argmin 1/2 u^T W u + d^T u + l1 |c - X u|^2. With mu = 2 l1 (c - X u) the optimum is
+    u = W^-1 (X^T mu - d), (X W^-1 X^T + I / (2 l1)) mu = c + X W^-1 d: no 2 l1 X^T X added
+    to W, so the error stays ~eps instead of ~l1 eps (at l1 = 1e8 the normal equations lost
+    about 1e-8 of u). Without a penalty (l1 <= 0) the normal equations are solved directly."""
+    if lambda1 <= 0 or not X.size:
+        return np.linalg.solve(W + 2.0 * lambda1 * X.T @ X, 2.0 * lambda1 * X.T @ c - d)
+    WiXt = np.linalg.solve(W, X.T)
+    Wid = np.linalg.solve(W, d)
+    S = X @ WiXt + np.eye(X.shape[0]) / (2.0 * lambda1)
+    mu = np.linalg.solve(S, c + X @ Wid)
+    return WiXt @ mu - Wid
 
 
 def kkt_residuals(X, c, W, d, lb, ub, u, z) -> dict[str, float]:

@@ -323,16 +323,23 @@ UNREACHED_RATIO = 0.999
 
 
 def _unreached(entry: dict, det: Rollouts, main_problem: Problem, y_target, label: str):
-    """The output did not move toward its target at all (the controls cannot reach it)."""
-    fe = entry.get("final_error")
-    if y_target is None or fe is None or not np.isfinite(fe):
+    """An output that did not move toward its target at all (the controls cannot reach it):
+    per output of the main task, |y_i(T) - y*_i| >= UNREACHED_RATIO |y_i(0) - y*_i| for an
+    output that started off its target (one unreachable output among reachable ones counts)."""
+    if y_target is None or not np.isfinite(det.x[0, [0, -1]]).all():
         return None
-    y0 = np.array(main_problem.task.h(det.x[0, 0], main_problem.p), float).ravel()
-    e0 = float(np.linalg.norm(y0 - y_target))
-    if e0 <= 1e-9 * (1.0 + float(np.linalg.norm(y_target))) or fe < UNREACHED_RATIO * e0:
+    h, p = main_problem.task.h, main_problem.p
+    y0 = np.array(h(det.x[0, 0], p), float).ravel()
+    yN = np.array(h(det.x[0, -1], p), float).ravel()
+    yt = np.asarray(y_target, float).ravel()
+    e0, eN = np.abs(y0 - yt), np.abs(yN - yt)
+    bad = (e0 > 1e-9 * (1.0 + np.abs(yt))) & (eN >= UNREACHED_RATIO * e0)
+    if not bad.any():
         return None
-    return ("unreached", f"{label!r}: the output did not move toward its target: final error {fe:.6g} "
-                         f">= initial error {e0:.6g} (can the controls reach the output?)")
+    names = main_problem.task.outputs
+    which = ", ".join(f"{names[i]}: final error {eN[i]:.6g} >= initial {e0[i]:.6g}" for i in np.nonzero(bad)[0])
+    return ("unreached", f"{label!r}: the output did not move toward its target ({which}); "
+                         "can the controls reach the output?")
 
 
 def _H_function(problem: Problem):

@@ -194,6 +194,21 @@ def test_garbage_results_are_never_optimal():
     assert len(seen) == len(GARBAGE) >= 12
 
 
+def test_one_unreachable_output_among_reachable_ones_is_flagged():
+    """y = [x1; x2] where the control moves x1 only: the norm of the error shrinks, but x2's
+    does not (the per-output check)."""
+    doc = spec(plant={"states": ["x1", "x2"], "controls": ["u"], "a": [0, 0], "B": [[1], [0]]},
+               task={"h": {"y1": "x1", "y2": "x2"}, "target": [1, 1]},
+               cost={"terminal": "100 * ((y1 - 1)**2 + (y2 - 1)**2)", "R": 0.01},
+               controllers=[{"type": "state_lq", "label": "slq", "x_target": [1.0, 1.0]},
+                            {"type": "optimal", "label": "optimal"}])
+    res = run(doc)
+    for label in ("slq", "optimal"):
+        e = res.summary["controllers"][label]
+        assert e["status"] == "unreached" and "y2: final error" in e["message"] and "y1" not in e["message"], e
+    assert_truthful(res.summary)
+
+
 def test_non_finite_trajectories_are_nan_after_the_divergence_and_named():
     res = run(GARBAGE["exp_growth"][0])
     det = res.rollouts[0]["hier"]

@@ -318,14 +318,17 @@ def _state_text(problem: Problem, x) -> str:
     return ", ".join(f"{n} = {v:.3g}" for n, v in zip(problem.plant.sym.states, x))
 
 
-#: ``unreached``: the final error is at least this fraction of the initial one
+#: ``unreached``: an output's final error is at least this fraction of its initial one ...
 UNREACHED_RATIO = 0.999
+#: ... for an output whose initial error is at least this share of the largest one
+UNREACHED_SHARE = 0.1
 
 
 def _unreached(entry: dict, det: Rollouts, main_problem: Problem, y_target, label: str):
     """An output that did not move toward its target at all (the controls cannot reach it):
     per output of the main task, |y_i(T) - y*_i| >= UNREACHED_RATIO |y_i(0) - y*_i| for an
-    output that started off its target (one unreachable output among reachable ones counts)."""
+    output that started off its target by at least UNREACHED_SHARE of the largest initial
+    error (one unreachable output among reachable ones counts)."""
     if y_target is None or not np.isfinite(det.x[0, [0, -1]]).all():
         return None
     h, p = main_problem.task.h, main_problem.p
@@ -333,7 +336,10 @@ def _unreached(entry: dict, det: Rollouts, main_problem: Problem, y_target, labe
     yN = np.array(h(det.x[0, -1], p), float).ravel()
     yt = np.asarray(y_target, float).ravel()
     e0, eN = np.abs(y0 - yt), np.abs(yN - yt)
-    bad = (e0 > 1e-9 * (1.0 + np.abs(yt))) & (eN >= UNREACHED_RATIO * e0)
+    # outputs that start off their target by a real part of the task's initial error (not
+    # those that start on it to within round-off or a few mm, whatever the final accuracy)
+    off = (e0 > 1e-9 * (1.0 + np.abs(yt))) & (e0 >= UNREACHED_SHARE * e0.max())
+    bad = off & (eN >= UNREACHED_RATIO * e0)
     if not bad.any():
         return None
     names = main_problem.task.outputs

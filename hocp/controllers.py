@@ -19,6 +19,7 @@ import numpy as np
 from typing import TYPE_CHECKING
 
 from ._fast import FastFunction
+from .errors import SolverError
 from .lqr import tvlqr
 from .model import Problem
 
@@ -100,6 +101,10 @@ def design_state_lq(problem: Problem, *, Q=None, QN=None, x_target=None,
     else:
         Q = dt * np.asarray(Q, float)
     # shift to deviation coordinates e = x - xt:  e+ = A e + B u + (c + A xt - xt)
-    sol = tvlqr(A, B, Q, R, QN, c=c + A @ xt - xt, N=N)
+    with np.errstate(invalid="ignore", over="ignore"):     # non-finite gains are raised below
+        sol = tvlqr(A, B, Q, R, QN, c=c + A @ xt - xt, N=N)
+    if not (np.isfinite(sol.K).all() and np.isfinite(sol.k).all()):
+        raise SolverError("state LQ: the gains are not finite (are the cost Hessians or the linearised "
+                          f"plant at x_target = {xt.tolist()} finite?)")
     return StateFeedback(u_bar=sol.k.copy(), K=-sol.K, x_bar=np.broadcast_to(xt, (N, xt.size)).copy(),
                          lb=plant.u_lb, ub=plant.u_ub, label=label)

@@ -187,7 +187,10 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
                     if not record:
                         raise SolverError(f"simulation of {name!r}, rollout {r}, step {k} "
                                           f"(t = {k * problem.dt:g}, max |x| = {np.abs(x).max():.3g}): {exc}") from None
-                    _stop(X, U, UA, r, k, divergence, problem, None, None, f"{type(exc).__name__}: {exc}")
+                    state = ", ".join(f"{n} = {v:.3g}" for n, v in zip(plant.sym.states, x))
+                    _stop(X, U, UA, r, k, divergence, problem, None, None,
+                          f"the controller failed at step {k} (t = {k * problem.dt:g}; {state}): "
+                          f"{type(exc).__name__}: {exc}")
                     break
                 u = np.asarray(u, float).reshape(n_u)
                 if info is not None:
@@ -238,8 +241,8 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
 
 
 def _bad_signal(x: np.ndarray, u: np.ndarray, plant) -> tuple[str, float] | None:
-    """(name, value) of the first non-finite or blown-up (|.| > BLOWUP) state or control."""
-    for names, vals in ((plant.sym.states, x), (plant.sym.controls, u)):
+    """(name, value) of the first non-finite or blown-up (|.| > BLOWUP) control or state."""
+    for names, vals in ((plant.sym.controls, u), (plant.sym.states, x)):    # the cause first
         bad = ~np.isfinite(vals) | (np.abs(np.nan_to_num(vals, nan=0.0)) > BLOWUP)
         if bad.any():
             i = int(np.argmax(bad))

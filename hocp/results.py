@@ -3,7 +3,8 @@
 ``hocp run`` writes ``DIR/results.csv``: one row per controller and target with the
 headline numbers (columns :data:`COLUMNS`; for a paper study, the rows of its headline
 table). Numbers are written in full precision (``repr``), empty cells are missing values,
-gaps are ratios (cost / cost_optimal - 1, not percentages).
+gaps are ratios (cost / cost_optimal - 1, not percentages); ``message`` carries the entry's
+message and then its ``warnings`` (each prefixed ``warning:``).
 
 ``load_run(DIR)`` returns a :class:`Run`: ``summary`` (summary.json), ``spec`` (the spec as
 run, every ``--set`` applied), ``table()`` (the rows of results.csv as dicts), ``labels``,
@@ -45,7 +46,9 @@ def entry_row(label: str, e: dict) -> dict:
             "cost_state": e.get("cost_state"), "cost_control": e.get("cost_control"),
             "cost_terminal": e.get("cost_terminal"), "cost_noisy_std": noisy.get("cost_total_std"),
             "design_time_s": e.get("design_time_s"), "rollout_time_s": e.get("rollout_time_s"),
-            "solve_time_s": e.get("solve_time_s"), "message": e.get("message") or None}
+            "solve_time_s": e.get("solve_time_s"),
+            "message": "; ".join([e.get("message") or ""][:bool(e.get("message"))]
+                                 + [f"warning: {w}" for w in e.get("warnings") or []]) or None}
 
 
 def results_table(summary: dict) -> list[dict]:

@@ -89,7 +89,7 @@ DESIGN_FAILURES = {
     # the initial rollout of trajopt diverges: HocpError naming the step
     "trajopt_initial_diverges": (spec(plant=BLOWS_UP_ANYWAY, x0=[0, 0, 1], controllers=[
         {"type": "hierarchical", "label": "tj", "design": "trajopt"},
-        {"type": "state_lq", "label": "slq", "x_target": [1.0, 0.0, 0.0]}]), "tj", "initial rollout diverged"),
+        {"type": "state_lq", "label": "slq", "x_target": [1.0, 0.0, 0.0]}]), "tj", "initial rollout diverged at step"),
     # the fitted model's data controller failed: the fit fails, not the run
     "fit_on_failed_data": (spec(cost_terminal="100 * (p - target)**2", controllers=[
         {"type": "hierarchical", "label": "hier", "R_v": [[1.0]]},
@@ -108,6 +108,8 @@ def test_failing_design_is_an_entry_and_the_others_stay(case):
     e = c[label]
     assert e["status"] == "error" and e["failed"] and words in e["message"] and repr(label) in e["message"]
     assert all(e[k] is None for k in NUMBERS)
+    if case == "trajopt_initial_diverges":
+        assert "w = inf after it" in e["message"]                   # the state that went non-finite
     assert "slq" in c and label != "slq" or "hier" in c      # the others have their entries
     assert_truthful(res.summary)
 
@@ -251,6 +253,8 @@ def test_some_noisy_rollouts_diverge_the_rest_is_kept():
     assert np.isfinite(e["cost_total"]) and np.isfinite(e["noisy"]["cost_total"])
     assert any(f"{n} of 50 noisy rollouts diverged" in w and f"over the {50 - n} finite ones" in w
                for w in e["warnings"])
+    from hocp.results import results_table
+    assert "warning: " in results_table(res.summary)[0]["message"]          # results.csv says it too
     noisy = res.noisy[0]["hier"]
     good = noisy.finite()
     assert good.n_rollouts == 50 - n

@@ -283,7 +283,9 @@ class HighLevelTrajOpt:
                 return f"trajopt: the initial rollout failed at step {k}: {exc}"
             xn = F(x, u, p)[0].ravel()
             if not np.isfinite(xn).all():
+                i = int(np.argmax(~np.isfinite(xn)))
                 return (f"trajopt: the initial rollout diverged at step {k} (t = {k * self.problem.dt:g}, "
+                        f"{self.problem.plant.sym.states[i]} = {xn[i]:.3g} after it, "
                         f"max |x| = {np.abs(x).max():.3g} before the step); give a better v_init")
             x = xn
         return "trajopt: the initial rollout diverged (non-finite state); give a better v_init"

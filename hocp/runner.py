@@ -20,7 +20,7 @@ from .model import Problem
 from .optimal.nlp import OK_STATUSES
 from .parallel import SerialExecutor
 from .progress import as_progress
-from .simulate import BLOWUP, Rollouts, simulate
+from .simulate import Rollouts, simulate
 from .spec.loader import ControllerSpec, Study, noise_aware_sigma
 
 __all__ = ["run_study", "StudyResult", "FAILED_STATUSES", "OK_STATUSES"]
@@ -157,8 +157,8 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
         raise
     except Exception as exc:  # noqa: BLE001 - any solver's failure becomes this controller's entry
         return _caught(exc, f"design of {spec.label!r}"), None, None
-    if ctrl is None:
-        return _failed_entry(status, message, t_design), None, None
+    if ctrl is None:                   # no usable trajectory: never an ok status
+        return _failed_entry(status if status in FAILED_STATUSES else "error", message, t_design), None, None
     if on_design is not None:          # e.g. keep the controller's saved form (--save-controllers)
         on_design(ctrl, problem)
     det = simulate(problem, ctrl, label=spec.label, on_diverge="record")

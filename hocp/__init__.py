@@ -1,31 +1,40 @@
 """hocp: hierarchical, approximately optimal control of redundant systems.
 
 Implements Todorov, Li & Pan, "From task parameters to motor synergies" (2005).
+
+The public names are imported on first use (PEP 562), so ``import hocp`` - and the ``hocp``
+command's first instant, when it installs its signal handlers - costs almost nothing;
+``from hocp import simulate`` and ``hocp.simulate(...)`` work as if imported eagerly.
 """
 from __future__ import annotations
 
-from .analysis import cosine, gain_synergies, gap, ucm_variance
-from .controllers import HierarchicalController, StateFeedback, design_state_lq
-from .derive import CompatibilityReport, Derivation, phi1, phi1_sx
-from .errors import DimensionError, HocpError, SolverError, SpecError
-from .highlevel import (AffinePolicy, FitHistory, FitReport, HighLevelModel, HighLevelTrajOpt,
-                        TrajOptResult, design_reduced_lq, design_trajopt, fit_highlevel,
-                        fit_rollouts, iterate_fit, passive_compatibility, solve_trajopt)
-from .lowlevel import (LowLevelController, LowLevelSensitivity, LowLevelStep, Sensitivity,
-                       lowlevel_sensitivity)
-from .lqr import tvlqr
-from .model import Cost, CostBreakdown, Plant, Problem, Symbols, Task, discretize, symbols
-from .optimal import OptimalControl, OptimalResult, optimal_feedback, solve_optimal
-from .simulate import Rollouts, simulate
-from .plants import from_biomod, from_urdf
-from .spec import load_study
-from .runner import run_study
-from .parallel import DaskExecutor, SerialExecutor, UnitError, open_executor
-from .persist import load_controller, load_model, save_controller, save_model
-from .results import Run, Trajectory, load_run
-from .sweep import run_sweep
+import importlib
+import sys
+import types
 
 __version__ = "0.1.0"
+
+#: submodule -> the public names it provides
+_EXPORTS = {
+    "analysis": ("cosine", "gain_synergies", "gap", "ucm_variance"),
+    "controllers": ("HierarchicalController", "StateFeedback", "design_state_lq"),
+    "derive": ("CompatibilityReport", "Derivation", "phi1", "phi1_sx"),
+    "errors": ("DimensionError", "HocpError", "SolverError", "SpecError"),
+    "highlevel": ("AffinePolicy", "FitHistory", "FitReport", "HighLevelModel", "HighLevelTrajOpt", "TrajOptResult", "design_reduced_lq", "design_trajopt", "fit_highlevel", "fit_rollouts", "iterate_fit", "passive_compatibility", "solve_trajopt"),
+    "lowlevel": ("LowLevelController", "LowLevelSensitivity", "LowLevelStep", "Sensitivity", "lowlevel_sensitivity"),
+    "lqr": ("tvlqr",),
+    "model": ("Cost", "CostBreakdown", "Plant", "Problem", "Symbols", "Task", "discretize", "symbols"),
+    "optimal": ("OptimalControl", "OptimalResult", "optimal_feedback", "solve_optimal"),
+    "simulate": ("Rollouts", "simulate"),
+    "plants": ("from_biomod", "from_urdf"),
+    "spec": ("load_study",),
+    "runner": ("run_study",),
+    "parallel": ("DaskExecutor", "SerialExecutor", "UnitError", "open_executor"),
+    "persist": ("load_controller", "load_model", "save_controller", "save_model"),
+    "results": ("Run", "Trajectory", "load_run"),
+    "sweep": ("run_sweep",),
+}
+_WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
 
 __all__ = [
     "AffinePolicy", "CompatibilityReport", "Cost", "CostBreakdown", "Derivation",
@@ -40,3 +49,30 @@ __all__ = [
     "load_run", "Run", "Trajectory", "load_controller", "save_controller", "load_model", "save_model",
     "run_sweep", "open_executor", "SerialExecutor", "DaskExecutor", "UnitError",
 ]
+
+
+def __getattr__(name: str):
+    mod = _WHERE.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'hocp' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    types.ModuleType.__setattr__(sys.modules[__name__], name, value)
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))
+
+
+class _Package(types.ModuleType):
+    """Keeps a public function that shares its submodule's name (``hocp.simulate``) from
+    being replaced by the submodule when that is imported (the import system sets the
+    package attribute of every submodule it loads)."""
+
+    def __setattr__(self, name, value):
+        if isinstance(value, types.ModuleType) and _WHERE.get(name) == name:
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

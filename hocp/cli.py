@@ -1,37 +1,55 @@
-"""The ``hocp`` command: run, show, validate, list.
+"""The ``hocp`` command: run, show, validate, list, sweep.
 
-Exit codes: 0 success, 2 bad spec or usage, 3 solver failure (results are still written,
-marked ``"failed": true``), 1 unexpected internal error. No traceback unless ``--debug``.
+Exit codes: 0 success, 2 bad spec or usage (a ``SpecError`` naming the key path or the
+option), 3 a solver failed (results are still written, marked ``"failed": true``), 130
+interrupted (SIGINT or SIGTERM at any moment: nothing is written; :mod:`hocp._interrupt`),
+1 an unexpected internal error. No traceback unless ``--debug``. Output directories follow
+:mod:`hocp.outdir`. Output into a closed pipe (``hocp list | head -1``) ends quietly.
+
+A SPEC argument is a YAML file or the name of a bundled problem as ``hocp list`` prints it
+(``hocp run fig6_arm_reaching --out fig6``; ``fig6_arm_reaching.yaml`` works too).
 """
-from __future__ import annotations
+if __name__ == "__main__":      # python -m hocp.cli: the handlers first, before heavy imports
+    from hocp import _interrupt as _early
+    _early.install_cli()
 
-import argparse
-import json
-import os
-import shutil
-import signal
-import sys
-import threading
-import tempfile
-from pathlib import Path
+import argparse  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+import re  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
 
-import numpy as np
+from . import _interrupt  # noqa: E402
+from .cli_run import _print_table, _run, _versions, _write_outputs  # noqa: E402,F401 - re-exported
+from .errors import HocpError, SpecError  # noqa: E402
 
-from . import _interrupt
-from .errors import HocpError, SpecError
+__all__ = ["main", "resolve_spec", "bundled_problems"]
 
-__all__ = ["main"]
-
-EXIT_OK, EXIT_INTERNAL, EXIT_SPEC, EXIT_SOLVER = 0, 1, 2, 3
+EXIT_OK, EXIT_INTERNAL, EXIT_SPEC, EXIT_SOLVER, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+#: the bundled problems: problems/ of the checkout hocp is imported from (an editable install)
 PROBLEMS_DIR = Path(__file__).resolve().parent.parent / "problems"
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+INTERRUPTED = "interrupted; no output written"
 
 
-def _versions() -> dict:
-    import casadi
-    import clarabel
-    from . import __version__
-    return {"hocp": __version__, "casadi": casadi.__version__, "clarabel": clarabel.__version__,
-            "numpy": np.__version__}
+def bundled_problems() -> dict[str, Path]:
+    """{name: file} of the bundled problems (``hocp list``; accepted as SPEC)."""
+    if not PROBLEMS_DIR.is_dir():
+        return {}
+    files = sorted(list(PROBLEMS_DIR.glob("*.yaml")) + list(PROBLEMS_DIR.glob("*.yml")))
+    return {f.stem: f for f in files if f.is_file() and _NAME.fullmatch(f.stem)}
+
+
+def resolve_spec(spec: str) -> str:
+    """A SPEC argument as a file path: an existing file as given, else a bundled problem's
+    name (with or without .yaml); anything else is returned unchanged (the loader then
+    reports it missing, exit 2)."""
+    if os.path.isfile(spec) or os.sep in spec or (os.altsep and os.altsep in spec):
+        return spec
+    stem = re.sub(r"\.ya?ml$", "", spec)
+    f = bundled_problems().get(stem)
+    return str(f) if f is not None else spec
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -39,25 +57,32 @@ def _parser() -> argparse.ArgumentParser:
                                  "of redundant systems (Todorov, Li & Pan 2005).")
     ap.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = ap.add_subparsers(dest="command", required=True)
+    spec_help = "a YAML spec file, or a bundled problem's name as `hocp list` prints it"
     run = sub.add_parser("run", help="run a study and write DIR/summary.json, trajectories.npz, figures")
-    run.add_argument("spec")
-    run.add_argument("--out", required=True, help="output directory (written whole or not at all)")
-    run.add_argument("--force", action="store_true", help="replace an existing output directory")
+    run.add_argument("spec", help=spec_help)
+    run.add_argument("--out", required=True, help="output directory, checked before computing and "
+                     "written whole or not at all (a new directory; see --force)")
+    run.add_argument("--force", action="store_true", help="replace an existing hocp output directory "
+                     "(one holding summary.json, or an empty one; nothing else is ever deleted)")
     run.add_argument("--quiet", action="store_true", help="no progress bar, no table")
     _add_parallel_args(run)
     run.add_argument("--save-controllers", action="store_true",
                      help="also write every designed controller to DIR/controllers/LABEL.npz (hocp.load_controller)")
-    show = sub.add_parser("show", help="derived quantities at the initial state")
-    show.add_argument("spec")
+    run.add_argument("--codegen", action="store_true",
+                     help="compile the hierarchy's CasADi functions to C with the system compiler "
+                          "(cached in $HOCP_CACHE_DIR); falls back to the CasADi VM with a note")
+    show = sub.add_parser("show", help="derived quantities at the initial state (a paper study: its settings)")
+    show.add_argument("spec", help=spec_help)
     show.add_argument("--json", action="store_true", help="print JSON")
     val = sub.add_parser("validate", help="check a spec without running it")
-    val.add_argument("spec")
+    val.add_argument("spec", help=spec_help)
     for p in (run, show, val):
         p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
                        help="override a spec field (value parsed as YAML); repeatable")
-    lst = sub.add_parser("list", help="list the bundled problems")
+    lst = sub.add_parser("list", help="list the bundled problems (names SPEC accepts)")
     from .sweep import add_sweep_parser
     swp = add_sweep_parser(sub)
+    swp.set_defaults(spec_help=spec_help)
     _add_parallel_args(swp)
     for p in (run, show, val, lst, swp):
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
@@ -71,20 +96,36 @@ def _add_parallel_args(p: argparse.ArgumentParser) -> None:
                    "(e.g. tcp://10.0.0.5:8786; its workers need the same hocp)")
 
 
-def _load(args):
+def load(args):
+    """The Study of ``args.spec`` with ``args.set``; every failure to read it is a SpecError."""
     from .spec import load_study
-    return load_study(args.spec, args.set)
+    try:
+        return load_study(args.spec, args.set)
+    except (SpecError, KeyboardInterrupt):
+        raise
+    except HocpError as exc:
+        raise SpecError("", str(exc)) from None
+    except Exception as exc:  # noqa: BLE001 - a spec or --set the loader could not handle
+        if _interrupt.is_interrupt(exc) or getattr(args, "debug", False):
+            raise
+        where = "--set" if args.set else ""
+        raise SpecError(where, f"cannot load {args.spec} ({type(exc).__name__}: {exc})") from None
 
 
 def _show(args) -> int:
+    import numpy as np
     from .derive import Derivation
-    study = _load(args)
+    study = load(args)
     if study.paper_study is not None:
         from .studies import STUDIES
         typ, opts = study.paper_study
         out = {"problem": study.name, "study_type": typ, "description": STUDIES[typ].description,
                "options": opts}
-        print(json.dumps(out, indent=2) if args.json else "\n".join(f"{k:>12}: {v}" for k, v in out.items()))
+        if args.json:
+            _print(json.dumps(out, indent=2, default=str))
+        else:
+            _print("\n".join([f"{k:>12}: {out[k]}" for k in ("problem", "study_type", "description")]
+                             + ["    settings:"] + [f"{k:>24}: {v}" for k, v in opts.items()]))
         return EXIT_OK
     prob = study.problems[0]
     der = Derivation(prob.task, prob.dt, x_ref=prob.x0, p_ref=prob.p)
@@ -95,28 +136,26 @@ def _show(args) -> int:
     out = {"problem": study.name, "n_x": prob.plant.n_x, "n_u": prob.plant.n_u, "n_y": prob.task.n_y,
            "states": list(prob.plant.sym.states), "controls": list(prob.plant.sym.controls),
            "outputs": list(prob.task.outputs), "x0": prob.x0.tolist(), "dt": prob.dt,
-           **{k: d[k].tolist() for k in ("H", "HB", "T", "B_tilde", "HB_tilde")},
+           **{k: np.asarray(d[k]).tolist() for k in ("H", "HB", "T", "B_tilde", "HB_tilde")},
            "compatibility": rep.as_dict(), "lowlevel_form": form,
            "condition_35": _condition_35(prob),
            "highlevel_model": study.models[0].name, "T_squarings": der.squarings}
-    if args.json:
-        print(json.dumps(out, indent=2))
-    else:
-        for k, v in out.items():
-            print(f"{k:>16}: {v}")
+    _print(json.dumps(out, indent=2, default=str) if args.json
+           else "\n".join(f"{k:>16}: {v}" for k, v in out.items()))
     return EXIT_OK
 
 
 def _validate(args) -> int:
-    study = _load(args)
+    study = load(args)
     what = (f"study {study.paper_study[0]}" if study.paper_study else
             f"{len(study.problems)} target(s), {len(study.controllers)} controller(s)")
-    print(f"{args.spec}: ok ({study.name}: {what})")
+    _print(f"{args.spec}: ok ({study.name}: {what})")
     return EXIT_OK
 
 
 def _condition_35(prob) -> dict:
     """Condition 35/36 (does an exact f(y) = H a exist?) on states sampled around x0."""
+    import numpy as np
     from .highlevel.fitting import passive_compatibility
     try:
         return passive_compatibility(prob, samples=50, rng=np.random.default_rng(0))
@@ -124,123 +163,104 @@ def _condition_35(prob) -> dict:
         return {"error": str(exc)}
 
 
-def _list(_args) -> int:
+def _description(f: Path) -> str:
+    """The first line of a bundled spec's description (any type, any size, never raises)."""
     import yaml
-    for f in sorted(PROBLEMS_DIR.glob("*.yaml")):
-        try:
-            desc = (yaml.safe_load(f.read_text()) or {}).get("description", "")
-        except yaml.YAMLError:
-            desc = "(unreadable)"
-        print(f"{f.name:<28} {str(desc).strip().splitlines()[0] if desc else ''}")
-    return EXIT_OK
-
-
-def _write_outputs(tmp: Path, study, result) -> None:
-    from .results import write_run_extras
-    with open(tmp / "summary.json", "w", encoding="utf-8") as fh:
-        json.dump(result.summary, fh, indent=2, allow_nan=False)
-    write_run_extras(tmp, result)          # results.csv, controllers/*.npz
-    if study.outputs["trajectories"]:
-        np.savez_compressed(tmp / "trajectories.npz", **result.arrays)
-    if study.outputs["figures"]:
-        import matplotlib.pyplot as plt
-        from .plotting import run_figures, save_figure
-        for name, fig in {**result.figures, **run_figures(study, result)}.items():
-            save_figure(fig, tmp / name)     # NAME.png and NAME.pdf
-            plt.close(fig)
-
-
-def _run(args) -> int:
-    import matplotlib
-    matplotlib.use("Agg")      # figures go to files; no screen needed
-    from .runner import run_study
-    study = _load(args)
-    out = Path(args.out)
-    if out.exists() and not args.force:
-        raise SpecError("--out", f"{out} exists; pass --force to replace it")
-    from .parallel import open_executor
-    from .progress import run_progress
-    bar = run_progress(study, quiet=args.quiet)
     try:
-        with open_executor(args.workers, args.scheduler) as ex:
-            result = run_study(study, progress=bar, executor=ex, save_controllers=args.save_controllers,
-                               base_dir=Path(args.spec).resolve().parent)
-        _interrupt.check()     # an interrupt a solver swallowed still stops the run
-    finally:
-        bar.close()
-    result.summary.update({"versions": _versions(), "seed": study.noise["seed"],
-                           "spec": json.loads(json.dumps(study.spec, default=str)),
-                           "spec_dir": str(Path(args.spec).resolve().parent)})
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        _write_outputs(tmp, study, result)
-        if out.exists():
-            trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-            os.replace(out, trash / out.name)
-            os.replace(tmp, out)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if not args.quiet:
-        _print_table(result.summary)
-    if result.failed:
-        print(f"hocp: a solver failed; results written to {out} marked failed", file=sys.stderr)
-        return EXIT_SOLVER
-    return EXIT_OK
+        if f.stat().st_size > 2_000_000:
+            return "(spec larger than 2 MB)"
+        doc = yaml.safe_load(f.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError, ValueError):
+        return "(unreadable)"
+    desc = doc.get("description", "") if isinstance(doc, dict) else ""
+    if not isinstance(desc, str):
+        return "(description is not text)"
+    lines = desc.strip().splitlines()
+    return lines[0][:200] if lines else ""
 
 
-#: ``hocp run`` notes a controller whose low-level X came closer than this to singular
-SINGULAR_NOTE = 1e-2
-
-
-def _print_table(summary: dict) -> None:
-    from .results import PRINTED, format_rows, reference_label, summary_rows
-    rows = summary_rows(summary)
+def _list(_args) -> int:
+    rows = [f"{name:<28} {_description(f)}".rstrip() for name, f in bundled_problems().items()]
     if not rows:
-        study = summary.get("study", {})
-        print(f"study {summary.get('study_type')}: " + ", ".join(f"{k}" for k in study))
-        return
-    print(format_rows(rows, None if summary.get("study_type") else PRINTED, reference_label(summary)))
-    for label, e in summary.get("controllers", {}).items():
-        ratio = (e.get("lowlevel") or {}).get("min_singular_ratio")
-        if ratio is not None and ratio < SINGULAR_NOTE:
-            print(f"note: {label}: the low-level constraint H B came within sigma_min / sigma_max = "
-                  f"{ratio:.2g} of singular (a task singularity); u(v, x) is ill-conditioned there")
+        print(f"hocp: no bundled problems found (looked in {PROBLEMS_DIR})", file=sys.stderr)
+    _print("\n".join(rows))
+    return EXIT_OK
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = _parser()
-    args = ap.parse_args(argv)
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _interrupt.terminate)   # as Ctrl-C: no partial output
-    from .sweep import sweep_command
-    handlers = {"run": _run, "show": _show, "validate": _validate, "list": _list, "sweep": sweep_command}
+def _print(text: str) -> None:
+    if text:
+        print(text, flush=True)
+
+
+def _err(text: str) -> None:
+    """One line on stderr; a closed stderr is ignored."""
     try:
-        return handlers[args.command](args)
-    except SpecError as exc:
-        if args.debug:
-            raise
-        print(f"hocp: spec error: {exc}", file=sys.stderr)
-        return EXIT_SPEC
-    except HocpError as exc:
-        if args.debug:
-            raise
-        print(f"hocp: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return EXIT_SOLVER
+        print(f"hocp: {text}", file=sys.stderr, flush=True)
+    except (BrokenPipeError, OSError, ValueError):
+        pass
+
+
+def _silence_stdout() -> None:
+    """After EPIPE: point stdout at /dev/null so the interpreter's final flush is quiet."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
+def _interrupted_message(args) -> str:
+    note = getattr(args, "interrupt_note", None) if args is not None else None
+    return note or INTERRUPTED
+
+
+def main(argv: list[str] | None = None, *, _installed: bool = False) -> int:
+    """The ``hocp`` command (``argv`` without the program name); returns the exit code.
+    Called in process, it installs the interrupt handlers for its duration only."""
+    if not _installed:
+        _interrupt.install_cli()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    args = None
+    try:
+        args = _parser().parse_args(argv)
+        debug = args.debug
+        if getattr(args, "spec", None) is not None:
+            args.spec = resolve_spec(args.spec)
+        from .sweep import sweep_command
+        handlers = {"run": _run, "show": _show, "validate": _validate, "list": _list, "sweep": sweep_command}
+        code = handlers[args.command](args)
+    except SystemExit as exc:          # argparse: usage error (2) or --help (0)
+        code = exc.code if isinstance(exc.code, int) else EXIT_SPEC
     except KeyboardInterrupt:
-        print("hocp: interrupted; no output written", file=sys.stderr)
-        return 130
-    except Exception as exc:  # noqa: BLE001 - last resort: one line, no traceback
-        if args.debug:
+        _err(_interrupted_message(args))
+        code = EXIT_INTERRUPTED
+    except BrokenPipeError:
+        _silence_stdout()
+        code = getattr(args, "exit_code", EXIT_OK)
+    except Exception as exc:  # noqa: BLE001 - mapped to an exit code, one line, no traceback
+        if _interrupt.is_interrupt(exc):
+            _err(_interrupted_message(args))
+            code = EXIT_INTERRUPTED
+        elif debug:
             raise
-        print(f"hocp: internal error ({type(exc).__name__}: {exc}); rerun with --debug for a traceback",
-              file=sys.stderr)
-        return EXIT_INTERNAL
+        elif isinstance(exc, SpecError):
+            _err(f"spec error: {exc}")
+            code = EXIT_SPEC
+        elif isinstance(exc, HocpError):
+            _err(f"{type(exc).__name__}: {exc}")
+            code = EXIT_SOLVER
+        else:
+            _err(f"internal error ({type(exc).__name__}: {exc}); rerun with --debug for a traceback")
+            code = EXIT_INTERNAL
+    finally:
+        if _installed:
+            _interrupt.hold()       # the outcome is decided
+        else:
+            _interrupt.uninstall_cli()
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    from hocp.__main__ import entry
+    sys.exit(entry())

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _interrupt
 from .errors import SolverError
 
 __all__ = ["LQRSolution", "tvlqr"]
@@ -34,6 +35,7 @@ class LQRSolution:
         xs = [np.asarray(x0, float)]
         us = []
         for t in range(N):
+            _interrupt.check()
             u = self.K[t] @ xs[-1] + self.k[t]
             us.append(u)
             xs.append(A[t] @ xs[-1] + B[t] @ u + c[t])
@@ -72,6 +74,7 @@ def tvlqr(A, B, Q, R, QN, *, c=None, q=None, r=None, S=None, qN=None, N: int | N
     K = np.zeros((N, n_u, n_x))
     k = np.zeros((N, n_u))
     for t in range(N - 1, -1, -1):
+        _interrupt.check()
         At, Bt, Pn = A[t], B[t], P[t + 1]
         pn = p[t + 1] + Pn @ c[t]
         BP = Bt.T @ Pn

@@ -34,6 +34,7 @@ from collections import OrderedDict
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator, Sequence
 
+from . import _interrupt
 from .errors import HocpError, SpecError
 
 __all__ = ["Executor", "SerialExecutor", "DaskExecutor", "UnitError", "open_executor", "cached",
@@ -100,6 +101,8 @@ def _call(fn: Callable, context, item, progress=None) -> tuple[str, Any, float]:
     try:
         return "ok", fn(context, item, progress), time.perf_counter() - t0
     except Exception as exc:  # noqa: BLE001 - reported with the unit's name by the caller
+        if _interrupt.is_interrupt(exc):     # CasADi's SystemError of a Ctrl-C: not a failure
+            raise KeyboardInterrupt from exc
         return "error", _failure(exc), time.perf_counter() - t0
 
 
@@ -156,6 +159,7 @@ class SerialExecutor(Executor):
         items, names = list(items), _names(names, len(items))
         results, failures, self.unit_seconds = [], [], []
         for i, (item, name) in enumerate(zip(items, names)):
+            _interrupt.check()
             status, value, secs = _call(fn, context, item, progress)
             self.unit_seconds.append(secs)
             results.append(value if status == "ok" else None)

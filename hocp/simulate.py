@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import _interrupt
 from ._fast import FastFunction
 from .errors import DimensionError, SolverError
 from .model import Problem
@@ -124,6 +125,7 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
         x = x0.copy()
         X[r, 0] = x
         for k in range(N):
+            _interrupt.check()
             try:
                 u, info = controller.step(x, k)
             except SolverError as exc:

@@ -30,6 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from . import _interrupt
 from .errors import SpecError
 
 __all__ = ["parse_grid", "sweep_points", "run_sweep", "sweep_command", "add_sweep_parser"]
@@ -123,6 +124,8 @@ def _point_unit(_context, point: dict, progress=None) -> dict:
     try:
         result = run_study(build_study(json.loads(json.dumps(point["spec"])), point["base_dir"]))
     except Exception as exc:  # noqa: BLE001 - the point is reported failed, the sweep goes on
+        if _interrupt.is_interrupt(exc):
+            raise KeyboardInterrupt from exc
         return {"error": f"{type(exc).__name__}: {exc}", "seconds": time.perf_counter() - t0}
     from .plotting import save_figure
     files = {}
@@ -146,27 +149,24 @@ def _finished(folder: Path, point: dict) -> bool:
 
 
 def _write_point(root: Path, point: dict, out: dict) -> None:
-    """The point's run directory, written to a temporary folder and renamed into place."""
-    from .cli import _versions, _write_outputs
+    """The point's run directory, written whole or not at all (:mod:`hocp.outdir`); a
+    point directory of an earlier sweep is replaced."""
+    from .cli_run import _versions, _write_outputs
+    from .outdir import OutputDir
     from .spec.loader import build_study
     result = out["result"]
     study = build_study(json.loads(json.dumps(point["spec"])), point["base_dir"])
     result.summary.update({"versions": _versions(), "seed": study.noise["seed"], "spec": point["spec"],
                            "spec_dir": point["base_dir"]})
-    tmp = Path(tempfile.mkdtemp(prefix=f".{point['name']}.", dir=root))
-    try:
+
+    def fill(tmp: Path) -> None:
         _write_outputs(tmp, study, result)
         for name, data in out["files"].items():
             (tmp / name).write_bytes(data)
         (tmp / "point.json").write_text(json.dumps({"values": point["values"], "run_seconds": out["seconds"]},
                                                    indent=2, default=str), encoding="utf-8")
-        dest = root / point["name"]
-        if dest.exists():
-            shutil.rmtree(dest)
-        os.replace(tmp, dest)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+    OutputDir(root / point["name"], force=True, marker="point.json", what="sweep point").write(fill, final=False)
 
 
 def _csv_rows(root: Path, points: list[dict], failures: dict) -> list[dict]:
@@ -188,19 +188,60 @@ def _csv_rows(root: Path, points: list[dict], failures: dict) -> list[dict]:
     return rows
 
 
+MARKER = "sweep.json"
+
+
+def sweep_dir(out, *, resume: bool = False, force: bool = False, spec=None):
+    """The :class:`~hocp.outdir.OutputDir` of a sweep root, checked (exit 2 before any point
+    runs): a new directory, an empty one, or - with ``--resume`` / ``--force`` - a sweep
+    directory (``sweep.json`` or ``sweep.csv`` in it); never anyone else's data."""
+    from .outdir import OutputDir
+    root = OutputDir(out, force=force, spec=spec, marker=MARKER, what="sweep")
+    if root.path is not None and (root.path / "sweep.csv").is_file():
+        root.marker = "sweep.csv"          # a sweep of an earlier hocp, or one that finished
+    empty = root.path is not None and root.path.is_dir() and not os.path.islink(root.path) \
+        and not any(root.path.iterdir())
+    try:
+        root.check(exists_ok=resume or empty)
+    except SpecError as exc:
+        if root.path is not None and root.path.is_dir() and not (resume or force) and "--force" in exc.detail:
+            raise SpecError("--out", f"{out} exists; pass --resume to keep its finished points or "
+                                     "--force to start over") from None
+        raise
+    return root
+
+
+def _start_root(root, spec_path, grid, force: bool) -> bool:
+    """Create (or, with --force, empty) the sweep root; True if this call created it."""
+    path = root.path
+    created = not path.exists()
+    with _interrupt.deferred():
+        if force and path.is_dir() and any(path.iterdir()):
+            trash = Path(tempfile.mkdtemp(prefix=f".{path.name}.old.", dir=path.parent))
+            os.replace(path, trash / path.name)
+            created = True
+        else:
+            trash = None
+        path.mkdir(parents=True, exist_ok=True)
+        (path / MARKER).write_text(json.dumps({"spec": str(spec_path), "grid": grid}, indent=2), encoding="utf-8")
+    if trash is not None:
+        shutil.rmtree(trash, ignore_errors=True)
+    return created
+
+
 def run_sweep(spec_path, out, grid: list[str], *, sets=(), executor=None, resume: bool = False,
-              force: bool = False, progress=None) -> dict:
-    """Run (or resume) a sweep; returns {"points", "ran", "kept", "failed": {name: message}}."""
+              force: bool = False, progress=None, state: dict | None = None) -> dict:
+    """Run (or resume) a sweep; returns {"points", "ran", "kept", "failed": {name: message}}.
+    ``state`` (optional dict) is filled as the sweep goes: ``root``, ``created`` (this call
+    made the root), ``written`` (point names written so far) - what an interrupt leaves."""
     from .parallel import SerialExecutor
     from .results import write_csv
     from .spec.loader import load_spec
-    root = Path(out)
+    state = {} if state is None else state
     points = sweep_points(load_spec(spec_path), list(sets), parse_grid(grid), str(Path(spec_path).resolve().parent))
-    if root.exists() and any(root.iterdir()) and not (resume or force):
-        raise SpecError("--out", f"{root} exists; pass --resume to keep its finished points or --force to start over")
-    if force and root.exists():
-        shutil.rmtree(root)
-    root.mkdir(parents=True, exist_ok=True)
+    root_dir = sweep_dir(out, resume=resume, force=force, spec=spec_path)
+    root = root_dir.path
+    state.update(root=root, created=_start_root(root_dir, spec_path, grid, force), written=[])
     todo = [p for p in points if not (resume and _finished(root / p["name"], p))]
     ex = executor or SerialExecutor()
     failures: dict = {}
@@ -212,6 +253,7 @@ def run_sweep(spec_path, out, grid: list[str], *, sets=(), executor=None, resume
             failures[todo[i]["name"]] = out["error"]
         else:
             _write_point(root, todo[i], out)
+            state["written"].append(todo[i]["name"])
 
     ex.map(_point_unit, todo, names=[f"point {p['name']}" for p in todo], progress=progress, on_result=done)
     write_csv(_csv_rows(root, points, failures), root / "sweep.csv", columns=["point"] + [k for k, _ in parse_grid(grid)])
@@ -227,17 +269,44 @@ def _failed(folder: Path) -> bool:
         return False
 
 
+def _after_interrupt(state: dict) -> str:
+    """Tidy the sweep root after an interrupt; the (true) message of what is left."""
+    root, written = state.get("root"), state.get("written", [])
+    if root is None:
+        return "interrupted; no output written"
+    if not written and state.get("created"):
+        try:
+            if {p.name for p in root.iterdir()} <= {MARKER}:
+                shutil.rmtree(root)
+                return "interrupted; no output written"
+        except OSError:
+            pass
+    kept = [p.name for p in root.iterdir() if (p / "point.json").is_file()] if root.is_dir() else []
+    return (f"interrupted; {len(written)} point(s) finished in this run, {len(kept)} complete point(s) "
+            f"in {root} (no partial point written; --resume runs the others)")
+
+
 def sweep_command(args) -> int:
-    """The ``hocp sweep`` handler (exit 0, 2 bad input, 3 some point failed)."""
+    """The ``hocp sweep`` handler (exit 0, 2 bad input, 3 some point failed, 130 interrupted)."""
     import matplotlib
     matplotlib.use("Agg")
     from .parallel import open_executor
     from .progress import terminal_progress
+    from .spec.loader import load_spec
+    state: dict = {}
+    sweep_dir(args.out, resume=args.resume, force=args.force, spec=args.spec)   # exit 2 at once
+    sweep_points(load_spec(args.spec), list(args.set), parse_grid(args.grid),
+                 str(Path(args.spec).resolve().parent))
     bar = terminal_progress("sweep", None, "point", quiet=args.quiet)
     try:
         with open_executor(args.workers, args.scheduler) as ex:
             res = run_sweep(args.spec, args.out, args.grid, sets=args.set, executor=ex, resume=args.resume,
-                            force=args.force, progress=bar)
+                            force=args.force, progress=bar, state=state)
+        _interrupt.check()
+    except BaseException as exc:
+        if _interrupt.is_interrupt(exc):
+            args.interrupt_note = _after_interrupt(state)
+        raise
     finally:
         bar.close()
     if not args.quiet:

@@ -78,7 +78,7 @@ def test_show_json_point_mass(capsys):
 def test_validate_list_and_bad_spec(tmp_path, capsys):
     assert run(["validate", PROBLEMS / "minimal_intervention.yaml"], capsys)[0] == 0
     code, io = run(["list"], capsys)
-    assert code == 0 and "minimal_intervention.yaml" in io.out and "point_mass.yaml" in io.out
+    assert code == 0 and "minimal_intervention " in io.out and "point_mass " in io.out
     bad = tmp_path / "bad.yaml"
     bad.write_text((PROBLEMS / "point_mass.yaml").read_text().replace("h: {pos: p}", "h: {pos: pp}"))
     code, io = run(["validate", bad], capsys)

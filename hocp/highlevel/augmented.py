@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .. import _interrupt
 from .._codegen import compiled_function
 from .._fast import FastFunction
 from ..errors import DimensionError
@@ -255,6 +256,7 @@ class AugmentedPlant:
         h = FastFunction(pr.task.h)
         x, us, xs = pr.x0.copy(), np.zeros((self.N, self.n_u)), [pr.x0.copy()]
         for k in range(self.N):
+            _interrupt.check()
             v = policy(k, h(x, self.p)[0].ravel())
             us[k] = ll.step(v, x).u
             ua = np.clip(us[k] * (1.0 + sigma * eps[k]), ll.lb, ll.ub)
@@ -298,6 +300,7 @@ class AugmentedPlant:
         lo, up, mode = np.zeros((N, n_u), bool), np.zeros((N, n_u), bool), np.ones(N)
         xs[0], start, resumes = self.problem.x0, 0, 0
         while start < N:
+            _interrupt.check()
             pad = lambda M: np.hstack([M[:, start:], M[:, :start]])  # noqa: E731  (tail unused)
             out = self._rollout(xs[start], pad(cols), a, P, pad(T), S)
             n = N - start
@@ -336,6 +339,7 @@ class AugmentedPlant:
     def _finish_stepwise(self, xs, us, vs, lo, up, mode, start, v_bar, x_bar, k_ff, K, alpha, s):
         self.counts["stepwise"] += 1
         for k in range(start, self.N):
+            _interrupt.check()
             v = v_bar[k].copy()
             if k_ff is not None:
                 v += alpha * k_ff[k] + K[k] @ (xs[k] - x_bar[k])
@@ -370,6 +374,7 @@ class AugmentedPlant:
         mode = np.ones(N)
         xs[0] = self.problem.x0
         for k in range(N):
+            _interrupt.check()
             vs[k] = command(k, xs[k])
             st = ll.step(vs[k], xs[k])
             us[k], mode[k] = st.u, st.mode

@@ -33,6 +33,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from .. import _interrupt
 from ..errors import DimensionError, HocpError
 from ..model import Problem, _check_free
 from ..simulate import Rollouts
@@ -316,6 +317,7 @@ def iterate_fit(problem: Problem, model: HighLevelModel,
     models, reports, rolls = [model], [None], []
     stopped = None
     for i in range(iterations + 1):
+        _interrupt.check()
         try:
             ro = design_and_simulate(models[-1], reports[-1])
         except HocpError as exc:

@@ -20,6 +20,7 @@ term 1/2 sigma^2 sum_k u_k^T D_k u_k with the D of the last backward pass.
 from __future__ import annotations
 
 import numpy as np
+from .. import _interrupt
 from scipy.linalg.lapack import dpotrf, dpotrs
 
 __all__ = ["backward_pass", "noise_diagonals", "ALPHAS", "backward_function", "CompiledBackward"]
@@ -46,6 +47,7 @@ def backward_pass(D: dict, mu: float, noise_sigma: float = 0.0, u_bar: np.ndarra
     mu_eye = mu * np.eye(n_v)
     AT, BT = A_all.transpose(0, 2, 1), B_all.transpose(0, 2, 1)
     for t in range(N - 1, -1, -1):
+        _interrupt.check()
         A, B = A_all[t], B_all[t]
         VA, BV = Vxx @ A, BT[t] @ Vxx
         Qx, Qv = D["lx"][t] + AT[t] @ Vx, D["lv"][t] + BT[t] @ Vx

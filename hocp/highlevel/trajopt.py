@@ -64,6 +64,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .. import _interrupt
 from .._fast import FastFunction
 from ..controllers import HierarchicalController
 from ..errors import DimensionError, HocpError, SolverError
@@ -228,6 +229,7 @@ class HighLevelTrajOpt:
         x = self.problem.x0.copy()
         F, p = FastFunction(self.problem.F), self.plant.p
         for k in range(self.N):
+            _interrupt.check()
             try:
                 u = self.lowlevel.step(v0[k], x).u
             except SolverError as exc:
@@ -259,6 +261,7 @@ class HighLevelTrajOpt:
 
     def _backward_regularized(self, D, mu, noise_sigma: float = 0.0):
         while mu <= self.mu_max:
+            _interrupt.check()
             out = self.backward(D, mu, noise_sigma)
             if out is not None:
                 return out, mu
@@ -293,6 +296,7 @@ class HighLevelTrajOpt:
         status, message = "max-iterations", f"{self.max_iter} accepted steps without convergence"
         D = self._derivatives(tr, s)
         while True:
+            _interrupt.check()
             if not all(np.isfinite(a).all() for a in D.values()):
                 return tr, D, None, mu, "error", "non-finite derivatives along the trajectory", it
             bw, mu = self._backward_regularized(D, mu)

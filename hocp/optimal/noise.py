@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import _interrupt
 from .._fast import FastFunction
 from ..errors import DimensionError, SolverError
 from ..lqr import tvlqr
@@ -104,11 +105,13 @@ def noise_aware_optimum(problem: Problem, result: OptimalResult, sigma: float, *
     E = expected_cost(problem, x, u, B, sol.P, sigma)
     E0, status, it = E, "max-iterations", 0
     for it in range(1, max_iter + 1):
+        _interrupt.check()
         new = None
         for alpha in (0.5 ** j for j in range(12)):
             xs, us = np.zeros_like(x), np.zeros_like(u)
             xs[0] = problem.x0
             for k in range(N):
+                _interrupt.check()
                 us[k] = np.clip(u[k] + alpha * sol.k[k] + sol.K[k] @ (xs[k] - x[k]), plant.u_lb, plant.u_ub)
                 xs[k + 1] = F(xs[k], us[k], problem.p)[0].ravel()
             if not np.isfinite(xs).all():

@@ -101,6 +101,7 @@ import time
 
 import numpy as np
 
+from .. import _interrupt
 from ..errors import SolverError, SpecError
 from . import StudyOutput, StudyType, register_study
 
@@ -238,6 +239,7 @@ def random_starts(o: dict, problem, index: int) -> dict:
     shape = 10 * s**3 - 15 * s**4 + 6 * s**5
     out = {}
     for k in range(int(o["optimum_random_starts"])):
+        _interrupt.check()
         q = q0 + shape * (rng.uniform(lo, hi) - q0)
         out[f"random{k}"] = (np.hstack([q, np.gradient(q, problem.dt, axis=0)]), np.zeros((problem.steps, 2)))
     return out
@@ -336,6 +338,7 @@ def _check_joint_ranges(o: dict) -> None:
                             f"joint range {deg(r)} (set study.joint_limits: false to drop the ranges)")
     start = 0.5 * np.array([math.cos(q1) + math.cos(q1 + q2), math.sin(q1) + math.sin(q1 + q2)])
     for i in range(int(o["targets"])):
+        _interrupt.check()
         a = 2 * math.pi * i / o["targets"]
         qt = two_link_ik(start + o["target_distance"] * np.array([math.cos(a), math.sin(a)]))
         for name, q, r in (("q1", qt[0], rng[0]), ("q2", qt[1], rng[1])):

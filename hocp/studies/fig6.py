@@ -176,6 +176,7 @@ def _v_reproducing(ll, problem, U) -> np.ndarray:
     Gp = np.linalg.pinv(G)
     vs = np.zeros((problem.steps, ll.n_v))
     for k in range(problem.steps):
+        _interrupt.check()
         X = ll.evaluate(np.zeros(ll.n_v), x)[0]
         vs[k] = Gp @ (X @ np.asarray(U)[min(k, len(U) - 1)])
         x = F(x, ll.step(vs[k], x).u, problem.p)[0].ravel()

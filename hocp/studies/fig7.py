@@ -71,6 +71,7 @@ import time
 
 import numpy as np
 
+from .. import _interrupt
 from ..errors import SpecError
 from . import StudyOutput, StudyType, executor_or_serial, register_study
 
@@ -116,6 +117,7 @@ def converged_lqr_gain(Ad, Bd, Q, R, *, tol: float = 1e-12, chunk: int = 500,
     n = Ad.shape[0]
     P, L_prev, steps = np.zeros((n, n)), None, 0
     while steps < max_steps:
+        _interrupt.check()
         sol = tvlqr(Ad, Bd, 2.0 * Q, 2.0 * R, P, N=chunk)   # tvlqr charges 1/2 x^T Q x
         P, L = sol.P[0], sol.K[0]
         steps += chunk
@@ -177,6 +179,7 @@ def expected_moments(lin: dict, L, x0, targets, sigma: float, R: float) -> dict:
     means[:, 0] = m
     cost = np.zeros(T)
     for k in range(N):
+        _interrupt.check()
         second = S + m[:, :, None] * m[:, None, :]
         Uu = np.einsum("ij,tjk,lk->til", L, second, L)
         du = np.einsum("tii->ti", Uu)
@@ -204,6 +207,7 @@ def simulate_rollouts(lin: dict, L, x0, target, eps: np.ndarray, sigma: float, R
     x = np.tile(np.asarray(x0, float), (n_r, 1))
     X[:, 0] = x
     for k in range(N):
+        _interrupt.check()
         u = x @ L.T
         x = x @ Ad.T + (u * (1.0 + sigma * eps[k])) @ Bd.T
         x[:, STATE["p_star"]] = target[k + 1]

@@ -1,0 +1,128 @@
+"""``hocp run``: check --out, compute, write the run directory whole or not at all."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from . import _interrupt
+from .outdir import OutputDir, OutputMoved
+
+__all__ = ["_run", "_write_outputs", "_versions", "_print_table", "apply_codegen"]
+
+EXIT_OK, EXIT_SPEC, EXIT_SOLVER = 0, 2, 3
+
+
+def _versions() -> dict:
+    import casadi
+    import clarabel
+    import numpy as np
+    from . import __version__
+    return {"hocp": __version__, "casadi": casadi.__version__, "clarabel": clarabel.__version__,
+            "numpy": np.__version__}
+
+
+def _write_outputs(tmp: Path, study, result) -> None:
+    import numpy as np
+    from .results import write_run_extras
+    with open(tmp / "summary.json", "w", encoding="utf-8") as fh:
+        json.dump(result.summary, fh, indent=2, allow_nan=False)
+    write_run_extras(tmp, result)          # results.csv, controllers/*.npz
+    if study.outputs["trajectories"]:
+        np.savez_compressed(tmp / "trajectories.npz", **result.arrays)
+    if study.outputs["figures"]:
+        import matplotlib.pyplot as plt
+        from .plotting import run_figures, save_figure
+        for name, fig in {**result.figures, **run_figures(study, result)}.items():
+            _interrupt.check()
+            save_figure(fig, tmp / name)     # NAME.png and NAME.pdf
+            plt.close(fig)
+
+
+def apply_codegen(study, workers) -> str:
+    """``--codegen``: compile the hierarchy's CasADi Functions to C. Returns a note for the
+    user ('' when nothing to say). A paper study gets the ``_codegen`` option (Figure 6's
+    trajectory optimisers read it, also on Dask workers); a spec's ``design: trajopt``
+    controllers get ``trajopt.codegen`` (in this process: Dask workers rebuild the spec,
+    which cannot ask for C code, and use the VM)."""
+    from ._codegen import compiler
+    if compiler() is None:
+        return "--codegen: no C compiler found (cc, gcc or $CC); using the CasADi VM"
+    if study.paper_study is not None:
+        typ, opts = study.paper_study
+        study.paper_study = (typ, {**opts, "_codegen": True})
+        return "" if typ == "fig6_arm_reaching" else f"--codegen: study {typ} has no compiled path; using the CasADi VM"
+    hits = [c for c in study.controllers if c.options.get("design") == "trajopt"]
+    for c in hits:
+        c.options["trajopt"] = {**(c.options.get("trajopt") or {}), "codegen": True}
+    if not hits:
+        return "--codegen: no controller with design: trajopt; nothing to compile"
+    if workers is not None:
+        return "--codegen: applies in this process only; the Dask workers use the CasADi VM"
+    return ""
+
+
+def _run(args) -> int:
+    import matplotlib
+    matplotlib.use("Agg")      # figures go to files; no screen needed
+    from .cli import _err, load
+    from .parallel import open_executor
+    from .progress import run_progress
+    from .runner import run_study
+    spec_dir = Path(args.spec).resolve().parent
+    dest = OutputDir(args.out, force=args.force, spec=args.spec, marker="summary.json", what="run")
+    dest.check()                           # before the spec is even built: exit 2 at once
+    study = load(args)
+    if args.codegen:
+        note = apply_codegen(study, args.workers)
+        if note:
+            _err(note)
+    bar = run_progress(study, quiet=args.quiet)
+    try:
+        with open_executor(args.workers, args.scheduler) as ex:
+            result = run_study(study, progress=bar, executor=ex, save_controllers=args.save_controllers,
+                               base_dir=spec_dir)
+        _interrupt.check()     # an interrupt a solver swallowed still stops the run
+    finally:
+        bar.close()
+    result.summary.update({"versions": _versions(), "seed": study.noise["seed"],
+                           "spec": json.loads(json.dumps(study.spec, default=str)),
+                           "spec_dir": str(spec_dir)})
+    args.exit_code = EXIT_SOLVER if result.failed else EXIT_OK
+    try:
+        written = dest.write(lambda tmp: _write_outputs(tmp, study, result), final=True)
+    except OutputMoved as exc:
+        _err(f"spec error: {exc}")
+        return EXIT_SPEC
+    except OSError as exc:
+        from .errors import SpecError
+        raise SpecError("--out", f"cannot write {args.out}: {exc.strerror or exc}") from None
+    if _interrupt.requested():
+        _err(f"an interrupt arrived while the results were moved into place; they were written "
+             f"completely to {written}")
+    if not args.quiet:
+        _print_table(result.summary)
+    if result.failed:
+        _err(f"a solver failed; results written to {written} marked failed")
+        return EXIT_SOLVER
+    return EXIT_OK
+
+
+#: ``hocp run`` notes a controller whose low-level X came closer than this to singular
+SINGULAR_NOTE = 1e-2
+
+
+def _print_table(summary: dict) -> None:
+    from .results import PRINTED, format_rows, reference_label, summary_rows
+    rows = summary_rows(summary)
+    if not rows:
+        study = summary.get("study", {})
+        print(f"study {summary.get('study_type')}: " + ", ".join(f"{k}" for k in study))
+        return
+    print(format_rows(rows, None if summary.get("study_type") else PRINTED, reference_label(summary)))
+    for label, e in summary.get("controllers", {}).items():
+        ratio = (e.get("lowlevel") or {}).get("min_singular_ratio")
+        if ratio is not None and ratio < SINGULAR_NOTE:
+            print(f"note: {label}: the low-level constraint H B came within sigma_min / sigma_max = "
+                  f"{ratio:.2g} of singular (a task singularity); u(v, x) is ill-conditioned there")
+    sys.stdout.flush()

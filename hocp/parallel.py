@@ -199,14 +199,20 @@ class DaskExecutor(Executor):
             raise SpecError("--workers", f"expected a number of worker processes >= 1, found {workers!r}")
         self.workers = int(workers)
         try:
-            self.cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                    host="127.0.0.1", dashboard_address=None,
-                                                    silence_logs=logging.ERROR)
+            # an interrupt during the start-up (a few seconds) waits for it to finish, so
+            # that the cluster can be shut down whole: no orphaned worker processes
+            with _interrupt.deferred():
+                self.cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                        host="127.0.0.1", dashboard_address=None,
+                                                        silence_logs=logging.ERROR)
+                self.client = distributed.Client(self.cluster)
         except (RuntimeError, OSError, TimeoutError) as exc:
             raise SpecError("--workers", f"cannot start a local Dask cluster of {self.workers} worker(s) ({exc}); "
                             "in a Python script, start it under `if __name__ == \"__main__\":` (the "
                             "workers are new processes that import the script)") from None
-        self.client = distributed.Client(self.cluster)
+        if _interrupt.requested():
+            self.close(timeout=2)
+            _interrupt.check()
 
     def map(self, fn, items, *, context=None, names=None, progress=None, weights=None,
             on_result=None) -> list:
@@ -245,13 +251,23 @@ class DaskExecutor(Executor):
             self._scattered[key] = self.client.scatter([context], broadcast=True, hash=False)[0]
         return self._scattered[key]
 
-    def close(self) -> None:
+    def close(self, timeout: float | None = None) -> None:
+        """Close the client and a local cluster (``timeout`` seconds each: after an
+        interrupt the CLI does not wait for running units; it ends the workers)."""
         self._scattered.clear()
+        kw = {} if timeout is None else {"timeout": timeout}
         try:
-            self.client.close()
+            self.client.close(**kw)
+        except Exception:  # noqa: BLE001 - closing after an interrupt: the cluster goes next
+            if timeout is None:
+                raise
         finally:
             if self.cluster is not None:
-                self.cluster.close()
+                try:
+                    self.cluster.close(**kw)
+                except Exception:  # noqa: BLE001
+                    if timeout is None:
+                        raise
 
     def __repr__(self) -> str:
         where = self.client.scheduler.address if self.client.scheduler else "?"
@@ -266,5 +282,10 @@ def open_executor(workers: int | None = None, scheduler: str | None = None) -> I
     ex: Executor = SerialExecutor() if workers is None and scheduler is None else DaskExecutor(workers, scheduler)
     try:
         yield ex
-    finally:
-        ex.close()
+    except BaseException as exc:
+        if isinstance(ex, DaskExecutor) and _interrupt.is_interrupt(exc):
+            ex.close(timeout=2)            # interrupted: do not wait for the running units
+        else:
+            ex.close()
+        raise
+    ex.close()

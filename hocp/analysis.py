@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _interrupt
 from .simulate import Rollouts
 
 __all__ = ["ucm_variance", "gap", "gain_synergies", "cosine"]
@@ -26,6 +27,7 @@ def ucm_variance(ro: Rollouts, H, *, states=None) -> dict[str, np.ndarray]:
     idx = np.arange(ro.x.shape[2]) if states is None else np.asarray(states)
     task_v, red_v = [], []
     for k in range(ro.x.shape[1]):
+        _interrupt.check()
         xs = ro.x[:, k, :]
         Hk = H(xs.mean(axis=0)) if callable(H) else np.asarray(H, float)
         Hk = np.atleast_2d(Hk)[:, idx]

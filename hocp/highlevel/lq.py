@@ -5,6 +5,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from .. import _interrupt
 from ..controllers import HierarchicalController
 from ..errors import DimensionError, HocpError
 from ..lowlevel import LowLevelController
@@ -37,6 +38,7 @@ def quadratic_cost_on_y(problem: Problem, times: np.ndarray, y0: np.ndarray):
     ft = ca.Function("ty2", [y, p], [Ht, gt])
     Q, q = [], []
     for tk in times:
+        _interrupt.check()
         H_, g_ = (np.array(v, float) for v in fq(tk, y0, problem.p))
         Q.append(problem.dt * H_)
         q.append(problem.dt * (g_.reshape(-1) - H_ @ y0))

@@ -10,7 +10,7 @@ import os
 import sys
 
 
-def reap_children(timeout: float = 5.0) -> None:
+def reap_children(timeout: float = 3.0) -> None:
     """End the processes this one started and left behind (Dask workers and nannies of an
     interrupted cluster start-up): SIGTERM, then SIGKILL after ``timeout`` seconds."""
     try:
@@ -34,22 +34,25 @@ def reap_children(timeout: float = 5.0) -> None:
             pass
 
 
-def finish(code: int) -> int:
-    """After an interrupt (130) exit at once with 130: no stray worker process, and no
-    exit by SIGINT that CPython chooses when an import saw the KeyboardInterrupt; otherwise
-    return ``code`` for ``sys.exit``."""
-    if code != 130:
-        return code
-    reap_children()
+def finish(code: int) -> None:
+    """End the process with ``code`` once the outcome is decided: streams flushed, worker
+    processes of an interrupted run ended, and no interpreter shutdown for a late signal to
+    land in (CPython restores the default handlers there, so a Ctrl-C then would turn the
+    decided exit code into death by SIGINT - and an import that saw a KeyboardInterrupt makes
+    CPython exit by SIGINT too)."""
+    if code == 130:
+        reap_children()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
         except (OSError, ValueError, AttributeError):
             pass
-    os._exit(130)
+    os._exit(code if isinstance(code, int) and 0 <= code < 256 else 1)
 
 
 def entry(argv: list[str] | None = None) -> int:
+    """The command with the handlers installed first; returns the exit code (:func:`run`
+    then ends the process with it)."""
     from hocp import _interrupt
     _interrupt.install_cli()
     code = 130
@@ -63,12 +66,12 @@ def entry(argv: list[str] | None = None) -> int:
             raise
         print("hocp: interrupted; no output written", file=sys.stderr)
     _interrupt.hold()          # the outcome is decided: a late signal changes nothing
-    return finish(code)
+    return code
 
 
 def run() -> None:
-    """The console script: ``hocp ...``."""
-    sys.exit(entry())
+    """The console script ``hocp ...``: runs the command and ends the process."""
+    finish(entry())
 
 
 if __name__ == "__main__":

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import signal
 import threading
-from contextlib import contextmanager
 
 __all__ = ["check", "requested", "reset", "guard", "deferred", "install_cli", "uninstall_cli",
            "is_interrupt", "hold", "terminate"]
@@ -128,41 +127,50 @@ def hold() -> None:
     _deferred += 1
 
 
-@contextmanager
-def deferred():
-    """A critical section: a signal arriving inside it raises nothing (it is recorded; look
-    at :func:`requested` afterwards). In library mode the recording handler is installed
-    for SIGINT for the section's duration and a recorded interrupt is raised at its end."""
-    global _deferred
-    own = _main_thread() and not _cli and signal.getsignal(signal.SIGINT) is not _record
-    previous = signal.getsignal(signal.SIGINT) if own else None
-    _deferred += 1
-    try:
-        if own:
+class deferred:
+    """A critical section (``with deferred(): ...``): a signal arriving inside it raises
+    nothing (it is recorded; look at :func:`requested` afterwards). In library mode the
+    recording handler is installed for SIGINT for the section's duration and a recorded
+    interrupt is raised at its end. (A class, not contextlib: this module is imported in
+    the command's first milliseconds.)"""
+
+    def __enter__(self):
+        global _deferred
+        self.own = _main_thread() and not _cli and signal.getsignal(signal.SIGINT) is not _record
+        self.previous = signal.getsignal(signal.SIGINT) if self.own else None
+        _deferred += 1
+        if self.own:
             signal.signal(signal.SIGINT, _record)
-        yield
-    finally:
-        if own:
-            signal.signal(signal.SIGINT, previous)
+        return self
+
+    def __exit__(self, typ, exc, tb):
+        global _deferred
+        if self.own:
+            signal.signal(signal.SIGINT, self.previous)
         _deferred -= 1
-    if own:
-        check()
+        if self.own and typ is None:
+            check()
+        return False
 
 
-@contextmanager
-def guard():
-    """Run a CasADi solve so that an interrupt during it is raised after it returns."""
-    own = _main_thread() and signal.getsignal(signal.SIGINT) is not _record
-    previous = signal.getsignal(signal.SIGINT) if own else None
-    if own:
-        signal.signal(signal.SIGINT, _record)
-    try:
-        yield
-    except KeyboardInterrupt:       # it got out by itself: nothing left to re-raise later
-        if not _cli:
-            reset()
-        raise
-    finally:
-        if own:
-            signal.signal(signal.SIGINT, previous)
-    check()
+class guard:
+    """Run a CasADi solve (``with guard(): ...``) so that an interrupt during it is raised
+    after it returns."""
+
+    def __enter__(self):
+        self.own = _main_thread() and signal.getsignal(signal.SIGINT) is not _record
+        self.previous = signal.getsignal(signal.SIGINT) if self.own else None
+        if self.own:
+            signal.signal(signal.SIGINT, _record)
+        return self
+
+    def __exit__(self, typ, exc, tb):
+        if self.own:
+            signal.signal(signal.SIGINT, self.previous)
+        if typ is not None and issubclass(typ, KeyboardInterrupt):
+            if not _cli:        # it got out by itself: nothing left to re-raise later
+                reset()
+            return False
+        if typ is None:
+            check()
+        return False

@@ -217,9 +217,9 @@ def _interrupted_message(args) -> str:
 def main(argv: list[str] | None = None, *, _installed: bool = False) -> int:
     """The ``hocp`` command (``argv`` without the program name); returns the exit code.
     Called in process, it installs the interrupt handlers for its duration only."""
-    if argv is None and not _installed:      # an old console script: hocp.cli:main
-        from .__main__ import entry
-        return entry()
+    if argv is None and not _installed:      # an old console script (hocp.cli:main)
+        from .__main__ import run
+        run()
     if not _installed:
         _interrupt.install_cli()
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -265,5 +265,5 @@ def main(argv: list[str] | None = None, *, _installed: bool = False) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    from hocp.__main__ import entry
-    sys.exit(entry())
+    from hocp.__main__ import run as _run_command
+    _run_command()

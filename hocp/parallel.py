@@ -211,7 +211,7 @@ class DaskExecutor(Executor):
                             "in a Python script, start it under `if __name__ == \"__main__\":` (the "
                             "workers are new processes that import the script)") from None
         if _interrupt.requested():
-            self.close(timeout=2)
+            self.close(timeout=1)
             _interrupt.check()
 
     def map(self, fn, items, *, context=None, names=None, progress=None, weights=None,
@@ -284,7 +284,7 @@ def open_executor(workers: int | None = None, scheduler: str | None = None) -> I
         yield ex
     except BaseException as exc:
         if isinstance(ex, DaskExecutor) and _interrupt.is_interrupt(exc):
-            ex.close(timeout=2)            # interrupted: do not wait for the running units
+            ex.close(timeout=1)            # interrupted: do not wait for the running units
         else:
             ex.close()
         raise

@@ -14,6 +14,19 @@ import types
 
 __version__ = "0.1.0"
 
+#: signals that arrived while the ``hocp`` command was starting (hocp/__main__.py)
+_EARLY: list = []
+
+
+def _early_signal(signum, frame) -> None:
+    _EARLY.append(signum)
+
+
+if sys.argv[:1] == ["-m"]:      # `python -m hocp ...` is resolving its target: the command
+    import signal               # starts here; record a signal until hocp._interrupt takes over
+    for _s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_s, _early_signal)
+
 #: submodule -> the public names it provides
 _EXPORTS = {
     "analysis": ("cosine", "gain_synergies", "gap", "ucm_variance"),

@@ -7,7 +7,15 @@ ends like any other: exit 130, "interrupted; no output written", no traceback.
 from __future__ import annotations
 
 import os
+import signal
 import sys
+
+import hocp
+
+_COMMAND = __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") == "hocp"
+if _COMMAND and signal.getsignal(signal.SIGINT) is not hocp._early_signal:
+    for _s in (signal.SIGINT, signal.SIGTERM):      # the console script: record a signal
+        signal.signal(_s, hocp._early_signal)       # until hocp._interrupt takes over
 
 
 def reap_children(timeout: float = 3.0) -> None:
@@ -53,19 +61,22 @@ def finish(code: int) -> None:
 def entry(argv: list[str] | None = None) -> int:
     """The command with the handlers installed first; returns the exit code (:func:`run`
     then ends the process with it)."""
-    from hocp import _interrupt
-    _interrupt.install_cli()
     code = 130
+    _interrupt = None
     try:
+        from hocp import _interrupt
+        _interrupt.install_cli()
+        _interrupt.check()         # a signal while the command was starting
         from hocp.cli import main
         code = main(argv, _installed=True)
     except KeyboardInterrupt:
         print("hocp: interrupted; no output written", file=sys.stderr)
     except BaseException as exc:  # noqa: BLE001 - an import failing under an interrupt
-        if isinstance(exc, SystemExit) or not _interrupt.is_interrupt(exc):
+        if isinstance(exc, SystemExit) or _interrupt is None or not _interrupt.is_interrupt(exc):
             raise
         print("hocp: interrupted; no output written", file=sys.stderr)
-    _interrupt.hold()          # the outcome is decided: a late signal changes nothing
+    if _interrupt is not None:
+        _interrupt.hold()          # the outcome is decided: a late signal changes nothing
     return code
 
 

@@ -106,6 +106,10 @@ def install_cli() -> None:
     reset()
     for s in SIGNALS:
         signal.signal(s, _record)
+    import hocp
+    if hocp._EARLY:             # arrived while the command was starting: the next check raises
+        global _requested, _raised
+        _requested = _raised = True
 
 
 def uninstall_cli() -> None:

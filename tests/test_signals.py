@@ -46,13 +46,15 @@ def finish(proc, timeout=30):
 
 
 def interrupted_cleanly(tmp_path, code, err, sig, *, first_instant=False):
-    assert "Traceback" not in err and "Error" not in err, err
     assert not [p for p in tmp_path.iterdir()], [p.name for p in tmp_path.iterdir()]
-    if first_instant and code == -sig:
-        # the signal came before the interpreter ran hocp's first line (its start-up,
-        # ~40-60 ms after exec here): the kernel's default action, nothing written or printed
-        assert err == ""
+    if first_instant and code != 130:
+        # the signal came before the interpreter ran hocp's first line (its own start-up,
+        # `site` and the .pth files, ~40-60 ms after exec on a loaded machine): Python's or
+        # the kernel's default (killed by the signal, or a KeyboardInterrupt in `site`);
+        # nothing of hocp ran, so nothing was written
+        assert code in (-sig, 1) and "hocp" not in err.replace("__editable___hocp", ""), (code, err)
         return
+    assert "Traceback" not in err and "Error" not in err, err
     assert code == 130, (code, err)
     assert err.strip().splitlines()[-1] == f"hocp: {MESSAGE}", err
 
@@ -190,3 +192,26 @@ def test_closed_pipe_is_quiet(argv):
         r = subprocess.run(f"{sys.executable} -m hocp list | head -1", shell=True, capture_output=True,
                            text=True, env=_env(), cwd=str(ROOT), timeout=60)
         assert len(r.stdout.splitlines()) == 1 and r.stderr == ""
+
+
+@pytest.mark.slow
+def test_signals_around_the_end_of_a_run_are_consistent(tmp_path):
+    """Signals every 0.1 s across the end of a short run: each outcome is either 130 with
+    nothing written or 0 with the complete results - never a mixture, never death by signal."""
+    outcomes = set()
+    for i in range(30):
+        case = tmp_path / f"c{i}"
+        case.mkdir()
+        out = case / "o"
+        proc = spawn(["run", PM, "--out", out, "--quiet", "--set", "noise.rollouts=3", "--set", "horizon.steps=30",
+                      "--set", "controllers=[{type: hierarchical, label: h}]"])
+        time.sleep(1.0 + 0.1 * i)
+        proc.send_signal(signal.SIGINT if i % 2 else signal.SIGTERM)
+        code, _, err = finish(proc)
+        assert "Traceback" not in err
+        if code == 130:
+            assert list(case.iterdir()) == [] and MESSAGE in err
+        else:
+            assert code == 0 and [p.name for p in case.iterdir()] == ["o"] and (out / "summary.json").is_file()
+        outcomes.add(code)
+    assert outcomes <= {0, 130}

@@ -68,6 +68,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .. import _interrupt
 from .._fast import FastFunction
 from ..controllers import HierarchicalController
 from ..errors import DimensionError, HocpError, SolverError
@@ -277,6 +278,7 @@ class HighLevelTrajOpt:
         x = self.problem.x0.copy()
         F, p = FastFunction(self.problem.F), self.plant.p
         for k in range(self.N):
+            _interrupt.check()
             try:
                 u = self.lowlevel.step(v0[k], x).u
             except SolverError as exc:
@@ -310,6 +312,7 @@ class HighLevelTrajOpt:
 
     def _backward_regularized(self, D, mu, noise_sigma: float = 0.0):
         while mu <= self.mu_max:
+            _interrupt.check()
             out = self.backward(D, mu, noise_sigma)
             if out is not None:
                 return out, mu
@@ -361,6 +364,7 @@ class HighLevelTrajOpt:
         D = self._derivatives(tr, s)
         self.last_failed_trial = self._derivative_failure = None
         while True:
+            _interrupt.check()
             bad = _nonfinite_step(D)
             if bad is not None:
                 return tr, D, None, mu, "error", self._derivative_message(tr, bad, "the trajectory"), it

@@ -1,7 +1,7 @@
 """The ``hocp`` command: run, show, validate, list, sweep.
 
 Exit codes: 0 success, 2 bad spec or usage (a ``SpecError`` naming the key path or the
-option), 3 a solver failed (results are still written, marked ``"failed": true``), 130
+option), 3 a solver failed or a result failed its checks (results are still written, marked ``"failed": true``), 130
 interrupted (SIGINT or SIGTERM at any moment: nothing is written; :mod:`hocp._interrupt`),
 1 an unexpected internal error. No traceback unless ``--debug``. Output directories follow
 :mod:`hocp.outdir`. Output into a closed pipe (``hocp list | head -1``) ends quietly.

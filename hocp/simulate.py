@@ -244,6 +244,8 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
 
 def _bad_signal(x: np.ndarray, u: np.ndarray, plant) -> tuple[str, float] | None:
     """(name, value) of the first non-finite or blown-up (|.| > BLOWUP) control or state."""
+    if _ok(u) and _ok(x):          # the common case, cheaply (NaN fails the comparison)
+        return None
     for names, vals in ((plant.sym.controls, u), (plant.sym.states, x)):    # the cause first
         bad = ~np.isfinite(vals) | (np.abs(np.nan_to_num(vals, nan=0.0)) > BLOWUP)
         if bad.any():
@@ -267,7 +269,15 @@ def _stop(X, U, UA, r: int, k: int, divergence: list, problem: Problem, signal, 
                        "value": value, "reason": reason, "kind": kind})
 
 
+def _ok(vals: np.ndarray) -> bool:
+    """All entries finite and within BLOWUP (a NaN fails the comparison)."""
+    m = np.abs(vals).max(initial=0.0)
+    return bool(m <= BLOWUP)
+
+
 def _first_bad(vals: np.ndarray) -> int | None:
+    if _ok(vals):
+        return None
     bad = ~np.isfinite(vals) | (np.abs(np.nan_to_num(vals, nan=0.0)) > BLOWUP)
     return int(np.argwhere(bad)[0][0]) if bad.any() else None
 

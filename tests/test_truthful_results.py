@@ -82,8 +82,6 @@ BLOWS_UP_ANYWAY = {"states": ["p", "v", "w"], "controls": ["f"], "params": {"mas
 EXP_GROWTH = {**BLOWS_UP_ANYWAY, "a": ["v", 0, "30 * w"]}                      # w = e^(30 t)
 
 DESIGN_FAILURES = {
-    # the reduced LQ needs the terminal cost on y: HocpError from design_reduced_lq
-    "lq_terminal_on_states": (spec(cost_terminal="100 * (p - target)**2"), "hier", "HocpError"),
     # R(x_target) < 0: tvlqr raises SolverError in the state LQ design
     "state_lq_indefinite": (spec(cost_R="0.01 - p"), "slq", "SolverError"),
     # the initial rollout of trajopt diverges: HocpError naming the step
@@ -91,12 +89,19 @@ DESIGN_FAILURES = {
         {"type": "hierarchical", "label": "tj", "design": "trajopt"},
         {"type": "state_lq", "label": "slq", "x_target": [1.0, 0.0, 0.0]}]), "tj", "initial rollout diverged at step"),
     # the fitted model's data controller failed: the fit fails, not the run
-    "fit_on_failed_data": (spec(cost_terminal="100 * (p - target)**2", controllers=[
-        {"type": "hierarchical", "label": "hier", "R_v": [[1.0]]},
+    "fit_on_failed_data": (spec(cost_R="0.01 - p", controllers=[
+        {"type": "state_lq", "label": "slq", "x_target": [1.0, 0.0]},
         {"type": "hierarchical", "label": "adapted", "design": "trajopt",
-         "model": {"fitted": {"v_tilde": ["f"], "data": "hier"}}},
-        {"type": "state_lq", "label": "slq", "x_target": [1.0, 0.0]}]), "adapted", "no rollouts to fit on"),
+         "model": {"fitted": {"v_tilde": ["f"], "data": "slq"}}},
+        {"type": "hierarchical", "label": "hier", "R_v": [[1.0]]}]), "adapted", "no rollouts to fit on"),
 }
+
+
+def test_a_design_the_spec_cannot_support_is_refused_before_computing():
+    """The reduced LQ with the terminal cost on the states (once a HocpError from
+    design_reduced_lq after the other controllers had run) is a SpecError at validation."""
+    with pytest.raises(hocp.SpecError, match="cost.terminal.*design: lq"):
+        build_study(spec(cost_terminal="100 * (p - target)**2"), None)
 
 
 @pytest.mark.parametrize("case", sorted(DESIGN_FAILURES))

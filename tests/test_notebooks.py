@@ -1,7 +1,7 @@
 """Every notebook runs top to bottom on a fresh install (nbclient), is stored without
 outputs, and uses the public API only. Notebooks carry their own assertions against the
 numbers they interpret (and against docs/reproduction.md where they reproduce the paper).
-Notebooks marked slow in SLOW are skipped by ``-m "not slow"``."""
+Notebooks marked slow in SLOW are deselected by default (pyproject addopts; ``-m slow`` runs them)."""
 import json
 import re
 from pathlib import Path

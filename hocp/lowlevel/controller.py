@@ -121,7 +121,6 @@ class LowLevelController:
         self.p = problem.p
         x_ref = problem.x0 if x_ref is None else np.asarray(x_ref, float)
         self.derivation = Derivation(task, problem.dt, x_ref=x_ref, p_ref=self.p)
-        self.report = self.derivation.compatibility(x_ref, self.p, predictive)
         self.rows = self._kept_rows(x_ref)
         self.report = self.derivation.compatibility(x_ref, self.p, predictive, rows=self.rows)
         self.recruitment, self.activations = self._recruitment(recruitment, x_ref)

@@ -20,7 +20,7 @@ from .model import Problem
 from .optimal.nlp import OK_STATUSES
 from .parallel import SerialExecutor
 from .progress import as_progress
-from .simulate import Rollouts, simulate
+from .simulate import Rollouts, describe_state, simulate
 from .spec.loader import ControllerSpec, Study, noise_aware_sigma
 
 __all__ = ["run_study", "StudyResult", "FAILED_STATUSES", "OK_STATUSES"]
@@ -183,24 +183,21 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
         rng = np.random.default_rng(nz["seed"] + 7919 * ti)   # common random numbers across controllers
         noisy = simulate(problem, ctrl, sigma=nz["sigma"], rollouts=nz["rollouts"], rng=rng,
                          clip=nz["clip"], label=spec.label, progress=progress, on_diverge="record")
-        _noisy_entry(entry, noisy, study, ti, main_problem, warnings)
+        all_bad = _noisy_entry(entry, noisy, study, ti, main_problem, warnings)
+    else:
+        all_bad = None
     _verdict(entry, det, problem, main_problem, study.y_target[ti], spec.label, warnings)
-    all_bad = entry.pop("_all_noisy_diverged", None)
-    if all_bad:
-        msg = f"{spec.label!r}: {all_bad}"
-        if entry["status"] not in FAILED_STATUSES:
-            entry["status"] = "diverged"
-            entry["message"] = _join(msg, entry["message"] and f"solver: {entry['message']}")
-        else:
-            entry["message"] = _join(entry["message"], msg)
+    if all_bad:                # no noisy number at all: the entry cannot stay ok
+        _apply_verdict(entry, ("diverged", f"{spec.label!r}: {all_bad}"))
     if warnings:
         entry["warnings"] = warnings
     entry["failed"] = entry["status"] in FAILED_STATUSES
     return entry, det, noisy
 
 
-def _noisy_entry(entry: dict, noisy: Rollouts, study: Study, ti: int, main_problem, warnings: list) -> None:
-    """The Monte Carlo numbers, over the rollouts that did not diverge (how many did is kept)."""
+def _noisy_entry(entry: dict, noisy: Rollouts, study: Study, ti: int, main_problem, warnings: list) -> str | None:
+    """The Monte Carlo numbers, over the rollouts that did not diverge (how many did is kept).
+    Returns a message when every rollout diverged, else None."""
     s = noisy.summary()
     entry["noisy"] = {k: s[k] for k in ("cost_total", "cost_state", "cost_control", "cost_terminal",
                                         "cost_total_std", "rollouts", "sigma")}
@@ -216,9 +213,8 @@ def _noisy_entry(entry: dict, noisy: Rollouts, study: Study, ti: int, main_probl
         warnings.append(f"{n_bad} of {noisy.n_rollouts} noisy rollouts diverged (first: rollout "
                         f"{first['rollout']}: {first['reason']}); the noisy statistics are over the "
                         f"{noisy.n_rollouts - n_bad} finite ones")
-    if good is None:           # no noisy number at all: the entry cannot stay ok (after _verdict)
-        entry["_all_noisy_diverged"] = f"every noisy rollout diverged (first: {noisy.divergence[0]['reason']})"
-        return
+    if good is None:
+        return f"every noisy rollout diverged (first: {noisy.divergence[0]['reason']})"
     if study.analysis["ucm"]:
         H = _H_function(main_problem)
         var = ucm_variance(good, H)
@@ -226,6 +222,7 @@ def _noisy_entry(entry: dict, noisy: Rollouts, study: Study, ti: int, main_probl
         entry["var_redundant"] = float(var["redundant"][-1])
         entry["var_task_mean"] = float(var["task"].mean())
         entry["var_redundant_mean"] = float(var["redundant"].mean())
+    return None
 
 
 def _lowlevel_counts(entry: dict, det: Rollouts, warnings: list) -> None:
@@ -279,11 +276,19 @@ def _verdict(entry: dict, det: Rollouts, problem: Problem, main_problem: Problem
     if entry["cost_total"] is not None and np.isfinite(entry["cost_total"]) and entry["cost_total"] < 0:
         warnings.append(f"the total cost {entry['cost_total']:.6g} is negative (q or the terminal cost take "
                         "negative values); gaps to the optimum are not meaningful ratios")
-    if verdict is not None and entry["status"] not in FAILED_STATUSES:
-        entry["status"] = verdict[0]
-        entry["message"] = _join(verdict[1], entry["message"] and f"solver: {entry['message']}")
-    elif verdict is not None:
-        entry["message"] = _join(entry["message"], verdict[1])
+    if verdict is not None:
+        _apply_verdict(entry, verdict)
+
+
+def _apply_verdict(entry: dict, verdict: tuple[str, str]) -> None:
+    """A failed check sets the status of an entry that was ok (the solver's message kept after
+    it), and is appended to the message of one that had already failed."""
+    status, why = verdict
+    if entry["status"] not in FAILED_STATUSES:
+        entry["status"] = status
+        entry["message"] = _join(why, entry["message"] and f"solver: {entry['message']}")
+    else:
+        entry["message"] = _join(entry["message"], why)
 
 
 def _indefinite_R(det: Rollouts, problem: Problem, label: str):
@@ -300,7 +305,7 @@ def _indefinite_R(det: Rollouts, problem: Problem, label: str):
     if not np.isfinite(Rs).all():
         k = int(np.argmax(~np.isfinite(Rs).reshape(N, -1).any(axis=1)))
         return ("non_finite", f"{label!r}: R(x) is not finite at step {k} (t = {k * problem.dt:g}; "
-                              f"{_state_text(problem, x[k])})")
+                              f"{describe_state(problem.plant.sym.states, x[k])})")
     Rsym = 0.5 * (Rs + Rs.transpose(0, 2, 1))
     eig = np.linalg.eigvalsh(Rsym)[:, 0]
     scale = np.abs(Rsym).max(axis=(1, 2)) + 1e-300
@@ -310,12 +315,8 @@ def _indefinite_R(det: Rollouts, problem: Problem, label: str):
     k = int(np.argmax(bad))
     return ("indefinite_cost", f"{label!r}: R(x) is not positive definite along the rollout (from step {k}, "
                                f"t = {k * problem.dt:g}: smallest eigenvalue {eig[k]:.3g} at "
-                               f"{_state_text(problem, x[k])}; {int(bad.sum())} of {N} steps): the control "
+                               f"{describe_state(problem.plant.sym.states, x[k])}; {int(bad.sum())} of {N} steps): the control "
                                f"cost is unbounded below there (cost_control = {det.cost_control[0]:.6g})")
-
-
-def _state_text(problem: Problem, x) -> str:
-    return ", ".join(f"{n} = {v:.3g}" for n, v in zip(problem.plant.sym.states, x))
 
 
 #: ``unreached``: an output's final error is at least this fraction of its initial one ...

@@ -189,7 +189,7 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
                     if not record:
                         raise SolverError(f"simulation of {name!r}, rollout {r}, step {k} "
                                           f"(t = {k * problem.dt:g}, max |x| = {np.abs(x).max():.3g}): {exc}") from None
-                    state = ", ".join(f"{n} = {v:.3g}" for n, v in zip(plant.sym.states, x))
+                    state = describe_state(plant.sym.states, x)
                     _stop(X, U, UA, r, k, divergence, problem, None, None,
                           f"the controller failed at step {k} (t = {k * problem.dt:g}; {state}): "
                           f"{type(exc).__name__}: {exc}")
@@ -242,14 +242,16 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
                     fallback_steps=fb_steps)
 
 
+def describe_state(names, x) -> str:
+    """``"q1 = 0.3, q2 = 1.2, ..."``: a state named in a message (divergence, failed steps)."""
+    return ", ".join(f"{n} = {v:.3g}" for n, v in zip(names, x))
+
+
 def _bad_signal(x: np.ndarray, u: np.ndarray, plant) -> tuple[str, float] | None:
     """(name, value) of the first non-finite or blown-up (|.| > BLOWUP) control or state."""
-    if _ok(u) and _ok(x):          # the common case, cheaply (NaN fails the comparison)
-        return None
     for names, vals in ((plant.sym.controls, u), (plant.sym.states, x)):    # the cause first
-        bad = ~np.isfinite(vals) | (np.abs(np.nan_to_num(vals, nan=0.0)) > BLOWUP)
-        if bad.any():
-            i = int(np.argmax(bad))
+        i = first_bad(vals)
+        if i is not None:
             return names[i], float(vals[i])
     return None
 
@@ -269,17 +271,13 @@ def _stop(X, U, UA, r: int, k: int, divergence: list, problem: Problem, signal, 
                        "value": value, "reason": reason, "kind": kind})
 
 
-def _ok(vals: np.ndarray) -> bool:
-    """All entries finite and within BLOWUP (a NaN fails the comparison)."""
-    m = np.abs(vals).max(initial=0.0)
-    return bool(m <= BLOWUP)
-
-
-def _first_bad(vals: np.ndarray) -> int | None:
-    if _ok(vals):
+def first_bad(vals: np.ndarray) -> int | None:
+    """Index (along the first axis) of the first non-finite or blown-up entry, or None. The
+    common all-good case is one max (a NaN fails the comparison): this runs at every step."""
+    if np.abs(vals).max(initial=0.0) <= BLOWUP:
         return None
-    bad = ~np.isfinite(vals) | (np.abs(np.nan_to_num(vals, nan=0.0)) > BLOWUP)
-    return int(np.argwhere(bad)[0][0]) if bad.any() else None
+    bad = ~(np.abs(vals) <= BLOWUP)            # NaN and +-inf included
+    return int(np.argwhere(bad)[0][0])
 
 
 def _check_outputs_and_costs(problem: Problem, X, U, Y, costs, divergence: list) -> None:
@@ -294,14 +292,14 @@ def _check_outputs_and_costs(problem: Problem, X, U, Y, costs, divergence: list)
         if r in done:
             continue
         found = None
-        k = _first_bad(Y[r])
+        k = first_bad(Y[r])
         if k is not None:
-            j = int(np.argmax(~np.isfinite(Y[r, k]) | (np.abs(np.nan_to_num(Y[r, k])) > BLOWUP)))
+            j = first_bad(Y[r, k])
             found = (k, outs[j], float(Y[r, k, j]), "output")
         elif not all(np.isfinite(c[r]) and abs(c[r]) <= BLOWUP for c in costs):
             q = np.array(qm(problem.times[:-1].reshape(1, -1), X[r, :-1].T, P), float).ravel()
             rr = np.array(rm(X[r, :-1].T, U[r].T, P), float).ravel()
-            kq, kr = _first_bad(q), _first_bad(rr)
+            kq, kr = first_bad(q), first_bad(rr)
             if kq is not None and (kr is None or kq <= kr):
                 found = (kq, "running cost q", float(q[kq] / dt), "cost")
             elif kr is not None:
@@ -311,7 +309,7 @@ def _check_outputs_and_costs(problem: Problem, X, U, Y, costs, divergence: list)
         if found is None:
             continue
         k, sig, val, what = found
-        state = ", ".join(f"{n} = {v:.3g}" for n, v in zip(problem.plant.sym.states, X[r, min(k, N)]))
+        state = describe_state(problem.plant.sym.states, X[r, min(k, N)])
         kind = "non_finite" if not np.isfinite(val) else "blow_up"
         desc = "not finite" if kind == "non_finite" else f"beyond {BLOWUP:g} in magnitude (blow-up)"
         divergence.append({"rollout": r, "step": k, "t": k * dt, "signal": sig, "value": val, "kind": kind,

@@ -74,6 +74,7 @@ from ..controllers import HierarchicalController
 from ..errors import DimensionError, HocpError, SolverError
 from ..lowlevel import LowLevelController
 from ..model import CostBreakdown
+from ..simulate import first_bad, describe_state
 from .augmented import AugmentedPlant, Trajectory
 from .ilqr import ALPHAS, backward_pass
 from .models import AffinePolicy
@@ -208,8 +209,6 @@ class HighLevelTrajOpt:
         """Closed-loop rollout v_k = v_bar_k + alpha k_k + K_k (x_k - x_bar_k); None when the
         state becomes non-finite or blows up (|x| > BLOWUP) or the low level fails (the trial
         is kept in ``last_failed_trial`` to be explained by :meth:`explain_trial`)."""
-        from .. import _interrupt
-        from ..simulate import BLOWUP
         try:
             with np.errstate(all="ignore"):
                 tr = self.plant.rollout(v_bar, x_bar, k_ff, K, alpha, s, warm)
@@ -219,7 +218,7 @@ class HighLevelTrajOpt:
             tr, why = None, f"{type(exc).__name__}: {exc}"
         else:
             why = None
-        if tr is not None and (not np.isfinite(tr.J) or np.abs(tr.x).max() > BLOWUP):
+        if tr is not None and (not np.isfinite(tr.J) or first_bad(tr.x) is not None):
             tr, why = None, "non-finite cost or a state beyond the blow-up threshold"
         if tr is None:
             self.last_failed_trial = (v_bar, x_bar, k_ff, K, alpha, why)
@@ -230,14 +229,12 @@ class HighLevelTrajOpt:
     def explain_trial(self, trial=None) -> str:
         """Where a failed trial rollout left the finite states: the step, time and state,
         found stepwise (only when a message needs it)."""
-        from ..simulate import BLOWUP
         trial = trial or self.last_failed_trial
         if trial is None:
             return ""
         v_bar, x_bar, k_ff, K, alpha, why = trial
         x = self.problem.x0.copy()
         F, p, names = FastFunction(self.problem.F), self.plant.p, self.problem.plant.sym.states
-        state = lambda x: ", ".join(f"{n} = {v:.3g}" for n, v in zip(names, x))  # noqa: E731
         for k in range(self.N):
             v = v_bar[k].copy()
             if k_ff is not None:
@@ -248,12 +245,11 @@ class HighLevelTrajOpt:
                     xn = F(x, u, p)[0].ravel()
             except Exception as exc:  # noqa: BLE001 - described, not raised
                 return (f"the trial rollout with alpha = {alpha:g} failed at step {k} (t = {k * self.problem.dt:g}; "
-                        f"{state(x)}): {type(exc).__name__}: {exc}")
-            bad = ~np.isfinite(xn) | (np.abs(np.nan_to_num(xn)) > BLOWUP)
-            if bad.any():
-                i = int(np.argmax(bad))
+                        f"{describe_state(names, x)}): {type(exc).__name__}: {exc}")
+            i = first_bad(xn)
+            if i is not None:
                 return (f"the trial rollout with alpha = {alpha:g} diverged at step {k} (t = {k * self.problem.dt:g}): "
-                        f"{names[i]} = {xn[i]:.3g} after the step, from {state(x)}")
+                        f"{names[i]} = {xn[i]:.3g} after the step, from {describe_state(names, x)}")
             x = xn
         return f"the trial rollout with alpha = {alpha:g} failed ({why or 'no step identified'})"
 
@@ -343,7 +339,7 @@ class HighLevelTrajOpt:
     def _derivative_message(self, tr: Trajectory, bad: tuple, what: str) -> str:
         k, key = bad
         names = self.problem.plant.sym.states
-        state = ", ".join(f"{n} = {v:.3g}" for n, v in zip(names, tr.x[min(k, self.N)]))
+        state = describe_state(names, tr.x[min(k, self.N)])
         where = "the terminal cost" if k == self.N else f"step {k} (t = {k * self.problem.dt:g})"
         return f"non-finite derivatives ({key}) along {what} at {where}; {state}"
 

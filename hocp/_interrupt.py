@@ -28,7 +28,7 @@ import signal
 import threading
 
 __all__ = ["check", "requested", "reset", "guard", "deferred", "install_cli", "uninstall_cli",
-           "is_interrupt", "hold", "terminate"]
+           "is_interrupt", "hold"]
 
 _requested = False      # a signal arrived (and was not consumed by a library-mode check)
 _raised = False         # command line: the KeyboardInterrupt of this run was raised already
@@ -45,10 +45,6 @@ def _record(signum, frame):
         return
     _raised = True
     raise KeyboardInterrupt
-
-
-#: the signal handler (SIGINT and, on the command line, SIGTERM): records, then raises once
-terminate = _record
 
 
 def requested() -> bool:

@@ -21,16 +21,15 @@ import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from . import _interrupt  # noqa: E402
-from .cli_run import _print_table, _run, _versions, _write_outputs  # noqa: E402,F401 - re-exported
-from .errors import HocpError, SpecError  # noqa: E402
+from .cli_run import _run  # noqa: E402
+from .errors import (EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_OK, EXIT_SOLVER, EXIT_SPEC,  # noqa: E402
+                     INTERRUPTED, HocpError, SpecError)
 
 __all__ = ["main", "resolve_spec", "bundled_problems"]
 
-EXIT_OK, EXIT_INTERNAL, EXIT_SPEC, EXIT_SOLVER, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 #: the bundled problems: problems/ of the checkout hocp is imported from (an editable install)
 PROBLEMS_DIR = Path(__file__).resolve().parent.parent / "problems"
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
-INTERRUPTED = "interrupted; no output written"
 
 
 def bundled_problems() -> dict[str, Path]:
@@ -164,13 +163,13 @@ def _condition_35(prob) -> dict:
 
 
 def _description(f: Path) -> str:
-    """The first line of a bundled spec's description (any type, any size, never raises)."""
-    import yaml
+    """The first line of a bundled spec's description (any type, any size, never raises);
+    read with the spec reader (:func:`hocp.spec.safeyaml.read_yaml_file`: its size and
+    structure limits)."""
+    from .spec.safeyaml import read_yaml_file
     try:
-        if f.stat().st_size > 2_000_000:
-            return "(spec larger than 2 MB)"
-        doc = yaml.safe_load(f.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError, ValueError):
+        doc = read_yaml_file(f)
+    except (SpecError, OSError, UnicodeDecodeError, RecursionError, ValueError):
         return "(unreadable)"
     desc = doc.get("description", "") if isinstance(doc, dict) else ""
     if not isinstance(desc, str):

@@ -6,11 +6,10 @@ import sys
 from pathlib import Path
 
 from . import _interrupt
+from .errors import EXIT_OK, EXIT_SOLVER, EXIT_SPEC
 from .outdir import OutputDir, OutputMoved
 
 __all__ = ["_run", "_write_outputs", "_versions", "_print_table", "apply_codegen"]
-
-EXIT_OK, EXIT_SPEC, EXIT_SOLVER = 0, 2, 3
 
 
 def _versions() -> dict:

@@ -3,6 +3,11 @@ from __future__ import annotations
 
 __all__ = ["HocpError", "SpecError", "DimensionError", "SolverError", "ModelError"]
 
+#: the exit codes of the ``hocp`` command (docs/cli.md)
+EXIT_OK, EXIT_INTERNAL, EXIT_SPEC, EXIT_SOLVER, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+#: what an interrupted command says (``hocp/__main__.py`` spells it out: it runs before imports)
+INTERRUPTED = "interrupted; no output written"
+
 
 class HocpError(Exception):
     """Base class of every error hocp raises on purpose."""

@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 from . import _interrupt
-from .errors import SpecError
+from .errors import INTERRUPTED, SpecError
 
 __all__ = ["parse_grid", "sweep_points", "run_sweep", "sweep_command", "add_sweep_parser"]
 
@@ -98,18 +98,19 @@ def _slug(key: str, value: str) -> str:
 
 def sweep_points(base: dict, sets: list[str], grid, base_dir: str | None = None) -> list[dict]:
     """Every point: name, swept values (parsed), and its spec (validated by building it)."""
-    from .spec.loader import _yaml, apply_overrides, build_study
+    from .parallel import cached_study
+    from .spec.loader import _yaml, apply_overrides
     points = []
     for i, combo in enumerate(itertools.product(*[vals for _, vals in grid])):
         over = [f"{k}={v}" for (k, _), v in zip(grid, combo)]
-        doc = apply_overrides(base, list(sets) + over)
+        spec = json.loads(json.dumps(apply_overrides(base, list(sets) + over), default=str))
         try:
-            build_study(json.loads(json.dumps(doc, default=str)), base_dir)
+            cached_study(spec, base_dir)       # validated once; the run and the write reuse it
         except SpecError as exc:
             raise SpecError(exc.path, f"{exc.detail} (sweep point {', '.join(over)})") from None
         name = "-".join([f"{i:03d}"] + [_slug(k, v) for (k, _), v in zip(grid, combo)])
         points.append({"name": name, "values": {k: _yaml(v) for (k, _), v in zip(grid, combo)},
-                       "spec": json.loads(json.dumps(doc, default=str)), "base_dir": base_dir})
+                       "spec": spec, "base_dir": base_dir})
     return points
 
 
@@ -118,11 +119,11 @@ def _point_unit(_context, point: dict, progress=None) -> dict:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from .parallel import cached_study
     from .runner import run_study
-    from .spec.loader import build_study
     t0 = time.perf_counter()
     try:
-        result = run_study(build_study(json.loads(json.dumps(point["spec"])), point["base_dir"]))
+        result = run_study(cached_study(point["spec"], point["base_dir"]))
     except Exception as exc:  # noqa: BLE001 - the point is reported failed, the sweep goes on
         if _interrupt.is_interrupt(exc):
             raise KeyboardInterrupt from exc
@@ -153,9 +154,9 @@ def _write_point(root: Path, point: dict, out: dict) -> None:
     point directory of an earlier sweep is replaced."""
     from .cli_run import _versions, _write_outputs
     from .outdir import OutputDir
-    from .spec.loader import build_study
+    from .parallel import cached_study
     result = out["result"]
-    study = build_study(json.loads(json.dumps(point["spec"])), point["base_dir"])
+    study = cached_study(point["spec"], point["base_dir"])
     result.summary.update({"versions": _versions(), "seed": study.noise["seed"], "spec": point["spec"],
                            "spec_dir": point["base_dir"]})
 
@@ -230,15 +231,17 @@ def _start_root(root, spec_path, grid, force: bool) -> bool:
 
 
 def run_sweep(spec_path, out, grid: list[str], *, sets=(), executor=None, resume: bool = False,
-              force: bool = False, progress=None, state: dict | None = None) -> dict:
+              force: bool = False, progress=None, state: dict | None = None, points=None) -> dict:
     """Run (or resume) a sweep; returns {"points", "ran", "kept", "failed": {name: message}}.
     ``state`` (optional dict) is filled as the sweep goes: ``root``, ``created`` (this call
-    made the root), ``written`` (point names written so far) - what an interrupt leaves."""
+    made the root), ``written`` (point names written so far) - what an interrupt leaves.
+    ``points``: the :func:`sweep_points` of these arguments when the caller has them already."""
     from .parallel import SerialExecutor
     from .results import write_csv
     from .spec.loader import load_spec
     state = {} if state is None else state
-    points = sweep_points(load_spec(spec_path), list(sets), parse_grid(grid), str(Path(spec_path).resolve().parent))
+    if points is None:
+        points = sweep_points(load_spec(spec_path), list(sets), parse_grid(grid), str(Path(spec_path).resolve().parent))
     root_dir = sweep_dir(out, resume=resume, force=force, spec=spec_path)
     root = root_dir.path
     state.update(root=root, created=_start_root(root_dir, spec_path, grid, force), written=[])
@@ -273,12 +276,12 @@ def _after_interrupt(state: dict) -> str:
     """Tidy the sweep root after an interrupt; the (true) message of what is left."""
     root, written = state.get("root"), state.get("written", [])
     if root is None:
-        return "interrupted; no output written"
+        return INTERRUPTED
     if not written and state.get("created"):
         try:
             if {p.name for p in root.iterdir()} <= {MARKER}:
                 shutil.rmtree(root)
-                return "interrupted; no output written"
+                return INTERRUPTED
         except OSError:
             pass
     kept = [p.name for p in root.iterdir() if (p / "point.json").is_file()] if root.is_dir() else []
@@ -295,13 +298,13 @@ def sweep_command(args) -> int:
     from .spec.loader import load_spec
     state: dict = {}
     sweep_dir(args.out, resume=args.resume, force=args.force, spec=args.spec)   # exit 2 at once
-    sweep_points(load_spec(args.spec), list(args.set), parse_grid(args.grid),
-                 str(Path(args.spec).resolve().parent))
+    points = sweep_points(load_spec(args.spec), list(args.set), parse_grid(args.grid),
+                          str(Path(args.spec).resolve().parent))
     bar = terminal_progress("sweep", None, "point", quiet=args.quiet)
     try:
         with open_executor(args.workers, args.scheduler) as ex:
             res = run_sweep(args.spec, args.out, args.grid, sets=args.set, executor=ex, resume=args.resume,
-                            force=args.force, progress=bar, state=state)
+                            force=args.force, progress=bar, state=state, points=points)
         _interrupt.check()
     except BaseException as exc:
         if _interrupt.is_interrupt(exc):

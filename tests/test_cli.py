@@ -154,7 +154,7 @@ def test_fitted_model_and_trajopt_from_yaml(tmp_path, capsys):
     assert c["implicit_ilqg"]["cost_total"] == pytest.approx(c["implicit"]["cost_total"], rel=1e-12)
     assert c["implicit_ilqg"]["noisy"]["cost_total"] != c["implicit"]["noisy"]["cost_total"]
     # the path folds the elbow through q2 = pi: the implicit hierarchies' X nears singular
-    from hocp.cli import _print_table
+    from hocp.cli_run import _print_table
     assert c["implicit"]["lowlevel"]["min_singular_ratio"] < 1e-2 < c["trivial"]["lowlevel"]["min_singular_ratio"]
     capsys.readouterr()
     _print_table(json.loads((out / "summary.json").read_text()))

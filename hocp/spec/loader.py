@@ -229,7 +229,7 @@ def _check_hierarchical(c: dict, path: str, labels: set) -> None:
                             f"need mu0 < mu_max (the regularisation's start below its cap), found mu0 = {mu0:g}, "
                             f"mu_max = {mu_max:g}")
     _check_noise_aware(c, path)
-    if c.get("noise_aware", False) is not False and c.get("design", "lq") != "trajopt":
+    if c.get("noise_aware", False) is not False and design != "trajopt":
         raise SpecError(f"{path}.noise_aware", "noise-aware gains need design: trajopt (the reduced LQ "
                         "of design: lq has no model of the plant's noise)")
     for where in (c.get("model"), (c.get("task") or {}).get("model") if isinstance(c.get("task"), dict) else None):

@@ -128,7 +128,7 @@ def _build_task(d: dict, plant: Plant, path: str = "task") -> tuple[Task, list |
             exprs = [parse_expr(h, names, f"{path}.h")]
         if outs_given is None:
             outs = [f"y{i}" for i in range(len(exprs))] if isinstance(h, list) else ["y"]
-            for i, o in enumerate(outs):
+            for o in outs:
                 if o in taken:
                     raise SpecError(f"{path}.outputs", f"the default output name {o!r} is already a {taken[o]}; "
                                     "name the outputs (outputs: [...] or a mapping h)")

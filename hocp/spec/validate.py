@@ -62,7 +62,7 @@ def check_name(n, path: str, what: str) -> str:
         raise SpecError(path, f"{what} name: expected a string, found {brief(n)}")
     if not n.isidentifier() or not n.isascii():
         raise SpecError(path, f"{what} name {brief(n)} is not an identifier (letters, digits, _)")
-    if n.startswith("__") or n.startswith("_"):
+    if n.startswith("_"):
         raise SpecError(path, f"{what} name {brief(n)}: names may not start with '_'")
     if n in RESERVED_NAMES:
         raise SpecError(path, f"{what} name {n!r} is reserved (a keyword, constant or function of the "

@@ -127,46 +127,57 @@ def hold() -> None:
     _deferred += 1
 
 
-class deferred:
+class _Recording:
+    """Base of :class:`deferred` and :class:`guard`: for the section's duration, SIGINT goes
+    to the recording handler (main thread only, and only when another handler is in place;
+    ``library_only``: not on the command line, whose handlers record already)."""
+
+    library_only = False
+
+    def __enter__(self):
+        self.own = (_main_thread() and not (self.library_only and _cli)
+                    and signal.getsignal(signal.SIGINT) is not _record)
+        self.previous = signal.getsignal(signal.SIGINT) if self.own else None
+        self._enter()
+        if self.own:
+            signal.signal(signal.SIGINT, _record)
+        return self
+
+    def __exit__(self, typ, exc, tb):
+        if self.own:
+            signal.signal(signal.SIGINT, self.previous)
+        return self._exit(typ)
+
+    def _enter(self) -> None:
+        pass
+
+
+class deferred(_Recording):
     """A critical section (``with deferred(): ...``): a signal arriving inside it raises
     nothing (it is recorded; look at :func:`requested` afterwards). In library mode the
     recording handler is installed for SIGINT for the section's duration and a recorded
     interrupt is raised at its end. (A class, not contextlib: this module is imported in
     the command's first milliseconds.)"""
 
-    def __enter__(self):
-        global _deferred
-        self.own = _main_thread() and not _cli and signal.getsignal(signal.SIGINT) is not _record
-        self.previous = signal.getsignal(signal.SIGINT) if self.own else None
-        _deferred += 1
-        if self.own:
-            signal.signal(signal.SIGINT, _record)
-        return self
+    library_only = True
 
-    def __exit__(self, typ, exc, tb):
+    def _enter(self) -> None:
         global _deferred
-        if self.own:
-            signal.signal(signal.SIGINT, self.previous)
+        _deferred += 1
+
+    def _exit(self, typ) -> bool:
+        global _deferred
         _deferred -= 1
         if self.own and typ is None:
             check()
         return False
 
 
-class guard:
+class guard(_Recording):
     """Run a CasADi solve (``with guard(): ...``) so that an interrupt during it is raised
     after it returns."""
 
-    def __enter__(self):
-        self.own = _main_thread() and signal.getsignal(signal.SIGINT) is not _record
-        self.previous = signal.getsignal(signal.SIGINT) if self.own else None
-        if self.own:
-            signal.signal(signal.SIGINT, _record)
-        return self
-
-    def __exit__(self, typ, exc, tb):
-        if self.own:
-            signal.signal(signal.SIGINT, self.previous)
+    def _exit(self, typ) -> bool:
         if typ is not None and issubclass(typ, KeyboardInterrupt):
             if not _cli:        # it got out by itself: nothing left to re-raise later
                 reset()

@@ -22,10 +22,12 @@ def _early_signal(signum, frame) -> None:
     _EARLY.append(signum)
 
 
-if sys.argv[:1] == ["-m"]:      # `python -m hocp ...` is resolving its target: the command
-    import signal               # starts here; record a signal until hocp._interrupt takes over
-    for _s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(_s, _early_signal)
+# `python -m hocp ...` (resolving its target) or the console script `hocp`: the command
+# starts here; record a signal until hocp._interrupt takes over
+if sys.argv[:1] == ["-m"] or sys.argv[:1] and sys.argv[0].rsplit("/", 1)[-1] == "hocp":
+    import _signal
+    for _s in (_signal.SIGINT, _signal.SIGTERM):   # (the C module: no Python-level import
+        _signal.signal(_s, _early_signal)          # of signal.py inside the window)
 
 #: submodule -> the public names it provides
 _EXPORTS = {

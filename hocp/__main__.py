@@ -1,21 +1,16 @@
 """The ``hocp`` command's entry point (``python -m hocp`` and the console script).
 
-It installs the SIGINT/SIGTERM handlers first, before numpy, CasADi or Dask are imported
+The SIGINT/SIGTERM handlers are installed first, before numpy, CasADi or Dask are imported
 (``import hocp`` is lazy), so an interrupt in the first second - while those imports run -
 ends like any other: exit 130, "interrupted; no output written", no traceback.
 """
 from __future__ import annotations
 
 import os
-import signal
 import sys
 
-import hocp
-
-_COMMAND = __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") == "hocp"
-if _COMMAND and signal.getsignal(signal.SIGINT) is not hocp._early_signal:
-    for _s in (signal.SIGINT, signal.SIGTERM):      # the console script: record a signal
-        signal.signal(_s, hocp._early_signal)       # until hocp._interrupt takes over
+# the early handlers are installed by hocp/__init__.py, which runs first (``python -m hocp``
+# while it resolves its target; the console script ``hocp`` by its name)
 
 
 def reap_children(timeout: float = 3.0) -> None:

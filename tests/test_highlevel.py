@@ -576,3 +576,85 @@ def test_compiled_rollout_equals_the_stepwise_rollout():
     # the arm passes near the singularity, where X is ill-conditioned (sigma ratio ~1e-4): the
     # regularised compiled solve and the stepwise Cholesky agree to 1e-6 there, not to round-off
     _same_trajectory(out, HighLevelTrajOpt(lla, compiled=False).rollout(np.ones((10, 2))), 1e-6, 1e-9)
+
+
+def _arm_reach(n, q0, angle, steps=100, dt=0.005, q_y=None):
+    """A planar n-link arm (no gravity) reaching 15 cm from q0 with y = [p; pd], v the hand
+    acceleration (eq. 37), the terminal cost on y: the user-written arm of issue 10."""
+    pl = make_plant("planar_manipulator", {"n": n})
+    S, sig = pl.sym, pl.signals
+    task = hocp.Task(pl, ca.vertcat(sig["hand_x"], sig["hand_y"], sig["hand_vx"], sig["hand_vy"]),
+                     outputs=["px", "py", "vx", "vy"])
+    x0 = np.concatenate([q0, np.zeros(n)])
+    p0 = np.array(task.h(x0, S.param_vector())).ravel()[:2]
+    tgt = p0 + 0.15 * np.array([np.cos(angle), np.sin(angle)])
+    y = task.y
+    cost = hocp.Cost(S, task=task, terminal_y=10 * ((y[0] - tgt[0]) ** 2 + (y[1] - tgt[1]) ** 2)
+                     + 0.1 * (y[2] ** 2 + y[3] ** 2), q_y=None if q_y is None else q_y(y, tgt), R=2e-4)
+    pr = hocp.Problem(pl, task, cost, dt=dt, steps=steps, x0=x0)
+    G = ca.vertcat(ca.SX.zeros(2, 2), ca.SX.eye(2))
+    return pr, hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(task, G))
+
+
+def test_output_costs_get_the_gauss_newton_hessian_through_h(rng):
+    """A cost on y (terminal and running) enters iLQR with gradient H^T e_y and Hessian
+    H^T e_yy H (the curvature of h dropped): against central differences of the cost and of
+    h, at random states of a 3-link arm; a cost on x keeps its exact Hessian."""
+    q_y = lambda y, tgt: 3 * (y[0] - tgt[0]) ** 2 * (y[1] - tgt[1]) ** 2 + (y[2] ** 2 + y[3] ** 2)  # noqa: E731
+    pr, ll = _arm_reach(3, [0.3, 0.9, 0.9], 0.7, steps=5, q_y=q_y)
+    aug = HighLevelTrajOpt(ll, continuation=None).plant
+    p, task, cost = ll.p, pr.task, pr.cost
+    h = lambda x: np.array(task.h(x, p)).ravel()  # noqa: E731
+    phi = lambda x: float(cost.terminal(x, p))  # noqa: E731
+    q = lambda x: float(cost.q(0.0, x, p))  # noqa: E731
+    eps = 1e-6
+    for _ in range(3):
+        x = np.concatenate([rng.uniform(-1.5, 1.5, 3), rng.uniform(-2, 2, 3)])
+        E = np.eye(6) * eps
+        Hfd = np.column_stack([(h(x + e) - h(x - e)) / (2 * eps) for e in E])
+        yv = h(x)
+        # terminal: phi = 10 |p - t|^2 + 0.1 |pd|^2, phi_yy = diag(20, 20, 0.2, 0.2)
+        px, pxx = aug._terminal(x, p)
+        gfd = np.array([(phi(x + e) - phi(x - e)) / (2 * eps) for e in E])
+        np.testing.assert_allclose(np.ravel(px), gfd, rtol=1e-6, atol=1e-8)
+        np.testing.assert_allclose(pxx, Hfd.T @ np.diag([20, 20, 0.2, 0.2]) @ Hfd, rtol=1e-6, atol=1e-7)
+        # running: dt q, with q_yy of the quartic by central differences in y
+        qy = ca.Function("qy", [task.y], [cost.q_y_expr])
+        Ey = np.eye(4) * 1e-4
+        qyy = np.array([[float(qy(yv + a + b) - qy(yv + a - b) - qy(yv - a + b) + qy(yv - a - b)) / 4e-8
+                         for b in Ey] for a in Ey])
+        D = aug._derivative_function()(0.0, x, np.zeros(2), p, np.zeros(3), np.zeros(3), 1.0, 1.0)
+        lxx, lx = np.array(D[7]), np.array(D[5]).ravel()
+        Sx, luu = np.array(D[4]), pr.dt * 2e-4 * np.eye(3)
+        u = np.array(ll.step(np.zeros(2), x).u)
+        lx_u = Sx.T @ (luu @ u)
+        qfd = np.array([(q(x + e) - q(x - e)) / (2 * eps) for e in E])
+        np.testing.assert_allclose(lx - lx_u, pr.dt * qfd, rtol=1e-5, atol=1e-9)
+        np.testing.assert_allclose(lxx - Sx.T @ luu @ Sx, pr.dt * Hfd.T @ qyy @ Hfd, rtol=1e-4, atol=1e-8)
+    # a cost declared on x keeps its exact Hessian
+    S = pr.plant.sym
+    cx = hocp.Cost(S, terminal=ca.sin(S.x[0]) * S.x[1] ** 2, R=1.0)
+    prx = hocp.Problem(pr.plant, task, cx, dt=0.005, steps=5, x0=pr.x0)
+    llx = hocp.LowLevelController(prx, ll.model)
+    x = rng.uniform(-1, 1, 6)
+    _, pxx = HighLevelTrajOpt(llx, continuation=None).plant._terminal(x, prx.p)
+    exact = np.zeros((6, 6))
+    exact[0, 0], exact[0, 1] = -np.sin(x[0]) * x[1] ** 2, 2 * np.cos(x[0]) * x[1]
+    exact[1, 0], exact[1, 1] = exact[0, 1], 2 * np.sin(x[0])
+    np.testing.assert_allclose(pxx, exact, rtol=1e-12, atol=1e-12)
+
+
+def test_four_link_arm_reach_converges_near_the_optimum():
+    """Issue 10, arms users write: a 4-link arm reaching with y = [p; pd] and the default
+    design. With the exact Hessian of the hand cost (its kinematic curvature, indefinite away
+    from the target) iLQR predicted almost no decrease and stopped at max-iterations with
+    the target 15 cm off (J 0.225 -> 0.142); now it converges, reaches the target, and comes
+    within 60% of the NLP optimum (+49% measured; the independent reference is IPOPT)."""
+    pr, ll = _arm_reach(4, [0.3, 0.6, 0.6, 0.6], np.pi)
+    res = HighLevelTrajOpt(ll, ftol=1e-4).solve()
+    assert res.status == "optimal", res.message
+    assert res.cost.terminal < 1e-7
+    opt = OptimalControl(pr).solve(None)
+    assert opt.success
+    gap = res.cost.total / opt.cost.total - 1
+    assert 0 <= gap < 0.6, gap

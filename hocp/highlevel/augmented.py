@@ -20,7 +20,8 @@ Two rollouts, held equal by the tests ("a compiled path has a reference twin"):
 Derivatives (A = dx+/dx and B = dx+/dv of the closed loop, the chain rule through u(v, x),
 and the Gauss-Newton cost derivatives) are one mapped CasADi Function of the trajectory and
 its active sets: u is differentiated exactly with the active set held fixed
-(:mod:`hocp.lowlevel.sensitivity`), second derivatives of F and u are dropped (iLQR).
+(:mod:`hocp.lowlevel.sensitivity`), second derivatives of F and u are dropped (iLQR), and
+so is the curvature of h in costs declared on y (:func:`_state_cost_derivatives`).
 
 Every Function takes the parameter vector p as an input, so one augmented plant serves
 every target of a study (:meth:`AugmentedPlant.bind`); with ``codegen`` the Functions are
@@ -143,7 +144,7 @@ class AugmentedPlant:
 
     def _terminal_function(self) -> ca.Function:
         sym, c = self.problem.plant.sym, self.problem.cost
-        pxx, px = ca.hessian(c.terminal_expr, sym.x)
+        px, pxx = _state_cost_derivatives(c.terminal_expr, c.terminal_y_expr, self.problem.task, sym.x)
         return ca.Function("terminal", [sym.x, sym.p], [ca.densify(px), ca.densify(pxx)])
 
     def _derivative_function(self) -> ca.Function:
@@ -156,7 +157,13 @@ class AugmentedPlant:
         xn = self.problem.F(x, usym, p)
         Fx, Fu = ca.jacobian(xn, x), ca.jacobian(xn, usym)
         l = self._running(t, x, usym, p, s)
-        lxx, lx = ca.hessian(l, x)
+        c, dt = self.problem.cost, self.problem.dt
+        q = ca.substitute(c.q_expr, ca.vertcat(self.problem.plant.sym.t), ca.vertcat(t))
+        q_y = (None if c.q_y_expr is None else
+               ca.substitute(c.q_y_expr, ca.vertcat(self.problem.plant.sym.t), ca.vertcat(t)))
+        qx, qxx = _state_cost_derivatives(q, q_y, self.problem.task, x)
+        lxx_u, _ = ca.hessian(dt * 0.5 * s * ca.bilin(c.R_expr, usym, usym), x)
+        lx, lxx = ca.gradient(l, x), dt * qxx + lxx_u
         luu, lu = ca.hessian(l, usym)
         lux = ca.jacobian(ca.gradient(l, usym), x)
         part = ca.Function("part", [t, x, usym, p, s], [Fx, Fu, lx, lu, lxx, lux, luu])
@@ -399,3 +406,22 @@ class AugmentedPlant:
         return {"A": A, "B": B, "Fu": Fu, "Sv": Sv, "Sx": Sx, "lx": out[5].T, "lv": out[6].T,
                 "lxx": blk(out[7], n_x), "lvv": blk(out[8], n_v), "lvx": blk(out[9], n_x),
                 "px": px.reshape(-1), "pxx": pxx}
+
+
+def _state_cost_derivatives(e_x: ca.SX, e_y: ca.SX | None, task, x: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Gradient and Hessian in x of a state cost. A cost declared on the task's outputs,
+    e(x) = e_y(h(x)), gets the Gauss-Newton Hessian H^T e_yy H (the curvature of h is
+    dropped, as the dynamics' and the low level's are): the exact Hessian adds
+    sum_i de/dy_i d^2 h_i/dx^2, which is indefinite wherever the output is away from its
+    target. On a 4-link arm reaching with a terminal cost on the hand, that term made the
+    Riccati model predict almost no decrease (J 0.225 -> 0.142 in 100 full steps, the target
+    never reached); with it dropped the same reaches converge in 0.2-0.4 s to +23% to +49%
+    of the optimum (docs/reproduction.md, section 5)."""
+    if e_y is None:
+        exx, ex = ca.hessian(e_x, x)
+        return ex, exx
+    y = task.y
+    eyy, ey = ca.hessian(e_y, y)
+    H = ca.jacobian(task.h_expr, x)
+    sub = lambda e: ca.substitute(e, y, task.h_expr)  # noqa: E731
+    return ca.mtimes(H.T, sub(ey)), ca.mtimes([H.T, sub(eyy), H])

@@ -14,8 +14,9 @@ The paper pairs the implicit method with trajectory methods such as DDP or its i
 Method: iLQR (Li & Todorov 2004, the paper's ref. 46) on v (:mod:`hocp.highlevel.ilqr`):
 the derivatives of the augmented dynamics and cost are chain rules through u(v, x),
 A_k = F_x + F_u du/dx, B_k = F_u du/dv, l_v = du/dv^T l_u, ..., with u differentiated
-exactly on its active set; second derivatives of F and u are dropped (Gauss-Newton); on a
-linear plant with a linear low level the model is exact and one step reaches the LQ optimum.
+exactly on its active set; second derivatives of F, u and of the task map h in costs on y
+are dropped (Gauss-Newton); on a linear plant with a linear low level the model is exact and
+one step reaches the LQ optimum.
 Levenberg-Marquardt regularisation mu I on Q_vv, 0 (a pure Gauss-Newton step) while that
 works, raised to 1e-6 times the mean diagonal of l_vv and then x10 on a non-positive-definite
 Q_vv or a failed line search, lowered x0.1 after a success; a backtracking line search
@@ -346,10 +347,12 @@ class HighLevelTrajOpt:
     # -- the iteration ---------------------------------------------------------------------
     def _derivatives(self, tr: Trajectory, s: float) -> dict:
         """The augmented plant's derivatives at control-cost weight s (Gauss-Newton in the
-        dynamics and the low level; the state cost's exact Hessians: projecting them onto the
-        positive semidefinite cone was tried and slowed convergence, e.g. the 2-link arm of
-        tests/specs/good/manipulator_fit_trajopt.yaml ended at 0.051 instead of 1.3e-4 in 30
-        iterations)."""
+        dynamics, the low level and h: a cost on the task's outputs gets H^T e_yy H, a cost
+        on x its exact Hessian; :func:`hocp.highlevel.augmented._state_cost_derivatives`).
+        Projecting exact Hessians onto the positive semidefinite cone was tried and slowed
+        convergence (the 2-link arm of tests/specs/good/manipulator_fit_trajopt.yaml ended
+        at 0.051 instead of 1.3e-4 in 30 iterations); dropping h's curvature does not (the
+        same 1.29e-4), and it is what lets a 4-5 link arm's reach converge at all."""
         return self.plant.derivatives(tr, s)
 
     def _stage(self, tr: Trajectory, s: float, history: list):

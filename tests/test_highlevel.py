@@ -596,6 +596,16 @@ def _arm_reach(n, q0, angle, steps=100, dt=0.005, q_y=None):
     return pr, hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(task, G))
 
 
+def Hfd_at(h, x, eps=1e-6):
+    return np.column_stack([(h(x + e) - h(x - e)) / (2 * eps) for e in np.eye(len(x)) * eps])
+
+
+def qyy_at(qy, yv, e=1e-4):
+    E = np.eye(len(yv)) * e
+    return np.array([[float(qy(yv + a + b) - qy(yv + a - b) - qy(yv - a + b) + qy(yv - a - b)) / (4 * e * e)
+                      for b in E] for a in E])
+
+
 def test_output_costs_get_the_gauss_newton_hessian_through_h(rng):
     """A cost on y (terminal and running) enters iLQR with gradient H^T e_y and Hessian
     H^T e_yy H (the curvature of h dropped): against central differences of the cost and of
@@ -631,6 +641,21 @@ def test_output_costs_get_the_gauss_newton_hessian_through_h(rng):
         qfd = np.array([(q(x + e) - q(x - e)) / (2 * eps) for e in E])
         np.testing.assert_allclose(lx - lx_u, pr.dt * qfd, rtol=1e-5, atol=1e-9)
         np.testing.assert_allclose(lxx - Sx.T @ luu @ Sx, pr.dt * Hfd.T @ qyy @ Hfd, rtol=1e-4, atol=1e-8)
+    # the feedback pass's exact Hessians put the curvature of h back: against second central
+    # differences of the costs themselves
+    xs = np.vstack([pr.x0 + 0.1 * k for k in range(6)])
+    tr = aug.rollout(np.zeros((5, 2)))
+    tr.x[:] = xs
+    D = aug.derivatives(tr)
+    Dx = aug.with_exact_cost(D, tr)
+    e2 = 1e-4
+    hess = lambda f, x: np.array([[(f(x + a + b) - f(x + a - b) - f(x - a + b) + f(x - a - b)) / (4 * e2 * e2)  # noqa: E731
+                                  for b in np.eye(6) * e2] for a in np.eye(6) * e2])
+    np.testing.assert_allclose(Dx["pxx"], hess(phi, xs[-1]), rtol=1e-4, atol=1e-5)
+    q1 = lambda x: float(cost.q(pr.dt, x, p))  # noqa: E731
+    np.testing.assert_allclose(Dx["lxx"][1] - D["lxx"][1], pr.dt * (hess(q1, xs[1]) - Hfd_at(h, xs[1]).T
+                               @ qyy_at(qy, h(xs[1])) @ Hfd_at(h, xs[1])), rtol=1e-3, atol=1e-8)
+    assert np.abs(Dx["pxx"] - D["pxx"]).max() > 1e-3      # the curvature is not negligible here
     # a cost declared on x keeps its exact Hessian
     S = pr.plant.sym
     cx = hocp.Cost(S, terminal=ca.sin(S.x[0]) * S.x[1] ** 2, R=1.0)

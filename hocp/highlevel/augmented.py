@@ -105,6 +105,7 @@ class AugmentedPlant:
             if compiled and supported else None
         self.counts = {"compiled": 0, "stepwise": 0, "resumed_steps": 0}
         self._noisy, self._noisy_R = None, 0
+        self._curv = []     # built when first needed, shared by bound copies
 
     def _wrap(self, fn: ca.Function):
         return FastFunction(compiled_function(fn) if self.codegen else fn)
@@ -158,12 +159,12 @@ class AugmentedPlant:
         Fx, Fu = ca.jacobian(xn, x), ca.jacobian(xn, usym)
         l = self._running(t, x, usym, p, s)
         c, dt = self.problem.cost, self.problem.dt
-        q = ca.substitute(c.q_expr, ca.vertcat(self.problem.plant.sym.t), ca.vertcat(t))
-        q_y = (None if c.q_y_expr is None else
-               ca.substitute(c.q_y_expr, ca.vertcat(self.problem.plant.sym.t), ca.vertcat(t)))
-        qx, qxx = _state_cost_derivatives(q, q_y, self.problem.task, x)
-        lxx_u, _ = ca.hessian(dt * 0.5 * s * ca.bilin(c.R_expr, usym, usym), x)
-        lx, lxx = ca.gradient(l, x), dt * qxx + lxx_u
+        lxx, lx = ca.hessian(l, x)
+        if c.q_y_expr is not None:      # Gauss-Newton through h (_state_cost_derivatives)
+            tsub = lambda e: ca.substitute(e, ca.vertcat(self.problem.plant.sym.t), ca.vertcat(t))  # noqa: E731
+            exact = ca.hessian(tsub(c.q_expr), x)[0]
+            gn = _state_cost_derivatives(tsub(c.q_expr), tsub(c.q_y_expr), self.problem.task, x)[1]
+            lxx = lxx - dt * (exact - gn)
         luu, lu = ca.hessian(l, usym)
         lux = ca.jacobian(ca.gradient(l, usym), x)
         part = ca.Function("part", [t, x, usym, p, s], [Fx, Fu, lx, lu, lxx, lux, luu])
@@ -392,9 +393,33 @@ class AugmentedPlant:
                 return None
         return Trajectory(xs, us, vs, lo, up, mode, self.cost(xs, us, s), compiled=False)
 
-    def derivatives(self, tr: Trajectory, s: float = 1.0) -> dict[str, np.ndarray]:
+    @property
+    def has_output_costs(self) -> bool:
+        """Whether a cost is declared on the task's outputs (its Hessian is Gauss-Newton)."""
+        c = self.problem.cost
+        return c.q_y_expr is not None or c.terminal_y_expr is not None
+
+    def _curvature_functions(self):
+        """(mapped (T, X, P) -> dt (q_xx - q_xx^GN) per step, (x, p) -> phi_xx - phi_xx^GN):
+        the curvature of h in the output costs that the iteration's Gauss-Newton Hessians drop
+        (:func:`_state_cost_derivatives`), built when first asked for."""
+        if not self._curv:
+            pr, sym = self.problem, self.problem.plant.sym
+            c, t, x, p = pr.cost, sym.t, sym.x, sym.p
+            parts = []
+            for e_x, e_y in ((c.q_expr, c.q_y_expr), (c.terminal_expr, c.terminal_y_expr)):
+                exact = ca.hessian(e_x, x)[0]
+                gn = _state_cost_derivatives(e_x, e_y, pr.task, x)[1]
+                parts.append(ca.densify(exact - gn))
+            run = ca.Function("q_curvature", [t, x, p], [pr.dt * parts[0]]).map(self.N)
+            self._curv.extend([FastFunction(run), FastFunction(ca.Function("phi_curvature", [x, p], [parts[1]]))])
+        return self._curv
+
+    def derivatives(self, tr: Trajectory, s: float = 1.0, exact_cost: bool = False) -> dict[str, np.ndarray]:
         """Augmented A, B, the low level's sensitivities and the cost derivatives along a
-        trajectory (module docstring)."""
+        trajectory (module docstring). ``exact_cost``: the exact Hessians of costs on the
+        outputs instead of their Gauss-Newton ones (the curvature of h kept; the feedback
+        gains' last pass at a converged trajectory, :mod:`hocp.highlevel.trajopt`)."""
         N, n_x, n_u, n_v = self.N, self.n_x, self.n_u, self.n_v
         P = np.repeat(self.p.reshape(-1, 1), N, axis=1)
         out = self._deriv(self.problem.times[:-1].reshape(1, -1), tr.x[:-1].T, tr.v.T, P,
@@ -403,9 +428,21 @@ class AugmentedPlant:
         blk = lambda a, cols: a.reshape(a.shape[0], N, cols).transpose(1, 0, 2)  # noqa: E731
         A, B, Fu, Sv, Sx = blk(out[0], n_x), blk(out[1], n_v), blk(out[2], n_u), blk(out[3], n_v), blk(out[4], n_x)
         px, pxx = self._terminal(tr.x[-1], self.p)
-        return {"A": A, "B": B, "Fu": Fu, "Sv": Sv, "Sx": Sx, "lx": out[5].T, "lv": out[6].T,
-                "lxx": blk(out[7], n_x), "lvv": blk(out[8], n_v), "lvx": blk(out[9], n_x),
-                "px": px.reshape(-1), "pxx": pxx}
+        D = {"A": A, "B": B, "Fu": Fu, "Sv": Sv, "Sx": Sx, "lx": out[5].T, "lv": out[6].T,
+             "lxx": blk(out[7], n_x), "lvv": blk(out[8], n_v), "lvx": blk(out[9], n_x),
+             "px": px.reshape(-1), "pxx": pxx}
+        return self.with_exact_cost(D, tr) if exact_cost else D
+
+    def with_exact_cost(self, D: dict, tr: Trajectory) -> dict:
+        """``D`` (Gauss-Newton, along ``tr``) with the exact Hessians of the output costs."""
+        if not self.has_output_costs:
+            return D
+        run, term = self._curvature_functions()
+        N, n_x = self.N, self.n_x
+        P = np.repeat(self.p.reshape(-1, 1), N, axis=1)
+        c = run(self.problem.times[:-1].reshape(1, -1), tr.x[:-1].T, P)[0]
+        return {**D, "lxx": D["lxx"] + c.reshape(n_x, N, n_x).transpose(1, 0, 2),
+                "pxx": D["pxx"] + term(tr.x[-1], self.p)[0]}
 
 
 def _state_cost_derivatives(e_x: ca.SX, e_y: ca.SX | None, task, x: ca.SX) -> tuple[ca.SX, ca.SX]:
@@ -416,7 +453,8 @@ def _state_cost_derivatives(e_x: ca.SX, e_y: ca.SX | None, task, x: ca.SX) -> tu
     target. On a 4-link arm reaching with a terminal cost on the hand, that term made the
     Riccati model predict almost no decrease (J 0.225 -> 0.142 in 100 full steps, the target
     never reached); with it dropped the same reaches converge in 0.2-0.4 s to +23% to +49%
-    of the optimum (docs/reproduction.md, section 5)."""
+    of the optimum (docs/reproduction.md, section 5). The feedback gains' last pass, at the
+    converged trajectory, puts the curvature back (:meth:`AugmentedPlant.derivatives`)."""
     if e_y is None:
         exx, ex = ca.hessian(e_x, x)
         return ex, exx

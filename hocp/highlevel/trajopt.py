@@ -414,17 +414,28 @@ class HighLevelTrajOpt:
                 break
         mu_fb, sigma_fb = mu, 0.0
         if bw is not None and status != "error":
-            # feedback gains at the final trajectory with the least regularisation: a large
-            # line-search mu would shrink them toward zero (it is a step-size device, not a model)
-            if mu == self.mu0 and self.noise_sigma == 0:    # the last pass already is that one
-                bw_fb, mu_b = bw, mu
-            else:
-                bw_fb, mu_b = self._backward_regularized(D, self.mu0, self.noise_sigma)
+            bw_fb, mu_b = self._feedback_pass(tr, D, bw, mu, self.noise_sigma)
             if bw_fb is not None:
                 bw, mu_fb, sigma_fb = bw_fb, mu_b, self.noise_sigma
         K_x = bw[1] if bw is not None else np.zeros((self.N, self.n_v, self.n_x))
         return self._result(tr, K_x, history, status, message, total, mu, time.perf_counter() - t0,
                             mu_fb, sigma_fb, tuple(stages))
+
+    def _feedback_pass(self, tr: Trajectory, D: dict, bw, mu, noise_sigma: float):
+        """The backward pass that gives the feedback gains at the final trajectory (module
+        docstring): the least regularisation (a large line-search mu would shrink the gains
+        toward zero: it is a step-size device, not a model), and the exact Hessians of costs
+        on the outputs when that pass is positive definite at mu0 (the iteration's
+        Gauss-Newton Hessians drop the curvature of h; at a converged trajectory the exact
+        second-order model is the better one, as in iLQG), else the Gauss-Newton ones.
+        (bw, mu) or (None, mu)."""
+        if self.plant.has_output_costs:
+            exact = self.backward(self.plant.with_exact_cost(D, tr), self.mu0, noise_sigma)
+            if exact is not None:
+                return exact, self.mu0
+        if bw is not None and mu == self.mu0 and noise_sigma == 0:    # the last pass already is that one
+            return bw, mu
+        return self._backward_regularized(D, self.mu0, noise_sigma)
 
     def policy(self, result: TrajOptResult, noise_sigma: float) -> AffinePolicy:
         """The feedback policy around ``result``'s trajectory with gains designed for
@@ -433,7 +444,7 @@ class HighLevelTrajOpt:
         tr = self.rollout(result.v, warm=None)
         if tr is None:
             raise HocpError("trajopt policy: the result's trajectory no longer rolls out")
-        bw, _ = self._backward_regularized(self._derivatives(tr, 1.0), self.mu0, noise_sigma)
+        bw, _ = self._feedback_pass(tr, self._derivatives(tr, 1.0), None, None, noise_sigma)
         if bw is None:
             raise HocpError(f"trajopt policy: no positive-definite backward pass for sigma = {noise_sigma}")
         return AffinePolicy(v_bar=result.v.copy(), K=self.feedback_on_y(result.x, bw[1]),

@@ -24,11 +24,15 @@ Figure 6 rows (``--fig6``): the study's own objects, built once (the targets are
 parameters): per target, the hierarchies' design time (continuation + iLQR on v, cross-starts
 excluded) against the NLP's zero-start IPOPT solve, side by side in the same process, with
 the CasADi VM and with C code generation (``--codegen``; the build times are reported apart).
-3-link arm rows (``--arm3``): a planar 3-link arm (no gravity), y = [p; pd], implicit model,
-4 reaches of 15 cm; design vs the NLP's solve, and the gap to the better of the NLP's zero
-and hierarchy starts.
+Planar arm rows (``--arms 3,4,5``; ``--arm3`` = ``--arms 3``): planar n-link arms (no gravity,
+the start postures ``ARM_Q0``), y = [p; pd], implicit model, the default design, ``--reaches``
+reaches of 15 cm in equally spaced directions; design vs the NLP's solve, the gap to the
+better of the NLP's zero and hierarchy starts, the gap of the same design started from the
+optimum's controls (what the hierarchy's structure allows near the optimum), and the share
+of the optimum's torque (squared norm, mean over steps) outside the row space of X = H B,
+which the minimum-effort low level (eq. 11) never produces.
 
-    python benchmarks/hierarchy_vs_nlp.py [--repeats 5] [--fig6] [--codegen] [--arm3]
+    python benchmarks/hierarchy_vs_nlp.py [--repeats 5] [--fig6] [--codegen] [--arms 3,4,5] [--reaches 8]
 """
 from __future__ import annotations
 
@@ -147,35 +151,58 @@ def fig6_rows(codegen: bool) -> None:
               f"{1e3 * min(rows[k]):.0f} / {1e3 * max(rows[k]):.0f} | {med[k] / med['nlp']:.2f} | {g} |")
 
 
-def arm3_rows() -> None:
-    """The 3-link arm reaches of the module docstring."""
+#: start postures of the planar arms (relative joint angles, rad): the hand 15 cm reaches
+#: start from a bent arm away from singularities
+ARM_Q0 = {3: (0.3, 0.9, 0.9), 4: (0.3, 0.6, 0.6, 0.6), 5: (0.3, 0.5, 0.5, 0.5, 0.5)}
+
+
+def arm_rows(links=(3,), reaches: int = 4) -> None:
+    """The planar-arm reaches of the module docstring, for each number of links."""
     from hocp.plants import make_plant
-    n, R = 3, 2e-4
-    pl = make_plant("planar_manipulator", {"n": n})
-    S, sig = pl.sym, pl.signals
-    task = hocp.Task(pl, ca.vertcat(sig["hand_x"], sig["hand_y"], sig["hand_vx"], sig["hand_vy"]),
-                     outputs=["px", "py", "vx", "vy"])
-    x0 = np.concatenate([[0.3, 0.9, 0.9], np.zeros(n)])
-    p0 = np.array(ca.Function("p", [S.x, S.p], [ca.vertcat(sig["hand_x"], sig["hand_y"])])(x0, S.param_vector())).ravel()
-    G = ca.vertcat(ca.SX.zeros(2, 2), ca.SX.eye(2))
-    print("\n3-link arm, y = [p; pd], implicit model (eq. 37), 100 steps of 5 ms:\n")
-    print("| reach | design [ms] | NLP solve [ms] | ratio | gap |")
-    print("|---|---:|---:|---:|---:|")
-    for ang in np.linspace(0, 2 * np.pi, 4, endpoint=False):
-        tgt = p0 + 0.15 * np.array([np.cos(ang), np.sin(ang)])
-        y = task.y
-        cost = hocp.Cost(S, task=task, terminal_y=10 * ((y[0] - tgt[0]) ** 2 + (y[1] - tgt[1]) ** 2)
-                         + 0.1 * (y[2] ** 2 + y[3] ** 2), R=R)
-        pr = hocp.Problem(pl, task, cost, dt=0.005, steps=100, x0=x0)
-        ll = hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(task, G))
-        t0 = time.perf_counter()
-        res = HighLevelTrajOpt(ll, ftol=1e-4).solve()
-        td = time.perf_counter() - t0
-        oc = OptimalControl(pr)
-        s0, s1 = oc.solve(None), oc.solve((res.x, res.u))
-        Jo = min(s.cost.total for s in (s0, s1) if s.success)
-        print(f"| {np.degrees(ang):.0f} deg | {1e3 * td:.0f} | {1e3 * s0.solve_time_s:.0f} | "
-              f"{td / s0.solve_time_s:.2f} | {100 * (res.cost.total / Jo - 1):+.1f}% |")
+    from hocp.studies.fig6 import _v_reproducing
+    R = 2e-4
+    for n in links:
+        pl = make_plant("planar_manipulator", {"n": n})
+        S, sig = pl.sym, pl.signals
+        task = hocp.Task(pl, ca.vertcat(sig["hand_x"], sig["hand_y"], sig["hand_vx"], sig["hand_vy"]),
+                         outputs=["px", "py", "vx", "vy"])
+        x0 = np.concatenate([ARM_Q0[n], np.zeros(n)])
+        p0 = np.array(task.h(x0, S.param_vector())).ravel()[:2]
+        G = ca.vertcat(ca.SX.zeros(2, 2), ca.SX.eye(2))
+        print(f"\n{n}-link arm, y = [p; pd], implicit model (eq. 37), 100 steps of 5 ms, q0 = {ARM_Q0[n]}:\n")
+        print("| reach | design [ms] | status | start kept | gap from v = 0 alone | NLP solve [ms] | ratio | gap "
+              "| gap from the optimum's start | optimum's torque in the null space of H B |")
+        print("|---|---:|---|---|---:|---:|---:|---:|---:|---:|")
+        gaps = []
+        for ang in np.linspace(0, 2 * np.pi, reaches, endpoint=False):
+            tgt = p0 + 0.15 * np.array([np.cos(ang), np.sin(ang)])
+            y = task.y
+            cost = hocp.Cost(S, task=task, terminal_y=10 * ((y[0] - tgt[0]) ** 2 + (y[1] - tgt[1]) ** 2)
+                             + 0.1 * (y[2] ** 2 + y[3] ** 2), R=R)
+            pr = hocp.Problem(pl, task, cost, dt=0.005, steps=100, x0=x0)
+            ll = hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(task, G))
+            t0 = time.perf_counter()
+            res = HighLevelTrajOpt(ll, ftol=1e-4).solve()
+            td = time.perf_counter() - t0
+            oc = OptimalControl(pr)
+            s0, s1 = oc.solve(None), oc.solve((res.x, res.u))
+            best = min((s for s in (s0, s1) if s.success), key=lambda s: s.cost.total)
+            Jo = best.cost.total
+            warm = HighLevelTrajOpt(ll, ftol=1e-4).solve(_v_reproducing(ll, pr, best.u))
+            share = []       # |u - P u|^2 / |u|^2, P the projection on the row space of X = H B
+            for k in range(pr.steps):
+                X = ll.evaluate(np.zeros(ll.n_v), best.x[k])[0]
+                u = best.u[k]
+                Pu = X.T @ np.linalg.solve(X @ X.T, X @ u)
+                share.append(np.sum((u - Pu) ** 2) / max(np.sum(u ** 2), 1e-300))
+            gaps.append(100 * (res.cost.total / Jo - 1))
+            zero = res.starts[0]["cost"] if res.starts else res.cost.total
+            print(f"| {np.degrees(ang):.0f} deg | {1e3 * td:.0f} | {res.status} | {res.start} | "
+                  f"{100 * (zero / Jo - 1):+.1f}% | {1e3 * s0.solve_time_s:.0f} | "
+                  f"{td / s0.solve_time_s:.2f} | {gaps[-1]:+.1f}% | {100 * (warm.cost.total / Jo - 1):+.1f}% | "
+                  f"{np.mean(share):.2f} |", flush=True)
+        print(f"\n{n} links: mean gap {np.mean(gaps):+.1f}%, median {np.median(gaps):+.1f}%, "
+              f"{sum(g <= 30 for g in gaps)} of {reaches} reaches within 30%")
 
 
 def main(argv=None) -> None:
@@ -183,16 +210,19 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--fig6", action="store_true", help="the Figure 6 rows")
     ap.add_argument("--codegen", action="store_true", help="Figure 6 with C code generation too")
-    ap.add_argument("--arm3", action="store_true", help="the 3-link arm rows")
+    ap.add_argument("--arm3", action="store_true", help="the 3-link arm rows (= --arms 3)")
+    ap.add_argument("--arms", default=None, help="planar arm rows for these link counts, e.g. 3,4,5")
+    ap.add_argument("--reaches", type=int, default=4, help="reach directions per arm")
     args = ap.parse_args(argv)
     print(f"Machine: {machine()}. Run on {time.strftime('%Y-%m-%d')}; medians of {args.repeats}.\n")
     if args.fig6:
         fig6_rows(False)
         if args.codegen:
             fig6_rows(True)
-    if args.arm3:
-        arm3_rows()
-    if args.fig6 or args.arm3:
+    links = tuple(int(n) for n in args.arms.split(",")) if args.arms else ((3,) if args.arm3 else ())
+    if links:
+        arm_rows(links, args.reaches)
+    if args.fig6 or links:
         return
     print("| plant | hierarchy | hierarchy solve [ms] | + rollout = total [ms] | J hierarchy | "
           "NLP build+solve [ms] | NLP solve only [ms] | J NLP | ratio total | ratio solve only | notes |")

@@ -54,7 +54,8 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
             ctrl = design_trajopt(ll, label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise),
                                   **dict(o.get("trajopt") or {}))
             res = ctrl.trajopt
-            return ctrl, res.status, res.message, time.perf_counter() - t0
+            msg = res.message + (f"; the better of two starts (v = 0, LQ): {res.start}" if res.starts else "")
+            return ctrl, res.status, msg, time.perf_counter() - t0
         ctrl = design_reduced_lq(ll, R_v=R_v, label=spec.label)
         return ctrl, "optimal", "", time.perf_counter() - t0
     if spec.type == "state_lq":

@@ -683,3 +683,40 @@ def test_four_link_arm_reach_converges_near_the_optimum():
     assert opt.success
     gap = res.cost.total / opt.cost.total - 1
     assert 0 <= gap < 0.6, gap
+
+
+def test_lq_start_is_the_reduced_lq_on_the_outputs_kinematics():
+    """The implicit model's LQ start (implied rows p' = pd, drift H a at x0) is the same
+    policy as the reduced LQ on the explicit point-mass model (eq. 51, 59), built the other
+    way; costs on x give no LQ start."""
+    from hocp.highlevel.lq import design_reduced_lq, lq_start
+    prob = point_mass_pd(steps=40)
+    ll_imp = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(prob.task, G=ca.DM([[0.0], [1.0]])))
+    ll_pm = hocp.LowLevelController(prob, hocp.HighLevelModel.point_mass(prob.task))
+    a, b = lq_start(ll_imp), design_reduced_lq(ll_pm).policy
+    np.testing.assert_allclose(a.v_bar, b.v_bar, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(a.K, b.K, rtol=1e-12, atol=1e-12)
+    S = prob.plant.sym
+    px = hocp.Problem(prob.plant, prob.task, hocp.Cost(S, terminal=(S.x[0] - 1) ** 2, R=0.01),
+                      dt=0.01, steps=40, x0=[0.0, 0.0])
+    assert lq_start(hocp.LowLevelController(px, ll_imp.model)) is None
+
+
+def test_default_design_takes_the_better_of_two_starts():
+    """Issue 10, arms users write: on a 3-link arm's 0 deg reach, v = 0 settles in a basin at
+    about 19x the optimum's cost; the default design also starts from the LQ start, keeps the
+    lower cost, and comes within 30% of the NLP optimum (IPOPT from zero, the independent
+    reference; +22% measured)."""
+    pr, ll = _arm_reach(3, [0.3, 0.9, 0.9], 0.0)
+    one = HighLevelTrajOpt(ll, ftol=1e-4, starts=None).solve()
+    two = HighLevelTrajOpt(ll, ftol=1e-4).solve()
+    assert one.start == "zero" and not one.starts
+    assert [s["start"] for s in two.starts] == ["zero", "lq"] and two.start == "lq"
+    assert two.cost.total == min(s["cost"] for s in two.starts)
+    assert abs(two.starts[0]["cost"] - one.cost.total) <= 1e-12 * one.cost.total
+    opt = OptimalControl(pr).solve(None)
+    assert opt.success
+    assert one.cost.total > 5 * opt.cost.total
+    assert two.cost.total < 1.3 * opt.cost.total
+    with pytest.raises(ValueError, match="starts"):
+        HighLevelTrajOpt(ll, starts="many")

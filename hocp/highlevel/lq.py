@@ -13,7 +13,7 @@ from ..lqr import tvlqr
 from ..model import Problem
 from .models import AffinePolicy
 
-__all__ = ["design_reduced_lq", "quadratic_cost_on_y"]
+__all__ = ["design_reduced_lq", "quadratic_cost_on_y", "lq_start"]
 
 
 def quadratic_cost_on_y(problem: Problem, times: np.ndarray, y0: np.ndarray):
@@ -60,9 +60,46 @@ def design_reduced_lq(lowlevel: LowLevelController, *, R_v=None,
     if model.implicit:
         raise HocpError("design_reduced_lq: the implicit model has no f(y); use trajectory "
                         "optimisation of v through the augmented plant instead")
-    N, dt, p = problem.steps, problem.dt, problem.p
-    y0 = np.array(problem.task.h(problem.x0, p), float).reshape(-1)
-    F, f0, G = model.linearization(y0, p)
+    y0 = np.array(problem.task.h(problem.x0, problem.p), float).reshape(-1)
+    F, f0, G = model.linearization(y0, problem.p)
+    return HierarchicalController(lowlevel, _lq_policy(lowlevel, F, f0, G, R_v, y0), label=label)
+
+
+def lq_start(lowlevel: LowLevelController) -> AffinePolicy | None:
+    """A start for the trajectory optimisation of v (:mod:`hocp.highlevel.trajopt`): the
+    reduced LQ of eq. 59 on the outputs' own kinematics at x0, or None when the costs are not
+    written on the outputs. For an explicit model its linearisation; for the implicit one
+    (eq. 37, no f(y)) y' = F y + f0 + G v with F the implied rows (y_i' = y_j, as p' = pd,
+    eq. 47) and f0 the drift H a at x0 (gravity, a moving start) on the others: a point
+    mass for y = [p; pd], an integrator for y = p. Its v knows where the target is, which
+    v = 0 does not; on the planar arms (benchmarks/RESULTS.md) it reaches basins of the
+    high level's cost that v = 0 misses (3 links, 0 deg reach: +22% instead of +1783%)."""
+    problem, model, task = lowlevel.problem, lowlevel.model, lowlevel.problem.task
+    y0 = np.array(task.h(problem.x0, problem.p), float).reshape(-1)
+    try:
+        quadratic_cost_on_y(problem, problem.times[:1], y0)
+    except HocpError:
+        return None
+    if not model.implicit:
+        F, f0, G = model.linearization(y0, problem.p)
+    else:
+        n_y = task.n_y
+        F = np.zeros((n_y, n_y))
+        for i, j in lowlevel.derivation.implied_outputs(problem.x0, problem.p).items():
+            F[i, j] = 1.0
+        Ha = lowlevel.evaluate(np.zeros(model.n_v), problem.x0)[5]
+        f0 = Ha - F @ y0
+        G = np.array(model.fG(y0, problem.p)[1], float)
+    try:
+        return _lq_policy(lowlevel, F, f0, G, None, y0)
+    except (HocpError, np.linalg.LinAlgError):
+        return None
+
+
+def _lq_policy(lowlevel: LowLevelController, F, f0, G, R_v, y0) -> AffinePolicy:
+    """The finite-horizon LQ policy on y_{k+1} = y_k + dt (F y_k + f0 + G v_k) (eq. 59)."""
+    problem, model = lowlevel.problem, lowlevel.model
+    N, dt = problem.steps, problem.dt
     n_y = y0.size
     A_d = np.eye(n_y) + dt * F
     B_d = dt * G
@@ -80,5 +117,4 @@ def design_reduced_lq(lowlevel: LowLevelController, *, R_v=None,
         raise DimensionError(f"R_v: expected shape ({model.n_v}, {model.n_v}), got {R_v.shape}")
     Q, q, QN, qN = quadratic_cost_on_y(problem, problem.times[:-1], y0)
     sol = tvlqr(A_d, B_d, Q, dt * R_v, QN, c=c_d, q=q, qN=qN, N=N)
-    policy = AffinePolicy(v_bar=sol.k.copy(), K=-sol.K, y_bar=np.zeros((N, n_y)))
-    return HierarchicalController(lowlevel, policy, label=label)
+    return AffinePolicy(v_bar=sol.k.copy(), K=-sol.K, y_bar=np.zeros((N, n_y)))

@@ -37,6 +37,13 @@ recruitment first. Together with the low level's recruitment potential (eq. 12,
 ``"auto"`` (the default) uses the schedule 1000, 300, 100, 30, 10, 3, 1 on plants with
 activation states and no continuation elsewhere.
 
+Two starts (``starts="auto"``, the default, where there is no continuation and the costs are
+written on the outputs): from v = 0 and from the reduced LQ of eq. 59 on the outputs' own
+kinematics (:func:`hocp.highlevel.lq.lq_start`: a point mass for y = [p; pd]), the lower
+cost kept (``result.starts`` records both). v = 0 does not know where the target is; on a
+planar 3-link arm's reach it settled in a basin at +1783% of the optimum where the LQ start
+found +22% (benchmarks/RESULTS.md). The design time is that of both runs.
+
 Status (hocp vocabulary): ``optimal`` when the expected decrease of the next step is below
 ``tol * max(cost_scale, |J|)`` (smooth convergence), or when two accepted steps in a row
 decreased J by less than ``ftol * max(cost_scale, |J|)`` (with a bounded QP the local model
@@ -63,6 +70,7 @@ beyond the linearisation they are a model, not a guarantee.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -78,6 +86,7 @@ from ..model import CostBreakdown
 from ..simulate import first_bad, describe_state
 from .augmented import AugmentedPlant, Trajectory
 from .ilqr import ALPHAS, backward_pass
+from .lq import lq_start
 from .models import AffinePolicy
 
 __all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
@@ -112,6 +121,8 @@ class TrajOptResult:
     noise_sigma: float = 0.0                # sigma the gains were designed for (0: deterministic)
     stages: tuple = ()                      # per continuation stage: {scale, iterations, status}
     rollouts: dict = None                   # rollouts run compiled / stepwise
+    starts: tuple = ()                      # with two starts: {start, cost, status, iterations} each
+    start: str = "given"                    # the start of this result: zero | lq | given
 
     @property
     def success(self) -> bool:
@@ -150,14 +161,15 @@ class HighLevelTrajOpt:
     sequence of control-cost weights ending in 1, or None; ``compiled`` the compiled
     rollout (its stepwise twin otherwise); ``codegen`` compiles the Functions to C;
     ``augmented`` an :class:`AugmentedPlant` built for the same plant, task and cost (another
-    target) whose Functions are reused.
+    target) whose Functions are reused; ``starts`` "auto" (v = 0 and the LQ start, module
+    docstring) or None (v = 0 only).
     """
 
-    def __init__(self, lowlevel: LowLevelController, *, max_iter: int = 100, tol: float = 1e-9,
+    def __init__(self, lowlevel: LowLevelController, *, max_iter: int = 300, tol: float = 1e-9,
                  ftol: float = 1e-6, mu0: float = 0.0, mu_max: float = 1e10,
                  cost_scale: float = 0.0, noise_sigma: float = 0.0, compiled: bool = True,
                  codegen: bool = False, continuation="auto", stage_ftol: float = 3e-3,
-                 augmented: AugmentedPlant | None = None):
+                 augmented: AugmentedPlant | None = None, starts: str | None = "auto"):
         if not isinstance(lowlevel, LowLevelController):
             raise TypeError(f"HighLevelTrajOpt: expected a LowLevelController, got {type(lowlevel).__name__}")
         if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
@@ -173,6 +185,9 @@ class HighLevelTrajOpt:
         self.cost_scale = float(cost_scale)
         self.noise_sigma = float(noise_sigma)
         self.schedule = self._schedule(continuation)
+        if starts not in ("auto", None):
+            raise ValueError(f"starts: expected 'auto' or None, got {starts!r}")
+        self.starts = starts
         #: ftol of the intermediate continuation stages (they only carry v to the next stage)
         self.stage_ftol = max(float(stage_ftol), self.ftol)
         self.plant = (augmented.bind(lowlevel) if augmented is not None
@@ -396,9 +411,34 @@ class HighLevelTrajOpt:
                                                    "(the local model stops at active-set changes)"), it
 
     def solve(self, v_init=None) -> TrajOptResult:
-        """Optimise v from ``v_init``: None (v = 0), an (N, n_v) array, or a policy
+        """Optimise v from ``v_init``: None (v = 0, and with ``starts="auto"`` the LQ start
+        too, the lower cost kept; module docstring), an (N, n_v) array, or a policy
         ``policy(k, y)`` (e.g. an AffinePolicy from :func:`design_reduced_lq`) rolled out
         closed loop to give the initial v; through the continuation stages."""
+        t0 = time.perf_counter()
+        lq = lq_start(self.lowlevel) if (v_init is None and self.starts == "auto"
+                                         and len(self.schedule) == 1) else None
+        first = self._solve_once(v_init)
+        if v_init is None:
+            first = dataclasses.replace(first, start="zero")
+        if lq is None:
+            return first
+        runs = {"zero": first}
+        try:
+            runs["lq"] = self._solve_once(lq)
+        except HocpError as exc:       # the LQ start's rollout diverged: v = 0 stands
+            record = ({"start": "zero", "cost": first.cost.total, "status": first.status},
+                      {"start": "lq", "cost": float("nan"), "status": f"error: {exc}"})
+            return dataclasses.replace(first, starts=record, solve_time_s=time.perf_counter() - t0)
+        ok = {k: r for k, r in runs.items() if r.success} or {k: r for k, r in runs.items() if r.status != "error"}
+        name = min(ok, key=lambda k: ok[k].cost.total) if ok else "zero"
+        record = tuple({"start": k, "cost": float(r.cost.total), "status": r.status,
+                        "iterations": int(r.iterations)} for k, r in runs.items())
+        return dataclasses.replace(runs[name], starts=record, start=name,
+                                   solve_time_s=time.perf_counter() - t0,
+                                   rollouts=dict(self.plant.counts))
+
+    def _solve_once(self, v_init) -> TrajOptResult:
         t0 = time.perf_counter()
         tr = self._initial(v_init, self.schedule[0])
         history, stages, total = [], [], 0

@@ -1,5 +1,7 @@
 """The high level (Sections 3.3-3.4): fitted models, condition 35/36, QP sensitivity, trajectory
 optimisation of v, each against an independent reference."""
+from pathlib import Path
+
 import casadi as ca
 import control
 import numpy as np
@@ -13,6 +15,8 @@ from hocp.optimal import OptimalControl
 from hocp.plants import make_plant
 from hocp.lowlevel.sensitivity import LowLevelSensitivity
 from conftest import nonlinear_plant, point_mass_problem, random_linear_plant
+
+ROOT = Path(__file__).resolve().parent.parent
 
 TIGHT_QP = {"tol_gap_abs": 1e-13, "tol_gap_rel": 1e-13, "tol_feas": 1e-13, "tol_ktratio": 1e-10}
 
@@ -720,3 +724,34 @@ def test_default_design_takes_the_better_of_two_starts():
     assert two.cost.total < 1.3 * opt.cost.total
     with pytest.raises(ValueError, match="starts"):
         HighLevelTrajOpt(ll, starts="many")
+
+
+def test_runner_chooses_hierarchy_gains_that_do_not_diverge_under_noise(tmp_path):
+    """Issue 10, user arms under noise: on the bundled planar 4-link arm's 0 deg reach the
+    trajectory optimisation's y gains (K_x H^+) make every rollout diverge at 20% noise
+    (checked here with hocp.simulate); ``hocp run`` tunes the gains on training rollouts
+    (drawn apart from the evaluation's) among those, the LQ gains and none, and the chosen
+    controller's evaluation rollouts all stay finite."""
+    import yaml
+    from hocp.runner import TRAINING_ROLLOUTS, run_study
+    from hocp.spec import load_study
+    from hocp.highlevel.models import AffinePolicy
+    spec = yaml.safe_load((ROOT / "problems" / "planar_arm_reach.yaml").read_text())
+    spec["targets"] = spec["targets"][:1]
+    spec["controllers"] = spec["controllers"][:1]
+    path = tmp_path / "arm.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    study = load_study(path)
+    res = run_study(study)
+    entry = res.summary["controllers"]["hierarchical"]
+    assert entry["status"] == "optimal" and entry["noisy"]["diverged_rollouts"] == 0, entry["message"]
+    assert "feedback gains chosen" in entry["message"] and "trajopt inf" in entry["message"]
+    # the trajectory optimisation's own gains, simulated independently, diverge
+    pr, ll = _arm_reach(4, [0.3, 0.6, 0.6, 0.6], 0.0)
+    r = HighLevelTrajOpt(ll).solve()
+    ro = hocp.simulate(pr, hocp.HierarchicalController(ll, r.policy), sigma=0.2, rollouts=TRAINING_ROLLOUTS,
+                       rng=np.random.default_rng(1), on_diverge="record")
+    assert ro.diverged.all()
+    zero = AffinePolicy(r.policy.v_bar, np.zeros_like(r.policy.K), r.policy.y_bar)
+    assert not hocp.simulate(pr, hocp.HierarchicalController(ll, zero), sigma=0.2, rollouts=5,
+                             rng=np.random.default_rng(1), on_diverge="record").diverged.any()

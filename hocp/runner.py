@@ -51,11 +51,14 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
         ll = LowLevelController(problem, model, **dict(o.get("_lowlevel", {})))
         if o.get("design", "lq") == "trajopt":
             from .highlevel.trajopt import design_trajopt
-            ctrl = design_trajopt(ll, label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise),
-                                  **dict(o.get("trajopt") or {}))
+            tro = dict(o.get("trajopt") or {})
+            tune = tro.pop("tune_gains", True)
+            if "starts" in tro:
+                tro["starts"] = None if tro["starts"] == "none" else tro["starts"]
+            ctrl = design_trajopt(ll, label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise), **tro)
             res = ctrl.trajopt
             msg = res.message + (f"; the better of two starts (v = 0, LQ): {res.start}" if res.starts else "")
-            if study.noise["sigma"] > 0:
+            if study.noise["sigma"] > 0 and tune:
                 msg += _tune_gains(ctrl, ll, problem, study.noise)
             return ctrl, res.status, msg, time.perf_counter() - t0
         ctrl = design_reduced_lq(ll, R_v=R_v, label=spec.label)

@@ -746,6 +746,18 @@ def test_runner_chooses_hierarchy_gains_that_do_not_diverge_under_noise(tmp_path
     entry = res.summary["controllers"]["hierarchical"]
     assert entry["status"] == "optimal" and entry["noisy"]["diverged_rollouts"] == 0, entry["message"]
     assert "feedback gains chosen" in entry["message"] and "trajopt inf" in entry["message"]
+    # the same with the defaults turned off: one start, the optimisation's own gains, which
+    # diverge in the evaluation (reported, the run marked failed)
+    spec["controllers"][0]["trajopt"] = {"starts": "none", "tune_gains": False}
+    path.write_text(yaml.safe_dump(spec))
+    off = run_study(load_study(path)).summary["controllers"]["hierarchical"]
+    assert off["status"] == "diverged" and off["noisy"]["diverged_rollouts"] == spec["noise"]["rollouts"]
+    assert "feedback gains chosen" not in off["message"] and "two starts" not in off["message"]
+    for bad in ({"starts": "many"}, {"tune_gains": "yes"}, {"starts": True}):
+        spec["controllers"][0]["trajopt"] = bad
+        path.write_text(yaml.safe_dump(spec))
+        with pytest.raises(hocp.SpecError, match=f"controllers\\[0\\].trajopt.{next(iter(bad))}"):
+            load_study(path)
     # the trajectory optimisation's own gains, simulated independently, diverge
     pr, ll = _arm_reach(4, [0.3, 0.6, 0.6, 0.6], 0.0)
     r = HighLevelTrajOpt(ll).solve()

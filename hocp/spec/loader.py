@@ -37,6 +37,9 @@ _CONTROLLER_KEYS = {
 }
 
 
+#: trajopt options that are words: ``starts`` (v = 0 and the LQ start, or v = 0 only) and
+#: ``tune_gains`` (choose the feedback gains under the spec's noise, hocp.runner)
+TRAJOPT_WORDS = {"starts": ("auto", "none"), "tune_gains": (True, False)}
 TRAJOPT_KEYS = {"max_iter": int, "tol": float, "ftol": float, "mu0": float, "mu_max": float,
                 "cost_scale": float}
 
@@ -214,10 +217,16 @@ def _check_hierarchical(c: dict, path: str, labels: set) -> None:
     tro = c.get("trajopt")
     if tro is not None:
         _need(tro, dict, f"{path}.trajopt", "trajectory-optimisation options")
-        _keys(tro, set(TRAJOPT_KEYS), f"{path}.trajopt")
+        _keys(tro, set(TRAJOPT_KEYS) | set(TRAJOPT_WORDS), f"{path}.trajopt")
         if design != "trajopt":
             raise SpecError(f"{path}.trajopt", "trajopt options need design: trajopt")
+        for k, allowed in TRAJOPT_WORDS.items():
+            if k in tro and not any(tro[k] is a or (isinstance(a, str) and tro[k] == a) for a in allowed):
+                raise SpecError(f"{path}.trajopt.{k}", f"expected one of {', '.join(map(str, allowed))}, "
+                                f"found {brief(tro[k])}")
         for k, v in tro.items():
+            if k in TRAJOPT_WORDS:
+                continue
             _number(v, f"{path}.trajopt.{k}", positive=k not in ("mu0", "ftol"), integer=TRAJOPT_KEYS[k] is int)
             if v < 0:
                 raise SpecError(f"{path}.trajopt.{k}", f"must be >= 0, found {brief(v)}")

@@ -767,3 +767,25 @@ def test_runner_chooses_hierarchy_gains_that_do_not_diverge_under_noise(tmp_path
     zero = AffinePolicy(r.policy.v_bar, np.zeros_like(r.policy.K), r.policy.y_bar)
     assert not hocp.simulate(pr, hocp.HierarchicalController(ll, zero), sigma=0.2, rollouts=5,
                              rng=np.random.default_rng(1), on_diverge="record").diverged.any()
+
+
+def test_validation_counts_the_gain_tuning_rollouts_in_the_work_limit(tmp_path):
+    """hocp validate bounds a run's simulated steps (MAX_SIM_STEPS) including the 3 x 20
+    training rollouts each trajectory-optimised hierarchy runs under noise: a spec just under
+    the limit without them is refused with them, and accepted with tune_gains: false."""
+    import yaml
+    from hocp.spec import load_study
+    from hocp.spec.validate import MAX_SIM_STEPS
+    spec = yaml.safe_load((ROOT / "problems" / "planar_arm_reach.yaml").read_text())
+    steps, R, T = 100_000, 100, 90
+    assert steps * T * (1 + R) * 2 <= MAX_SIM_STEPS < steps * T * ((1 + R) * 2 + 60)
+    spec["horizon"]["steps"] = steps
+    spec["noise"]["rollouts"] = R
+    spec["targets"] = [spec["targets"][0]] * T
+    path = tmp_path / "big.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    with pytest.raises(hocp.SpecError, match="training rollouts"):
+        load_study(path)
+    spec["controllers"][0]["trajopt"] = {"tune_gains": False}
+    path.write_text(yaml.safe_dump(spec))
+    assert len(load_study(path).problems) == T

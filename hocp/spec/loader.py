@@ -553,11 +553,17 @@ def _check_work(doc: dict, plant: Plant, task: Task, steps: int, controllers: li
     """Estimate the run's work and memory up front (limits in :mod:`hocp.spec.validate`)."""
     n_targets = len(doc["targets"]) if isinstance(doc.get("targets"), list) else 1
     rollouts = noise["rollouts"] if noise["sigma"] > 0 else 0
-    sim = steps * (1 + rollouts) * n_targets * len(controllers)
+    # a trajectory-optimised hierarchy under noise also runs 3 x 20 training rollouts to
+    # choose its gains (hocp.runner._tune_gains), counted as that many more rollouts
+    tuned = sum(1 for c in controllers if noise["sigma"] > 0 and c.type == "hierarchical"
+                and c.options.get("design") == "trajopt"
+                and (c.options.get("trajopt") or {}).get("tune_gains", True) is not False)
+    sim = steps * ((1 + rollouts) * len(controllers) + 60 * tuned) * n_targets
     if sim > MAX_SIM_STEPS:
-        raise SpecError("horizon.steps", f"horizon.steps x (1 + noise.rollouts) x targets x controllers = "
-                        f"{steps:,} x {1 + rollouts:,} x {n_targets} x {len(controllers)} = {sim:.3g} simulated "
-                        f"steps (limit {MAX_SIM_STEPS:.3g}); reduce horizon.steps, noise.rollouts or targets")
+        raise SpecError("horizon.steps", f"horizon.steps x ((1 + noise.rollouts) x controllers + 60 training rollouts "
+                        f"x tuned hierarchies) x targets = {steps:,} x ({1 + rollouts:,} x {len(controllers)} + 60 x "
+                        f"{tuned}) x {n_targets} = {sim:.3g} simulated steps (limit {MAX_SIM_STEPS:.3g}); reduce "
+                        "horizon.steps, noise.rollouts or targets")
     width = plant.n_x + plant.n_u + task.n_y
     values = rollouts * (steps + 1) * width
     if values > MAX_TRAJECTORY_VALUES:

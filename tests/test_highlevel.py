@@ -789,3 +789,24 @@ def test_validation_counts_the_gain_tuning_rollouts_in_the_work_limit(tmp_path):
     spec["controllers"][0]["trajopt"] = {"tune_gains": False}
     path.write_text(yaml.safe_dump(spec))
     assert len(load_study(path).problems) == T
+
+
+def test_threaded_derivatives_equal_the_serial_map_to_the_bit():
+    """The VM evaluates the augmented plant's derivatives with a thread map over the steps;
+    every output equals the serial map's exactly."""
+    from hocp.highlevel import augmented
+    pl, task, cost = nonlinear_plant(bounded=True)
+    prob = hocp.Problem(pl, task, cost, dt=0.01, steps=30, x0=np.full(10, 0.5))
+    ll = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task))
+    aug = HighLevelTrajOpt(ll, continuation=None).plant
+    tr = aug.rollout(0.2 * np.ones((30, 2)))
+    D = aug.derivatives(tr)
+    assert augmented._THREADS >= 1
+    serial = augmented.FastFunction(aug._derivative_function().map(30))
+    P = np.repeat(aug.p.reshape(-1, 1), 30, axis=1)
+    out = serial(prob.times[:-1].reshape(1, -1), tr.x[:-1].T, tr.v.T, P, tr.lo.T.astype(float),
+                 tr.up.T.astype(float), tr.mode.reshape(1, -1), np.ones((1, 30)))
+    n_x = prob.plant.n_x
+    assert np.array_equal(D["A"], out[0].reshape(n_x, 30, n_x).transpose(1, 0, 2))
+    assert np.array_equal(D["lxx"], out[7].reshape(n_x, 30, n_x).transpose(1, 0, 2))
+    assert np.array_equal(D["lv"], out[6].T)

@@ -29,6 +29,7 @@ compiled to C (:mod:`hocp._codegen`, cached on disk, the VM as the fallback).
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import casadi as ca
@@ -44,6 +45,9 @@ from ..lowlevel.sensitivity import sensitivity_expressions
 from .ilqr import CompiledBackward
 
 __all__ = ["AugmentedPlant", "Trajectory"]
+
+#: threads of the mapped derivative evaluation in the CasADi VM (bitwise the same results)
+_THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
 @dataclass
@@ -97,7 +101,13 @@ class AugmentedPlant:
         self._stage_cost = self._stage_cost_function()
         self._cost = self._cost_function()
         self._terminal = FastFunction(self._terminal_function())
-        self._deriv = self._wrap(self._derivative_function().map(self.N))
+        # the derivatives dominate an iteration in the VM (the Jacobians of X = H B~ through
+        # the QP): there the steps are spread over the machine's cores (a thread map, the same
+        # numbers to the bit; fig6 design 1.3x faster, benchmarks/RESULTS.md); the C code
+        # stays a serial map
+        deriv = self._derivative_function()
+        self._deriv = self._wrap(deriv.map(self.N) if self.codegen else
+                                 deriv.map(self.N, "thread", _THREADS))
         #: the backward pass of iLQR on this plant, compiled (hocp.highlevel.ilqr)
         self.backward = CompiledBackward(self.n_x, self.n_u, self.n_v, self.N, self._wrap)
         supported = lowlevel.form in ("qp", "explicit", "potential")

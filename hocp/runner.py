@@ -15,6 +15,7 @@ from .analysis import gap, ucm_variance
 from .controllers import design_state_lq
 from .errors import HocpError, SpecError
 from .highlevel.lq import design_reduced_lq
+from .highlevel.trajopt import TRAINING_ROLLOUTS
 from .lowlevel import LowLevelController
 from .model import Problem
 from .optimal.nlp import OK_STATUSES
@@ -55,11 +56,18 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
             tune = tro.pop("tune_gains", True)
             if "starts" in tro:
                 tro["starts"] = None if tro["starts"] == "none" else tro["starts"]
-            ctrl = design_trajopt(ll, label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise), **tro)
+            # the gains under the spec's noise: training draws apart from the evaluation's (a
+            # seed sequence [noise.seed, TRAINING_STREAM] instead of the integer seeds)
+            ctrl = design_trajopt(ll, label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise),
+                                  tune_sigma=study.noise["sigma"] if tune else 0.0,
+                                  tune_rng=[study.noise["seed"], TRAINING_STREAM], **tro)
             res = ctrl.trajopt
             msg = res.message + (f"; the better of two starts (v = 0, LQ): {res.start}" if res.starts else "")
-            if study.noise["sigma"] > 0 and tune:
-                msg += _tune_gains(ctrl, ll, problem, study.noise)
+            if hasattr(ctrl, "gain_tuning"):
+                means = ctrl.gain_tuning["training_mean_cost"]
+                costs = ", ".join(f"{k} {v:.3g}" for k, v in means.items())
+                msg += (f"; feedback gains chosen on {TRAINING_ROLLOUTS} training rollouts under the noise: "
+                        f"{ctrl.gain_tuning['chosen']} ({costs})")
             return ctrl, res.status, msg, time.perf_counter() - t0
         ctrl = design_reduced_lq(ll, R_v=R_v, label=spec.label)
         return ctrl, "optimal", "", time.perf_counter() - t0
@@ -70,42 +78,8 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
     return _design_optimal(spec, problem, study, done, t0)
 
 
-#: training rollouts for the hierarchy's feedback gains (their draws are apart from the
-#: evaluation's: a seed sequence [noise.seed, TRAINING_STREAM] instead of the integer seeds)
-TRAINING_ROLLOUTS, TRAINING_STREAM = 20, 104729
-
-
-def _tune_gains(ctrl, ll: LowLevelController, problem: Problem, noise: dict) -> str:
-    """The feedback gains of a trajectory-optimised hierarchy under the spec's noise: the
-    trajectory optimisation's own (K_x H^+, module doc of hocp.highlevel.trajopt), the reduced
-    LQ's on the outputs' kinematics (:func:`hocp.highlevel.lq.lq_start`) and none, around the
-    same nominal; the one with the lowest mean cost on training rollouts (a rollout that
-    diverges counts as infinite) replaces ``ctrl.policy``. On a planar 4-link arm the first
-    made every rollout diverge on 4 of 8 reaches even at 2% noise (the y feedback ignores the
-    null-space states it cannot see); the LQ gains never diverged there. Returns the note
-    for the controller's message."""
-    from .controllers import HierarchicalController
-    from .highlevel.lq import lq_start
-    from .highlevel.models import AffinePolicy
-    pol = ctrl.policy
-    cands = {"trajopt": pol, "none": AffinePolicy(pol.v_bar, np.zeros_like(pol.K), pol.y_bar)}
-    lq = lq_start(ll)
-    if lq is not None and lq.K.shape == pol.K.shape:
-        cands["lq"] = AffinePolicy(pol.v_bar, lq.K.copy(), pol.y_bar)
-    means = {}
-    for name, cand in cands.items():
-        ro = simulate(problem, HierarchicalController(ll, cand, label=ctrl.label), sigma=noise["sigma"],
-                      rollouts=TRAINING_ROLLOUTS, rng=np.random.default_rng([noise["seed"], TRAINING_STREAM]),
-                      on_diverge="record")
-        J = np.where(ro.diverged, np.inf, ro.cost_total)
-        means[name] = float(np.mean(J)) if np.isfinite(J).all() else math.inf
-    best = min(means, key=means.get)
-    if not math.isfinite(means[best]):
-        best = "trajopt"
-    ctrl.policy = cands[best]
-    ctrl.gain_tuning = {"chosen": best, "training_mean_cost": means}
-    costs = ", ".join(f"{k} {v:.3g}" for k, v in means.items())
-    return f"; feedback gains chosen on {TRAINING_ROLLOUTS} training rollouts under the noise: {best} ({costs})"
+#: the seed stream of the hierarchy's training rollouts (hocp.highlevel.trajopt.tuned_policy)
+TRAINING_STREAM = 104729
 
 
 def _fit(spec: ControllerSpec, study: Study, done_all: dict, noisy_all: dict):

@@ -600,13 +600,15 @@ def _arm_reach(n, q0, angle, steps=100, dt=0.005, q_y=None):
     return pr, hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(task, G))
 
 
-def Hfd_at(h, x, eps=1e-6):
-    return np.column_stack([(h(x + e) - h(x - e)) / (2 * eps) for e in np.eye(len(x)) * eps])
+def jac_fd(f, x, eps=1e-6):
+    """Central differences of f (vector- or scalar-valued) at x, one column per coordinate."""
+    return np.column_stack([np.ravel((f(x + e) - f(x - e)) / (2 * eps)) for e in np.eye(len(x)) * eps])
 
 
-def qyy_at(qy, yv, e=1e-4):
-    E = np.eye(len(yv)) * e
-    return np.array([[float(qy(yv + a + b) - qy(yv + a - b) - qy(yv - a + b) + qy(yv - a - b)) / (4 * e * e)
+def hess_fd(f, x, e=1e-4):
+    """Second central differences of a scalar f at x."""
+    E = np.eye(len(x)) * e
+    return np.array([[float(f(x + a + b) - f(x + a - b) - f(x - a + b) + f(x - a - b)) / (4 * e * e)
                       for b in E] for a in E])
 
 
@@ -624,25 +626,22 @@ def test_output_costs_get_the_gauss_newton_hessian_through_h(rng):
     eps = 1e-6
     for _ in range(3):
         x = np.concatenate([rng.uniform(-1.5, 1.5, 3), rng.uniform(-2, 2, 3)])
-        E = np.eye(6) * eps
-        Hfd = np.column_stack([(h(x + e) - h(x - e)) / (2 * eps) for e in E])
+        Hfd = jac_fd(h, x, eps)
         yv = h(x)
         # terminal: phi = 10 |p - t|^2 + 0.1 |pd|^2, phi_yy = diag(20, 20, 0.2, 0.2)
         px, pxx = aug._terminal(x, p)
-        gfd = np.array([(phi(x + e) - phi(x - e)) / (2 * eps) for e in E])
+        gfd = jac_fd(phi, x, eps).ravel()
         np.testing.assert_allclose(np.ravel(px), gfd, rtol=1e-6, atol=1e-8)
         np.testing.assert_allclose(pxx, Hfd.T @ np.diag([20, 20, 0.2, 0.2]) @ Hfd, rtol=1e-6, atol=1e-7)
         # running: dt q, with q_yy of the quartic by central differences in y
         qy = ca.Function("qy", [task.y], [cost.q_y_expr])
-        Ey = np.eye(4) * 1e-4
-        qyy = np.array([[float(qy(yv + a + b) - qy(yv + a - b) - qy(yv - a + b) + qy(yv - a - b)) / 4e-8
-                         for b in Ey] for a in Ey])
+        qyy = hess_fd(qy, yv)
         D = aug._derivative_function()(0.0, x, np.zeros(2), p, np.zeros(3), np.zeros(3), 1.0, 1.0)
         lxx, lx = np.array(D[7]), np.array(D[5]).ravel()
         Sx, luu = np.array(D[4]), pr.dt * 2e-4 * np.eye(3)
         u = np.array(ll.step(np.zeros(2), x).u)
         lx_u = Sx.T @ (luu @ u)
-        qfd = np.array([(q(x + e) - q(x - e)) / (2 * eps) for e in E])
+        qfd = jac_fd(q, x, eps).ravel()
         np.testing.assert_allclose(lx - lx_u, pr.dt * qfd, rtol=1e-5, atol=1e-9)
         np.testing.assert_allclose(lxx - Sx.T @ luu @ Sx, pr.dt * Hfd.T @ qyy @ Hfd, rtol=1e-4, atol=1e-8)
     # the feedback pass's exact Hessians put the curvature of h back: against second central
@@ -652,13 +651,11 @@ def test_output_costs_get_the_gauss_newton_hessian_through_h(rng):
     tr.x[:] = xs
     D = aug.derivatives(tr)
     Dx = aug.with_exact_cost(D, tr)
-    e2 = 1e-4
-    hess = lambda f, x: np.array([[(f(x + a + b) - f(x + a - b) - f(x - a + b) + f(x - a - b)) / (4 * e2 * e2)  # noqa: E731
-                                  for b in np.eye(6) * e2] for a in np.eye(6) * e2])
-    np.testing.assert_allclose(Dx["pxx"], hess(phi, xs[-1]), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(Dx["pxx"], hess_fd(phi, xs[-1]), rtol=1e-4, atol=1e-5)
     q1 = lambda x: float(cost.q(pr.dt, x, p))  # noqa: E731
-    np.testing.assert_allclose(Dx["lxx"][1] - D["lxx"][1], pr.dt * (hess(q1, xs[1]) - Hfd_at(h, xs[1]).T
-                               @ qyy_at(qy, h(xs[1])) @ Hfd_at(h, xs[1])), rtol=1e-3, atol=1e-8)
+    H1 = jac_fd(h, xs[1])
+    np.testing.assert_allclose(Dx["lxx"][1] - D["lxx"][1], pr.dt * (hess_fd(q1, xs[1]) - H1.T
+                               @ hess_fd(qy, h(xs[1])) @ H1), rtol=1e-3, atol=1e-8)
     assert np.abs(Dx["pxx"] - D["pxx"]).max() > 1e-3      # the curvature is not negligible here
     # a cost declared on x keeps its exact Hessian
     S = pr.plant.sym
@@ -760,13 +757,25 @@ def test_runner_chooses_hierarchy_gains_that_do_not_diverge_under_noise(tmp_path
             load_study(path)
     # the trajectory optimisation's own gains, simulated independently, diverge
     pr, ll = _arm_reach(4, [0.3, 0.6, 0.6, 0.6], 0.0)
-    r = HighLevelTrajOpt(ll).solve()
+    opt = HighLevelTrajOpt(ll)
+    r = opt.solve()
     ro = hocp.simulate(pr, hocp.HierarchicalController(ll, r.policy), sigma=0.2, rollouts=TRAINING_ROLLOUTS,
                        rng=np.random.default_rng(1), on_diverge="record")
     assert ro.diverged.all()
     zero = AffinePolicy(r.policy.v_bar, np.zeros_like(r.policy.K), r.policy.y_bar)
     assert not hocp.simulate(pr, hocp.HierarchicalController(ll, zero), sigma=0.2, rollouts=5,
                              rng=np.random.default_rng(1), on_diverge="record").diverged.any()
+    # the choice's compiled training costs are hocp.simulate's with the same draws
+    pol, rec = opt.tuned_policy(r, 0.2, np.random.default_rng(1), rollouts=5)
+    means = rec["training_mean_cost"]
+    assert set(means) == {"trajopt", "lq", "none"} and means["trajopt"] == np.inf
+    assert rec["chosen"] == min(means, key=means.get) != "trajopt"
+    cands = {"none": zero, "lq": AffinePolicy(r.policy.v_bar, opt.lq_policy.K, r.policy.y_bar)}
+    for name, cand in cands.items():
+        ref = hocp.simulate(pr, hocp.HierarchicalController(ll, cand), sigma=0.2, rollouts=5,
+                            rng=np.random.default_rng(1))
+        np.testing.assert_allclose(means[name], ref.cost_total.mean(), rtol=1e-7)
+    np.testing.assert_array_equal(pol.K, cands[rec["chosen"]].K)
 
 
 def test_validation_counts_the_gain_tuning_rollouts_in_the_work_limit(tmp_path):
@@ -802,6 +811,8 @@ def test_threaded_derivatives_equal_the_serial_map_to_the_bit():
     tr = aug.rollout(0.2 * np.ones((30, 2)))
     D = aug.derivatives(tr)
     assert augmented._THREADS >= 1
+    # the VM path really is the thread map where the machine has more than one core
+    assert aug._deriv.fn.class_name() == ("ThreadMap" if augmented._THREADS > 1 else "Map")
     serial = augmented.FastFunction(aug._derivative_function().map(30))
     P = np.repeat(aug.p.reshape(-1, 1), 30, axis=1)
     out = serial(prob.times[:-1].reshape(1, -1), tr.x[:-1].T, tr.v.T, P, tr.lo.T.astype(float),

@@ -42,6 +42,7 @@ from ..errors import DimensionError
 from ..lowlevel import LowLevelController
 from ..lowlevel.active_set import qp_solve_sx
 from ..lowlevel.sensitivity import sensitivity_expressions
+from ..simulate import first_bad
 from .ilqr import CompiledBackward
 
 __all__ = ["AugmentedPlant", "Trajectory"]
@@ -117,6 +118,11 @@ class AugmentedPlant:
         self._noisy, self._noisy_R = None, 0
         self._curv = []     # built when first needed, shared by bound copies
 
+    @property
+    def compiled(self) -> bool:
+        """Whether rollouts run as the compiled closed loop (else stepwise)."""
+        return self._rollout is not None
+
     def _wrap(self, fn: ca.Function):
         return FastFunction(compiled_function(fn) if self.codegen else fn)
 
@@ -172,9 +178,7 @@ class AugmentedPlant:
         lxx, lx = ca.hessian(l, x)
         if c.q_y_expr is not None:      # Gauss-Newton through h (_state_cost_derivatives)
             tsub = lambda e: ca.substitute(e, ca.vertcat(self.problem.plant.sym.t), ca.vertcat(t))  # noqa: E731
-            exact = ca.hessian(tsub(c.q_expr), x)[0]
-            gn = _state_cost_derivatives(tsub(c.q_expr), tsub(c.q_y_expr), self.problem.task, x)[1]
-            lxx = lxx - dt * (exact - gn)
+            lxx = lxx - dt * _dropped_curvature(tsub(c.q_expr), tsub(c.q_y_expr), self.problem.task, x)
         luu, lu = ca.hessian(l, usym)
         lux = ca.jacobian(ca.gradient(l, usym), x)
         part = ca.Function("part", [t, x, usym, p, s], [Fx, Fu, lx, lu, lxx, lux, luu])
@@ -279,7 +283,7 @@ class AugmentedPlant:
             us[k] = ll.step(v, x).u
             ua = np.clip(us[k] * (1.0 + sigma * eps[k]), ll.lb, ll.ub)
             x = self._F(x, ua, self.p)[0].ravel()
-            if not np.isfinite(x).all():
+            if first_bad(np.concatenate([us[k], x])) is not None:     # diverged, as in simulate
                 return np.inf
             xs.append(x)
         return self.cost(np.array(xs), us)
@@ -416,20 +420,16 @@ class AugmentedPlant:
         if not self._curv:
             pr, sym = self.problem, self.problem.plant.sym
             c, t, x, p = pr.cost, sym.t, sym.x, sym.p
-            parts = []
-            for e_x, e_y in ((c.q_expr, c.q_y_expr), (c.terminal_expr, c.terminal_y_expr)):
-                exact = ca.hessian(e_x, x)[0]
-                gn = _state_cost_derivatives(e_x, e_y, pr.task, x)[1]
-                parts.append(ca.densify(exact - gn))
+            parts = [ca.densify(_dropped_curvature(e_x, e_y, pr.task, x))
+                     for e_x, e_y in ((c.q_expr, c.q_y_expr), (c.terminal_expr, c.terminal_y_expr))]
             run = ca.Function("q_curvature", [t, x, p], [pr.dt * parts[0]]).map(self.N)
             self._curv.extend([FastFunction(run), FastFunction(ca.Function("phi_curvature", [x, p], [parts[1]]))])
         return self._curv
 
-    def derivatives(self, tr: Trajectory, s: float = 1.0, exact_cost: bool = False) -> dict[str, np.ndarray]:
+    def derivatives(self, tr: Trajectory, s: float = 1.0) -> dict[str, np.ndarray]:
         """Augmented A, B, the low level's sensitivities and the cost derivatives along a
-        trajectory (module docstring). ``exact_cost``: the exact Hessians of costs on the
-        outputs instead of their Gauss-Newton ones (the curvature of h kept; the feedback
-        gains' last pass at a converged trajectory, :mod:`hocp.highlevel.trajopt`)."""
+        trajectory (module docstring); costs on the outputs with their Gauss-Newton Hessians
+        (:meth:`with_exact_cost` puts the curvature of h back)."""
         N, n_x, n_u, n_v = self.N, self.n_x, self.n_u, self.n_v
         P = np.repeat(self.p.reshape(-1, 1), N, axis=1)
         out = self._deriv(self.problem.times[:-1].reshape(1, -1), tr.x[:-1].T, tr.v.T, P,
@@ -438,13 +438,13 @@ class AugmentedPlant:
         blk = lambda a, cols: a.reshape(a.shape[0], N, cols).transpose(1, 0, 2)  # noqa: E731
         A, B, Fu, Sv, Sx = blk(out[0], n_x), blk(out[1], n_v), blk(out[2], n_u), blk(out[3], n_v), blk(out[4], n_x)
         px, pxx = self._terminal(tr.x[-1], self.p)
-        D = {"A": A, "B": B, "Fu": Fu, "Sv": Sv, "Sx": Sx, "lx": out[5].T, "lv": out[6].T,
-             "lxx": blk(out[7], n_x), "lvv": blk(out[8], n_v), "lvx": blk(out[9], n_x),
-             "px": px.reshape(-1), "pxx": pxx}
-        return self.with_exact_cost(D, tr) if exact_cost else D
+        return {"A": A, "B": B, "Fu": Fu, "Sv": Sv, "Sx": Sx, "lx": out[5].T, "lv": out[6].T,
+                "lxx": blk(out[7], n_x), "lvv": blk(out[8], n_v), "lvx": blk(out[9], n_x),
+                "px": px.reshape(-1), "pxx": pxx}
 
     def with_exact_cost(self, D: dict, tr: Trajectory) -> dict:
-        """``D`` (Gauss-Newton, along ``tr``) with the exact Hessians of the output costs."""
+        """``D`` (Gauss-Newton, along ``tr``) with the exact Hessians of the output costs (the
+        feedback gains' last pass at a converged trajectory, :mod:`hocp.highlevel.trajopt`)."""
         if not self.has_output_costs:
             return D
         run, term = self._curvature_functions()
@@ -453,6 +453,12 @@ class AugmentedPlant:
         c = run(self.problem.times[:-1].reshape(1, -1), tr.x[:-1].T, P)[0]
         return {**D, "lxx": D["lxx"] + c.reshape(n_x, N, n_x).transpose(1, 0, 2),
                 "pxx": D["pxx"] + term(tr.x[-1], self.p)[0]}
+
+
+def _dropped_curvature(e_x: ca.SX, e_y: ca.SX | None, task, x: ca.SX) -> ca.SX:
+    """The exact minus the Gauss-Newton Hessian in x of a state cost: sum_i de/dy_i
+    d^2 h_i/dx^2 for a cost on the outputs (:func:`_state_cost_derivatives`), zero on x."""
+    return ca.hessian(e_x, x)[0] - _state_cost_derivatives(e_x, e_y, task, x)[1]
 
 
 def _state_cost_derivatives(e_x: ca.SX, e_y: ca.SX | None, task, x: ca.SX) -> tuple[ca.SX, ca.SX]:
@@ -464,7 +470,7 @@ def _state_cost_derivatives(e_x: ca.SX, e_y: ca.SX | None, task, x: ca.SX) -> tu
     Riccati model predict almost no decrease (J 0.225 -> 0.142 in 100 full steps, the target
     never reached); with it dropped the same reaches converge in 0.2-0.4 s to +23% to +49%
     of the optimum (docs/reproduction.md, section 5). The feedback gains' last pass, at the
-    converged trajectory, puts the curvature back (:meth:`AugmentedPlant.derivatives`)."""
+    converged trajectory, puts the curvature back (:meth:`AugmentedPlant.with_exact_cost`)."""
     if e_y is None:
         exx, ex = ca.hessian(e_x, x)
         return ex, exx

@@ -76,10 +76,6 @@ def lq_start(lowlevel: LowLevelController) -> AffinePolicy | None:
     high level's cost that v = 0 misses (3 links, 0 deg reach: +22% instead of +1783%)."""
     problem, model, task = lowlevel.problem, lowlevel.model, lowlevel.problem.task
     y0 = np.array(task.h(problem.x0, problem.p), float).reshape(-1)
-    try:
-        quadratic_cost_on_y(problem, problem.times[:1], y0)
-    except HocpError:
-        return None
     if not model.implicit:
         F, f0, G = model.linearization(y0, problem.p)
     else:
@@ -90,7 +86,7 @@ def lq_start(lowlevel: LowLevelController) -> AffinePolicy | None:
         Ha = lowlevel.evaluate(np.zeros(model.n_v), problem.x0)[5]
         f0 = Ha - F @ y0
         G = np.array(model.fG(y0, problem.p)[1], float)
-    try:
+    try:       # HocpError: the costs are not written on the outputs (quadratic_cost_on_y)
         return _lq_policy(lowlevel, F, f0, G, None, y0)
     except (HocpError, np.linalg.LinAlgError):
         return None

@@ -71,10 +71,10 @@ beyond the linearisation they are a model, not a guarantee.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 from .. import _interrupt
@@ -88,6 +88,9 @@ from .augmented import AugmentedPlant, Trajectory
 from .ilqr import ALPHAS, backward_pass
 from .lq import lq_start
 from .models import AffinePolicy
+
+#: training rollouts of :meth:`HighLevelTrajOpt.tuned_policy`, and its candidate gains
+TRAINING_ROLLOUTS, GAIN_CANDIDATES = 20, ("trajopt", "lq", "none")
 
 __all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
            "CONTINUATION"]
@@ -415,28 +418,31 @@ class HighLevelTrajOpt:
         too, the lower cost kept; module docstring), an (N, n_v) array, or a policy
         ``policy(k, y)`` (e.g. an AffinePolicy from :func:`design_reduced_lq`) rolled out
         closed loop to give the initial v; through the continuation stages."""
+        if v_init is not None:
+            return self._solve_once(v_init)
         t0 = time.perf_counter()
-        lq = lq_start(self.lowlevel) if (v_init is None and self.starts == "auto"
-                                         and len(self.schedule) == 1) else None
-        first = self._solve_once(v_init)
-        if v_init is None:
-            first = dataclasses.replace(first, start="zero")
+        lq = self.lq_policy if self.starts == "auto" and len(self.schedule) == 1 else None
+        zero = dataclasses.replace(self._solve_once(None), start="zero")
         if lq is None:
-            return first
-        runs = {"zero": first}
+            return zero
+        runs = {"zero": zero}
+        record = []
         try:
-            runs["lq"] = self._solve_once(lq)
+            runs["lq"] = dataclasses.replace(self._solve_once(lq), start="lq")
         except HocpError as exc:       # the LQ start's rollout diverged: v = 0 stands
-            record = ({"start": "zero", "cost": first.cost.total, "status": first.status},
-                      {"start": "lq", "cost": float("nan"), "status": f"error: {exc}"})
-            return dataclasses.replace(first, starts=record, solve_time_s=time.perf_counter() - t0)
+            record.append({"start": "lq", "cost": float("nan"), "status": f"error: {exc}", "iterations": 0})
         ok = {k: r for k, r in runs.items() if r.success} or {k: r for k, r in runs.items() if r.status != "error"}
-        name = min(ok, key=lambda k: ok[k].cost.total) if ok else "zero"
-        record = tuple({"start": k, "cost": float(r.cost.total), "status": r.status,
-                        "iterations": int(r.iterations)} for k, r in runs.items())
-        return dataclasses.replace(runs[name], starts=record, start=name,
-                                   solve_time_s=time.perf_counter() - t0,
+        best = min(ok.values(), key=lambda r: r.cost.total) if ok else zero
+        record[:0] = [{"start": k, "cost": float(r.cost.total), "status": r.status,
+                       "iterations": int(r.iterations)} for k, r in runs.items()]
+        return dataclasses.replace(best, starts=tuple(record), solve_time_s=time.perf_counter() - t0,
                                    rollouts=dict(self.plant.counts))
+
+    @functools.cached_property
+    def lq_policy(self) -> AffinePolicy | None:
+        """The reduced LQ on the outputs' kinematics (:func:`hocp.highlevel.lq.lq_start`): the
+        second start and a candidate of :meth:`tuned_policy`; None where there is none."""
+        return lq_start(self.lowlevel)
 
     def _solve_once(self, v_init) -> TrajOptResult:
         t0 = time.perf_counter()
@@ -490,6 +496,46 @@ class HighLevelTrajOpt:
         return AffinePolicy(v_bar=result.v.copy(), K=self.feedback_on_y(result.x, bw[1]),
                             y_bar=result.y[:-1].copy())
 
+    def choose_policy(self, candidates: dict, sigma: float, eps: np.ndarray) -> tuple[str, dict]:
+        """The candidate (name -> AffinePolicy on y, the same nominal) with the lowest mean cost
+        under control-multiplicative noise ``sigma`` with the draws ``eps`` (R, N, n_u), in
+        :func:`hocp.simulate`'s order: all rollouts of a candidate in one compiled call
+        (:meth:`AugmentedPlant.noisy_costs`), a rollout whose steps do not all check out rerun
+        stepwise (one that diverges or whose low level fails costs inf; without the compiled
+        rollout, every rollout stepwise). (name, {name: mean cost}); all inf: the first."""
+        means = {}
+        for name, pol in candidates.items():
+            if self.plant.compiled:
+                J, good = self.plant.noisy_costs(pol, sigma, eps)
+            else:
+                J, good = np.zeros(eps.shape[0]), np.zeros(eps.shape[0], bool)
+            for r in np.nonzero(~good)[0]:
+                try:        # as hocp.simulate records a divergence: no overflow warnings
+                    with np.errstate(over="ignore", invalid="ignore"):
+                        J[r] = self.plant.noisy_cost_stepwise(pol, sigma, eps[r])
+                except HocpError:
+                    J[r] = np.inf
+            means[name] = float(np.mean(J))
+        return min(means, key=means.get), means
+
+    def tuned_policy(self, result: TrajOptResult, sigma: float, rng: np.random.Generator,
+                     rollouts: int = TRAINING_ROLLOUTS) -> tuple[AffinePolicy, dict]:
+        """Feedback gains for ``result``'s nominal under noise ``sigma`` (:meth:`choose_policy`
+        on ``rollouts`` training rollouts drawn from ``rng``, apart from any evaluation's)
+        among :data:`GAIN_CANDIDATES`: the optimisation's own (K_x H^+), the reduced LQ's
+        (:attr:`lq_policy`, where it has y's shape) and none. On a planar 4-link arm the
+        first made every rollout diverge on 4 of 8 reaches even at 2% noise (the y feedback
+        ignores the null-space states it cannot see); the LQ gains never diverged there.
+        (policy, {chosen, training_mean_cost})."""
+        pol = result.policy
+        cands = {"trajopt": pol}
+        if self.lq_policy is not None and self.lq_policy.K.shape == pol.K.shape:
+            cands["lq"] = AffinePolicy(pol.v_bar, self.lq_policy.K.copy(), pol.y_bar)
+        cands["none"] = AffinePolicy(pol.v_bar, np.zeros_like(pol.K), pol.y_bar)
+        eps = rng.standard_normal((rollouts, self.N, self.n_u))
+        name, means = self.choose_policy(cands, sigma, eps)
+        return cands[name], {"chosen": name, "training_mean_cost": means}
+
     def feedback_on_y(self, xs: np.ndarray, K_x: np.ndarray) -> np.ndarray:
         """AffinePolicy gains K = -K_x H(x_k)^+ (module docstring), shape (N, n_v, n_y)."""
         N, n_y = self.N, self.problem.task.n_y
@@ -541,12 +587,15 @@ def solve_trajopt(lowlevel: LowLevelController, *, v_init=None, **options) -> Tr
 
 
 def design_trajopt(lowlevel: LowLevelController, *, v_init=None, label: str = "hierarchical-trajopt",
-                   **options) -> HierarchicalController:
+                   tune_sigma: float = 0.0, tune_rng=None, **options) -> HierarchicalController:
     """High-level feedback policy by trajectory optimisation of v (eq. 37 and explicit models),
     composed with ``lowlevel``; analogous to :func:`~hocp.controllers.design_reduced_lq`.
 
     The optimisation result is attached as ``controller.trajopt`` (a :class:`TrajOptResult`).
-    A failed optimisation (status ``error``) raises :class:`~hocp.errors.HocpError`.
+    A failed optimisation (status ``error``) raises :class:`~hocp.errors.HocpError`. With
+    ``tune_sigma > 0`` the feedback gains are chosen for that noise on training rollouts
+    drawn from ``tune_rng`` (:meth:`HighLevelTrajOpt.tuned_policy`, what ``hocp run`` does),
+    the choice attached as ``controller.gain_tuning``.
     """
     opt = HighLevelTrajOpt(lowlevel, **options)
     result = opt.solve(v_init)
@@ -554,4 +603,6 @@ def design_trajopt(lowlevel: LowLevelController, *, v_init=None, label: str = "h
         raise HocpError(f"design_trajopt: {result.message}")
     ctrl = opt.controller(result, label)
     ctrl.trajopt = result
+    if tune_sigma > 0:
+        ctrl.policy, ctrl.gain_tuning = opt.tuned_policy(result, tune_sigma, np.random.default_rng(tune_rng))
     return ctrl

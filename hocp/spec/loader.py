@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import DimensionError, HocpError, ModelError, SpecError
 from ..highlevel import HighLevelModel
+from ..highlevel.trajopt import GAIN_CANDIDATES, TRAINING_ROLLOUTS
 from ..model import INTEGRATORS, Plant, Problem, Task
 from .models import apply_state_bounds, build_file_plant, is_file_plant
 from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
@@ -553,16 +554,17 @@ def _check_work(doc: dict, plant: Plant, task: Task, steps: int, controllers: li
     """Estimate the run's work and memory up front (limits in :mod:`hocp.spec.validate`)."""
     n_targets = len(doc["targets"]) if isinstance(doc.get("targets"), list) else 1
     rollouts = noise["rollouts"] if noise["sigma"] > 0 else 0
-    # a trajectory-optimised hierarchy under noise also runs 3 x 20 training rollouts to
-    # choose its gains (hocp.runner._tune_gains), counted as that many more rollouts
+    # a trajectory-optimised hierarchy under noise also runs training rollouts for each
+    # candidate of its gains (hocp.highlevel.trajopt.tuned_policy), counted as more rollouts
+    training = TRAINING_ROLLOUTS * len(GAIN_CANDIDATES)
     tuned = sum(1 for c in controllers if noise["sigma"] > 0 and c.type == "hierarchical"
                 and c.options.get("design") == "trajopt"
                 and (c.options.get("trajopt") or {}).get("tune_gains", True) is not False)
-    sim = steps * ((1 + rollouts) * len(controllers) + 60 * tuned) * n_targets
+    sim = steps * ((1 + rollouts) * len(controllers) + training * tuned) * n_targets
     if sim > MAX_SIM_STEPS:
-        raise SpecError("horizon.steps", f"horizon.steps x ((1 + noise.rollouts) x controllers + 60 training rollouts "
-                        f"x tuned hierarchies) x targets = {steps:,} x ({1 + rollouts:,} x {len(controllers)} + 60 x "
-                        f"{tuned}) x {n_targets} = {sim:.3g} simulated steps (limit {MAX_SIM_STEPS:.3g}); reduce "
+        raise SpecError("horizon.steps", f"horizon.steps x ((1 + noise.rollouts) x controllers + {training} training "
+                        f"rollouts x tuned hierarchies) x targets = {steps:,} x ({1 + rollouts:,} x {len(controllers)} + "
+                        f"{training} x {tuned}) x {n_targets} = {sim:.3g} simulated steps (limit {MAX_SIM_STEPS:.3g}); reduce "
                         "horizon.steps, noise.rollouts or targets")
     width = plant.n_x + plant.n_u + task.n_y
     values = rollouts * (steps + 1) * width

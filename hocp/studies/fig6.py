@@ -261,13 +261,7 @@ def _tuned_hierarchy(opt, res, key, o, i) -> tuple:
             continue
     rng = np.random.default_rng(int(np.random.default_rng([o["seed"], i, 2]).integers(2**62)))
     eps = rng.standard_normal((o["tuning_rollouts"], opt.N, opt.n_u))
-    means = {}
-    for name, pol in pols.items():
-        J, good = opt.plant.noisy_costs(pol, o["noise_sigma"], eps)
-        for r in np.nonzero(~good)[0]:
-            J[r] = opt.plant.noisy_cost_stepwise(pol, o["noise_sigma"], eps[r])
-        means[name] = float(np.mean(J))
-    name = min(means, key=means.get)
+    name, means = opt.choose_policy(pols, o["noise_sigma"], eps)
     return (HierarchicalController(opt.lowlevel, pols[name], label=LABELS[key]),
             {"chosen": name, "mean_cost": means})
 

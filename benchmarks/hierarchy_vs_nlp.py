@@ -32,7 +32,11 @@ optimum's controls (what the hierarchy's structure allows near the optimum), and
 of the optimum's torque (squared norm, mean over steps) outside the row space of X = H B,
 which the minimum-effort low level (eq. 11) never produces.
 
-    python benchmarks/hierarchy_vs_nlp.py [--repeats 5] [--fig6] [--codegen] [--arms 3,4,5] [--reaches 8]
+``--parts``: what one iteration of a Figure 6 design costs (rollout, derivatives, backward
+pass; with ``--codegen`` also compiled). The Figure 6 rows time each target once (medians
+over the 8 targets); ``--repeats`` applies to the default rows.
+
+    python benchmarks/hierarchy_vs_nlp.py [--repeats 5] [--fig6] [--codegen] [--parts] [--arms 3,4,5] [--reaches 8]
 """
 from __future__ import annotations
 
@@ -151,6 +155,37 @@ def fig6_rows(codegen: bool) -> None:
               f"{1e3 * min(rows[k]):.0f} / {1e3 * max(rows[k]):.0f} | {med[k] / med['nlp']:.2f} | {g} |")
 
 
+def fig6_parts(codegen: bool, calls: int = 20) -> None:
+    """What one iLQR iteration of a Figure 6 design costs (target 0, y = [p; pd], a rollout of
+    v = 0.3): the closed-loop rollout with the bounded QP inside, the derivatives through the
+    QP's KKT system, the compiled backward pass; medians of ``calls`` calls."""
+    from hocp.studies import STUDIES, fig6
+    o = dict(STUDIES["fig6_arm_reaching"].defaults)
+    o["_codegen"] = codegen
+    setup = fig6.reaching_setup(o)
+    solvers = fig6.build_solvers(o, setup)
+    _, _, _, opt = fig6._hierarchy(solvers, setup, "y_p_pd", setup["targets"][0], o)
+    v = np.full((opt.N, opt.n_v), 0.3)
+    tr = opt.rollout(v, warm=None)
+    D = opt._derivatives(tr, 1.0)
+
+    def med(fn):
+        ts = []
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        return 1e3 * float(np.median(ts))
+    parts = {"rollout (bounded QP inside)": med(lambda: opt.rollout(v, warm=None)),
+             "derivatives (through the QP's KKT system)": med(lambda: opt._derivatives(tr, 1.0)),
+             "backward pass": med(lambda: opt.backward(D, opt.mu0, 0.0))}
+    print(f"\nOne iteration's parts, Figure 6 target 0, y = [p; pd], "
+          f"{'C code generation' if codegen else 'CasADi VM'} (medians of {calls} calls):\n")
+    print("| part | ms |\n|---|---:|")
+    for k, t in parts.items():
+        print(f"| {k} | {t:.2f} |")
+
+
 #: start postures of the planar arms (relative joint angles, rad): the hand 15 cm reaches
 #: start from a bent arm away from singularities
 ARM_Q0 = {3: (0.3, 0.9, 0.9), 4: (0.3, 0.6, 0.6, 0.6), 5: (0.3, 0.5, 0.5, 0.5, 0.5)}
@@ -210,20 +245,26 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--fig6", action="store_true", help="the Figure 6 rows")
     ap.add_argument("--codegen", action="store_true", help="Figure 6 with C code generation too")
+    ap.add_argument("--parts", action="store_true", help="what one Figure 6 iteration costs, by part")
     ap.add_argument("--arm3", action="store_true", help="the 3-link arm rows (= --arms 3)")
     ap.add_argument("--arms", default=None, help="planar arm rows for these link counts, e.g. 3,4,5")
     ap.add_argument("--reaches", type=int, default=4, help="reach directions per arm")
     args = ap.parse_args(argv)
-    print(f"Machine: {machine()}. Run on {time.strftime('%Y-%m-%d')}; medians of {args.repeats}.\n")
+    print(f"Machine: {machine()}. Run on {time.strftime('%Y-%m-%d')}.\n")
     if args.fig6:
         fig6_rows(False)
         if args.codegen:
             fig6_rows(True)
+    if args.parts:
+        fig6_parts(False)
+        if args.codegen:
+            fig6_parts(True)
     links = tuple(int(n) for n in args.arms.split(",")) if args.arms else ((3,) if args.arm3 else ())
     if links:
         arm_rows(links, args.reaches)
-    if args.fig6 or links:
+    if args.fig6 or args.parts or links:
         return
+    print(f"Medians of {args.repeats} runs.\n")
     print("| plant | hierarchy | hierarchy solve [ms] | + rollout = total [ms] | J hierarchy | "
           "NLP build+solve [ms] | NLP solve only [ms] | J NLP | ratio total | ratio solve only | notes |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")

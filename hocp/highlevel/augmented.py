@@ -99,6 +99,7 @@ class AugmentedPlant:
         self.p = np.asarray(lowlevel.p, float)
         self.codegen = bool(codegen)
         self._F = FastFunction(pr.F)
+        self._h = FastFunction(pr.task.h)
         self._stage_cost = self._stage_cost_function()
         self._cost = self._cost_function()
         self._terminal = FastFunction(self._terminal_function())
@@ -274,8 +275,7 @@ class AugmentedPlant:
     def noisy_cost_stepwise(self, policy, sigma: float, eps: np.ndarray) -> float:
         """J of one rollout under the draws ``eps`` (N, n_u), stepwise (the reference of
         :meth:`noisy_costs`: the same as :func:`hocp.simulate` with these draws)."""
-        ll, pr = self.lowlevel, self.problem
-        h = FastFunction(pr.task.h)
+        ll, pr, h = self.lowlevel, self.problem, self._h
         x, us, xs = pr.x0.copy(), np.zeros((self.N, self.n_u)), [pr.x0.copy()]
         for k in range(self.N):
             _interrupt.check()

@@ -4,6 +4,10 @@ u_applied = u (1 + sigma eps), eps ~ N(0, I) per control and step, drawn from th
 passed in (never a global one). With ``clip=True`` (default) the applied control is clipped
 to the plant's bounds: an actuator cannot exceed its range. The cost is charged on the
 commanded control u (the iLQG convention: noise corrupts the dynamics, not the command).
+What the plant receives is :class:`hocp.noise.ControlNoise` (the one noise model the optimum
+and the hierarchy design against). The draws of all rollouts are taken before the first one
+(rollout by rollout, step by step), so rollout r meets the same eps in every controller's
+simulation (common random numbers) even when another rollout diverged early.
 
 Divergence: by default (``on_diverge="raise"``) a non-finite state or a failing controller
 step raises :class:`~hocp.errors.SolverError`. With ``on_diverge="record"`` (what ``hocp run``
@@ -27,6 +31,7 @@ from . import _interrupt
 from ._fast import FastFunction
 from .errors import DimensionError, SolverError
 from .model import Problem
+from .noise import ControlNoise
 
 __all__ = ["simulate", "Rollouts", "best_under_noise", "BLOWUP"]
 
@@ -144,12 +149,14 @@ def _min_singular_ratio(matrices: list) -> float | None:
 
 def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int = 1,
              rng: np.random.Generator | None = None, clip: bool = True,
-             label: str | None = None, x0=None, progress=None, on_diverge: str = "raise") -> Rollouts:
+             label: str | None = None, x0=None, progress=None, on_diverge: str = "raise",
+             eps: np.ndarray | None = None) -> Rollouts:
     """Run ``rollouts`` closed-loop rollouts of ``controller`` on ``problem``.
 
-    ``rng`` is required when sigma > 0. ``progress`` is an optional callable called once per
-    finished rollout (the CLI passes a progress bar's ``update``). ``on_diverge``: ``"raise"``
-    (a SolverError) or ``"record"`` (the module docstring).
+    ``rng`` is required when sigma > 0 (or give the draws ``eps`` (rollouts, N, n_u)
+    directly). ``progress`` is an optional callable called once per finished rollout (the
+    CLI passes a progress bar's ``update``). ``on_diverge``: ``"raise"`` (a SolverError) or
+    ``"record"`` (the module docstring).
     """
     if on_diverge not in ("raise", "record"):
         raise ValueError(f"simulate: on_diverge must be 'raise' or 'record', got {on_diverge!r}")
@@ -158,10 +165,15 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
         raise DimensionError(f"sigma: must be a finite number >= 0, got {sigma}")
     if rollouts < 1:
         raise DimensionError(f"rollouts: must be >= 1, got {rollouts}")
-    if sigma > 0 and rng is None:
+    if sigma > 0 and rng is None and eps is None:
         raise ValueError("simulate: pass a numpy Generator (rng=np.random.default_rng(seed)) when sigma > 0")
     plant, task = problem.plant, problem.task
     N, n_x, n_u, n_y = problem.steps, plant.n_x, plant.n_u, task.n_y
+    noise = ControlNoise.for_plant(plant, sigma, clip)
+    if sigma > 0:
+        eps = noise.draws(rng, rollouts, N) if eps is None else np.asarray(eps, float)
+        if eps.shape != (rollouts, N, n_u):
+            raise DimensionError(f"simulate: eps must have shape {(rollouts, N, n_u)}, got {eps.shape}")
     x0 = problem.x0 if x0 is None else np.asarray(x0, float)
     p = problem.p
     X = np.zeros((rollouts, N + 1, n_x))
@@ -204,9 +216,7 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
                     step_time += info.time_s
                     if getattr(info, "X", None) is not None:
                         constraint_matrices.append(info.X)
-                ua = u * (1.0 + sigma * rng.standard_normal(n_u)) if sigma > 0 else u
-                if clip:
-                    ua = np.clip(ua, plant.u_lb, plant.u_ub)
+                ua = noise.deliver(u, eps[r, k] if sigma > 0 else None)
                 x = F(x, ua, p)[0].ravel()
                 bad = _bad_signal(x, u, plant) if record else None
                 if not record and not np.isfinite(x).all():

@@ -229,20 +229,22 @@ class OptimalControl:
         return other
 
     def _transcribe(self) -> dict:
-        """The multiple-shooting NLP: w = [vec(X); vec(U)], parameters [p; x0]."""
+        """The multiple-shooting NLP: w = [vec(X); vec(U)], parameters [p; x0; r_scale]
+        (r_scale weights the control cost: 1 is the problem's own, larger values are the
+        stages of a continuation on R, :func:`hocp.optimal.search.search_optimum`)."""
         pr = self.problem
         sym, N, dt = pr.plant.sym, pr.steps, pr.dt
         n_x, n_u, n_p = sym.n_x, sym.n_u, sym.p.numel()
         X = ca.MX.sym("X", n_x, N + 1)
         U = ca.MX.sym("U", n_u, N)
-        par = ca.MX.sym("par", n_p + n_x)
-        p, x0 = par[:n_p], par[n_p:]
+        par = ca.MX.sym("par", n_p + n_x + 1)
+        p, x0, r_scale = par[:n_p], par[n_p:n_p + n_x], par[n_p + n_x]
         P = ca.repmat(p, 1, N)
-        x, u, t = sym.x, sym.u, sym.t
-        running = dt * pr.cost.q_expr + dt * 0.5 * ca.bilin(pr.cost.R_expr, u, u)
-        L = ca.Function("l_dt", [t, x, u, sym.p], [running]).map(N)
+        x, u, t, s = sym.x, sym.u, sym.t, ca.SX.sym("r_scale")
+        running = dt * pr.cost.q_expr + s * dt * 0.5 * ca.bilin(pr.cost.R_expr, u, u)
+        L = ca.Function("l_dt", [t, x, u, sym.p, s], [running]).map(N)
         T = ca.DM(pr.times[:-1].reshape(1, -1))
-        J = ca.sum2(L(T, X[:, :-1], U, P)) + pr.cost.terminal(X[:, N], p)
+        J = ca.sum2(L(T, X[:, :-1], U, P, r_scale)) + pr.cost.terminal(X[:, N], p)
         defects = X[:, 1:] - pr.F.map(N)(X[:, :-1], U, P)
         g = ca.vertcat(X[:, 0] - x0, ca.vec(defects))
         return {"x": ca.vertcat(ca.vec(X), ca.vec(U)), "p": par, "f": J, "g": g}
@@ -256,7 +258,7 @@ class OptimalControl:
         return {"lbx": np.concatenate([self.x_lb.reshape(-1), lbu]),
                 "ubx": np.concatenate([self.x_ub.reshape(-1), ubu]),
                 "lbg": np.zeros(n_g), "ubg": np.zeros(n_g),
-                "p": np.concatenate([pr.p, pr.x0])}
+                "p": np.concatenate([pr.p, pr.x0, [1.0]])}
 
     def initial_guess(self, init=None) -> tuple[np.ndarray, np.ndarray]:
         """(x_traj, u_traj) from None / "zero", an (x, u) pair or a Rollouts (rollout 0)."""
@@ -280,15 +282,21 @@ class OptimalControl:
             raise DimensionError("solve(init=...): the initial guess has non-finite entries")
         return xs, us
 
-    def solve(self, init=None) -> OptimalResult:
-        """Solve the NLP from ``init``; a failed solve is returned with its status, not raised."""
+    def solve(self, init=None, *, r_scale: float = 1.0) -> OptimalResult:
+        """Solve the NLP from ``init``; a failed solve is returned with its status, not raised.
+        ``r_scale`` weights the control cost (a continuation stage; the result's ``cost`` is
+        always the problem's own cost of the returned trajectory)."""
+        if not (np.isfinite(r_scale) and r_scale > 0):
+            raise DimensionError(f"solve(r_scale=...): must be a finite number > 0, got {r_scale}")
         xs, us = self.initial_guess(init)
         w0 = np.concatenate([xs.reshape(-1), us.reshape(-1)])
         t0 = time.perf_counter()
         self._inf_du = None
+        bounds = dict(self._bounds)
+        bounds["p"] = np.concatenate([bounds["p"][:-1], [float(r_scale)]])
         try:
             with _interrupt.guard():    # Ctrl-C during IPOPT is raised, not reported as a failure
-                sol = self.solver(x0=w0, **self._bounds)
+                sol = self.solver(x0=w0, **bounds)
             stats = self.solver.stats()
             inf_du = (stats.get("iterations") or {}).get("inf_du") or []
             self._inf_du = float(inf_du[-1]) if len(inf_du) else None

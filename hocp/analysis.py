@@ -7,7 +7,7 @@ import numpy as np
 from . import _interrupt
 from .simulate import Rollouts
 
-__all__ = ["ucm_variance", "gap", "gain_synergies", "cosine"]
+__all__ = ["ucm_variance", "gap", "paired_gap_se", "gain_synergies", "cosine"]
 
 
 def _row_and_null_bases(H: np.ndarray, rtol: float = 1e-10):
@@ -43,6 +43,22 @@ def gap(cost: float, cost_optimal: float) -> float:
     if not np.isfinite(cost) or not np.isfinite(cost_optimal) or cost_optimal == 0:
         return float("nan")
     return float(cost / cost_optimal - 1.0)
+
+
+def paired_gap_se(costs, ref_costs) -> float | None:
+    """Standard error of the gap mean(c) / mean(c_ref) - 1 when c and c_ref are costs of two
+    controllers on the same draws (common random numbers; entries not finite in either are
+    left out): s.d.(c - ratio c_ref) / (sqrt(n) mean(c_ref)), ratio = mean(c) / mean(c_ref)
+    (the delta method on the paired differences). None with fewer than two pairs."""
+    a, b = np.asarray(costs, float).ravel(), np.asarray(ref_costs, float).ravel()
+    if a.shape != b.shape:
+        return None
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 2 or not b[ok].mean() > 0:
+        return None
+    a, b = a[ok], b[ok]
+    ratio = a.mean() / b.mean()
+    return float(np.std(a - ratio * b, ddof=1) / (np.sqrt(a.size) * b.mean()))
 
 
 def gain_synergies(L: np.ndarray) -> dict[str, np.ndarray]:

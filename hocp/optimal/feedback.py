@@ -57,18 +57,21 @@ def _lq_functions(plant, task, cost, dt: float, integrator: str, N: int) -> tupl
     sym = plant.sym
     n_x = sym.n_x
     xs, us, ps, ts = sym.x, sym.u, sym.p, sym.t
-    xn = discretize(plant, dt, integrator)(xs, us, ps)
+    ud = ca.SX.sym("u_dynamics", sym.n_u)
+    xn = discretize(plant, dt, integrator)(xs, ud, ps)
     running = dt * (cost.q_expr + 0.5 * ca.bilin(cost.R_expr, us, us))
     H, g = ca.hessian(running, ca.vertcat(xs, us))
-    stage = ca.Function("lq_stage", [ts, xs, us, ps],
-                        [ca.jacobian(xn, xs), ca.jacobian(xn, us),
+    stage = ca.Function("lq_stage", [ts, xs, us, ud, ps],
+                        [ca.jacobian(xn, xs), ca.jacobian(xn, ud),
                          H[:n_x, :n_x], H[n_x:, :n_x], H[n_x:, n_x:], g[:n_x], g[n_x:]]).map(N)
     HN, gN = ca.hessian(cost.terminal_expr, xs)
     return stage, ca.Function("lq_term", [xs, ps], [HN, gN])
 
 
-def trajectory_lq(problem: Problem, x: np.ndarray, u: np.ndarray) -> TrajectoryLQ:
-    """Jacobians of ``problem.F`` and cost Hessians (and gradients) along (x (N+1, n_x), u (N, n_u))."""
+def trajectory_lq(problem: Problem, x: np.ndarray, u: np.ndarray, u_dynamics: np.ndarray | None = None) -> TrajectoryLQ:
+    """Jacobians of ``problem.F`` and cost Hessians (and gradients) along (x (N+1, n_x), u (N, n_u));
+    with ``u_dynamics`` the Jacobians of F are taken at those controls instead (the mean
+    delivered control of a noisy plant, :mod:`hocp.optimal.ilqg`), the cost at u."""
     sym, N = problem.plant.sym, problem.steps
     n_x, n_u = sym.n_x, sym.n_u
     x, u = np.asarray(x, float), np.asarray(u, float)
@@ -78,7 +81,8 @@ def trajectory_lq(problem: Problem, x: np.ndarray, u: np.ndarray) -> TrajectoryL
     stage, term = _lq_functions(problem.plant, problem.task, problem.cost, problem.dt,
                                 problem.integrator, N)
     P = np.repeat(problem.p.reshape(-1, 1), N, axis=1)
-    A, B, Q, S, R, qx, ru = stage(problem.times[:-1].reshape(1, -1), x[:-1].T, u.T, P)
+    ud = u if u_dynamics is None else np.asarray(u_dynamics, float)
+    A, B, Q, S, R, qx, ru = stage(problem.times[:-1].reshape(1, -1), x[:-1].T, u.T, ud.T, P)
     QN, qN = (np.array(v, float) for v in term(x[-1], problem.p))
     sym2 = lambda M: 0.5 * (M + M.transpose(0, 2, 1))  # noqa: E731
     return TrajectoryLQ(A=_stack(A, N, n_x, n_x), B=_stack(B, N, n_x, n_u),

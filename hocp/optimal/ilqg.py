@@ -1,0 +1,300 @@
+"""The noise-aware optimum: iLQG (Todorov & Li 2005, the paper's ref. 38) whose forward model
+and cost-to-go use the noise the simulator applies (:class:`hocp.noise.ControlNoise`,
+clipping included).
+
+The plant receives u_tilde with mean m(u) and variance v(u) per control (exact moments of the
+clipped Gaussian). Along a nominal commanded trajectory u_bar the mean state follows
+
+    x_bar_{k+1} = F(x_bar_k, m(u_bar_k))
+
+(for hocp's Euler step, affine in u, this is the exact conditional mean), and the noise adds
+w_k = F_u (u_tilde - m(u)) with covariance F_u diag(v(u)) F_u^T, whose expected effect on the
+cost-to-go is 1/2 sum_i v_i(u) c_i, c = diag(F_u^T V_xx' F_u). The backward pass expands
+
+    Q_u  = l_u + (F_u M)^T V_x' + 1/2 c * v'(u),           M = diag(m'(u))
+    Q_uu = l_uu + (F_u M)^T V_xx' (F_u M) + diag(1/2 c * v''(u))_+,
+    Q_ux = l_ux + (F_u M)^T V_xx' F_x,      Q_xx = l_xx + F_x^T V_xx' F_x,
+
+(c clamped at 0, the curvature of m dropped: Gauss-Newton) and solves the box-constrained QP
+of the commanded control (lb <= u_bar + du <= ub, :func:`hocp.optimal.boxqp.box_qp`) for the
+step k and the gains K (zero rows for controls held at a bound). The forward pass rolls the
+mean model out under u = clip(u_bar + alpha k + K (x - x_bar)) for all line-search steps
+alpha at once and accepts the largest whose model cost J(x, u) + 1/2 sum_k c_k . v(u_k)
+decreases by an Armijo fraction of the expected decrease. Levenberg-Marquardt mu I on Q_uu,
+raised x10 on a failure, lowered x0.1 after a success.
+
+The result's ``expected_cost`` is the model's E[J] of the final policy: the cost of the mean
+trajectory plus 1/2 sum_k sum_i v_i(u_k) (F_u^T P_{k+1} F_u)_ii, with P the closed loop's value
+Hessians (policy evaluation: P_k = l_xx + K^T l_uu K + K^T l_ux + l_ux^T K + A_cl^T P_{k+1} A_cl,
+A_cl = F_x + F_u M K). With unclipped noise (m = u, v = sigma^2 u^2) every term is the
+classical iLQG's.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from .. import _interrupt
+from .._fast import FastFunction
+from ..controllers import StateFeedback
+from ..errors import DimensionError
+from ..model import Problem
+from ..noise import ControlNoise
+from .boxqp import box_qp
+from .feedback import trajectory_lq
+
+__all__ = ["ILQGResult", "NoiseAwareILQG", "ALPHAS"]
+
+#: line-search steps, tried all at once in one batched rollout
+DEBUG = False
+ALPHAS = tuple(0.5 ** i for i in range(11))
+
+
+@dataclass(frozen=True)
+class ILQGResult:
+    """The noise-aware nominal and its feedback: u = clip(u + K (x - x), lb, ub)."""
+
+    x: np.ndarray               # (N+1, n_x) mean trajectory of the model
+    u: np.ndarray               # (N, n_u) nominal commanded controls
+    K: np.ndarray               # (N, n_u, n_x) gains: du = K dx
+    expected_cost: float        # the model's E[J] of this policy (module docstring)
+    mean_cost: float            # J of the mean trajectory and the nominal controls
+    iterations: int
+    status: str                 # optimal | max-iterations | inaccurate
+    message: str
+    sigma: float
+    solve_time_s: float
+    start: str = "given"
+    history: tuple = field(default_factory=tuple)   # model cost after each accepted step
+
+    def summary(self) -> dict:
+        return {"expected_cost": self.expected_cost, "mean_cost": self.mean_cost, "iterations": self.iterations,
+                "status": self.status, "start": self.start, "solve_time_s": self.solve_time_s}
+
+
+@lru_cache(maxsize=16)
+def _batch_functions(plant, task, cost, dt: float, integrator: str, N: int, n_batch: int):
+    """F over a batch of states (n_x, n_batch) with one parameter vector, the running cost over
+    N x n_batch samples and the terminal cost over n_batch (built once per structure)."""
+    from ..model import discretize
+    sym = plant.sym
+    F = discretize(plant, dt, integrator)
+    X, U = ca.SX.sym("X", sym.n_x, n_batch), ca.SX.sym("U", sym.n_u, n_batch)
+    p = ca.SX.sym("p", sym.p.numel())
+    Fb = ca.Function("F_batch", [X, U, p], [F.map(n_batch)(X, U, ca.repmat(p, 1, n_batch))])
+    running = dt * (cost.q_expr + 0.5 * ca.bilin(cost.R_expr, sym.u, sym.u))
+    L = ca.Function("l_dt", [sym.t, sym.x, sym.u, sym.p], [running]).map(N * n_batch)
+    phi = ca.Function("phi", [sym.x, sym.p], [cost.terminal_expr]).map(n_batch)
+    return FastFunction(Fb), L, phi
+
+
+class NoiseAwareILQG:
+    """iLQG of ``problem`` under ``noise`` (module docstring): ``max_iter`` accepted steps,
+    relative tolerance ``tol`` on the decrease of the model cost."""
+
+    def __init__(self, problem: Problem, noise: ControlNoise, *, max_iter: int = 100, tol: float = 1e-4,
+                 mu_max: float = 1e10):
+        if not isinstance(noise, ControlNoise) or noise.n_u != problem.plant.n_u:
+            raise DimensionError(f"NoiseAwareILQG: expected a ControlNoise for {problem.plant.n_u} controls")
+        self.problem, self.noise = problem, noise
+        self.max_iter, self.tol, self.mu_max = int(max_iter), float(tol), float(mu_max)
+        pr = problem
+        self.N, self.n_x, self.n_u = pr.steps, pr.plant.n_x, pr.plant.n_u
+        self.lb, self.ub = pr.plant.u_lb, pr.plant.u_ub
+        key = (pr.plant, pr.task, pr.cost, pr.dt, pr.integrator, pr.steps)
+        self._F1 = _batch_functions(*key, 1)[0]
+        self._Fb, self._L, self._phi = _batch_functions(*key, len(ALPHAS))
+        self._L1, self._phi1 = _batch_functions(*key, 1)[1:]
+
+    # -- model rollouts --------------------------------------------------------------------
+    def mean_rollout(self, u: np.ndarray) -> np.ndarray:
+        """The mean trajectory x_{k+1} = F(x_k, m(u_k)) of open-loop commands u (N, n_u)."""
+        m = self.noise.moments(u).mean
+        x = np.zeros((self.N + 1, self.n_x))
+        x[0] = self.problem.x0
+        with np.errstate(all="ignore"):
+            for k in range(self.N):
+                x[k + 1] = self._F1(x[k][:, None], m[k][:, None], self.problem.p)[0].ravel()
+        return x
+
+    def _costs(self, x: np.ndarray, u: np.ndarray, L, phi) -> np.ndarray:
+        """J per batch member: x (N+1, n_x, B), u (N, n_u, B)."""
+        N, Bn = self.N, x.shape[2]
+        t = np.repeat(self.problem.times[:-1], Bn).reshape(1, -1)
+        P = np.repeat(self.problem.p.reshape(-1, 1), N * Bn, axis=1)
+        xs = x[:-1].transpose(1, 0, 2).reshape(self.n_x, -1)
+        us = u.transpose(1, 0, 2).reshape(self.n_u, -1)
+        with np.errstate(all="ignore"):
+            run = np.array(L(t, xs, us, P), float).reshape(N, Bn).sum(axis=0)
+            term = np.array(phi(x[-1], np.repeat(self.problem.p.reshape(-1, 1), Bn, axis=1)), float).ravel()
+        return run + term
+
+    def mean_cost(self, x: np.ndarray, u: np.ndarray) -> float:
+        return float(self._costs(x[:, :, None], u[:, :, None], self._L1, self._phi1)[0])
+
+    def _forward(self, x_bar, u_bar, k_ff, K, c):
+        """The batched line search's rollouts: (model costs (n_alpha,), x, u) per alpha."""
+        nA, N = len(ALPHAS), self.N
+        alphas = np.array(ALPHAS)
+        xs = np.zeros((N + 1, self.n_x, nA))
+        us = np.zeros((N, self.n_u, nA))
+        noise_term = np.zeros(nA)
+        xs[0] = self.problem.x0[:, None]
+        with np.errstate(all="ignore"):
+            for k in range(N):
+                du = alphas[None, :] * k_ff[k][:, None] + K[k] @ (xs[k] - x_bar[k][:, None])
+                u = np.clip(u_bar[k][:, None] + du, self.lb[:, None], self.ub[:, None])
+                mom = self.noise.moments(u.T)
+                noise_term += 0.5 * mom.var @ c[k]
+                us[k] = u
+                xs[k + 1] = self._Fb(xs[k], mom.mean.T, self.problem.p)[0]
+            J = self._costs(xs, us, self._L, self._phi) + noise_term
+        bad = ~np.isfinite(J) | ~np.isfinite(xs).all(axis=(0, 1))
+        J[bad] = np.inf
+        return J, xs, us
+
+    # -- backward pass ---------------------------------------------------------------------
+    def _linearise(self, x, u):
+        m = self.noise.moments(u)
+        return trajectory_lq(self.problem, x, u, u_dynamics=m.mean), m
+
+    def _backward(self, lq, mom, u_bar, mu: float, k_warm):
+        """Box-constrained Riccati sweep; (k, K, c, (d1, d2)) or None (Q_uu not PD)."""
+        N, n_x, n_u = self.N, self.n_x, self.n_u
+        Vx, Vxx = lq.qN.copy(), lq.QN.copy()
+        k_ff, K, c_all = np.zeros((N, n_u)), np.zeros((N, n_u, n_x)), np.zeros((N, n_u))
+        d1 = d2 = 0.0
+        for t in range(N - 1, -1, -1):
+            _interrupt.check()
+            A, B = lq.A[t], lq.B[t]
+            c = np.maximum(np.einsum("ij,ik,kj->j", B, Vxx, B), 0.0)
+            Bm = B * mom.dmean[t][None, :]
+            VA = Vxx @ A
+            Qx = lq.q[t] + A.T @ Vx
+            Qu = lq.r[t] + Bm.T @ Vx + 0.5 * c * mom.dvar[t]
+            Qxx = lq.Q[t] + A.T @ VA
+            Qux = lq.S[t] + Bm.T @ VA
+            noise_uu = np.diag(np.maximum(0.5 * c * mom.d2var[t], 0.0))
+            Quu = lq.R[t] + Bm.T @ Vxx @ Bm + noise_uu
+            Quu = 0.5 * (Quu + Quu.T)
+            # the step and gains from V_xx + mu I (Tassa, Erez & Todorov 2012: a regularised
+            # state cost-to-go keeps the step's scale in the plant's units)
+            Quu_r = Quu + mu * (Bm.T @ Bm) if mu > 0 else Quu
+            Qux_r = Qux + mu * (Bm.T @ A) if mu > 0 else Qux
+            qp = box_qp(Quu_r, Qu, self.lb - u_bar[t], self.ub - u_bar[t],
+                        None if k_warm is None else k_warm[t])
+            if not qp.ok:
+                return None
+            kt, Kt = qp.z, np.zeros((n_u, n_x))
+            if qp.free.any():
+                L = qp.chol_free
+                Kt[qp.free] = -np.linalg.solve(L.T, np.linalg.solve(L, Qux_r[qp.free]))
+            KQ = Kt.T @ Quu
+            Vx = Qx + KQ @ kt + Kt.T @ Qu + Qux.T @ kt
+            Vxx = Qxx + KQ @ Kt + Kt.T @ Qux + Qux.T @ Kt
+            Vxx = 0.5 * (Vxx + Vxx.T)
+            d1 += kt @ Qu
+            d2 += 0.5 * kt @ Quu @ kt
+            k_ff[t], K[t], c_all[t] = kt, Kt, c
+        return k_ff, K, c_all, (d1, d2)
+
+    def expected_cost(self, x: np.ndarray, u: np.ndarray, K: np.ndarray, lq=None, mom=None) -> float:
+        """The model's E[J] of the policy (x, u, K) (module docstring: policy evaluation)."""
+        if lq is None:
+            lq, mom = self._linearise(x, u)
+        P = lq.QN.copy()
+        noise = 0.0
+        for t in range(self.N - 1, -1, -1):
+            B = lq.B[t]
+            noise += 0.5 * float(mom.var[t] @ np.einsum("ij,ik,kj->j", B, P, B))
+            Acl = lq.A[t] + (B * mom.dmean[t][None, :]) @ K[t]
+            Kt = K[t]
+            P = lq.Q[t] + Kt.T @ lq.R[t] @ Kt + Kt.T @ lq.S[t] + lq.S[t].T @ Kt + Acl.T @ P @ Acl
+            P = 0.5 * (P + P.T)
+        return self.mean_cost(x, u) + noise
+
+    # -- the iteration ---------------------------------------------------------------------
+    def _mu_floor(self, lq) -> float:
+        """The smallest nonzero mu: 1e-9 of the terminal and running state-cost curvature."""
+        scale = max(float(np.abs(np.diagonal(lq.QN)).max()),
+                    float(np.abs(np.diagonal(lq.Q, axis1=1, axis2=2)).max()), 1e-300)
+        return 1e-9 * scale
+
+    def solve(self, u_init, start: str = "given") -> ILQGResult:
+        """iLQG from the open-loop commands ``u_init`` (N, n_u), clipped to the bounds."""
+        t0 = time.perf_counter()
+        u = np.clip(np.asarray(u_init, float), self.lb, self.ub)
+        if u.shape != (self.N, self.n_u) or not np.isfinite(u).all():
+            raise DimensionError(f"NoiseAwareILQG.solve: expected finite controls of shape {(self.N, self.n_u)}")
+        x = self.mean_rollout(u)
+        if not np.isfinite(x).all():
+            raise DimensionError("NoiseAwareILQG.solve: the start's mean trajectory is not finite")
+        mu, it, history = 0.0, 0, []
+        status, message = "max-iterations", f"{self.max_iter} accepted steps without convergence"
+        k_warm, small = None, 0
+        lq, mom = self._linearise(x, u)
+        while True:
+            _interrupt.check()
+            bw = self._backward(lq, mom, u, mu, k_warm)
+            if bw is None:
+                mu = max(10 * mu, self._mu_floor(lq))
+                if mu > self.mu_max:
+                    status, message = "inaccurate", "Q_uu not positive definite up to mu_max"
+                    break
+                continue
+            k_ff, K, c, (d1, d2) = bw
+            J0 = self.mean_cost(x, u) + 0.5 * float(np.sum(mom.var * c))
+            expected = -(d1 + d2)
+            if expected <= self.tol * abs(J0):
+                status, message = "optimal", "expected decrease below tolerance"
+                break
+            if it >= self.max_iter:
+                break
+            Js, xs, us = self._forward(x, u, k_ff, K, c)
+            alphas = np.array(ALPHAS)
+            exp_a = -(alphas * d1 + alphas ** 2 * d2)
+            good = (Js < J0) & ((J0 - Js) > 1e-4 * np.maximum(exp_a, 0))
+            if not good.any():
+                mu = max(10 * mu, self._mu_floor(lq))
+                if mu > self.mu_max:
+                    status, message = "optimal", "no step decreased the model cost with mu up to mu_max (a local optimum)"
+                    break
+                continue
+            j = int(np.argmax(good))
+            if DEBUG: print(it, "alpha", ALPHAS[j], "mu", mu, "J", Js[j], "exp", expected)
+            small = small + 1 if J0 - Js[j] <= self.tol * abs(J0) else 0
+            x, u = xs[:, :, j], us[:, :, j]
+            it += 1
+            history.append(float(Js[j]))
+            mu = 0.1 * mu if 0.1 * mu >= self._mu_floor(lq) else 0.0
+            lq, mom = self._linearise(x, u)
+            if small >= 2:
+                status, message = "optimal", "model cost decrease below tol twice"
+                break
+        K = self._final_gains(lq, mom, u, mu)
+        E = self.expected_cost(x, u, K, lq, mom)
+        return ILQGResult(x=x, u=u, K=K, expected_cost=E, mean_cost=self.mean_cost(x, u), iterations=it,
+                          status=status, message=message, sigma=self.noise.sigma,
+                          solve_time_s=time.perf_counter() - t0, start=start, history=tuple(history))
+
+    def _final_gains(self, lq, mom, u, mu) -> np.ndarray:
+        """Gains of a backward pass at the final nominal with the least regularisation that
+        keeps Q_uu positive definite."""
+        m = 0.0
+        while m <= self.mu_max:
+            bw = self._backward(lq, mom, u, m, None)
+            if bw is not None:
+                return bw[1]
+            m = max(10 * m, self._mu_floor(lq))
+        return np.zeros((self.N, self.n_u, self.n_x))
+
+    def controller(self, result: ILQGResult, label: str = "optimal") -> StateFeedback:
+        """The policy as a :class:`~hocp.controllers.StateFeedback` (u = u_bar - K' (x - x_bar),
+        K' = -K; gain rows of controls at a bound zeroed)."""
+        return StateFeedback(u_bar=result.u.copy(), K=-result.K, x_bar=result.x[:-1].copy(), lb=self.lb,
+                             ub=self.ub, label=label,
+                             info={"ilqg": result.summary(), "noise_sigma": result.sigma})

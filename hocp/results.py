@@ -277,10 +277,13 @@ class Run:
         spec = next((c for c in st.controllers if c.label == label), None) if label else None
         return (spec.options.get("_problems", st.problems) if spec else st.problems)[target]
 
-    def controller(self, label: str, target: int = 0):
-        """A controller saved by ``--save-controllers``, loaded onto its problem."""
+    def controller(self, label: str, target: int = 0, *, noisy: bool = False):
+        """A controller saved by ``--save-controllers``, loaded onto its problem; ``noisy``:
+        the one its noisy rollouts ran (an optimum's reference under noise, where it has one)."""
         from .persist import load_controller
-        name = f"target{target}/{label}" if self.n_targets > 1 else label
+        name = (f"target{target}/{label}" if self.n_targets > 1 else label)
+        if noisy and (self.path / "controllers" / f"{name}.noisy.npz").is_file():
+            name += ".noisy"
         path = self.path / "controllers" / f"{name}.npz"
         if not path.is_file():
             raise SpecError(str(path), "no saved controller here; run with --save-controllers")

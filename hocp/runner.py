@@ -11,7 +11,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .analysis import gap, ucm_variance
+from .analysis import gap, paired_gap_se, ucm_variance
 from .controllers import design_state_lq
 from .errors import HocpError, SpecError
 from .highlevel.lq import design_reduced_lq
@@ -19,6 +19,7 @@ from .highlevel.trajopt import TRAINING_ROLLOUTS
 from .lowlevel import LowLevelController
 from .model import Problem
 from .optimal.nlp import OK_STATUSES
+from .optimal.search import DEFAULT_STARTS
 from .parallel import SerialExecutor
 from .progress import as_progress
 from .simulate import Rollouts, describe_state, simulate
@@ -43,8 +44,23 @@ class StudyResult:
     controllers: dict = field(default_factory=dict)  # name -> saved form (hocp.persist), with save_controllers
 
 
-def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fitted=None):
-    """Build one controller; returns (controller, status, message, design_time_s)."""
+@dataclass
+class Designed:
+    """One controller as designed for one target: what its deterministic and noisy rollouts
+    run (``noisy_controller`` None: the same), its status and message, the design's seconds
+    and what the entry records of it (``record``: e.g. the optimum's starts)."""
+
+    controller: object
+    status: str
+    message: str
+    seconds: float
+    noisy_controller: object = None
+    record: dict = field(default_factory=dict)
+
+
+def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fitted=None, ti: int = 0) -> Designed:
+    """Build one controller for target ``ti``; ``done`` holds the deterministic rollouts of
+    the controllers designed before it (label -> Rollouts)."""
     t0 = time.perf_counter()
     o = spec.options
     if spec.type == "hierarchical":
@@ -68,14 +84,14 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
                 costs = ", ".join(f"{k} {v:.3g}" for k, v in means.items())
                 msg += (f"; feedback gains chosen on {TRAINING_ROLLOUTS} training rollouts under the noise: "
                         f"{ctrl.gain_tuning['chosen']} ({costs})")
-            return ctrl, res.status, msg, time.perf_counter() - t0
+            return Designed(ctrl, res.status, msg, time.perf_counter() - t0)
         ctrl = design_reduced_lq(ll, R_v=R_v, label=spec.label)
-        return ctrl, "optimal", "", time.perf_counter() - t0
+        return Designed(ctrl, "optimal", "", time.perf_counter() - t0)
     if spec.type == "state_lq":
         ctrl = design_state_lq(problem, Q=o.get("Q"), QN=o.get("QN"), x_target=o.get("x_target"),
                                label=spec.label)
-        return ctrl, "optimal", "", time.perf_counter() - t0
-    return _design_optimal(spec, problem, study, done, t0)
+        return Designed(ctrl, "optimal", "", time.perf_counter() - t0)
+    return _design_optimal(spec, problem, study, done, t0, ti)
 
 
 #: the seed stream of the hierarchy's training rollouts (hocp.highlevel.trajopt.tuned_policy)
@@ -105,8 +121,17 @@ def _fit(spec: ControllerSpec, study: Study, done_all: dict, noisy_all: dict):
     return fit_highlevel(problem, x, u, fs.v_tilde, rows=fs.rows, base=base, affine=fs.affine)
 
 
-def _design_optimal(spec: ControllerSpec, problem: Problem, study: Study, done: dict, t0: float):
-    from .optimal import OptimalControl, optimal_feedback
+def _design_optimal(spec: ControllerSpec, problem: Problem, study: Study, done: dict, t0: float,
+                    ti: int) -> Designed:
+    """The reference (:func:`hocp.optimal.reference.design_reference`): the NLP from zero, rest,
+    a continuation on R and every other controller's deterministic rollout (``starts: auto``,
+    the default), or from ``init`` alone (``starts: none``); under the spec's noise (unless
+    ``noise_aware: false``) the noise-aware reference, chosen on training draws of the stream
+    [noise.seed, TRAINING_STREAM, target]."""
+    from .noise import ControlNoise
+    from .optimal import OptimalControl
+    from .optimal.noise import TRAINING_ROLLOUTS as REF_ROLLOUTS, TRAINING_STREAM as REF_STREAM
+    from .optimal.reference import design_reference
     o = spec.options
     ocp = OptimalControl(problem, expand=o.get("expand", True), ipopt=o.get("ipopt"),
                          x_lb=o.get("x_lb"), x_ub=o.get("x_ub"))
@@ -114,17 +139,30 @@ def _design_optimal(spec: ControllerSpec, problem: Problem, study: Study, done: 
     labels = [c.label for c in study.controllers]
     if init != "zero" and init not in done and init in labels[:labels.index(spec.label)]:
         init, note = "zero", f"init: controller {o.get('init')!r} has no rollout (it failed); started from zero"
-    if init != "zero":
-        if init not in done:
-            raise SpecError(f"{spec.path}.init", f"'zero' or the label of a controller listed before "
-                            f"this one; found {init!r} (have {', '.join(done) or 'none'})")
-        init = done[init]
-    res = ocp.solve(init=init)
-    message = _join(res.message, note)
-    if not np.isfinite(res.x).all() or not np.isfinite(res.u).all():
-        return None, res.status, message, time.perf_counter() - t0
-    ctrl = optimal_feedback(problem, res, noise_sigma=noise_aware_sigma(o, study.noise), label=spec.label)
-    return ctrl, res.status, message, time.perf_counter() - t0
+    if init != "zero" and init not in done:
+        raise SpecError(f"{spec.path}.init", f"'zero' or the label of a controller listed before "
+                        f"this one; found {init!r} (have {', '.join(done) or 'none'})")
+    if o.get("starts", "auto") == "auto":
+        starts, builtin = dict(done), DEFAULT_STARTS
+    else:
+        starts, builtin = ({init: done[init]} if init != "zero" else {}), (("zero",) if init == "zero" else ())
+    nz = study.noise
+    sigma = noise_aware_sigma(o, nz, default=True)
+    noise = ControlNoise.for_plant(problem.plant, sigma, nz["clip"]) if sigma > 0 and nz["rollouts"] > 0 else None
+    eps = None
+    if noise is not None:
+        eps = noise.draws(np.random.default_rng([nz["seed"], REF_STREAM, ti]), REF_ROLLOUTS, problem.steps)
+    ref = design_reference(ocp, starts, builtin=builtin, noise=noise, training_eps=eps, label=spec.label)
+    res = ref.optimum.result
+    record = {"optimum": ref.optimum.summary()}
+    n = len(ref.optimum.starts)
+    message = _join(res.message, note, f"the best of {n} starts: {ref.optimum.start}" if n > 1 else "")
+    if ref.noisy is not None:
+        record["noisy_reference"] = ref.noisy.as_dict()
+        message = _join(message, f"under noise: {ref.noisy.chosen} (the best of {len(ref.noisy.training_mean)} "
+                                 f"candidates on {REF_ROLLOUTS} training rollouts)")
+    return Designed(ref.controller, res.status, message, time.perf_counter() - t0,
+                    noisy_controller=ref.noisy_controller, record=record)
 
 
 def _final_error(ro: Rollouts, y_target, problem: Problem) -> float | None:
@@ -170,15 +208,16 @@ def _caught(exc: Exception, what: str) -> dict:
 def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, on_design=None):
     problem = spec.options.get("_problems", study.problems)[ti]
     try:
-        ctrl, status, message, t_design = _design(spec, problem, study, done, fitted)
+        designed = _design(spec, problem, study, done, fitted, ti)
     except SpecError:
         raise
     except Exception as exc:  # noqa: BLE001 - any solver's failure becomes this controller's entry
         return _caught(exc, f"design of {spec.label!r}"), None, None
+    ctrl, status, message, t_design = designed.controller, designed.status, designed.message, designed.seconds
     if ctrl is None:                   # no usable trajectory: never an ok status
         return _failed_entry(status if status in FAILED_STATUSES else "error", message, t_design), None, None
     if on_design is not None:          # e.g. keep the controller's saved form (--save-controllers)
-        on_design(ctrl, problem)
+        on_design(ctrl, problem, designed.noisy_controller)
     det = simulate(problem, ctrl, label=spec.label, on_diverge="record")
     if not det.divergence:             # an init for later controllers only when it is finite
         done[spec.label] = det
@@ -189,19 +228,24 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
                  solve_time_s=t_design + det.wall_time_s,
                  lowlevel={k: d[k] for k in ("statuses", "fallbacks", "max_constraint_residual",
                                              "mean_step_time_s", "min_singular_ratio")})
+    entry.update(designed.record)
     warnings: list[str] = []
     _lowlevel_counts(entry, det, warnings)
-    if spec.type == "optimal" or spec.options.get("design") == "trajopt":
-        entry["gains_noise_sigma"] = noise_aware_sigma(spec.options, study.noise)
+    if spec.options.get("design") == "trajopt" or spec.type == "optimal":
+        entry["gains_noise_sigma"] = noise_aware_sigma(spec.options, study.noise, default=spec.type == "optimal")
     if fitted is not None:
         entry["fit"] = fitted[1].as_dict()
     noisy = None
     nz = study.noise
     if nz["sigma"] > 0 and nz["rollouts"] > 0:
         rng = np.random.default_rng(nz["seed"] + 7919 * ti)   # common random numbers across controllers
-        noisy = simulate(problem, ctrl, sigma=nz["sigma"], rollouts=nz["rollouts"], rng=rng,
+        under_noise = designed.noisy_controller if designed.noisy_controller is not None else ctrl
+        noisy = simulate(problem, under_noise, sigma=nz["sigma"], rollouts=nz["rollouts"], rng=rng,
                          clip=nz["clip"], label=spec.label, progress=progress, on_diverge="record")
         all_bad = _noisy_entry(entry, noisy, study, ti, main_problem, warnings)
+        ref = designed.record.get("noisy_reference")
+        if ref is not None and "noisy" in entry:
+            entry["noisy"]["predicted_cost"] = ref["predicted_cost"].get(ref["chosen"])
     else:
         all_bad = None
     _verdict(entry, det, problem, main_problem, study.y_target[ti], spec.label, warnings)
@@ -374,19 +418,86 @@ def _H_function(problem: Problem):
     return lambda x: np.array(H(x, problem.p), float)
 
 
-def _gaps(entries: dict, study: Study) -> None:
+def _gaps(entries: dict, study: Study, noisy_runs: dict | None = None, dets: dict | None = None) -> None:
+    """Gaps to the first optimum (``gap``, ``gap_noisy`` with ``gap_noisy_se``, the standard
+    error of the paired difference on common random numbers), and a warning on every
+    controller that ends below an optimum (:func:`_below_optimum`)."""
     opt = [c.label for c in study.controllers if c.type == "optimal"]
     if not opt:
         return
     ref = entries[opt[0]]
     if ref["cost_total"] is None or ref["status"] in FAILED_STATUSES:     # no gap to a failed optimum
         return
+    noisy_runs = noisy_runs or {}
     for label, e in entries.items():
         if label == opt[0] or e["cost_total"] is None or e["status"] in FAILED_STATUSES:
             continue
         e["gap"] = gap(e["cost_total"], ref["cost_total"])
         if "noisy" in e and "noisy" in ref and None not in (e["noisy"]["cost_total"], ref["noisy"]["cost_total"]):
             e["gap_noisy"] = gap(e["noisy"]["cost_total"], ref["noisy"]["cost_total"])
+            se = _paired_se(noisy_runs.get(label), noisy_runs.get(opt[0]))
+            if se is not None:
+                e["gap_noisy_se"] = se
+    specs = {c.label: c for c in study.controllers}
+    for o in opt:
+        if entries[o]["cost_total"] is not None and entries[o]["status"] not in FAILED_STATUSES:
+            _below_optimum(entries, o, specs[o], dets or {})
+
+
+def _paired_se(runs, ref_runs) -> float | None:
+    """:func:`hocp.analysis.paired_gap_se` of two noisy Rollouts on the same draws (a diverged
+    rollout of either is left out)."""
+    if runs is None or ref_runs is None or runs.n_rollouts != ref_runs.n_rollouts:
+        return None
+    bad = runs.diverged | ref_runs.diverged
+    a, b = runs.cost_total.astype(float), ref_runs.cost_total.astype(float)
+    a[bad], b[bad] = np.nan, np.nan
+    return paired_gap_se(a, b)
+
+
+#: a controller ends below an optimum when its cost is lower by more than this (relative)
+BELOW_OPTIMUM_RTOL = 1e-6
+
+
+def _below_optimum(entries: dict, o: str, spec: ControllerSpec, dets: dict) -> None:
+    """A controller cheaper than the optimum ``o`` is a bug in the optimum until shown
+    otherwise: both entries are warned, naming the controller, the costs and, where its
+    trajectory leaves the optimum's state bounds, that the two are not held to the same
+    constraints."""
+    ref = entries[o]
+    for label, e in entries.items():
+        if label == o or e["cost_total"] is None or e["status"] in FAILED_STATUSES:
+            continue
+        c, r = e["cost_total"], ref["cost_total"]
+        if c < r - BELOW_OPTIMUM_RTOL * abs(r):
+            why = _outside_bounds(dets.get(label), spec)
+            text = (f"{label!r} ends below the optimum {o!r} (cost {c:.6g} < {r:.6g}, {100 * (c / r - 1):+.3g}%)"
+                    + (f"; its trajectory {why}, which the optimum is held to" if why else
+                       "; the optimum is not the best known for this problem"))
+            e.setdefault("warnings", []).append(text)
+            ref.setdefault("warnings", []).append(text)
+        n, nr = (e.get("noisy") or {}).get("cost_total"), (ref.get("noisy") or {}).get("cost_total")
+        if n is not None and nr is not None and n < nr - BELOW_OPTIMUM_RTOL * abs(nr):
+            se = e.get("gap_noisy_se")
+            text = (f"under noise {label!r} is below the reference {o!r} (mean cost {n:.6g} < {nr:.6g}, "
+                    f"{100 * (n / nr - 1):+.3g}%" + (f", paired s.e. {100 * se:.2g}%" if se is not None else "")
+                    + "): the reference under noise is not the best known")
+            e.setdefault("warnings", []).append(text)
+            ref.setdefault("warnings", []).append(text)
+
+
+def _outside_bounds(det, spec: ControllerSpec) -> str:
+    """How a deterministic rollout leaves the state bounds of an optimum's spec ('' if not)."""
+    if det is None:
+        return ""
+    x = det.x[0]
+    lb = np.asarray(spec.options.get("x_lb", -np.inf), float)
+    ub = np.asarray(spec.options.get("x_ub", np.inf), float)
+    over = np.maximum(x - ub, 0) + np.maximum(lb - x, 0)
+    if not (over > 1e-9).any():
+        return ""
+    k, i = np.unravel_index(np.argmax(over), over.shape)
+    return (f"leaves the state bounds (state {det.state_names[i]!r} by {over[k, i]:.3g} at step {k})")
 
 
 def _recipe(study: Study, base_dir=None) -> dict:
@@ -411,7 +522,12 @@ def _controller_unit(recipe: dict, item: tuple, progress=None):
         task = spec.options.get("_problems", study.problems)[0].task
         fitted = (model_from_data(fitted_data[0], task), fitted_data[1])
     saved = []
-    keep = (lambda ctrl, problem: saved.append(controller_payload(ctrl, problem))) if save else None
+
+    def keep(ctrl, problem, noisy=None):
+        saved.append(controller_payload(ctrl, problem))
+        if noisy is not None:           # the reference under noise: saved as LABEL.noisy
+            saved.append(controller_payload(noisy, problem))
+    keep = keep if save else None
     bar = as_progress(progress)
     n_roll = study.noise["rollouts"] if study.noise["sigma"] > 0 else 0
     name = spec.label + (f", target {ti}" if len(study.problems) > 1 else "")
@@ -423,20 +539,20 @@ def _controller_unit(recipe: dict, item: tuple, progress=None):
         except Exception as exc:  # noqa: BLE001 - a diverging rollout, a singular design, a solver's error
             entry, det, noisy = _caught(exc, f"controller {spec.label!r}"), None, None
     bar(1)
-    return entry, det, noisy, (saved[0] if saved else None)
+    return entry, det, noisy, (saved or None)
 
 
 def _map_targets(ex, doc, ci, spec, study, done_all, fitted, progress, save=False) -> list:
     """Every target of controller ``ci`` as one unit each, on the executor, in target order."""
     from .persist import model_to_data
-    init = spec.options.get("init", "zero") if spec.type == "optimal" else "zero"
     shipped = None if fitted is None else (model_to_data(fitted[0]), fitted[1])
     items = []
     for ti in range(len(study.problems)):
-        prev = done_all.get(init, [None] * (ti + 1))[ti] if init != "zero" else None
-        if prev is not None and prev.divergence:     # a diverged rollout is no initial guess
-            prev = None
-        items.append((ci, ti, {init: prev} if prev is not None else {}, shipped, save))
+        # an optimum starts from the deterministic rollouts of every controller designed before
+        # it (a diverged rollout is no initial guess); the others need none
+        done = ({label: runs[ti] for label, runs in done_all.items()
+                 if runs[ti] is not None and not runs[ti].divergence} if spec.type == "optimal" else {})
+        items.append((ci, ti, done, shipped, save))
     n_t = len(study.problems)
     names = [f"controller {spec.label!r}" + (f", target {ti}" if n_t > 1 else "") for ti in range(n_t)]
     return ex.map(_controller_unit, items, context=doc, names=names, progress=progress)
@@ -474,6 +590,31 @@ def _mean_of(vals):
     return vals[0] if all(v == vals[0] for v in vals) else vals
 
 
+def _depends_on(spec: ControllerSpec) -> set:
+    """Labels a controller needs the rollouts of: a fitted model's data, an optimum's init."""
+    fs = spec.options.get("_fitted")
+    need = {fs.data} if fs is not None else set()
+    init = spec.options.get("init", "zero")
+    return need | ({init} if spec.type == "optimal" and init != "zero" else set())
+
+
+def design_order(controllers: list[ControllerSpec]) -> list[int]:
+    """The order controllers are designed in: the spec's, except that an optimum waits for
+    every controller that does not need it (directly or not), so that their rollouts are
+    among its starts (:func:`hocp.optimal.search.search_optimum`)."""
+    labels = [c.label for c in controllers]
+    deps = {c.label: _depends_on(c) & set(labels) for c in controllers}
+    done, order = set(), []
+    while len(order) < len(controllers):
+        ready = [i for i, c in enumerate(controllers) if i not in order and deps[c.label] <= done]
+        pick = next((i for i in ready if controllers[i].type != "optimal"), ready[0] if ready else None)
+        if pick is None:           # a cycle cannot be declared (labels refer backwards); keep the spec's order
+            pick = next(i for i in range(len(controllers)) if i not in order)
+        order.append(pick)
+        done.add(controllers[pick].label)
+    return order
+
+
 def _run_paper_study(study: Study, progress, executor=None) -> StudyResult:
     from .studies import STUDIES, call_run
     typ, opts = study.paper_study
@@ -507,7 +648,8 @@ def run_study(study: Study, *, progress=None, executor=None, save_controllers: b
     saved: dict = {}
     ex = executor if executor is not None else SerialExecutor()
     recipe = _recipe(study, base_dir)
-    for ci, spec in enumerate(study.controllers):
+    for ci in design_order(study.controllers):
+        spec = study.controllers[ci]
         try:
             fitted = _fit(spec, study, done_all, noisy_all)
         except SpecError:
@@ -519,8 +661,8 @@ def run_study(study: Study, *, progress=None, executor=None, save_controllers: b
         mine, mine_noisy = [], []
         for ti, (entry, det, noisy, payload) in enumerate(outs):
             per_target[ti][spec.label] = entry
-            if payload is not None:
-                saved[f"target{ti}/{spec.label}" if n_t > 1 else spec.label] = payload
+            for payload_i, suffix in zip(payload or (), ("", ".noisy")):
+                saved[(f"target{ti}/{spec.label}" if n_t > 1 else spec.label) + suffix] = payload_i
             mine.append(det)
             mine_noisy.append(noisy)
             if det is None:
@@ -533,8 +675,10 @@ def run_study(study: Study, *, progress=None, executor=None, save_controllers: b
                 arrays.update({f"{prefix}/x_noisy": noisy.x, f"{prefix}/u_noisy": noisy.u,
                                f"{prefix}/y_noisy": noisy.y})
         done_all[spec.label], noisy_all[spec.label] = mine, mine_noisy
-    for entries in per_target:
-        _gaps(entries, study)
+    order = [c.label for c in study.controllers]         # entries in the spec's order
+    per_target = [{label: entries[label] for label in order if label in entries} for entries in per_target]
+    for ti, entries in enumerate(per_target):
+        _gaps(entries, study, noisies[ti], dets[ti])
     first = study.problems[0]
     arrays["t"] = first.times
     arrays["state_names"] = np.array(first.plant.sym.states)

@@ -75,7 +75,7 @@ def test_dask_run_is_bit_identical_to_serial(cluster):
     assert set(par.arrays) == set(serial.arrays)
     for k, v in serial.arrays.items():
         assert np.array_equal(par.arrays[k], v), k
-    assert set(par.controllers) == set(serial.controllers) and len(par.controllers) == 10
+    assert set(par.controllers) == set(serial.controllers) and len(par.controllers) == 12   # + 2 optima's .noisy
     assert par.summary["targets"][1]["controllers"]["adapted"]["fit"] == serial.summary["targets"][1][
         "controllers"]["adapted"]["fit"]
 
@@ -189,6 +189,7 @@ def test_saved_controller_reproduces_rollouts(manip_run, label):
     det = hocp.simulate(problem, ctrl)
     assert np.array_equal(det.x[0], run[label].x) and np.array_equal(det.u[0], run[label].u)
     nz = run.spec["noise"]
+    ctrl = run.controller(label, noisy=True)      # an optimum's noisy rollouts run its reference under noise
     noisy = hocp.simulate(problem, ctrl, sigma=nz["sigma"], rollouts=nz["rollouts"],
                           rng=np.random.default_rng(nz["seed"]))
     assert np.array_equal(noisy.x, run[label].x_noisy)

@@ -259,10 +259,11 @@ def _check_noise_aware(c: dict, path: str) -> None:
             raise SpecError(f"{path}.noise_aware", f"expected true, false or a sigma in [0, {MAX_SIGMA:g}], found {brief(na)}")
 
 
-def noise_aware_sigma(options: dict, noise: dict) -> float:
-    """The sigma a controller's gains are designed for: ``noise_aware: true`` means the spec's
-    ``noise.sigma``, a number is that sigma, false (the default) is 0."""
-    na = options.get("noise_aware", False)
+def noise_aware_sigma(options: dict, noise: dict, default: bool = False) -> float:
+    """The sigma a controller is designed for: ``noise_aware: true`` means the spec's
+    ``noise.sigma``, a number is that sigma, false is 0; unset, ``default`` (false for a
+    hierarchy, true for an optimum: its reference under noise)."""
+    na = options.get("noise_aware", default)
     if isinstance(na, bool):
         return float(noise["sigma"]) if na else 0.0
     return float(na)

@@ -294,29 +294,28 @@ def _record(det, noisy, target) -> dict:
 
 
 def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> dict:
-    """The reference optimum for one target: the NLP from zero and from each hierarchy's
-    trajectory (the lowest cost is the optimum), then its feedback: the candidates of
-    :func:`hocp.optimal.noise_tuned_feedback` (gains for several design noise levels), the
-    one with the lowest mean cost on training rollouts (seeds apart from the evaluation's)."""
-    from ..optimal import noise_tuned_feedback
+    """The reference for one target (:func:`hocp.optimal.reference.design_reference`): the NLP
+    from zero, rest, a continuation on R and (``optimum_restarts``) each hierarchy's trajectory,
+    the lowest cost kept; under noise (``noise_aware``) the noise-aware iLQG from the optimum,
+    rest and each hierarchy, with the optimum's TVLQR, the one with the lowest mean cost on
+    training rollouts (seeds apart from the evaluation's)."""
+    from ..noise import ControlNoise
+    from ..optimal.noise import TRAINING_ROLLOUTS
+    from ..optimal.reference import design_reference
     ocp = solvers["ocp"].bind(pr)
-    sols = {"zero": ocp.solve(None)}
-    solve_s = sols["zero"].solve_time_s
-    t0 = time.perf_counter()
-    if o["optimum_restarts"]:
-        sols.update({k: ocp.solve((r.x, r.u)) for k, r in starts.items()})
-    name = _best(sols)
-    restarts_s = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    sigmas = TUNING_SIGMAS if o["noise_aware"] and o["noise_sigma"] > 0 else (0.0,)
-    ctrl, tuning = noise_tuned_feedback(pr, sols[name], o["noise_sigma"], sigmas,
-                                        rollouts=o["tuning_rollouts"],
-                                        rng=np.random.default_rng([o["seed"], i, 1]),
-                                        label=LABELS["optimal"])
-    from ..optimal import optimal_feedback
-    det = optimal_feedback(pr, sols[name], label=LABELS["optimal"])
-    return {"ctrl": ctrl, "ctrl_det": det, "sols": sols, "best": name, "solve_s": solve_s, "restarts_s": restarts_s,
-            "tuning_s": time.perf_counter() - t1, "tuning": tuning}
+    noise = ControlNoise.for_plant(pr.plant, o["noise_sigma"]) if o["noise_aware"] and o["noise_sigma"] > 0 else None
+    eps = None if noise is None else noise.draws(np.random.default_rng([o["seed"], i, 1]), TRAINING_ROLLOUTS, pr.steps)
+    ref = design_reference(ocp, {k: (r.x, r.u) for k, r in starts.items()} if o["optimum_restarts"] else None,
+                           noise=noise, training_eps=eps, label=LABELS["optimal"])
+    rec = {r.name: r for r in ref.optimum.starts}
+    zero = rec["zero"]
+    tuning = ({"chosen": ref.noisy.chosen, "mean_cost": ref.noisy.training_mean,
+               "predicted_cost": ref.noisy.predicted} if ref.noisy is not None
+              else {"chosen": "tvlqr", "mean_cost": {}, "predicted_cost": {}})
+    return {"ctrl": ref.under_noise, "ctrl_det": ref.controller, "best": ref.optimum.start,
+            "best_status": ref.optimum.result.status, "zero_status": zero.status, "solve_s": zero.solve_time_s,
+            "restarts_s": ref.optimum.solve_time_s - zero.solve_time_s, "tuning_s": ref.noisy_design_s,
+            "tuning": tuning, "starts": {n: r.cost for n, r in rec.items()}, "result": ref.optimum.result}
 
 
 def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | None = None) -> dict:
@@ -334,10 +333,10 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
                             "tuning_s": time.perf_counter() - t0, "rollouts": rollouts}
     pr = _problem(setup, "y_p", target)
     opt = _optimum(solvers, pr, {k: h["res"] for k, h in out["hier"].items()}, o, i)
-    best = opt["sols"][opt["best"]]
-    out.update(best_start=opt["best"], nlp_status=opt["sols"]["zero"].status, best_status=best.status,
+    best = opt["result"]
+    out.update(best_start=opt["best"], nlp_status=opt["zero_status"], best_status=opt["best_status"],
                nlp_solve_s=opt["solve_s"], nlp_restarts_s=opt["restarts_s"], tuning=opt["tuning"],
-               tuning_s=opt["tuning_s"])
+               tuning_s=opt["tuning_s"], optimum_starts=opt["starts"])
     ctrls = {k: h["ctrl"] for k, h in out["hier"].items()}
     ctrls["optimal"] = opt["ctrl"]
     for key, ctrl in ctrls.items():
@@ -422,12 +421,19 @@ def _study_dict(o: dict, setup: dict, per: list, build_s: dict) -> dict:
     U = {c: np.array([p[c]["u"] for p in per]) for c in C}
     sim = {c: activation_similarity(U[c], U["optimal"]) for c in HIERARCHIES}
     gnt = _per_target_gaps(noisy, noisy["optimal"])
+    from ..analysis import paired_gap_se
+    se = {c: [paired_gap_se(p[c]["cost_noisy"], p["optimal"]["cost_noisy"]) for p in per] for c in HIERARCHIES}
     s = {"cost": m, "cost_noisy": mn, "cost_per_target": cost, "cost_noisy_per_target": noisy,
          "cost_noisy_median_per_target": noisy_median,
          "gap": {c: _gap(m[c], m["optimal"]) for c in HIERARCHIES},
          "gap_noisy": {c: _gap(mn[c], mn["optimal"]) for c in HIERARCHIES},
          "gap_per_target": _per_target_gaps(cost, cost["optimal"]),
          "gap_noisy_per_target": gnt,
+         "gap_noisy_se_per_target": se,
+         # the s.e. of the mean over targets of the per-target gaps (independent draws per target)
+         "gap_noisy_mean_over_targets": {c: float(np.mean(gnt[c])) for c in HIERARCHIES},
+         "gap_noisy_mean_over_targets_se": {c: float(np.sqrt(np.sum(np.square(se[c]))) / len(se[c]))
+                                            for c in HIERARCHIES},
          "gap_noisy_median_over_targets": {c: float(np.median(gnt[c])) for c in HIERARCHIES},
          "activation_similarity": {c: sim[c]["overall"] for c in HIERARCHIES},
          "activation_similarity_temporal": {c: sim[c]["temporal"] for c in HIERARCHIES},
@@ -447,8 +453,11 @@ def _study_dict(o: dict, setup: dict, per: list, build_s: dict) -> dict:
          "optimal_nlp": {"zero_start_statuses": dict(Counter(p["nlp_status"] for p in per)),
                          "best_statuses": dict(Counter(p["best_status"] for p in per)),
                          "best_start": [p["best_start"] for p in per],
+                         "start_costs": [p["optimum_starts"] for p in per],
                          "feedback": [p["tuning"]["chosen"] for p in per],
-                         "feedback_training_costs": [p["tuning"]["mean_cost"] for p in per]},
+                         "feedback_training_costs": [p["tuning"]["mean_cost"] for p in per],
+                         "predicted_noisy_cost": [p["tuning"]["predicted_cost"].get(p["tuning"]["chosen"])
+                                                  for p in per]},
          "timing": _timing(per, build_s)}
     if o["warm_start_check"]:
         warm = {c: [p["warm"][c] for p in per] for c in HIERARCHIES}

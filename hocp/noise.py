@@ -133,6 +133,37 @@ class ControlNoise:
         """E[u_tilde] for commands ``u``."""
         return self.moments(u).mean
 
+    def mean_expr(self, u, sigma=None):
+        """E[u_tilde] as a CasADi expression of the commands ``u`` (n_u x 1) and the noise level
+        ``sigma`` (a symbol or number; default this noise's): the same formula as
+        :meth:`moments` (tests hold the two equal), for compiled rollouts of the mean model."""
+        import casadi as ca
+        sig = self.sigma if sigma is None else sigma
+        if not self.clipped:
+            return u
+        out = []
+        for i in range(self.n_u):
+            a, b, ui = float(self.lb[i]), float(self.ub[i]), u[i]
+            mu = ui
+            s = ca.fmax(sig * ca.fabs(ui), 1e-150)     # > 0: sigma = 0 or u = 0 give clip(u)
+            Phi = lambda z: 0.5 * (1.0 + ca.erf(z / np.sqrt(2.0)))  # noqa: E731
+            phi = lambda z: ca.exp(-0.5 * z * z) / _SQRT_2PI  # noqa: E731
+            m = 0
+            P = 1.0
+            Dphi = 0
+            if np.isfinite(a):
+                al = (a - mu) / s
+                m += a * Phi(al)
+                P -= Phi(al)
+                Dphi += phi(al)
+            if np.isfinite(b):
+                be = (b - mu) / s
+                m += b * (1.0 - Phi(be))
+                P -= 1.0 - Phi(be)
+                Dphi -= phi(be)
+            out.append(m + mu * P + s * Dphi)
+        return ca.vertcat(*out)
+
 
 def _clipped_moments(u: np.ndarray, sig: float, a: np.ndarray, b: np.ndarray) -> Moments:
     """:meth:`ControlNoise.moments` with clipping. Near u = 0 the Gaussian degenerates

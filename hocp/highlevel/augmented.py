@@ -92,8 +92,11 @@ class AugmentedPlant:
     """Rollouts, costs and derivatives of the plant closed by ``lowlevel`` (module doc)."""
 
     def __init__(self, lowlevel: LowLevelController, *, compiled: bool = True,
-                 codegen: bool = False):
+                 codegen: bool = False, noise=None):
         self.lowlevel, self.problem = lowlevel, lowlevel.problem
+        #: with a :class:`~hocp.noise.ControlNoise` the plant is the noisy plant's mean model,
+        #: x_{k+1} = F(x_k, m(u_k)) with m the mean delivered control (hocp.highlevel.noisy)
+        self.noise = noise if noise is not None and noise.clipped else None
         pr = self.problem
         self.N, self.n_x, self.n_u, self.n_v = pr.steps, pr.plant.n_x, pr.plant.n_u, lowlevel.n_v
         self.p = np.asarray(lowlevel.p, float)
@@ -123,6 +126,13 @@ class AugmentedPlant:
     def compiled(self) -> bool:
         """Whether rollouts run as the compiled closed loop (else stepwise)."""
         return self._rollout is not None
+
+    def _deliver(self, u: np.ndarray) -> np.ndarray:
+        """What the dynamics are driven by: u, or its mean delivered value in the mean model."""
+        return u if self.noise is None else self.noise.expected_control(u)
+
+    def _deliver_expr(self, u):
+        return u if self.noise is None else self.noise.mean_expr(u)
 
     def _wrap(self, fn: ca.Function):
         return FastFunction(compiled_function(fn) if self.codegen else fn)
@@ -172,7 +182,9 @@ class AugmentedPlant:
         lo, up, mode = ca.SX.sym("lo", self.n_u), ca.SX.sym("up", self.n_u), ca.SX.sym("mode")
         u, _ = sensitivity_expressions(self.lowlevel, x, v, p, lo, up, mode)
         Sx, Sv = ca.jacobian(u, x), ca.jacobian(u, v)
-        xn = self.problem.F(x, usym, p)
+        wsym = ca.SX.sym("w", self.n_u)             # the delivered control
+        Fw = ca.jacobian(self.problem.F(x, wsym, p), wsym)
+        xn = self.problem.F(x, self._deliver_expr(usym), p)
         Fx, Fu = ca.jacobian(xn, x), ca.jacobian(xn, usym)
         l = self._running(t, x, usym, p, s)
         c, dt = self.problem.cost, self.problem.dt
@@ -182,9 +194,12 @@ class AugmentedPlant:
             lxx = lxx - dt * _dropped_curvature(tsub(c.q_expr), tsub(c.q_y_expr), self.problem.task, x)
         luu, lu = ca.hessian(l, usym)
         lux = ca.jacobian(ca.gradient(l, usym), x)
-        part = ca.Function("part", [t, x, usym, p, s], [Fx, Fu, lx, lu, lxx, lux, luu])
-        Fx, Fu, lx, lu, lxx, lux, luu = part(t, x, u, p, s)
-        outs = [Fx + ca.mtimes(Fu, Sx), ca.mtimes(Fu, Sv), Fu, Sv, Sx,
+        Fw = ca.substitute(Fw, wsym, self._deliver_expr(usym))
+        part = ca.Function("part", [t, x, usym, p, s], [Fx, Fu, lx, lu, lxx, lux, luu, Fw])
+        Fx, Fu, lx, lu, lxx, lux, luu, Fw = part(t, x, u, p, s)
+        # Fu: the control's effect through the (mean) dynamics; Fw: the delivered control's,
+        # which carries the noise (equal without a noise model)
+        outs = [Fx + ca.mtimes(Fu, Sx), ca.mtimes(Fu, Sv), Fw if self.noise is not None else Fu, Sv, Sx,
                 lx + ca.mtimes(Sx.T, lu), ca.mtimes(Sv.T, lu),
                 lxx + ca.mtimes(Sx.T, lux) + ca.mtimes(lux.T, Sx) + ca.mtimes([Sx.T, luu, Sx]),
                 ca.mtimes([Sv.T, luu, Sv]), ca.mtimes(Sv.T, lux + ca.mtimes(luu, Sx))]
@@ -214,7 +229,7 @@ class AugmentedPlant:
             # the stepwise twin takes a pseudo-inverse where X W^-1 X^T is near singular (relative
             # pivot <= 1e-10, hocp.lowlevel.solvers): those steps are left to it
             ok = _well_conditioned(X, W) if X.shape[0] else ca.SX(1)
-        xn = pr.F(x, u, p)
+        xn = pr.F(x, self._deliver_expr(u), p)
         return ca.Function("closed_loop_step", [x, col, alpha, p, t, s],
                            [xn, u, v, lo, up, mode, ok, self._running(t, x, u, p, s)])
 
@@ -345,7 +360,7 @@ class AugmentedPlant:
             st = self.lowlevel.step(v, xs[k])
             us[k], vs[k], mode[k] = st.u, v, st.mode
             lo[k], up[k] = st.active_lower, st.active_upper
-            xs[k + 1] = self._F(xs[k], st.u, self.p)[0].ravel()
+            xs[k + 1] = self._F(xs[k], self._deliver(st.u), self.p)[0].ravel()
             if not np.isfinite(xs[k + 1]).all():
                 return None
             start = k + 1
@@ -367,7 +382,7 @@ class AugmentedPlant:
                 v += alpha * k_ff[k] + K[k] @ (xs[k] - x_bar[k])
             st = self.lowlevel.step(v, xs[k])
             us[k], vs[k], mode[k], lo[k], up[k] = st.u, v, st.mode, st.active_lower, st.active_upper
-            xs[k + 1] = self._F(xs[k], st.u, self.p)[0].ravel()
+            xs[k + 1] = self._F(xs[k], self._deliver(st.u), self.p)[0].ravel()
             if not np.isfinite(xs[k + 1]).all():
                 return None
         return Trajectory(xs, us, vs, lo, up, mode, self.cost(xs, us, s), compiled=False)
@@ -402,7 +417,7 @@ class AugmentedPlant:
             us[k], mode[k] = st.u, st.mode
             if ll.form in ("qp", "penalty"):
                 lo[k], up[k] = st.active_lower, st.active_upper
-            xs[k + 1] = self._F(xs[k], st.u, self.p)[0].ravel()
+            xs[k + 1] = self._F(xs[k], self._deliver(st.u), self.p)[0].ravel()
             if not np.isfinite(xs[k + 1]).all():
                 return None
         return Trajectory(xs, us, vs, lo, up, mode, self.cost(xs, us, s), compiled=False)

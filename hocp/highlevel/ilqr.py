@@ -16,6 +16,11 @@ D = diag(F_u,i^T V_xx' F_u,i), to Q_vv, Q_vx and Q_xx, and its linear part sigma
 to Q_v and Q_x when ``noise_nominal`` (the full iLQG step: the nominal trajectory itself
 becomes noise-aware). The expected cost the line search then compares is J plus the noise
 term 1/2 sigma^2 sum_k u_k^T D_k u_k with the D of the last backward pass.
+
+In general (``noise=(h, g)``, per step and control, :mod:`hocp.highlevel.noisy`) the noise
+term is 1/2 sum_i c_i var_i(u), c = diag(F_u^T V_xx' F_u), and the pass adds S^T diag(c h) S
+to the Hessians and S^T (c g) to the gradients, with h = 1/2 var''(u) (clamped at 0) and
+g = 1/2 var'(u): for unclipped noise h = sigma^2 and g = sigma^2 u_bar, the case above.
 """
 from __future__ import annotations
 
@@ -34,12 +39,27 @@ def noise_diagonals(Fu: np.ndarray, Vxx_next: np.ndarray, sigma: float) -> np.nd
     return sigma ** 2 * np.einsum("ij,ik,kj->j", Fu, Vxx_next, Fu)
 
 
-def backward_pass(D: dict, mu: float, noise_sigma: float = 0.0, u_bar: np.ndarray | None = None):
-    """Riccati sweep; (k, K, (d1, d2), noise diagonals (N, n_u)) or None when Q_vv + mu I is
-    not positive definite at some step. With ``u_bar`` (N, n_u) and noise the nominal terms
-    are included (module docstring); without, only the gains see the noise."""
+def noise_coefficients(N: int, n_u: int, noise_sigma: float = 0.0, u_bar=None, noise=None):
+    """(h, g) of the module docstring, (N, n_u) each: ``noise`` itself, or those of unclipped
+    noise ``noise_sigma`` (g = 0 without ``u_bar``: only the gains see the noise)."""
+    if noise is not None:
+        return np.asarray(noise[0], float), np.asarray(noise[1], float)
+    h = np.full((N, n_u), noise_sigma ** 2)
+    g = np.zeros((N, n_u)) if u_bar is None else noise_sigma ** 2 * np.asarray(u_bar, float)
+    return h, g
+
+
+def backward_pass(D: dict, mu: float, noise_sigma: float = 0.0, u_bar: np.ndarray | None = None,
+                  noise=None):
+    """Riccati sweep; (k, K, (d1, d2), c (N, n_u)) or None when Q_vv + mu I is not positive
+    definite at some step. The noise terms: ``noise`` = (h, g), or unclipped noise
+    ``noise_sigma`` with (``u_bar`` (N, n_u)) or without the nominal terms (module docstring);
+    c = diag(F_u^T V_xx' F_u), clamped at 0 where the noise is given as (h, g)."""
     A_all, B_all = D["A"], D["B"]
     N, n_x, n_v = B_all.shape
+    n_u = D["Fu"].shape[2]
+    noisy = noise is not None or noise_sigma > 0
+    h_all, g_all = noise_coefficients(N, n_u, noise_sigma, u_bar, noise) if noisy else (None, None)
     Vx, Vxx = D["px"], D["pxx"]
     k_ff, K = np.zeros((N, n_v)), np.zeros((N, n_v, n_x))
     diags = np.zeros((N, D["Fu"].shape[2]))
@@ -53,14 +73,16 @@ def backward_pass(D: dict, mu: float, noise_sigma: float = 0.0, u_bar: np.ndarra
         Qx, Qv = D["lx"][t] + AT[t] @ Vx, D["lv"][t] + BT[t] @ Vx
         Qxx, Qvx = D["lxx"][t] + AT[t] @ VA, D["lvx"][t] + BT[t] @ VA
         Qvv = D["lvv"][t] + BV @ B
-        if noise_sigma > 0:
+        if noisy:
             Fu, Sv, Sx = D["Fu"][t], D["Sv"][t], D["Sx"][t]
-            d = noise_diagonals(Fu, Vxx, noise_sigma)
-            diags[t] = d
-            SvD, SxD = Sv.T * d, Sx.T * d
+            c = np.einsum("ij,ik,kj->j", Fu, Vxx, Fu)
+            if noise is not None:
+                c = np.maximum(c, 0.0)
+            diags[t] = c
+            dh, dg = c * h_all[t], c * g_all[t]
+            SvD, SxD = Sv.T * dh, Sx.T * dh
             Qvv, Qvx, Qxx = Qvv + SvD @ Sv, Qvx + SvD @ Sx, Qxx + SxD @ Sx
-            if u_bar is not None:
-                Qv, Qx = Qv + SvD @ u_bar[t], Qx + SxD @ u_bar[t]
+            Qv, Qx = Qv + Sv.T @ dg, Qx + Sx.T @ dg
         L, info = dpotrf(0.5 * (Qvv + Qvv.T) + mu_eye, lower=1, clean=0)
         if info != 0:
             return None
@@ -103,22 +125,26 @@ def _ldl_solve_sx(Q, B):
 
 def backward_function(n_x: int, n_u: int, n_v: int, N: int):
     """The backward pass of :func:`backward_pass` as one CasADi Function (mapaccum over the
-    reversed steps): (px, vec pxx, per-step data reversed, mu, sigma, nominal) ->
-    (k, vec K, d1, d2, pivot, noise diagonals), each per step in reversed order."""
+    reversed steps): (px, vec pxx, per-step data reversed, mu, clamp) -> (k, vec K, d1, d2,
+    pivot, c), each per step in reversed order; the data end with the noise coefficients h, g
+    of the step, and ``clamp`` 1 clamps c at 0 (the (h, g) form of :func:`backward_pass`)."""
     import casadi as ca
     Vx, Vxx = ca.SX.sym("Vx", n_x), ca.SX.sym("Vxx", n_x, n_x)
     A, B, Fu = ca.SX.sym("A", n_x, n_x), ca.SX.sym("B", n_x, n_v), ca.SX.sym("Fu", n_x, n_u)
     Sv, Sx = ca.SX.sym("Sv", n_u, n_v), ca.SX.sym("Sx", n_u, n_x)
     lx, lv = ca.SX.sym("lx", n_x), ca.SX.sym("lv", n_v)
     lxx, lvv, lvx = ca.SX.sym("lxx", n_x, n_x), ca.SX.sym("lvv", n_v, n_v), ca.SX.sym("lvx", n_v, n_x)
-    mu, sigma, nominal, ub = ca.SX.sym("mu"), ca.SX.sym("sigma"), ca.SX.sym("nominal"), ca.SX.sym("u", n_u)
+    mu, clamp = ca.SX.sym("mu"), ca.SX.sym("clamp")
+    h, g = ca.SX.sym("h", n_u), ca.SX.sym("g", n_u)
     VA, BV = ca.mtimes(Vxx, A), ca.mtimes(B.T, Vxx)
     Qx, Qv = lx + ca.mtimes(A.T, Vx), lv + ca.mtimes(B.T, Vx)
     Qxx, Qvx, Qvv = lxx + ca.mtimes(A.T, VA), lvx + ca.mtimes(B.T, VA), lvv + ca.mtimes(BV, B)
-    dn = sigma ** 2 * ca.sum1(Fu * ca.mtimes(Vxx, Fu)).T          # F_u,i^T V' F_u,i
-    SvD, SxD = Sv.T * ca.repmat(dn.T, n_v, 1), Sx.T * ca.repmat(dn.T, n_x, 1)
+    c = ca.sum1(Fu * ca.mtimes(Vxx, Fu)).T          # F_u,i^T V' F_u,i
+    c = ca.if_else(clamp > 0.5, ca.fmax(c, 0), c)
+    dh, dg = c * h, c * g
+    SvD, SxD = Sv.T * ca.repmat(dh.T, n_v, 1), Sx.T * ca.repmat(dh.T, n_x, 1)
     Qvv, Qvx, Qxx = Qvv + ca.mtimes(SvD, Sv), Qvx + ca.mtimes(SvD, Sx), Qxx + ca.mtimes(SxD, Sx)
-    Qv, Qx = Qv + nominal * ca.mtimes(SvD, ub), Qx + nominal * ca.mtimes(SxD, ub)
+    Qv, Qx = Qv + ca.mtimes(Sv.T, dg), Qx + ca.mtimes(Sx.T, dg)
     Qs = 0.5 * (Qvv + Qvv.T)
     sol, pivot = _ldl_solve_sx(Qs + mu * ca.SX.eye(n_v), ca.horzcat(Qv, Qvx))
     k, Kt = -sol[:, 0], -sol[:, 1:]
@@ -127,11 +153,11 @@ def backward_function(n_x: int, n_u: int, n_v: int, N: int):
     Vx_n = Qx + ca.mtimes(KQ, k) + ca.mtimes(Kt.T, Qv) + ca.mtimes(Qvx.T, k)
     Vxx_n = Qxx + ca.mtimes(KQ, Kt) + ca.mtimes(Kt.T, Qvx) + ca.mtimes(Qvx.T, Kt)
     Vxx_n = 0.5 * (Vxx_n + Vxx_n.T)
-    data = [A, B, Fu, Sv, Sx, lx, lv, lxx, lvv, lvx, ub]
+    data = [A, B, Fu, Sv, Sx, lx, lv, lxx, lvv, lvx, h, g]
     col = ca.vertcat(*[ca.vec(m) for m in data])
     acc = ca.vertcat(Vx, ca.vec(Vxx))
-    step = ca.Function("backward_step", [acc, col, mu, sigma, nominal],
-                       [ca.vertcat(Vx_n, ca.vec(Vxx_n)), k, ca.vec(Kt), d1, d2, pivot, dn])
+    step = ca.Function("backward_step", [acc, col, mu, clamp],
+                       [ca.vertcat(Vx_n, ca.vec(Vxx_n)), k, ca.vec(Kt), d1, d2, pivot, c])
     return step.mapaccum("backward", N), [m.shape for m in data]
 
 
@@ -142,18 +168,17 @@ class CompiledBackward:
     def __init__(self, n_x: int, n_u: int, n_v: int, N: int, wrap):
         fn, self.shapes = backward_function(n_x, n_u, n_v, N)
         self.fn = wrap(fn)
-        self.N, self.n_x, self.n_v = N, n_x, n_v
+        self.N, self.n_x, self.n_v, self.n_u = N, n_x, n_v, n_u
         self.keys = ("A", "B", "Fu", "Sv", "Sx", "lx", "lv", "lxx", "lvv", "lvx")
 
-    def __call__(self, D: dict, mu: float, noise_sigma: float = 0.0, u_bar=None):
+    def __call__(self, D: dict, mu: float, noise_sigma: float = 0.0, u_bar=None, noise=None):
         N, n_x, n_v = self.N, self.n_x, self.n_v
         cols = [D[k].reshape(N, -1, order="C") if D[k].ndim == 2 else
                 D[k].transpose(0, 2, 1).reshape(N, -1) for k in self.keys]
-        ub = np.zeros((N, self.shapes[-1][0])) if u_bar is None else u_bar
-        data = np.hstack(cols + [ub])[::-1].T
+        h, g = noise_coefficients(N, self.n_u, noise_sigma, u_bar, noise)
+        data = np.hstack(cols + [h, g])[::-1].T
         acc0 = np.concatenate([D["px"], D["pxx"].T.reshape(-1)])
-        out = self.fn(acc0, data, np.full((1, N), mu), np.full((1, N), noise_sigma),
-                      np.full((1, N), 0.0 if u_bar is None else 1.0))
+        out = self.fn(acc0, data, np.full((1, N), mu), np.full((1, N), 1.0 if noise is not None else 0.0))
         _, k, Kv, d1, d2, pivot, dn = out
         if not (pivot.min() > 0 and np.isfinite(k).all() and np.isfinite(Kv).all()):
             return None

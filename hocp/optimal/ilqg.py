@@ -25,8 +25,9 @@ raised x10 on a failure, lowered x0.1 after a success.
 
 The result's ``expected_cost`` is the model's E[J] of the final policy: the cost of the mean
 trajectory plus 1/2 sum_k sum_i v_i(u_k) (F_u^T P_{k+1} F_u)_ii, with P the closed loop's value
-Hessians (policy evaluation: P_k = l_xx + K^T l_uu K + K^T l_ux + l_ux^T K + A_cl^T P_{k+1} A_cl,
-A_cl = F_x + F_u M K). With unclipped noise (m = u, v = sigma^2 u^2) every term is the
+Hessians (policy evaluation: P_k = l_xx + K^T (l_uu + diag(1/2 c var''(u))) K + K^T l_ux + l_ux^T K
++ A_cl^T P_{k+1} A_cl, A_cl = F_x + F_u M K, the noise term because the feedback spreads u and
+with it the noise's variance). With unclipped noise (m = u, v = sigma^2 u^2) every term is the
 classical iLQG's.
 """
 from __future__ import annotations
@@ -209,11 +210,13 @@ class NoiseAwareILQG:
         P = lq.QN.copy()
         noise = 0.0
         for t in range(self.N - 1, -1, -1):
-            B = lq.B[t]
-            noise += 0.5 * float(mom.var[t] @ np.einsum("ij,ik,kj->j", B, P, B))
-            Acl = lq.A[t] + (B * mom.dmean[t][None, :]) @ K[t]
-            Kt = K[t]
-            P = lq.Q[t] + Kt.T @ lq.R[t] @ Kt + Kt.T @ lq.S[t] + lq.S[t].T @ Kt + Acl.T @ P @ Acl
+            B, Kt = lq.B[t], K[t]
+            c = np.einsum("ij,ik,kj->j", B, P, B)
+            noise += 0.5 * float(mom.var[t] @ c)
+            Acl = lq.A[t] + (B * mom.dmean[t][None, :]) @ Kt
+            # the noise's variance grows with the feedback's spread of u: 1/2 c var''(u) (K dx)^2
+            P = (lq.Q[t] + Kt.T @ (lq.R[t] + np.diag(0.5 * c * mom.d2var[t])) @ Kt + Kt.T @ lq.S[t]
+                 + lq.S[t].T @ Kt + Acl.T @ P @ Acl)
             P = 0.5 * (P + P.T)
         return self.mean_cost(x, u) + noise
 

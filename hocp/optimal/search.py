@@ -79,14 +79,14 @@ class GlobalOptimum:
 
 
 def rest_controls(problem: Problem) -> np.ndarray:
-    """u that holds the plant at x0: argmin ||a(x0) + B(x0) u||^2 (+ 1e-12 of ||B||^2 ||u||^2,
+    """u that holds the plant at x0: argmin ||a(x0) + B(x0) u||^2 (+ 1e-18 of ||B||^2 ||u||^2,
     for a unique answer) within the control bounds."""
     from scipy.optimize import lsq_linear
     plant, x0, p = problem.plant, problem.x0, problem.p
     a = np.array(plant.a(x0, p), float).ravel()
     B = np.array(plant.B(x0, p), float)
     n_u = plant.n_u
-    lam = 1e-6 * max(np.linalg.norm(B), 1e-300)
+    lam = 1e-9 * max(np.linalg.norm(B), 1e-300)
     A = np.vstack([B, lam * np.eye(n_u)])
     b = np.concatenate([-a, np.zeros(n_u)])
     lb, ub = plant.u_lb, plant.u_ub

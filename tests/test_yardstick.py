@@ -1,0 +1,163 @@
+"""The reference optimum against independent truth: the multiplicative-noise Riccati recursion
+in closed form, exact second-moment propagation, Monte Carlo on the arm, and a small arm whose
+zero-start NLP stops in a worse local optimum (issue: a true yardstick)."""
+import casadi as ca
+import numpy as np
+import pytest
+
+import hocp
+from hocp.noise import ControlNoise
+from hocp.optimal import NoiseAwareILQG, OptimalControl, noise_aware_reference, search_optimum
+from hocp.optimal.search import rest_controls
+
+A_, B_, Q_, R_, QN_, SIG, N_, DT = 1.02, 0.5, 1.0, 0.3, 5.0, 0.6, 30, 0.1
+
+
+def _scalar_problem():
+    """x+ = a x + b u (discrete, unbounded u), J = sum dt (q x^2 / 2 + r u^2 / 2) + qN x^2 / 2."""
+    S = hocp.symbols(states=["x"], controls=["u"], params={})
+    # Euler with dt: x+ = x + dt (a' x + b' u) = A_ x + B_ u
+    plant = hocp.Plant(S, a=(A_ - 1) / DT * S["x"], B=B_ / DT)
+    task = hocp.Task(plant, h=S["x"])
+    cost = hocp.Cost(S, q=0.5 * Q_ * S["x"] ** 2, R=R_, terminal=0.5 * QN_ * S["x"] ** 2)
+    return hocp.Problem(plant, task, cost, dt=DT, steps=N_, x0=[1.0])
+
+
+def _riccati():
+    """Optimal gains of the LQ problem with multiplicative noise u (1 + sigma eps): the
+    noise-augmented Riccati recursion (Todorov & Li 2005, eq. 5 with C = sigma b), and the
+    optimal expected cost P_0 x0^2 / 2."""
+    P, K = QN_, np.zeros(N_)
+    q, r = DT * Q_, DT * R_
+    for k in range(N_ - 1, -1, -1):
+        h = r + B_ ** 2 * P * (1 + SIG ** 2)
+        K[k] = A_ * B_ * P / h          # u = -K x
+        P = q + A_ ** 2 * P - (A_ * B_ * P) ** 2 / h
+    return K, 0.5 * P
+
+
+def test_ilqg_gains_equal_the_multiplicative_noise_riccati_recursion():
+    pr = _scalar_problem()
+    il = NoiseAwareILQG(pr, ControlNoise.for_plant(pr.plant, SIG), tol=1e-12, max_iter=200)
+    res = il.solve(np.zeros((N_, 1)))
+    K, J = _riccati()
+    np.testing.assert_allclose(-res.K[:, 0, 0], K, rtol=1e-8)
+    # the optimal policy is linear in x: the nominal is -K times the mean trajectory
+    np.testing.assert_allclose(res.u[:, 0], -K * res.x[:-1, 0], rtol=1e-7, atol=1e-12)
+    assert res.expected_cost == pytest.approx(J, rel=1e-8)
+
+
+def test_predicted_cost_equals_exact_second_moments_for_any_linear_policy():
+    """E[J] of u = u_bar + K (x - x_bar) by exact propagation of E[x], E[x^2] under the
+    multiplicative noise, against the iLQG model's policy evaluation."""
+    pr = _scalar_problem()
+    il = NoiseAwareILQG(pr, ControlNoise.for_plant(pr.plant, SIG))
+    rng = np.random.default_rng(0)
+    u_bar = rng.normal(0, 0.5, (N_, 1))
+    x_bar = il.mean_rollout(u_bar)
+    Kg = rng.normal(-0.8, 0.3, (N_, 1, 1))
+    m, s2, J = 1.0, 1.0, 0.0            # E[x], E[x^2]
+    for k in range(N_):
+        k0, kk = u_bar[k, 0] - Kg[k, 0, 0] * x_bar[k, 0], Kg[k, 0, 0]      # u = k0 + kk x
+        Eu, Eu2 = k0 + kk * m, k0 ** 2 + 2 * k0 * kk * m + kk ** 2 * s2
+        Exu = k0 * m + kk * s2
+        J += DT * 0.5 * (Q_ * s2 + R_ * Eu2)
+        m, s2 = A_ * m + B_ * Eu, A_ ** 2 * s2 + 2 * A_ * B_ * Exu + B_ ** 2 * (1 + SIG ** 2) * Eu2
+    J += 0.5 * QN_ * s2
+    assert il.expected_cost(x_bar, u_bar, Kg) == pytest.approx(J, rel=1e-10)
+
+
+def test_predicted_cost_matches_monte_carlo_with_clipping():
+    """A bounded double integrator under 100% clipped noise: the model's E[J] of the chosen
+    policy within the Monte Carlo estimate's error band (2000 rollouts)."""
+    S = hocp.symbols(states=["p", "v"], controls=["f1", "f2"], params={})
+    plant = hocp.Plant(S, a=ca.vertcat(S["v"], -0.5 * S["v"]), B=ca.horzcat(ca.vertcat(0, 1), ca.vertcat(0, -0.6)),
+                       u_lb=[0, 0], u_ub=[1, 1])
+    task = hocp.Task(plant, h=S["p"])
+    cost = hocp.Cost(S, q=10 * (S["p"] - 0.3) ** 2, R=[0.05, 0.05], terminal=(S["p"] - 0.3) ** 2 + S["v"] ** 2)
+    pr = hocp.Problem(plant, task, cost, dt=0.05, steps=40, x0=[0.0, 0.0])
+    nz = ControlNoise.for_plant(plant, 1.0)
+    opt = OptimalControl(pr).solve()
+    il = NoiseAwareILQG(pr, nz)
+    res = il.solve(opt.u)
+    ro = hocp.simulate(pr, il.controller(res), sigma=1.0, rollouts=2000, rng=np.random.default_rng(3))
+    mc, se = ro.cost_total.mean(), ro.cost_total.std() / np.sqrt(2000)
+    assert abs(res.expected_cost - mc) < max(3 * se, 0.05 * mc), (res.expected_cost, mc, se)
+    # and the noise-aware policy beats the deterministic optimum's TVLQR on the same draws
+    tv = hocp.simulate(pr, hocp.optimal.optimal_feedback(pr, opt), sigma=1.0, rollouts=2000,
+                       rng=np.random.default_rng(3))
+    assert mc < tv.cost_total.mean()
+
+
+def _arm(n=3, angle=np.pi / 4, R=1e-3):
+    """The planar arm reach of benchmarks/hierarchy_vs_nlp.py (y = [p; pd], terminal cost)."""
+    pl = hocp.plants.make_plant("planar_manipulator", {"n": n})
+    S, sig = pl.sym, pl.signals
+    task = hocp.Task(pl, ca.vertcat(sig["hand_x"], sig["hand_y"], sig["hand_vx"], sig["hand_vy"]),
+                     outputs=["px", "py", "vx", "vy"])
+    x0 = np.concatenate([(0.3, 0.9, 0.9)[:n], np.zeros(n)])
+    p0 = np.array(task.h(x0, S.param_vector())).ravel()[:2]
+    tgt = p0 + 0.15 * np.array([np.cos(angle), np.sin(angle)])
+    y = task.y
+    cost = hocp.Cost(S, task=task, terminal_y=10 * ((y[0] - tgt[0]) ** 2 + (y[1] - tgt[1]) ** 2)
+                     + 0.1 * (y[2] ** 2 + y[3] ** 2), R=R)
+    return hocp.Problem(pl, task, cost, dt=0.005, steps=100, x0=x0)
+
+
+def test_search_finds_a_better_optimum_than_the_zero_start():
+    """On this 3-link reach IPOPT from zero stops at 9.05e-6, the continuation on R reaches
+    4.10e-6 (measured; the zero start's Solve_Succeeded is a local optimum)."""
+    pr = _arm()
+    ocp = OptimalControl(pr)
+    best = search_optimum(ocp)
+    costs = {r.name: r.cost for r in best.starts}
+    assert costs["zero"] > 1.8 * best.result.cost.total
+    assert best.start == "continuation" and best.result.success
+    assert best.result.cost.total == pytest.approx(min(costs.values()))
+    # the result is a trajectory of the problem at its true cost (not the continuation's weight)
+    assert best.result.cost.total == pytest.approx(pr.evaluate_cost(best.result.x, best.result.u).total, rel=1e-12)
+
+
+class _StuckAtZero(OptimalControl):
+    """An NLP whose every solve ends at the zero start's local optimum (as IPOPT may when it
+    leaves a start's basin)."""
+
+    def solve(self, init=None, *, r_scale=1.0):
+        return super().solve(None)
+
+
+def test_a_cheaper_feasible_start_is_never_lost():
+    """A start that is itself a feasible trajectory cheaper than every solve is the optimum."""
+    pr = _arm()
+    good = search_optimum(OptimalControl(pr)).result
+    best = search_optimum(_StuckAtZero(pr), {"given": (good.x, good.u)}, builtin=("zero",))
+    assert best.start == "given (as given)"
+    assert best.result.cost.total == pytest.approx(good.cost.total, rel=1e-12)
+
+
+def test_rest_controls_hold_the_plant():
+    """Gravity compensation of a 2-link arm: a(x0) + B(x0) u_rest = 0."""
+    pl = hocp.plants.make_plant("planar_manipulator", {"n": 2, "gravity": 9.81})
+    S = pl.sym
+    task = hocp.Task(pl, ca.vertcat(pl.signals["hand_x"], pl.signals["hand_y"]))
+    pr = hocp.Problem(pl, task, hocp.Cost(S, R=1.0), dt=0.01, steps=5, x0=[0.7, 0.4, 0, 0])
+    u = rest_controls(pr)
+    xdot = np.array(pl.f(pr.x0, u, pr.p)).ravel()
+    assert np.abs(xdot).max() < 1e-8 and np.abs(u).max() > 1.0
+
+
+def test_reference_chooses_on_training_draws_and_reports_its_prediction():
+    S = hocp.symbols(states=["p", "v"], controls=["f"], params={})
+    plant = hocp.Plant(S, a=ca.vertcat(S["v"], 0), B=ca.vertcat(0, 1), u_lb=[-1], u_ub=[1])
+    task = hocp.Task(plant, h=S["p"])
+    pr = hocp.Problem(plant, task, hocp.Cost(S, q=(S["p"] - 0.5) ** 2, R=0.01), dt=0.05, steps=30, x0=[0, 0])
+    opt = OptimalControl(pr).solve()
+    nz = ControlNoise.for_plant(plant, 0.8)
+    eps = nz.draws(np.random.default_rng(11), 40, pr.steps)
+    ctrl, rec = noise_aware_reference(pr, nz, opt, {"other": opt.u * 0.5}, training_eps=eps)
+    assert set(rec.training_mean) == {"tvlqr", "ilqg_optimum", "ilqg_rest", "ilqg_other"}
+    assert rec.chosen == min(rec.training_mean, key=rec.training_mean.get)
+    again = hocp.simulate(pr, ctrl, sigma=0.8, rollouts=40, eps=eps).cost_total.mean()
+    assert again == pytest.approx(rec.training_mean[rec.chosen], rel=1e-12)
+    if rec.chosen != "tvlqr":
+        assert rec.predicted_cost == pytest.approx(again, rel=0.25)

@@ -137,32 +137,35 @@ class ControlNoise:
         """E[u_tilde] as a CasADi expression of the commands ``u`` (n_u x 1) and the noise level
         ``sigma`` (a symbol or number; default this noise's): the same formula as
         :meth:`moments` (tests hold the two equal), for compiled rollouts of the mean model."""
+        return self.moments_expr(u, sigma)[0]
+
+    def moments_expr(self, u, sigma=None):
+        """(E[u_tilde], Var[u_tilde]) as CasADi expressions (:meth:`mean_expr`)."""
         import casadi as ca
         sig = self.sigma if sigma is None else sigma
         if not self.clipped:
-            return u
-        out = []
+            return u, sig ** 2 * u * u
+        Phi = lambda z: 0.5 * (1.0 + ca.erf(z / np.sqrt(2.0)))  # noqa: E731
+        phi = lambda z: ca.exp(-0.5 * z * z) / _SQRT_2PI  # noqa: E731
+        means, variances = [], []
         for i in range(self.n_u):
-            a, b, ui = float(self.lb[i]), float(self.ub[i]), u[i]
-            mu = ui
-            s = ca.fmax(sig * ca.fabs(ui), 1e-150)     # > 0: sigma = 0 or u = 0 give clip(u)
-            Phi = lambda z: 0.5 * (1.0 + ca.erf(z / np.sqrt(2.0)))  # noqa: E731
-            phi = lambda z: ca.exp(-0.5 * z * z) / _SQRT_2PI  # noqa: E731
-            m = 0
-            P = 1.0
-            Dphi = 0
+            a, b, mu = float(self.lb[i]), float(self.ub[i]), u[i]
+            s = ca.fmax(sig * ca.fabs(mu), 1e-150)     # > 0: sigma = 0 or u = 0 give clip(u)
+            m = M2 = 0
+            P, Dphi, E2t = 1.0, 0, 0                   # E2t: alpha phi(alpha) - beta phi(beta)
             if np.isfinite(a):
                 al = (a - mu) / s
-                m += a * Phi(al)
-                P -= Phi(al)
-                Dphi += phi(al)
+                Pa, fa = Phi(al), phi(al)
+                m, M2, P, Dphi, E2t = m + a * Pa, M2 + a * a * Pa, P - Pa, Dphi + fa, E2t + al * fa
             if np.isfinite(b):
                 be = (b - mu) / s
-                m += b * (1.0 - Phi(be))
-                P -= 1.0 - Phi(be)
-                Dphi -= phi(be)
-            out.append(m + mu * P + s * Dphi)
-        return ca.vertcat(*out)
+                Pb, fb = 1.0 - Phi(be), phi(be)
+                m, M2, P, Dphi, E2t = m + b * Pb, M2 + b * b * Pb, P - Pb, Dphi - fb, E2t - be * fb
+            m = m + mu * P + s * Dphi
+            M2 = M2 + (mu * mu + s * s) * P + 2 * mu * s * Dphi + s * s * E2t
+            means.append(m)
+            variances.append(ca.fmax(M2 - m * m, 0))
+        return ca.vertcat(*means), ca.vertcat(*variances)
 
 
 def _clipped_moments(u: np.ndarray, sig: float, a: np.ndarray, b: np.ndarray) -> Moments:

@@ -161,3 +161,41 @@ def test_reference_chooses_on_training_draws_and_reports_its_prediction():
     assert again == pytest.approx(rec.training_mean[rec.chosen], rel=1e-12)
     if rec.chosen != "tvlqr":
         assert rec.predicted_cost == pytest.approx(again, rel=0.25)
+
+
+def test_noise_aware_high_level_recovers_the_riccati_gains():
+    """The high level's iLQG over v (hocp.highlevel.noisy) on a plant whose low level is an
+    exact inverse (u = v / (H B), eq. 11) is the multiplicative-noise LQ problem itself: its
+    gains through the low level are the closed-form Riccati gains."""
+    from hocp.highlevel.noisy import NoiseAwareHighLevel
+    from hocp.highlevel.trajopt import HighLevelTrajOpt
+    pr = _scalar_problem()
+    model = hocp.HighLevelModel.implicit_model(pr.task)
+    ll = hocp.LowLevelController(pr, model, form="explicit")
+    opt = HighLevelTrajOpt(ll, tol=1e-12)
+    det = opt.solve()
+    res = NoiseAwareHighLevel(opt, ControlNoise.for_plant(pr.plant, SIG), tol=1e-12).solve(det.v)
+    K, _ = _riccati()
+    Sv = DT / B_                      # du/dv of u = v / (H B) with H B = B_ / DT
+    np.testing.assert_allclose(-Sv * res.K_x[:, 0, 0], K, rtol=1e-7)
+    np.testing.assert_allclose(res.u[:, 0], -K * res.x[:-1, 0], rtol=1e-6, atol=1e-12)
+
+
+def test_compiled_line_search_equals_its_stepwise_twin():
+    """The batched, compiled rollouts of the iLQG's line search against the numpy loop, with
+    clipping (bounded controls) and a random policy."""
+    S = hocp.symbols(states=["p", "v", "a"], controls=["f1", "f2"], params={"k": 2.0})
+    plant = hocp.Plant(S, a=ca.vertcat(S["v"], S["a"] - S["k"] * S["v"], -10 * S["a"]),
+                       B=ca.horzcat(ca.vertcat(0, 0, 10), ca.vertcat(0, 0, -8)), u_lb=[0, 0], u_ub=[1, 1])
+    task = hocp.Task(plant, h=S["p"])
+    cost = hocp.Cost(S, q=ca.if_else(S.t > 0.5, 1.0, 0.0) * (S["p"] - 0.2) ** 2, R=[0.01, 0.02],
+                     terminal=(S["p"] - 0.2) ** 2)
+    pr = hocp.Problem(plant, task, cost, dt=0.02, steps=40, x0=[0, 0, 0])
+    il = NoiseAwareILQG(pr, ControlNoise.for_plant(plant, 1.0))
+    rng = np.random.default_rng(2)
+    u = rng.uniform(0, 1, (40, 2))
+    x = il.mean_rollout(u)
+    args = (x, u, rng.normal(0, 0.3, (40, 2)), rng.normal(0, 2, (40, 2, 3)), rng.uniform(0, 1, (40, 2)))
+    a, b = il._forward(*args), il._forward_stepwise(*args)
+    for p, q in zip(a, b):
+        np.testing.assert_allclose(p, q, rtol=1e-12, atol=1e-14)

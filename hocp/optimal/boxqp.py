@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 __all__ = ["BoxQPResult", "box_qp"]
 
@@ -22,14 +23,13 @@ class BoxQPResult:
 
 
 def _chol(H: np.ndarray) -> np.ndarray | None:
-    try:
-        return np.linalg.cholesky(H)
-    except np.linalg.LinAlgError:
-        return None
+    """Lower Cholesky factor (LAPACK directly: these are small matrices on a hot path)."""
+    L, info = dpotrf(H, lower=1, clean=1)
+    return L if info == 0 else None
 
 
 def _solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.linalg.solve(L.T, np.linalg.solve(L, b))
+    return dpotrs(L, b, lower=1)[0]
 
 
 def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, z0: np.ndarray | None = None,

@@ -38,6 +38,7 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
+from scipy.linalg.lapack import dpotrs
 
 from .. import _interrupt
 from .._fast import FastFunction
@@ -93,6 +94,34 @@ def _batch_functions(plant, task, cost, dt: float, integrator: str, N: int, n_ba
     return FastFunction(Fb), L, phi
 
 
+@lru_cache(maxsize=16)
+def _forward_function(plant, task, cost, dt: float, integrator: str, N: int, n_batch: int, noise_key: tuple):
+    """The line search's rollouts of the mean model as one CasADi Function (a mapaccum over
+    the steps, mapped over the step lengths): (x0 (n_x, B), columns (n_col, N B), alpha (1, N B),
+    p (n_p, N B)) -> (x_{k+1}, u_k, l_k + the noise term) per step; the columns of a step are
+    [u_bar; k; vec K; x_bar; c; t]."""
+    from ..model import discretize
+    sigma, lb, ub, clip = noise_key
+    noise = ControlNoise(sigma, np.array(lb), np.array(ub), clip)
+    sym = plant.sym
+    n_x, n_u = sym.n_x, sym.n_u
+    x, p, alpha = sym.x, sym.p, ca.SX.sym("alpha")
+    col = ca.SX.sym("col", 2 * n_u + n_u * n_x + n_x + n_u + 1)
+    o = 2 * n_u + n_u * n_x
+    ub_, k = col[:n_u], col[n_u:2 * n_u]
+    K = ca.reshape(col[2 * n_u:o], n_u, n_x)
+    xb, c, t = col[o:o + n_x], col[o + n_x:o + n_x + n_u], col[-1]
+    lo = ca.DM(np.where(np.isfinite(lb), lb, -1e300))
+    hi = ca.DM(np.where(np.isfinite(ub), ub, 1e300))
+    u = ca.fmin(ca.fmax(ub_ + alpha * k + ca.mtimes(K, x - xb), lo), hi)
+    m, var = noise.moments_expr(u)
+    xn = discretize(plant, dt, integrator)(x, m, p)
+    q = ca.substitute(cost.q_expr, sym.t, t)
+    l = dt * (q + 0.5 * ca.bilin(cost.R_expr, u, u)) + 0.5 * ca.dot(c, var)
+    step = ca.Function("ilqg_step", [x, col, alpha, p], [xn, u, l])
+    return FastFunction(step.mapaccum("ilqg_forward", N).map(n_batch))
+
+
 class NoiseAwareILQG:
     """iLQG of ``problem`` under ``noise`` (module docstring): ``max_iter`` accepted steps,
     relative tolerance ``tol`` on the decrease of the model cost."""
@@ -110,6 +139,8 @@ class NoiseAwareILQG:
         self._F1 = _batch_functions(*key, 1)[0]
         self._Fb, self._L, self._phi = _batch_functions(*key, len(ALPHAS))
         self._L1, self._phi1 = _batch_functions(*key, 1)[1:]
+        nkey = (noise.sigma, tuple(noise.lb), tuple(noise.ub), noise.clip)
+        self._fwd = _forward_function(*key, len(ALPHAS), nkey)
 
     # -- model rollouts --------------------------------------------------------------------
     def mean_rollout(self, u: np.ndarray) -> np.ndarray:
@@ -138,7 +169,27 @@ class NoiseAwareILQG:
         return float(self._costs(x[:, :, None], u[:, :, None], self._L1, self._phi1)[0])
 
     def _forward(self, x_bar, u_bar, k_ff, K, c):
-        """The batched line search's rollouts: (model costs (n_alpha,), x, u) per alpha."""
+        """The batched line search's rollouts, compiled: (model costs (n_alpha,), x (N+1, n_x,
+        n_alpha), u (N, n_u, n_alpha)); :meth:`_forward_stepwise` is its reference twin."""
+        nA, N, n_x, n_u = len(ALPHAS), self.N, self.n_x, self.n_u
+        col = np.hstack([u_bar, k_ff, K.transpose(0, 2, 1).reshape(N, -1), x_bar[:N], c,
+                         self.problem.times[:-1, None]]).T
+        cols = np.tile(col, (1, nA))
+        alpha = np.repeat(np.array(ALPHAS), N).reshape(1, -1)
+        P = np.repeat(self.problem.p.reshape(-1, 1), N * nA, axis=1)
+        x0 = np.repeat(self.problem.x0.reshape(-1, 1), nA, axis=1)
+        with np.errstate(all="ignore"):
+            xn, us, l = self._fwd(x0, cols, alpha, P)
+            xs = np.concatenate([x0[None], xn.reshape(n_x, nA, N).transpose(2, 0, 1)], axis=0)
+            us = us.reshape(n_u, nA, N).transpose(2, 0, 1)
+            J = l.reshape(nA, N).sum(axis=1) + np.array(
+                self._phi(xs[-1], np.repeat(self.problem.p.reshape(-1, 1), nA, axis=1)), float).ravel()
+        bad = ~np.isfinite(J) | ~np.isfinite(xs).all(axis=(0, 1))
+        J[bad] = np.inf
+        return J, xs, us
+
+    def _forward_stepwise(self, x_bar, u_bar, k_ff, K, c):
+        """:meth:`_forward` step by step in numpy (the reference the tests hold it to)."""
         nA, N = len(ALPHAS), self.N
         alphas = np.array(ALPHAS)
         xs = np.zeros((N + 1, self.n_x, nA))
@@ -192,8 +243,7 @@ class NoiseAwareILQG:
                 return None
             kt, Kt = qp.z, np.zeros((n_u, n_x))
             if qp.free.any():
-                L = qp.chol_free
-                Kt[qp.free] = -np.linalg.solve(L.T, np.linalg.solve(L, Qux_r[qp.free]))
+                Kt[qp.free] = -dpotrs(qp.chol_free, Qux_r[qp.free], lower=1)[0]
             KQ = Kt.T @ Quu
             Vx = Qx + KQ @ kt + Kt.T @ Qu + Qux.T @ kt
             Vxx = Qxx + KQ @ Kt + Kt.T @ Qux + Qux.T @ Kt

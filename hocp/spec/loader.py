@@ -16,6 +16,7 @@ import numpy as np
 from ..errors import DimensionError, HocpError, ModelError, SpecError
 from ..highlevel import HighLevelModel
 from ..highlevel.trajopt import GAIN_CANDIDATES, TRAINING_ROLLOUTS
+from ..optimal.noise import TRAINING_ROLLOUTS as REFERENCE_ROLLOUTS
 from ..model import INTEGRATORS, Plant, Problem, Task
 from .models import apply_state_bounds, build_file_plant, is_file_plant
 from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
@@ -34,7 +35,7 @@ CONTROLLER_TYPES = ("hierarchical", "state_lq", "optimal")
 _CONTROLLER_KEYS = {
     "hierarchical": {"type", "label", "design", "R_v", "model", "lowlevel", "task", "trajopt", "noise_aware"},
     "state_lq": {"type", "label", "x_target", "Q", "QN"},
-    "optimal": {"type", "label", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub"},
+    "optimal": {"type", "label", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub", "starts"},
 }
 
 
@@ -278,6 +279,9 @@ def _check_optimal(c: dict, path: str, plant: Plant | None) -> dict:
         c["ipopt"] = check_solver_options(c["ipopt"], IPOPT_OPTIONS, f"{path}.ipopt", "IPOPT")
     if not isinstance(c.get("expand", True), bool):
         raise SpecError(f"{path}.expand", f"expected true or false, found {brief(c['expand'])}")
+    if c.get("starts", "auto") not in ("auto", "none") or not isinstance(c.get("starts", "auto"), str):
+        raise SpecError(f"{path}.starts", f"expected auto (zero, rest, a continuation on R and every other "
+                        f"controller's rollout) or none (init alone), found {brief(c.get('starts'))}")
     _check_noise_aware(c, path)
     n_x = plant.n_x if plant is not None else None
     bounds = {}
@@ -561,11 +565,17 @@ def _check_work(doc: dict, plant: Plant, task: Task, steps: int, controllers: li
     tuned = sum(1 for c in controllers if noise["sigma"] > 0 and c.type == "hierarchical"
                 and c.options.get("design") == "trajopt"
                 and (c.options.get("trajopt") or {}).get("tune_gains", True) is not False)
-    sim = steps * ((1 + rollouts) * len(controllers) + training * tuned) * n_targets
+    # an optimum's reference under noise simulates each of its candidates (the TVLQR and an
+    # iLQG from the optimum, rest and every other controller) on its own training draws
+    references = sum(1 for c in controllers if rollouts and c.type == "optimal"
+                     and noise_aware_sigma(c.options, noise, default=True) > 0)
+    ref_rollouts = REFERENCE_ROLLOUTS * (len(controllers) + 2) * references
+    sim = steps * ((1 + rollouts) * len(controllers) + training * tuned + ref_rollouts) * n_targets
     if sim > MAX_SIM_STEPS:
         raise SpecError("horizon.steps", f"horizon.steps x ((1 + noise.rollouts) x controllers + {training} training "
-                        f"rollouts x tuned hierarchies) x targets = {steps:,} x ({1 + rollouts:,} x {len(controllers)} + "
-                        f"{training} x {tuned}) x {n_targets} = {sim:.3g} simulated steps (limit {MAX_SIM_STEPS:.3g}); reduce "
+                        f"rollouts x tuned hierarchies + the optima's {ref_rollouts} training rollouts) x targets = "
+                        f"{steps:,} x ({1 + rollouts:,} x {len(controllers)} + {training} x {tuned} + {ref_rollouts}) x "
+                        f"{n_targets} = {sim:.3g} simulated steps (limit {MAX_SIM_STEPS:.3g}); reduce "
                         "horizon.steps, noise.rollouts or targets")
     width = plant.n_x + plant.n_u + task.n_y
     values = rollouts * (steps + 1) * width

@@ -199,3 +199,41 @@ def test_compiled_line_search_equals_its_stepwise_twin():
     a, b = il._forward(*args), il._forward_stepwise(*args)
     for p, q in zip(a, b):
         np.testing.assert_allclose(p, q, rtol=1e-12, atol=1e-14)
+
+
+LOCAL = __import__("pathlib").Path(__file__).parent / "specs" / "good" / "planar3_local_optimum.yaml"
+
+
+def test_run_searches_the_optimum_and_warns_when_a_controller_beats_it():
+    """hocp's runner: by default the optimum is searched (zero, rest, continuation, the
+    hierarchy's rollout) and no controller ends below it; with starts: none (the zero start
+    alone) the hierarchy beats it at 180 degrees and both entries say so."""
+    from hocp.runner import run_study
+    auto = run_study(hocp.load_study(LOCAL)).summary["targets"]
+    for t in auto:
+        c = t["controllers"]
+        assert c["hierarchical"]["cost_total"] >= c["optimal"]["cost_total"]
+        assert set(c["optimal"]["optimum"]["starts"]) == {"zero", "continuation", "hierarchical"}
+        assert "warnings" not in c["optimal"]
+    assert auto[0]["controllers"]["optimal"]["optimum"]["start"] == "continuation"
+    assert auto[0]["controllers"]["optimal"]["cost_total"] < 0.5 * auto[0]["controllers"]["optimal"]["optimum"][
+        "starts"]["zero"]["cost"]
+    none = run_study(hocp.load_study(LOCAL, ["controllers[1].starts=none"])).summary["targets"]
+    c = none[1]["controllers"]
+    assert list(c["optimal"]["optimum"]["starts"]) == ["zero"] and c["hierarchical"]["gap"] < -0.2
+    for e in (c["hierarchical"], c["optimal"]):
+        assert any("'hierarchical' ends below the optimum 'optimal'" in w for w in e["warnings"])
+
+
+def test_design_order_puts_an_optimum_after_what_does_not_need_it():
+    from hocp.runner import design_order
+    from hocp.spec.loader import ControllerSpec
+
+    def spec(typ, label, **o):
+        return ControllerSpec(typ, label, o, f"controllers[{label}]")
+    cs = [spec("optimal", "opt"), spec("hierarchical", "h1"), spec("optimal", "opt2", init="h1"),
+          spec("hierarchical", "h2")]
+    assert [cs[i].label for i in design_order(cs)] == ["h1", "h2", "opt", "opt2"]
+    cs[3] = spec("hierarchical", "h2", _fitted=type("F", (), {"data": "opt"})())    # fitted on the optimum's data
+    # h2 needs opt's rollouts: opt comes first, then h2 (ready, not an optimum), then opt2
+    assert [cs[i].label for i in design_order(cs)] == ["h1", "opt", "h2", "opt2"]

@@ -6,15 +6,26 @@ anything that is not a regular file, checks the size *before* reading and reads 
 :data:`MAX_MODEL_BYTES` + 1 bytes, so a FIFO, a device or a sparse 10 GB file is refused
 without being read. Where a file is resolved from (the spec's directory) is the spec layer's
 business (``hocp.spec.models``).
+
+Model parsers talk: urdf_parser_py writes every attribute it does not know to stderr, adam
+prints, libraries warn. :func:`captured_output` collects all of it (Python-level stdout and
+stderr, :mod:`warnings`, the named loggers) instead of letting it reach the terminal; the
+plant keeps the lines (``ModelPlant.messages``) and they are logged at DEBUG level on the
+``hocp.plants`` logger.
 """
 from __future__ import annotations
 
 import importlib
+import io
+import logging
 import os
 import re
 import stat
+import warnings
+from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from pathlib import Path
 from types import ModuleType
+from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -22,7 +33,9 @@ from ..errors import HocpError
 from ..model import Plant
 
 __all__ = ["MAX_MODEL_BYTES", "INSTALL_HINT", "ModelFileError", "MissingDependencyError",
-           "ModelPlant", "read_model_text", "import_optional", "signal_prefix"]
+           "ModelPlant", "read_model_text", "import_optional", "signal_prefix", "captured_output"]
+
+LOG = logging.getLogger("hocp.plants")
 
 #: largest model file read (bytes); the shipped models are a few kB
 MAX_MODEL_BYTES = 2_000_000
@@ -85,6 +98,45 @@ def read_model_text(path: str | Path, *, max_bytes: int = MAX_MODEL_BYTES) -> st
         raise ModelFileError(p, "path", f"not UTF-8 text (byte {exc.start})") from None
 
 
+class _Collect(logging.Handler):
+    def __init__(self, lines: list[str]):
+        super().__init__(logging.DEBUG)
+        self.lines = lines
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.lines.append(f"{record.name}: {record.getMessage()}")
+
+
+@contextmanager
+def captured_output(loggers: Sequence[str] = (), what: str = "model parser") -> Iterator[list[str]]:
+    """Collect what the code in the block prints to (Python's) stdout / stderr, warns through
+    :mod:`warnings` or logs on ``loggers`` (not propagated further meanwhile). The yielded
+    list is filled, one entry per line, when the block ends (also on an exception); each
+    line is logged at DEBUG on ``hocp.plants``. Process-wide while it lasts (it swaps
+    ``sys.stdout`` / ``sys.stderr``): for building a plant, not for long computations."""
+    lines: list[str] = []
+    out, err = io.StringIO(), io.StringIO()
+    handler = _Collect(lines)
+    saved = []
+    for name in loggers:
+        lg = logging.getLogger(name)
+        saved.append((lg, lg.propagate))
+        lg.addHandler(handler)
+        lg.propagate = False
+    try:
+        with warnings.catch_warnings(record=True) as caught, redirect_stdout(out), redirect_stderr(err):
+            warnings.simplefilter("always")
+            yield lines
+    finally:
+        for lg, propagate in saved:
+            lg.removeHandler(handler)
+            lg.propagate = propagate
+        lines.extend(line for text in (out.getvalue(), err.getvalue()) for line in text.splitlines() if line.strip())
+        lines.extend(f"{w.category.__name__}: {w.message}" for w in caught)
+        for line in lines:
+            LOG.debug("%s: %s", what, line)
+
+
 def signal_prefix(name: str) -> str:
     """A frame or marker name as the prefix of signal names: non-identifier characters
     become ``_`` (``tool-0`` -> ``tool_0``), a leading digit gets ``m`` before it."""
@@ -95,11 +147,14 @@ def signal_prefix(name: str) -> str:
 class ModelPlant(Plant):
     """A :class:`~hocp.model.Plant` built from a model file, with what the file declares
     beyond the dynamics: state bounds ``x_lb``, ``x_ub`` (joint ranges; pass them to
-    :class:`hocp.OptimalControl`), the ``source`` file and the model's joint / coordinate
-    names in state order (``joints``)."""
+    :class:`hocp.OptimalControl`), the ``source`` file, the model's joint / coordinate
+    names in state order (``joints``), the model's moving joints that are not states and
+    are held fixed at 0 (``held_joints``), and what the model's parser printed or warned
+    while it was read (``messages``, one line each; see :func:`captured_output`)."""
 
     def __init__(self, sym, a, B, *, x_lb, x_ub, source: str, joints: tuple[str, ...],
-                 u_lb=None, u_ub=None, name: str = "plant", signals=None):
+                 u_lb=None, u_ub=None, name: str = "plant", signals=None,
+                 held_joints: tuple[str, ...] = (), messages: tuple[str, ...] = ()):
         super().__init__(sym, a, B, u_lb=u_lb, u_ub=u_ub, name=name, signals=signals)
         self.x_lb = np.asarray(x_lb, float).reshape(-1)
         self.x_ub = np.asarray(x_ub, float).reshape(-1)
@@ -111,6 +166,7 @@ class ModelPlant(Plant):
             raise ModelFileError(source, "path", f"range of {sym.states[i]!r}: lower "
                                  f"{self.x_lb[i]} > upper {self.x_ub[i]}")
         self.source, self.joints = source, tuple(joints)
+        self.held_joints, self.messages = tuple(held_joints), tuple(messages)
 
     def __repr__(self) -> str:
         return (f"ModelPlant({self.name!r}, n_x={self.n_x}, n_u={self.n_u}, "

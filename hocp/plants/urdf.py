@@ -9,8 +9,18 @@ the joint rows of the floating-base quantities with the base transform I and bas
 0), I_a the diagonal armature (reflected rotor inertia, not part of URDF; 0 by default),
 D the diagonal joint viscous damping, S the actuator map (S = I: u are the joint
 torques). M^-1 is never formed: a and B come from one ``casadi.solve(M, [-(h + D qd), S])``.
-All expressions are SX (adam builds them from SX symbols). Joints: revolute and continuous
-(prismatic joints are refused: adam-robotics 0.5 cannot form their dynamics).
+All expressions are SX (adam builds them from SX symbols).
+
+Joints: the listed joints (revolute or continuous) are the states; every other moving joint
+(revolute, continuous, prismatic, floating, planar) is held fixed at 0 by making it a fixed
+joint in the text adam parses (a reduced model, as pinocchio's ``buildReducedModel`` at the
+neutral configuration); ``<mimic>`` couplings are ignored. Listed prismatic joints are
+refused (adam-robotics 0.5's CasADi backend builds a 12-row motion subspace for them and
+slides them along the axis in the parent frame). The frame Jacobian is adam's where adam can
+form it, else the CasADi Jacobian of the frame position (the same linear rows for a fixed
+base: adam 0.5 cannot concatenate the Jacobian of a robot with exactly two joints). What
+urdf_parser_py and adam print (``Unknown attribute "mu_coulomb"`` ...) is collected in
+``plant.messages``, not printed (:func:`~hocp.plants.modelfile.captured_output`).
 
 Names: states ``q_<joint>`` and ``dq_<joint>``, controls ``tau_<joint>`` (or the actuator
 names), signals ``<frame>_x``, ``<frame>_y``, ``<frame>_z`` (the frame origin in the world
@@ -24,6 +34,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -35,17 +46,22 @@ from ..errors import DimensionError
 from ..model import symbols
 from .basic import merge_params
 from .manipulator import evaluate_batch
-from .modelfile import ModelFileError, ModelPlant, import_optional, read_model_text, signal_prefix
+from .modelfile import (ModelFileError, ModelPlant, captured_output, import_optional, read_model_text,
+                        signal_prefix)
 
 __all__ = ["from_urdf", "urdf_functions", "UrdfFunctions", "UrdfJoint", "UrdfDescription", "parse_urdf",
-           "DEFAULT_GRAVITY"]
+           "held_fixed", "DEFAULT_GRAVITY"]
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)       # m/s^2, world frame, z up
 _MOVING = ("revolute", "continuous", "prismatic")
-#: adam-robotics 0.5's CasADi backend builds a 12-row motion subspace for prismatic joints
-#: (a shape bug: M, h and J cannot be formed), so hocp refuses them with a clear message
-_UNSUPPORTED = {"prismatic": "adam-robotics 0.5 cannot form the dynamics of prismatic joints "
-                             "(its CasADi backend builds a 12-row motion subspace for them)"}
+#: joint types an unlisted joint of is made fixed (held at q = 0, the identity for floating / planar)
+_HELD = _MOVING + ("floating", "planar")
+#: adam-robotics 0.5's CasADi backend gets prismatic joints wrong: a 12-row motion subspace
+#: (M, h and J cannot be formed) and a translation along the axis in the parent frame
+_UNSUPPORTED = {"prismatic": "adam-robotics 0.5's CasADi backend cannot form the dynamics of a "
+                             "prismatic state (its motion subspace has 12 rows, and it slides along the "
+                             "axis in the parent frame, not the joint frame); list revolute and continuous "
+                             "joints only (unlisted prismatic joints are held fixed at 0)"}
 
 
 @dataclass(frozen=True)
@@ -140,7 +156,8 @@ def _check_names(desc: UrdfDescription, joints: Sequence[str], frame: str, file)
         typ = desc.joints[n].type
         if typ not in _MOVING:
             raise ModelFileError(file, "joints", f"joint {n!r} is {typ}; hocp takes revolute and "
-                                 "continuous joints")
+                                 "continuous joints as states (leave it out: unlisted joints are held "
+                                 "fixed at 0)")
         if typ in _UNSUPPORTED:
             raise ModelFileError(file, "joints", f"joint {n!r} is {typ}: {_UNSUPPORTED[typ]}")
     if len(set(joints)) != len(joints):
@@ -191,39 +208,117 @@ def _actuator_map(actuators, joints: tuple[str, ...], file) -> tuple[list[str], 
     return [str(n) for n in actuators], S
 
 
-def _kindyn(text: str, joints: tuple[str, ...], gravity: np.ndarray, file):
+def held_fixed(text: str, desc: UrdfDescription, joints: Sequence[str]) -> tuple[str, tuple[str, ...]]:
+    """The URDF ``text`` as adam gets it, and the moving joints not in ``joints``, held fixed.
+
+    Each held joint becomes a fixed joint (its origin: the moving joint at q = 0). Only what
+    the dynamics need is kept: ``<link>`` (without ``<visual>`` / ``<collision>``, so meshes
+    are never looked at) and ``<joint>``; ``<transmission>``, ``<gazebo>``, ``<sensor>`` and
+    other top-level elements, which urdf_parser_py may fail on, are dropped. URDF defaults
+    adam 0.5 does not apply are written out: a missing joint or inertial ``<origin>`` (the
+    identity) and a missing joint ``<axis>`` (1 0 0)."""
+    held = tuple(n for n, j in desc.joints.items() if j.type in _HELD and n not in joints)
+    root = ET.fromstring(text)
+    for el in list(root):
+        if el.tag not in ("link", "joint"):
+            root.remove(el)
+    for link in root.findall("link"):
+        for el in link.findall("visual") + link.findall("collision"):
+            link.remove(el)
+        inertial = link.find("inertial")
+        if inertial is not None and inertial.find("origin") is None:
+            ET.SubElement(inertial, "origin", xyz="0 0 0", rpy="0 0 0")
+    for el in root.findall("joint"):
+        if el.get("name") in held:
+            el.set("type", "fixed")
+        if el.find("origin") is None:
+            ET.SubElement(el, "origin", xyz="0 0 0", rpy="0 0 0")
+        if el.get("type") in _MOVING and el.find("axis") is None:
+            ET.SubElement(el, "axis", xyz="1 0 0")
+    return ET.tostring(root, encoding="unicode"), held
+
+
+@contextmanager
+def _parser_errors_to(lines: list[str]):
+    """urdf_parser_py reports unknown tags and attributes through ``on_error`` (stderr):
+    append them to ``lines`` instead while the block runs."""
+    import sys
+    mods = [m for m in (sys.modules.get("urdf_parser_py.xml_reflection.core"),
+                        sys.modules.get("urdf_parser_py.xml_reflection")) if m is not None and hasattr(m, "on_error")]
+    saved = [(m, m.on_error) for m in mods]
+    for m in mods:
+        m.on_error = lines.append
+    try:
+        yield
+    finally:
+        for m, fn in saved:
+            m.on_error = fn
+
+
+def _kindyn(text: str, joints: tuple[str, ...], gravity: np.ndarray, file, lines: list[str]):
     adam_casadi = import_optional("adam.casadi", "adam-robotics", "plants from URDF (from_urdf)")
     import_optional("liecasadi", "liecasadi", "plants from URDF (from_urdf)")
+    with captured_output(("adam", "urdf_parser_py"), f"URDF {Path(str(file)).name}") as out, _parser_errors_to(out):
+        try:
+            kd = adam_casadi.KinDynComputations(text, list(joints), gravity=np.r_[gravity, 0.0, 0.0, 0.0])
+        except Exception as exc:  # noqa: BLE001 - urdf_parser_py / adam raise many kinds
+            kd = exc
+    lines.extend(out)
+    if isinstance(kd, Exception):
+        raise ModelFileError(file, "path", f"adam could not build the model ({type(kd).__name__}: {kd})"[:400])
+    return kd
+
+
+def _frame_jacobian(kd, frame: str, H, q: ca.SX, p: ca.SX) -> tuple[ca.SX, str]:
+    """The linear rows of the frame Jacobian in world-aligned axes, and where it came from:
+    adam's, or (where adam cannot form it) the CasADi Jacobian dp/dq, the same rows for a
+    fixed base (the velocity of the frame origin in world axes is dp/dt = dp/dq qd)."""
+    n = q.shape[0]
     try:
-        return adam_casadi.KinDynComputations(text, list(joints), gravity=np.r_[gravity, 0.0, 0.0, 0.0])
-    except Exception as exc:  # noqa: BLE001 - urdf_parser_py / adam raise many kinds
-        raise ModelFileError(file, "path", f"adam could not build the model ({type(exc).__name__}: {exc})"[:400]) from None
+        J = ca.SX(kd.jacobian(frame, H, q)[:3, 6:])
+        if J.shape == (3, n):
+            return J, "adam"
+        why = f"shape {J.shape}"
+    except Exception as exc:  # noqa: BLE001 - adam 0.5 fails e.g. for exactly two joints
+        why = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    return ca.jacobian(p, q), f"casadi (adam's Jacobian failed: {why})"[:300]
 
 
-def _expressions(kd, frame: str, q: ca.SX, qd: ca.SX, file, armature=None) -> dict[str, ca.SX]:
+def _expressions(kd, frame: str, q: ca.SX, qd: ca.SX, file, armature=None,
+                 lines: list[str] | None = None) -> dict[str, ca.SX]:
     """Fixed-base M (n x n, plus the diagonal ``armature``), h (n), frame position p (3) and
-    Jacobian J (3 x n) from adam."""
+    Jacobian J (3 x n) from adam (``J_source``: see :func:`_frame_jacobian`)."""
     n = q.shape[0]
     H, vb = ca.SX.eye(4), ca.SX.zeros(6)
-    try:
-        M = kd.mass_matrix(H, q)[6:, 6:]
-        h = kd.bias_force(H, q, vb, qd)[6:]
-        p = kd.forward_kinematics(frame, H, q)[:3, 3]
-        J = kd.jacobian(frame, H, q)[:3, 6:]
-    except Exception as exc:  # noqa: BLE001
-        raise ModelFileError(file, "path", f"adam could not evaluate the model ({type(exc).__name__}: {exc})"[:400]) from None
-    if M.shape != (n, n) or J.shape != (3, n):
-        raise ModelFileError(file, "joints", f"adam returned M {M.shape}, J {J.shape} for {n} joints")
+    with captured_output(("adam",), f"URDF {Path(str(file)).name}") as out:
+        try:
+            M = kd.mass_matrix(H, q)[6:, 6:]
+            h = kd.bias_force(H, q, vb, qd)[6:]
+            p = ca.SX(kd.forward_kinematics(frame, H, q)[:3, 3])
+            J, source = _frame_jacobian(kd, frame, H, q, p)
+            err = None
+        except Exception as exc:  # noqa: BLE001
+            err = exc
+    if lines is not None:
+        lines.extend(out)
+    if err is not None:
+        raise ModelFileError(file, "path", f"adam could not evaluate the model ({type(err).__name__}: {err})"[:400])
+    if M.shape != (n, n) or h.shape != (n, 1) or p.shape != (3, 1):
+        raise ModelFileError(file, "joints", f"adam returned M {M.shape}, h {h.shape}, p {p.shape} for {n} joints")
     M = ca.SX(M) + (ca.diag(ca.SX(armature)) if armature is not None else 0)
-    return {"M": M, "h": ca.SX(h), "p": ca.SX(p), "J": ca.SX(J)}
+    return {"M": M, "h": ca.SX(h), "p": p, "J": J, "J_source": source}
 
 
 def _load(path, joints, frame, gravity):
+    """Read and check the URDF; adam's model of it with the unlisted joints held fixed.
+    Returns (description, joints, KinDynComputations, held joints, parser messages)."""
     text = read_model_text(path)
     desc = parse_urdf(text, path)
     joints = _check_names(desc, joints, frame, path)
-    kd = _kindyn(text, joints, _gravity(gravity), path)
-    return desc, joints, kd
+    reduced, held = held_fixed(text, desc, joints)
+    lines: list[str] = []
+    kd = _kindyn(reduced, joints, _gravity(gravity), path, lines)
+    return desc, joints, kd, held, lines
 
 
 def _state_bounds(desc: UrdfDescription, joints: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -252,7 +347,7 @@ def from_urdf(path: str | Path, joints: Sequence[str], frame: str, *,
     Raises :class:`ModelFileError` (missing / malformed file, unknown joint or frame) and
     :class:`MissingDependencyError` without ``hocp[models]``.
     """
-    desc, joints, kd = _load(path, joints, frame, gravity)
+    desc, joints, kd, held, lines = _load(path, joints, frame, gravity)
     n = len(joints)
     D = _per_joint(damping, n, np.array([desc.joints[j].damping for j in joints]), "damping")
     Ia = _per_joint(armature, n, np.zeros(n), "armature")
@@ -261,7 +356,7 @@ def from_urdf(path: str | Path, joints: Sequence[str], frame: str, *,
     sym = symbols([f"q_{j}" for j in js] + [f"dq_{j}" for j in js], controls,
                   merge_params({}, {}, extra_params, "urdf"))
     q, qd = sym.x[:n], sym.x[n:]
-    e = _expressions(kd, frame, q, qd, path, Ia)
+    e = _expressions(kd, frame, q, qd, path, Ia, lines)
     rhs = ca.solve(e["M"], ca.horzcat(-(e["h"] + D * qd), ca.SX(S)))
     a = ca.vertcat(qd, rhs[:, 0])
     B = ca.vertcat(ca.SX.zeros(n, S.shape[1]), rhs[:, 1:])
@@ -276,14 +371,17 @@ def from_urdf(path: str | Path, joints: Sequence[str], frame: str, *,
     signals["kinetic_energy"] = 0.5 * ca.bilin(e["M"], qd, qd)
     x_lb, x_ub = _state_bounds(desc, joints)
     return ModelPlant(sym, a, B, u_lb=u_lb, u_ub=u_ub, name=name or desc.name, signals=signals,
-                      x_lb=x_lb, x_ub=x_ub, source=str(path), joints=joints)
+                      x_lb=x_lb, x_ub=x_ub, source=str(path), joints=joints, held_joints=held,
+                      messages=tuple(lines))
 
 
 @dataclass(frozen=True)
 class UrdfFunctions:
     """Numeric CasADi Functions of a URDF robot (gravity and damping fixed): ``M(q)``,
     ``bias(q, qd)`` (h + D qd), ``fk(q)`` (3), ``J(q)`` (3 x n), ``Jdot_qd(q, qd)`` (3) and
-    ``qdd(q, qd, tau)``; the interface of :class:`~hocp.plants.manipulator.ManipulatorFunctions`."""
+    ``qdd(q, qd, tau)``; the interface of :class:`~hocp.plants.manipulator.ManipulatorFunctions`.
+    ``held_joints``: the moving joints held fixed at 0; ``messages``: what the parser printed;
+    ``J_source``: ``"adam"`` or ``"casadi (...)"`` (the Jacobian of the frame position)."""
 
     n: int
     joints: tuple[str, ...]
@@ -294,6 +392,9 @@ class UrdfFunctions:
     Jdot_qd: ca.Function
     qdd: ca.Function
     all: ca.Function
+    held_joints: tuple[str, ...] = ()
+    messages: tuple[str, ...] = ()
+    J_source: str = "adam"
 
     def batch(self, q, qd) -> dict[str, np.ndarray]:
         """M (batch, n, n), bias (batch, n), fk (batch, 3), J (batch, 3, n), Jdot_qd (batch, 3)
@@ -309,12 +410,12 @@ class UrdfFunctions:
 def urdf_functions(path: str | Path, joints: Sequence[str], frame: str, *,
                    gravity=DEFAULT_GRAVITY, damping=None, armature=None) -> UrdfFunctions:
     """The dynamics and kinematics of :func:`from_urdf` as numeric Functions."""
-    desc, joints, kd = _load(path, joints, frame, gravity)
+    desc, joints, kd, held, lines = _load(path, joints, frame, gravity)
     n = len(joints)
     D = _per_joint(damping, n, np.array([desc.joints[j].damping for j in joints]), "damping")
     Ia = _per_joint(armature, n, np.zeros(n), "armature")
     q, qd, tau = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("tau", n)
-    e = _expressions(kd, frame, q, qd, path, Ia)
+    e = _expressions(kd, frame, q, qd, path, Ia, lines)
     bias = e["h"] + D * qd
     jdot = ca.mtimes(ca.jacobian(ca.mtimes(e["J"], qd), q), qd)
     f = {"M": ca.Function("M", [q], [e["M"]], ["q"], ["M"]),
@@ -325,4 +426,5 @@ def urdf_functions(path: str | Path, joints: Sequence[str], frame: str, *,
          "qdd": ca.Function("qdd", [q, qd, tau], [ca.solve(e["M"], tau - bias)], ["q", "qd", "tau"], ["qdd"])}
     names = ["M", "bias", "fk", "J", "Jdot_qd"]
     f["all"] = ca.Function("urdf", [q, qd], [e["M"], bias, e["p"], e["J"], jdot], ["q", "qd"], names)
-    return UrdfFunctions(n=n, joints=joints, **f)
+    return UrdfFunctions(n=n, joints=joints, **f, held_joints=held, messages=tuple(lines),
+                         J_source=e["J_source"])

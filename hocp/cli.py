@@ -81,6 +81,10 @@ def _parser() -> argparse.ArgumentParser:
     lst = sub.add_parser("list", help="list the bundled problems (names SPEC accepts)")
     from .sweep import add_sweep_parser
     swp = add_sweep_parser(sub)
+    for p in (run, show, val, swp):
+        p.add_argument("--models-dir", metavar="DIR", help="also allow the spec's model files (plant: {urdf: "
+                       "...}) from DIR: absolute paths or '..' paths that resolve inside it (by default "
+                       "a spec reads model files only below its own directory or from an installed package)")
     swp.set_defaults(spec_help=spec_help)
     _add_parallel_args(swp)
     for p in (run, show, val, lst, swp):
@@ -99,7 +103,7 @@ def load(args):
     """The Study of ``args.spec`` with ``args.set``; every failure to read it is a SpecError."""
     from .spec import load_study
     try:
-        return load_study(args.spec, args.set)
+        return load_study(args.spec, args.set, models_dir=getattr(args, "models_dir", None))
     except (SpecError, KeyboardInterrupt):
         raise
     except HocpError as exc:
@@ -229,6 +233,9 @@ def main(argv: list[str] | None = None, *, _installed: bool = False) -> int:
         debug = args.debug
         if getattr(args, "spec", None) is not None:
             args.spec = resolve_spec(args.spec)
+        if getattr(args, "models_dir", None) is not None:
+            from .spec.modelpaths import check_models_dir
+            args.models_dir = str(check_models_dir(args.models_dir))
         from .sweep import sweep_command
         handlers = {"run": _run, "show": _show, "validate": _validate, "list": _list, "sweep": sweep_command}
         code = handlers[args.command](args)

@@ -78,7 +78,7 @@ def _run(args) -> int:
             _err(note)
     bar = run_progress(study, quiet=args.quiet)
     try:
-        with open_executor(args.workers, args.scheduler) as ex:
+        with open_executor(args.workers, args.scheduler, models_dir=args.models_dir) as ex:
             result = run_study(study, progress=bar, executor=ex, save_controllers=args.save_controllers,
                                base_dir=spec_dir)
         _interrupt.check()     # an interrupt a solver swallowed still stops the run
@@ -87,6 +87,8 @@ def _run(args) -> int:
     result.summary.update({"versions": _versions(), "seed": study.noise["seed"],
                            "spec": json.loads(json.dumps(study.spec, default=str)),
                            "spec_dir": str(spec_dir)})
+    if args.models_dir is not None:
+        result.summary["models_dir"] = args.models_dir     # the opt-in, for RunResult.built
     args.exit_code = EXIT_SOLVER if result.failed else EXIT_OK
     try:
         written = dest.write(lambda tmp: _write_outputs(tmp, study, result), final=True)

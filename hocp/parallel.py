@@ -38,7 +38,7 @@ from . import _interrupt
 from .errors import HocpError, SpecError
 
 __all__ = ["Executor", "SerialExecutor", "DaskExecutor", "UnitError", "open_executor", "cached",
-           "cached_study", "spec_key", "INSTALL_HINT"]
+           "cached_study", "set_worker_models_dir", "spec_key", "INSTALL_HINT"]
 
 INSTALL_HINT = 'pip install "hocp[dask]"'
 #: objects a worker keeps built (studies, setups), least recently used dropped first
@@ -81,11 +81,25 @@ def remember(key: str, obj: Any) -> None:
         _CACHE.popitem(last=False)
 
 
-def cached_study(doc: dict, base_dir: str | None = None):
+#: the ``--models-dir`` opt-in of this worker process (set on Dask workers by
+#: :class:`hocp._dask_plugin.ModelsDir`; None elsewhere): :func:`cached_study`'s default
+_WORKER_MODELS_DIR: str | None = None
+
+
+def set_worker_models_dir(models_dir: str | None) -> None:
+    """Set this process's default ``models_dir`` of :func:`cached_study` (a Dask worker's)."""
+    global _WORKER_MODELS_DIR
+    _WORKER_MODELS_DIR = models_dir
+
+
+def cached_study(doc: dict, base_dir: str | None = None, models_dir: str | None = None):
     """The :class:`~hocp.spec.Study` of a spec document, built once per process (``base_dir``:
-    where its model files are resolved, the spec file's directory)."""
+    where its model files are resolved, the spec file's directory; ``models_dir``: the
+    user's opt-in directory for model files outside it, default this worker's)."""
     from .spec.loader import build_study
-    return cached("study:" + spec_key([doc, base_dir]), lambda: build_study(copy.deepcopy(doc), base_dir))
+    models_dir = _WORKER_MODELS_DIR if models_dir is None else models_dir
+    key = [doc, base_dir] if models_dir is None else [doc, base_dir, models_dir]
+    return cached("study:" + spec_key(key), lambda: build_study(copy.deepcopy(doc), base_dir, models_dir=models_dir))
 
 
 def _failure(exc: BaseException) -> dict:
@@ -178,7 +192,8 @@ class DaskExecutor(Executor):
     """Units on a dask.distributed cluster: a LocalCluster of ``workers`` processes (one
     thread each, loopback only, no dashboard) or the scheduler at ``scheduler``."""
 
-    def __init__(self, workers: int | None = None, scheduler: str | None = None, *, timeout: float = 30.0):
+    def __init__(self, workers: int | None = None, scheduler: str | None = None, *, timeout: float = 30.0,
+                 models_dir: str | None = None):
         try:
             import distributed
         except ImportError:
@@ -194,6 +209,7 @@ class DaskExecutor(Executor):
             except (OSError, TimeoutError, ValueError) as exc:
                 raise SpecError("--scheduler", f"cannot connect to the Dask scheduler at {scheduler!r}: {exc}") from None
             self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+            self._models_dir(models_dir)
             return
         if workers is None or workers < 1:
             raise SpecError("--workers", f"expected a number of worker processes >= 1, found {workers!r}")
@@ -213,6 +229,14 @@ class DaskExecutor(Executor):
         if _interrupt.requested():
             self.close(timeout=1)
             _interrupt.check()
+        self._models_dir(models_dir)
+
+    def _models_dir(self, models_dir: str | None) -> None:
+        """The ``--models-dir`` opt-in on every worker (now and joining later), which rebuild
+        the study from the spec."""
+        if models_dir is not None:
+            from ._dask_plugin import ModelsDir
+            self.client.register_plugin(ModelsDir(str(models_dir)), name="hocp-models-dir")
 
     def map(self, fn, items, *, context=None, names=None, progress=None, weights=None,
             on_result=None) -> list:
@@ -275,11 +299,14 @@ class DaskExecutor(Executor):
 
 
 @contextmanager
-def open_executor(workers: int | None = None, scheduler: str | None = None) -> Iterator[Executor]:
-    """The executor the CLI options ask for (serial without either); closed on exit."""
+def open_executor(workers: int | None = None, scheduler: str | None = None, *,
+                  models_dir: str | None = None) -> Iterator[Executor]:
+    """The executor the CLI options ask for (serial without either); closed on exit.
+    ``models_dir``: the ``--models-dir`` opt-in, passed on to Dask workers."""
     if workers is not None and scheduler is not None:
         raise SpecError("--scheduler", "give either --workers N (a local cluster) or --scheduler ADDRESS, not both")
-    ex: Executor = SerialExecutor() if workers is None and scheduler is None else DaskExecutor(workers, scheduler)
+    ex: Executor = (SerialExecutor() if workers is None and scheduler is None
+                    else DaskExecutor(workers, scheduler, models_dir=models_dir))
     try:
         yield ex
     except BaseException as exc:

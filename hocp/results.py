@@ -269,7 +269,8 @@ class Run:
     def built(self):
         """The spec built again (:class:`~hocp.spec.Study`): plants, problems, controllers."""
         from .spec.loader import build_study
-        return build_study(json.loads(json.dumps(self.spec)), self.summary.get("spec_dir"))
+        return build_study(json.loads(json.dumps(self.spec)), self.summary.get("spec_dir"),
+                           models_dir=self.summary.get("models_dir"))
 
     def problem(self, label: str | None = None, target: int = 0):
         """The Problem a controller ran on (its own y map's problem for a task variant)."""

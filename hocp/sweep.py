@@ -1,7 +1,7 @@
 """``hocp sweep``: a spec run over the Cartesian product of ``--grid`` values.
 
     hocp sweep SPEC --out DIR --grid key.path=v1,v2,... [--grid ...] [--set ...]
-               [--workers N | --scheduler ADDRESS] [--resume] [--force] [--quiet]
+               [--workers N | --scheduler ADDRESS] [--models-dir DIR] [--resume] [--force] [--quiet]
 
 Each point is a normal run directory ``DIR/NNN-key=value-...`` (summary.json with the
 point's spec, results.csv, trajectories.npz, figures; plus point.json with the swept values
@@ -96,8 +96,10 @@ def _slug(key: str, value: str) -> str:
     return re.sub(r"[^A-Za-z0-9._=-]+", "_", f"{key.split('.')[-1]}={value}")[:40]
 
 
-def sweep_points(base: dict, sets: list[str], grid, base_dir: str | None = None) -> list[dict]:
-    """Every point: name, swept values (parsed), and its spec (validated by building it)."""
+def sweep_points(base: dict, sets: list[str], grid, base_dir: str | None = None,
+                 models_dir: str | None = None) -> list[dict]:
+    """Every point: name, swept values (parsed), and its spec (validated by building it;
+    ``models_dir``: the ``--models-dir`` opt-in for its model files)."""
     from .parallel import cached_study
     from .spec.loader import _yaml, apply_overrides
     points = []
@@ -105,12 +107,12 @@ def sweep_points(base: dict, sets: list[str], grid, base_dir: str | None = None)
         over = [f"{k}={v}" for (k, _), v in zip(grid, combo)]
         spec = json.loads(json.dumps(apply_overrides(base, list(sets) + over), default=str))
         try:
-            cached_study(spec, base_dir)       # validated once; the run and the write reuse it
+            cached_study(spec, base_dir, models_dir)       # validated once; the run and the write reuse it
         except SpecError as exc:
             raise SpecError(exc.path, f"{exc.detail} (sweep point {', '.join(over)})") from None
         name = "-".join([f"{i:03d}"] + [_slug(k, v) for (k, _), v in zip(grid, combo)])
         points.append({"name": name, "values": {k: _yaml(v) for (k, _), v in zip(grid, combo)},
-                       "spec": spec, "base_dir": base_dir})
+                       "spec": spec, "base_dir": base_dir, "models_dir": models_dir})
     return points
 
 
@@ -123,7 +125,7 @@ def _point_unit(_context, point: dict, progress=None) -> dict:
     from .runner import run_study
     t0 = time.perf_counter()
     try:
-        result = run_study(cached_study(point["spec"], point["base_dir"]))
+        result = run_study(cached_study(point["spec"], point["base_dir"], point.get("models_dir")))
     except Exception as exc:  # noqa: BLE001 - the point is reported failed, the sweep goes on
         if _interrupt.is_interrupt(exc):
             raise KeyboardInterrupt from exc
@@ -156,9 +158,11 @@ def _write_point(root: Path, point: dict, out: dict) -> None:
     from .outdir import OutputDir
     from .parallel import cached_study
     result = out["result"]
-    study = cached_study(point["spec"], point["base_dir"])
+    study = cached_study(point["spec"], point["base_dir"], point.get("models_dir"))
     result.summary.update({"versions": _versions(), "seed": study.noise["seed"], "spec": point["spec"],
                            "spec_dir": point["base_dir"]})
+    if point.get("models_dir") is not None:
+        result.summary["models_dir"] = point["models_dir"]
 
     def fill(tmp: Path) -> None:
         _write_outputs(tmp, study, result)
@@ -231,17 +235,20 @@ def _start_root(root, spec_path, grid, force: bool) -> bool:
 
 
 def run_sweep(spec_path, out, grid: list[str], *, sets=(), executor=None, resume: bool = False,
-              force: bool = False, progress=None, state: dict | None = None, points=None) -> dict:
+              force: bool = False, progress=None, state: dict | None = None, points=None,
+              models_dir: str | None = None) -> dict:
     """Run (or resume) a sweep; returns {"points", "ran", "kept", "failed": {name: message}}.
     ``state`` (optional dict) is filled as the sweep goes: ``root``, ``created`` (this call
     made the root), ``written`` (point names written so far) - what an interrupt leaves.
-    ``points``: the :func:`sweep_points` of these arguments when the caller has them already."""
+    ``points``: the :func:`sweep_points` of these arguments when the caller has them already;
+    ``models_dir``: the ``--models-dir`` opt-in for the spec's model files."""
     from .parallel import SerialExecutor
     from .results import write_csv
     from .spec.loader import load_spec
     state = {} if state is None else state
     if points is None:
-        points = sweep_points(load_spec(spec_path), list(sets), parse_grid(grid), str(Path(spec_path).resolve().parent))
+        points = sweep_points(load_spec(spec_path), list(sets), parse_grid(grid), str(Path(spec_path).resolve().parent),
+                              models_dir)
     root_dir = sweep_dir(out, resume=resume, force=force, spec=spec_path)
     root = root_dir.path
     state.update(root=root, created=_start_root(root_dir, spec_path, grid, force), written=[])
@@ -299,12 +306,12 @@ def sweep_command(args) -> int:
     state: dict = {}
     sweep_dir(args.out, resume=args.resume, force=args.force, spec=args.spec)   # exit 2 at once
     points = sweep_points(load_spec(args.spec), list(args.set), parse_grid(args.grid),
-                          str(Path(args.spec).resolve().parent))
+                          str(Path(args.spec).resolve().parent), args.models_dir)
     bar = terminal_progress("sweep", None, "point", quiet=args.quiet)
     try:
         with open_executor(args.workers, args.scheduler) as ex:
             res = run_sweep(args.spec, args.out, args.grid, sets=args.set, executor=ex, resume=args.resume,
-                            force=args.force, progress=bar, state=state, points=points)
+                            force=args.force, progress=bar, state=state, points=points, models_dir=args.models_dir)
         _interrupt.check()
     except BaseException as exc:
         if _interrupt.is_interrupt(exc):

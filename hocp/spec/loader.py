@@ -484,11 +484,13 @@ def _name_description(doc: dict, default: str) -> tuple[str, str]:
     return name, desc
 
 
-def build_study(doc: dict, base_dir: str | Path | None = None) -> Study:
+def build_study(doc: dict, base_dir: str | Path | None = None, *, models_dir: str | Path | None = None) -> Study:
     """Validate a spec document and build its objects. Raises SpecError on any problem.
 
     ``base_dir``: the directory model files (``plant: {urdf: ...}``) are resolved in, the spec
-    file's own directory when loaded with :func:`load_study`. The document is checked as a
+    file's own directory when loaded with :func:`load_study`; ``models_dir``: a directory
+    outside it the user allows model files from (absolute paths, ``..``; see
+    :mod:`hocp.spec.modelpaths`). The document is checked as a
     whole first (:func:`~hocp.spec.validate.check_document`: size, no NaN, +-inf only in
     bounds); ``Study.spec`` is its JSON-safe copy (infinite bounds as "inf" / "-inf")."""
     if not isinstance(doc, dict):
@@ -499,7 +501,7 @@ def build_study(doc: dict, base_dir: str | Path | None = None) -> Study:
     _keys(doc, TOP_KEYS | {"study"}, "", {"plant", "task", "horizon", "x0"})
     name, description = _name_description(doc, "problem")
     params = _number_map(doc.get("parameters"), "parameters")
-    plant = (build_file_plant(doc["plant"], params, base_dir) if is_file_plant(doc["plant"])
+    plant = (build_file_plant(doc["plant"], params, base_dir, models_dir) if is_file_plant(doc["plant"])
              else _build_plant(doc["plant"], params))
     task, target = _build_task(_need(doc["task"], dict, "task", "task"), plant)
     model_spec = doc["task"].get("model")
@@ -663,11 +665,12 @@ def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task
     o["_lowlevel"] = {**lowlevel, **_lowlevel(o.get("lowlevel"), f"{c.path}.lowlevel")}
 
 
-def load_study(path: str | Path, overrides: list[str] | None = None) -> Study:
-    """Read, override (``--set``) and build a spec."""
+def load_study(path: str | Path, overrides: list[str] | None = None, *,
+               models_dir: str | Path | None = None) -> Study:
+    """Read, override (``--set``) and build a spec (``models_dir``: as :func:`build_study`)."""
     doc = apply_overrides(load_spec(path), overrides or [])
     try:
-        return build_study(doc, Path(path).parent)
+        return build_study(doc, Path(path).parent, models_dir=models_dir)
     except SpecError:
         raise
     except HocpError as exc:

@@ -1,9 +1,10 @@
 """``plant: {urdf: ...}`` and ``plant: {biomod: ...}``: plants from model files in a spec.
 
-The spec is untrusted input, and so is every path in it. A model path must be relative, and
-resolve (symlinks followed) to a file inside the spec file's directory tree; the file must be
-a regular file of at most 2 MB (:data:`hocp.plants.modelfile.MAX_MODEL_BYTES`), checked
-before it is read. Every failure — a missing, escaping, oversized or malformed file, an
+The spec is untrusted input, and so is every path in it. A model file is read from the
+spec file's directory tree, an installed package (``{package: NAME, file: PATH}``), or a
+directory the user allows explicitly (``--models-dir``): the rules are in
+:mod:`hocp.spec.modelpaths`. The file must be a regular file of at most 2 MB
+(:data:`hocp.plants.modelfile.MAX_MODEL_BYTES`), checked before it is read. Every failure — a missing, escaping, oversized or malformed file, an
 unknown joint, frame or marker, a missing ``hocp[models]`` — is a
 :class:`~hocp.errors.SpecError` naming the YAML key and the file.
 """
@@ -14,6 +15,7 @@ from pathlib import Path
 
 from ..errors import DimensionError, SpecError
 from ..plants.modelfile import MissingDependencyError, ModelFileError, ModelPlant
+from .modelpaths import model_label, resolve_model_path
 from .options import number_or_inf
 from .safeyaml import brief
 from .validate import _keys, _need, _number, check_name
@@ -32,30 +34,6 @@ _KEYS = {
 def is_file_plant(d) -> bool:
     """True for a plant section that names a model file."""
     return isinstance(d, dict) and any(k in d for k in FILE_PLANT_KINDS)
-
-
-def resolve_model_path(raw, base_dir: str | Path | None, key: str) -> Path:
-    """The model file ``raw`` (relative to ``base_dir``), refused unless it stays inside."""
-    if not isinstance(raw, str) or not raw.strip() or "\x00" in raw:
-        raise SpecError(key, f"expected a file path relative to the spec file, found {brief(raw)}")
-    if base_dir is None:
-        raise SpecError(key, "a model file is found relative to the spec file's directory: load the "
-                        "spec with hocp.load_study(path) (or pass base_dir to build_study)")
-    p = Path(raw)
-    if p.is_absolute() or raw.startswith(("~", "\\")) or (len(raw) > 1 and raw[1] == ":"):
-        raise SpecError(key, f"{raw}: absolute paths are not allowed; give the path relative to the "
-                        "spec file's directory")
-    base = Path(base_dir).resolve()
-    try:
-        resolved = (base / p).resolve()
-    except (OSError, RuntimeError) as exc:        # a symlink loop
-        raise SpecError(key, f"{raw}: cannot resolve the path ({exc})"[:300]) from None
-    if not resolved.is_relative_to(base):
-        raise SpecError(key, f"{raw}: resolves outside the spec file's directory ({base}); model files "
-                        "must lie inside it (no '..' escapes or symlinks out)")
-    if not resolved.exists():
-        raise SpecError(key, f"{raw}: model file not found (looked in {base})")
-    return resolved
 
 
 def _names(v, path: str, what: str) -> list[str]:
@@ -127,15 +105,17 @@ def _biomod_kwargs(d: dict) -> dict:
     return kw
 
 
-def build_file_plant(d: dict, extra: dict, base_dir: str | Path | None) -> ModelPlant:
-    """The plant of a ``plant: {urdf: ...}`` or ``plant: {biomod: ...}`` section."""
+def build_file_plant(d: dict, extra: dict, base_dir: str | Path | None,
+                     models_dir: str | Path | None = None) -> ModelPlant:
+    """The plant of a ``plant: {urdf: ...}`` or ``plant: {biomod: ...}`` section (the file
+    resolved in ``base_dir``, an installed package or the opted-in ``models_dir``)."""
     kinds = [k for k in FILE_PLANT_KINDS if k in d]
     if len(kinds) > 1:
         raise SpecError("plant", "give one model file: urdf or biomod, not both")
     kind = kinds[0]
     _keys(d, _KEYS[kind], "plant", {kind, "joints", "frame"} if kind == "urdf" else {kind})
-    raw = d[kind]
-    path = resolve_model_path(raw, base_dir, f"plant.{kind}")
+    path = resolve_model_path(d[kind], base_dir, f"plant.{kind}", models_dir)
+    raw = model_label(d[kind])
     kw = _urdf_kwargs(d) if kind == "urdf" else _biomod_kwargs(d)
     if d.get("name") is not None:
         kw["name"] = _need(d["name"], str, "plant.name", "plant name")

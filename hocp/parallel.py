@@ -190,7 +190,11 @@ class SerialExecutor(Executor):
 
 class DaskExecutor(Executor):
     """Units on a dask.distributed cluster: a LocalCluster of ``workers`` processes (one
-    thread each, loopback only, no dashboard) or the scheduler at ``scheduler``."""
+    thread each, loopback only, no dashboard) or the scheduler at ``scheduler``.
+    ``models_dir``: the ``--models-dir`` opt-in, set on every worker by a worker plugin
+    (removed again at :meth:`close` from a cluster this executor did not start)."""
+
+    _PLUGIN = "hocp-models-dir"
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, *, timeout: float = 30.0,
                  models_dir: str | None = None):
@@ -203,6 +207,7 @@ class DaskExecutor(Executor):
         self.cluster = None
         self.unit_seconds = []
         self._scattered: dict = {}
+        self._plugin = False
         if scheduler is not None:
             try:
                 self.client = distributed.Client(scheduler, timeout=timeout)
@@ -236,7 +241,8 @@ class DaskExecutor(Executor):
         the study from the spec."""
         if models_dir is not None:
             from ._dask_plugin import ModelsDir
-            self.client.register_plugin(ModelsDir(str(models_dir)), name="hocp-models-dir")
+            self.client.register_plugin(ModelsDir(str(models_dir)), name=self._PLUGIN)
+            self._plugin = True
 
     def map(self, fn, items, *, context=None, names=None, progress=None, weights=None,
             on_result=None) -> list:
@@ -281,6 +287,9 @@ class DaskExecutor(Executor):
         self._scattered.clear()
         kw = {} if timeout is None else {"timeout": timeout}
         try:
+            if self._plugin and self.cluster is None:      # someone else's cluster: leave it as found
+                self._plugin = False
+                self.client.unregister_worker_plugin(self._PLUGIN)
             self.client.close(**kw)
         except Exception:  # noqa: BLE001 - closing after an interrupt: the cluster goes next
             if timeout is None:

@@ -193,3 +193,197 @@ def test_biomod_arm_reach_reduced(tmp_path, capsys):
     assert c["hier_implicit"]["lowlevel"]["fallbacks"] == {}    # the QP on the velocity rows is feasible
     assert -1e-6 < c["hier_implicit"]["gap"] < 0.6    # measured +28.4% for this target
     assert c["hier_implicit"]["gap_noisy"] > 0            # under noise the optimum's TVLQR does better
+
+
+# --- where model files may come from: the spec's directory, an installed package, --models-dir ---
+
+TWO_URDF = """<?xml version="1.0"?>
+<robot name="two">
+  <link name="base"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0 0 0.1"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="10" velocity="3"/>
+    <dynamics damping="0.1" friction="0" D="1"/></joint>
+  <link name="l1"><inertial><origin xyz="0 0 0.2"/><mass value="1"/>
+    <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.001"/></inertial></link>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0 0 0.4"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="10" velocity="3"/></joint>
+  <link name="l2"><inertial><origin xyz="0 0 0.15"/><mass value="0.5"/>
+    <inertia ixx="0.005" ixy="0" ixz="0" iyy="0.005" iyz="0" izz="0.001"/></inertial></link>
+  <joint name="hand_joint" type="fixed"><parent link="l2"/><child link="hand"/><origin xyz="0 0 0.3"/></joint>
+  <link name="hand"/>
+</robot>
+"""
+TWO_SPEC = """name: two
+plant: {{urdf: {path}, joints: [j1, j2], frame: hand}}
+task: {{h: {{px: hand_x, pz: hand_z}}}}
+cost: {{terminal: "(px - 0.3)**2 + (pz - 0.6)**2", R: 1.0e-3}}
+horizon: {{steps: 5, dt: 0.01}}
+x0: [0.3, 0.5, 0, 0]
+controllers: [{{type: hierarchical, label: hier}}]
+"""
+PANDA_FILE = "robots/panda_description/urdf/panda.urdf"
+PANDA_SPEC = """name: panda
+plant:
+  urdf: {{package: {package}, file: {file}}}
+  joints: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5, panda_joint6, panda_joint7]
+  frame: panda_hand_tcp
+task: {{h: {{px: panda_hand_tcp_x, py: panda_hand_tcp_y, pz: panda_hand_tcp_z}}}}
+cost: {{terminal: "(px - 0.5)**2 + py**2 + (pz - 0.4)**2", R: 1.0e-5}}
+horizon: {{steps: 5, dt: 0.01}}
+x0: [0, 0, 0, -1.5, 0, 1.5, 0, 0, 0, 0, 0, 0, 0, 0]
+"""
+
+
+def _robots_installed() -> bool:
+    import importlib.metadata as md
+    try:
+        md.distribution("example-robot-data")
+        return True
+    except md.PackageNotFoundError:
+        return False
+
+
+needs_robots = pytest.mark.skipif(not _robots_installed(), reason='needs example-robot-data (pip install "hocp[robots]")')
+
+
+@pytest.fixture
+def robots(tmp_path):
+    """tmp/robots/two.urdf (a --models-dir), tmp/elsewhere/two.urdf, a spec dir tmp/spec
+    beside them, a symlink robots/out.urdf -> elsewhere, and a fake installed package
+    (a .dist-info whose RECORD lists fake_robots/two.urdf and fake_robots/link.urdf, a
+    symlink out of it) on sys.path."""
+    for d in ("robots", "elsewhere", "spec", "site/fake_robots", "site/fake_robots-1.0.dist-info"):
+        (tmp_path / d).mkdir(parents=True)
+    for f in ("robots/two.urdf", "elsewhere/two.urdf", "site/fake_robots/two.urdf"):
+        (tmp_path / f).write_text(TWO_URDF)
+    os.symlink(tmp_path / "elsewhere" / "two.urdf", tmp_path / "robots" / "out.urdf")
+    os.symlink(tmp_path / "elsewhere" / "two.urdf", tmp_path / "site" / "fake_robots" / "link.urdf")
+    info = tmp_path / "site" / "fake_robots-1.0.dist-info"
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: fake-robots\nVersion: 1.0\n")
+    (info / "RECORD").write_text("fake_robots/two.urdf,,\nfake_robots/link.urdf,,\n../../escape.urdf,,\n"
+                                 "fake_robots-1.0.dist-info/RECORD,,\n")
+    return tmp_path
+
+
+def _validate_two(robots, capsys, path, *extra):
+    spec = robots / "spec" / "s.yaml"
+    spec.write_text(TWO_SPEC.format(path=path))
+    code = main(["validate", str(spec), *extra])
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return code, err
+
+
+@pytest.mark.parametrize("path, opt_in, msg", [
+    ("{robots}/robots/two.urdf", None, "absolute paths are not allowed"),
+    ("{robots}/robots/two.urdf", "spec", "outside the allowed --models-dir"),
+    ("../robots/two.urdf", None, "resolves outside the spec file's directory"),
+    ("../elsewhere/two.urdf", "robots", "resolves outside the spec file's directory"),
+    ("{robots}/robots/out.urdf", "robots", "outside the allowed --models-dir"),        # a symlink out of DIR
+    ("../robots/out.urdf", "robots", "resolves outside"),
+    ("'~/two.urdf'", "robots", "absolute paths are not allowed"),
+    ("{robots}/robots/none.urdf", "robots", "model file not found"),
+])
+def test_paths_outside_the_spec_need_the_opt_in_and_stay_in_it(robots, capsys, path, opt_in, msg):
+    extra = ["--models-dir", str(robots / opt_in)] if opt_in else []
+    code, err = _validate_two(robots, capsys, path.format(robots=robots), *extra)
+    assert code == 2 and "plant.urdf" in err and msg in err, err
+    if opt_in is None:
+        assert "--models-dir" in err, err                  # the message says how to opt in
+
+
+@pytest.mark.parametrize("path", ["{robots}/robots/two.urdf", "../robots/two.urdf", "../robots/../robots/two.urdf"])
+def test_models_dir_allows_absolute_and_dotdot_paths_inside_it(robots, capsys, path):
+    code, err = _validate_two(robots, capsys, path.format(robots=robots), "--models-dir", str(robots / "robots"))
+    assert code == 0, err
+
+
+def test_models_dir_must_be_a_directory(robots, capsys):
+    code, err = _validate_two(robots, capsys, "two.urdf", "--models-dir", str(robots / "nowhere"))
+    assert code == 2 and "--models-dir" in err and "not a directory" in err, err
+
+
+def test_models_dir_on_run_show_sweep_and_read_back(robots, capsys):
+    spec = robots / "spec" / "s.yaml"
+    spec.write_text(TWO_SPEC.format(path=robots / "robots" / "two.urdf"))
+    opt = ["--models-dir", str(robots / "robots")]
+    out = robots / "out"
+    assert main(["run", str(spec), "--out", str(out), "--quiet", *opt]) == 0, capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["models_dir"] == str((robots / "robots").resolve())
+    import hocp
+    run = hocp.load_run(out)
+    assert run.problem().plant.n_x == 4                        # rebuilt with the recorded opt-in
+    assert main(["show", str(spec), "--json", *opt]) == 0
+    assert json.loads(capsys.readouterr().out)["n_x"] == 4
+    grid = ["--grid", "horizon.steps=4,5"]
+    assert main(["sweep", str(spec), "--out", str(robots / "sw"), "--quiet", *grid, *opt]) == 0, capsys.readouterr().err
+    points = sorted(p for p in (robots / "sw").iterdir() if (p / "summary.json").is_file())
+    assert len(points) == 2, points
+    assert all(json.loads((p / "summary.json").read_text())["models_dir"] == summary["models_dir"] for p in points)
+    assert main(["sweep", str(spec), "--out", str(robots / "sw2"), "--quiet", *grid]) == 2
+    assert "absolute paths are not allowed" in capsys.readouterr().err
+    assert main(["run", str(spec), "--out", str(robots / "o2"), "--quiet"]) == 2
+    assert not (robots / "o2").exists()
+
+
+def test_model_in_a_package_and_its_refusals(robots, capsys, monkeypatch):
+    monkeypatch.syspath_prepend(str(robots / "site"))
+    ok = "{package: fake-robots, file: fake_robots/two.urdf}"
+    code, err = _validate_two(robots, capsys, ok)
+    assert code == 0, err
+    code, err = _validate_two(robots, capsys, "{package: fake_robots, file: two.urdf}")      # name spelled _ ; path's end
+    assert code == 0, err
+    for path, key, msg in [
+            ("{package: fake-robots, file: fake_robots/link.urdf}", "plant.urdf.file", "symlink"),
+            ("{package: fake-robots, file: escape.urdf}", "plant.urdf.file", "not a file of the installed package"),
+            ("{package: fake-robots, file: ../../escape.urdf}", "plant.urdf.file", "no '..'"),
+            ("{package: fake-robots, file: /etc/passwd}", "plant.urdf.file", "relative path inside the package"),
+            ("{package: fake-robots, file: fake_robots/none.urdf}", "plant.urdf.file", "not a file of the installed"),
+            ("{package: fake-robots}", "plant.urdf.file", "required key is missing"),
+            ("{package: fake-robots, file: two.urdf, version: 2}", "plant.urdf.version", "unknown key"),
+            ("{package: ../site, file: two.urdf}", "plant.urdf.package", "name of an installed Python distribution"),
+            ("{package: no-such-robots-pkg, file: two.urdf}", "plant.urdf.package",
+             "'no-such-robots-pkg' is not installed; install it with: pip install no-such-robots-pkg")]:
+        code, err = _validate_two(robots, capsys, path)
+        assert code == 2 and key in err and msg in err, (path, err)
+
+
+def test_missing_example_robot_data_says_how_to_install(robots, capsys, monkeypatch):
+    from hocp.spec import modelpaths
+
+    def missing(name):
+        raise modelpaths.metadata.PackageNotFoundError(name)
+    monkeypatch.setattr(modelpaths.metadata, "distribution", missing)
+    spec = robots / "spec" / "p.yaml"
+    spec.write_text(PANDA_SPEC.format(package="example-robot-data", file=PANDA_FILE))
+    assert main(["validate", str(spec)]) == 2
+    err = capsys.readouterr().err
+    assert "plant.urdf.package" in err and 'pip install "hocp[robots]"' in err, err
+
+
+@needs_robots
+def test_panda_from_example_robot_data_validates_quietly(robots, capfd):
+    spec = robots / "spec" / "p.yaml"
+    for package in ("example-robot-data", "example_robot_data"):
+        spec.write_text(PANDA_SPEC.format(package=package, file=PANDA_FILE))
+        assert main(["validate", str(spec)]) == 0
+        out, err = capfd.readouterr()
+        assert "ok (panda" in out and err == "" and "Unknown" not in out, (out, err)
+    plant = load_study(spec).problems[0].plant
+    assert plant.held_joints == ("panda_finger_joint1", "panda_finger_joint2") and plant.n_x == 14
+    spec.write_text(PANDA_SPEC.format(package="example-robot-data", file="anymal.urdf"))
+    assert main(["validate", str(spec)]) == 2
+    assert "several files of example-robot-data end with this path" in capfd.readouterr().err
+
+
+def test_schema_accepts_the_package_form():
+    jsonschema = pytest.importorskip("jsonschema")
+    import yaml
+    from importlib import resources
+    schema = json.loads(resources.files("hocp.spec").joinpath("schema.json").read_text())
+    doc = yaml.safe_load(PANDA_SPEC.format(package="example-robot-data", file=PANDA_FILE))
+    jsonschema.validate(doc, schema)
+    doc["plant"]["urdf"] = {"package": "example-robot-data"}
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(doc, schema)

@@ -130,6 +130,27 @@ def test_model_file_spec_on_workers_and_read_back(cluster, tmp_path):
     assert np.array_equal(tr.signal("ee_y"), tr.signal("py"))     # a plant signal, rebuilt from the URDF
 
 
+def test_models_dir_reaches_the_workers_and_leaves_them(cluster, tmp_path):
+    """--models-dir on Dask workers: they rebuild the study from the spec, whose URDF lies
+    outside the spec's directory; the worker plugin is removed from the cluster afterwards."""
+    pytest.importorskip("adam")
+    from test_model_specs import TWO_SPEC, TWO_URDF      # a two-joint arm: quick to rebuild
+    (tmp_path / "robots").mkdir()
+    (tmp_path / "spec").mkdir()
+    (tmp_path / "robots" / "two.urdf").write_text(TWO_URDF)
+    spec = tmp_path / "spec" / "two.yaml"
+    spec.write_text(TWO_SPEC.format(path=tmp_path / "robots" / "two.urdf"))
+    args = ["run", str(spec), "--quiet", "--models-dir", str(tmp_path / "robots"),
+            "--set", "noise={sigma: 0.1, rollouts: 3}"]
+    assert main(args + ["--out", str(tmp_path / "serial")]) == 0
+    assert main(args + ["--out", str(tmp_path / "dist"), "--scheduler", cluster.client.scheduler.address]) == 0
+    a, b = (hocp.load_run(tmp_path / d) for d in ("serial", "dist"))
+    assert _untimed(a.summary["controllers"]) == _untimed(b.summary["controllers"])
+    assert np.array_equal(a["hier", 0].x, b["hier", 0].x) and b.summary["models_dir"] == str(tmp_path / "robots")
+    from hocp import parallel
+    assert set(cluster.client.run(lambda: parallel._WORKER_MODELS_DIR).values()) == {None}
+
+
 def test_workers_without_dask_says_how_to_install(monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(sys.modules, "distributed", None)       # import distributed -> ImportError
     code = main(["run", str(PROBLEMS / "point_mass.yaml"), "--out", str(tmp_path / "o"), "--workers", "2"])

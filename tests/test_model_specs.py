@@ -281,7 +281,7 @@ def _validate_two(robots, capsys, path, *extra):
     ("../elsewhere/two.urdf", "robots", "resolves outside the spec file's directory"),
     ("{robots}/robots/out.urdf", "robots", "outside the allowed --models-dir"),        # a symlink out of DIR
     ("../robots/out.urdf", "robots", "resolves outside"),
-    ("'~/two.urdf'", "robots", "absolute paths are not allowed"),
+    ("'~/two.urdf'", "robots", "'~' is not expanded"),
     ("{robots}/robots/none.urdf", "robots", "model file not found"),
 ])
 def test_paths_outside_the_spec_need_the_opt_in_and_stay_in_it(robots, capsys, path, opt_in, msg):

@@ -77,8 +77,12 @@ def resolve_model_path(raw, base_dir: str | Path | None, key: str, models_dir: s
         raise SpecError(key, f"expected a file path relative to the spec file, or {{package: NAME, file: PATH}}, "
                         f"found {brief(raw)}")
     allowed = check_models_dir(models_dir)
+    if raw.startswith("~"):
+        raise SpecError(key, f"{raw}: '~' is not expanded in a spec; give the path relative to the spec "
+                        "file's directory, or the absolute path together with --models-dir DIR naming "
+                        "a directory that holds it")
     if _absolute(raw):
-        if raw.startswith("~") or allowed is None:
+        if allowed is None:
             raise SpecError(key, f"{raw}: absolute paths are not allowed; give the path relative to the spec "
                             f"file's directory, or {_OPT_IN}")
         resolved = _resolve(Path(raw), raw, key)
@@ -146,8 +150,9 @@ def package_model_path(raw: dict, key: str) -> Path:
         base = PurePosixPath(file).name
         near = [str(f) for f in files if f.name == base][:5]
         hint = f"; files named {base}: {', '.join(near)}" if near else ""
+        listed = "" if dist.files else " (its installation lists no files)"
         raise SpecError(f"{key}.file", f"{file}: not a file of the installed package {name} "
-                        f"{dist.version}{hint}"[:600])
+                        f"{dist.version}{listed}{hint}"[:600])
     if len(hits) > 1:
         raise SpecError(f"{key}.file", f"{file}: several files of {name} end with this path "
                         f"({', '.join(str(h) for h in hits[:5])}); give a longer path"[:600])

@@ -50,7 +50,7 @@ from .modelfile import (ModelFileError, ModelPlant, captured_output, import_opti
                         signal_prefix)
 
 __all__ = ["from_urdf", "urdf_functions", "UrdfFunctions", "UrdfJoint", "UrdfDescription", "parse_urdf",
-           "held_fixed", "DEFAULT_GRAVITY"]
+           "reduced_urdf", "DEFAULT_GRAVITY"]
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)       # m/s^2, world frame, z up
 _MOVING = ("revolute", "continuous", "prismatic")
@@ -208,7 +208,7 @@ def _actuator_map(actuators, joints: tuple[str, ...], file) -> tuple[list[str], 
     return [str(n) for n in actuators], S
 
 
-def held_fixed(text: str, desc: UrdfDescription, joints: Sequence[str]) -> tuple[str, tuple[str, ...]]:
+def reduced_urdf(text: str, desc: UrdfDescription, joints: Sequence[str]) -> tuple[str, tuple[str, ...]]:
     """The URDF ``text`` as adam gets it, and the moving joints not in ``joints``, held fixed.
 
     Each held joint becomes a fixed joint (its origin: the moving joint at q = 0). Only what
@@ -315,7 +315,7 @@ def _load(path, joints, frame, gravity):
     text = read_model_text(path)
     desc = parse_urdf(text, path)
     joints = _check_names(desc, joints, frame, path)
-    reduced, held = held_fixed(text, desc, joints)
+    reduced, held = reduced_urdf(text, desc, joints)
     lines: list[str] = []
     kd = _kindyn(reduced, joints, _gravity(gravity), path, lines)
     return desc, joints, kd, held, lines

@@ -38,7 +38,7 @@ from . import _interrupt
 from .errors import HocpError, SpecError
 
 __all__ = ["Executor", "SerialExecutor", "DaskExecutor", "UnitError", "open_executor", "cached",
-           "cached_study", "spec_key", "INSTALL_HINT"]
+           "cached_study", "set_worker_models_dir", "spec_key", "INSTALL_HINT"]
 
 INSTALL_HINT = 'pip install "hocp[dask]"'
 #: objects a worker keeps built (studies, setups), least recently used dropped first
@@ -81,11 +81,25 @@ def remember(key: str, obj: Any) -> None:
         _CACHE.popitem(last=False)
 
 
-def cached_study(doc: dict, base_dir: str | None = None):
+#: the ``--models-dir`` opt-in of this worker process (set on Dask workers by
+#: :class:`hocp._dask_plugin.ModelsDir`; None elsewhere): :func:`cached_study`'s default
+_WORKER_MODELS_DIR: str | None = None
+
+
+def set_worker_models_dir(models_dir: str | None) -> None:
+    """Set this process's default ``models_dir`` of :func:`cached_study` (a Dask worker's)."""
+    global _WORKER_MODELS_DIR
+    _WORKER_MODELS_DIR = models_dir
+
+
+def cached_study(doc: dict, base_dir: str | None = None, models_dir: str | None = None):
     """The :class:`~hocp.spec.Study` of a spec document, built once per process (``base_dir``:
-    where its model files are resolved, the spec file's directory)."""
+    where its model files are resolved, the spec file's directory; ``models_dir``: the
+    user's opt-in directory for model files outside it, default this worker's)."""
     from .spec.loader import build_study
-    return cached("study:" + spec_key([doc, base_dir]), lambda: build_study(copy.deepcopy(doc), base_dir))
+    models_dir = _WORKER_MODELS_DIR if models_dir is None else models_dir
+    key = [doc, base_dir] if models_dir is None else [doc, base_dir, models_dir]
+    return cached("study:" + spec_key(key), lambda: build_study(copy.deepcopy(doc), base_dir, models_dir=models_dir))
 
 
 def _failure(exc: BaseException) -> dict:
@@ -176,9 +190,14 @@ class SerialExecutor(Executor):
 
 class DaskExecutor(Executor):
     """Units on a dask.distributed cluster: a LocalCluster of ``workers`` processes (one
-    thread each, loopback only, no dashboard) or the scheduler at ``scheduler``."""
+    thread each, loopback only, no dashboard) or the scheduler at ``scheduler``.
+    ``models_dir``: the ``--models-dir`` opt-in, set on every worker by a worker plugin
+    (removed again at :meth:`close` from a cluster this executor did not start)."""
 
-    def __init__(self, workers: int | None = None, scheduler: str | None = None, *, timeout: float = 30.0):
+    _PLUGIN = "hocp-models-dir"
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None, *, timeout: float = 30.0,
+                 models_dir: str | None = None):
         try:
             import distributed
         except ImportError:
@@ -188,12 +207,14 @@ class DaskExecutor(Executor):
         self.cluster = None
         self.unit_seconds = []
         self._scattered: dict = {}
+        self._plugin = False
         if scheduler is not None:
             try:
                 self.client = distributed.Client(scheduler, timeout=timeout)
             except (OSError, TimeoutError, ValueError) as exc:
                 raise SpecError("--scheduler", f"cannot connect to the Dask scheduler at {scheduler!r}: {exc}") from None
             self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+            self._models_dir(models_dir)
             return
         if workers is None or workers < 1:
             raise SpecError("--workers", f"expected a number of worker processes >= 1, found {workers!r}")
@@ -213,6 +234,15 @@ class DaskExecutor(Executor):
         if _interrupt.requested():
             self.close(timeout=1)
             _interrupt.check()
+        self._models_dir(models_dir)
+
+    def _models_dir(self, models_dir: str | None) -> None:
+        """The ``--models-dir`` opt-in on every worker (now and joining later), which rebuild
+        the study from the spec."""
+        if models_dir is not None:
+            from ._dask_plugin import ModelsDir
+            self.client.register_plugin(ModelsDir(str(models_dir)), name=self._PLUGIN)
+            self._plugin = True
 
     def map(self, fn, items, *, context=None, names=None, progress=None, weights=None,
             on_result=None) -> list:
@@ -257,6 +287,9 @@ class DaskExecutor(Executor):
         self._scattered.clear()
         kw = {} if timeout is None else {"timeout": timeout}
         try:
+            if self._plugin and self.cluster is None:      # someone else's cluster: leave it as found
+                self._plugin = False
+                self.client.unregister_worker_plugin(self._PLUGIN)
             self.client.close(**kw)
         except Exception:  # noqa: BLE001 - closing after an interrupt: the cluster goes next
             if timeout is None:
@@ -275,11 +308,14 @@ class DaskExecutor(Executor):
 
 
 @contextmanager
-def open_executor(workers: int | None = None, scheduler: str | None = None) -> Iterator[Executor]:
-    """The executor the CLI options ask for (serial without either); closed on exit."""
+def open_executor(workers: int | None = None, scheduler: str | None = None, *,
+                  models_dir: str | None = None) -> Iterator[Executor]:
+    """The executor the CLI options ask for (serial without either); closed on exit.
+    ``models_dir``: the ``--models-dir`` opt-in, passed on to Dask workers."""
     if workers is not None and scheduler is not None:
         raise SpecError("--scheduler", "give either --workers N (a local cluster) or --scheduler ADDRESS, not both")
-    ex: Executor = SerialExecutor() if workers is None and scheduler is None else DaskExecutor(workers, scheduler)
+    ex: Executor = (SerialExecutor() if workers is None and scheduler is None
+                    else DaskExecutor(workers, scheduler, models_dir=models_dir))
     try:
         yield ex
     except BaseException as exc:

@@ -44,6 +44,7 @@ PR2_RIGHT = ["r_shoulder_pan_joint", "r_shoulder_lift_joint", "r_upper_arm_roll_
              "r_forearm_roll_joint", "r_wrist_flex_joint", "r_wrist_roll_joint"]
 BAXTER_RIGHT = ["right_s0", "right_s1", "right_e0", "right_e1", "right_w0", "right_w1", "right_w2"]
 ALLEGRO = [f"joint_{i}.0" for i in range(16)]
+BRAVO = [f"joint{i}" for i in range(1, 7)]
 
 #: the fixed-base manipulators: (state joints, hand frame); every other moving joint (fingers,
 #: grippers, a mobile base's wheels and torso, the other arm, the head) is held fixed at 0
@@ -83,11 +84,21 @@ ARMS = {
     "tiago_description/robots/tiago_dual.urdf": (TIAGO_LEFT, "arm_left_tool_link"),
     "tiago_pro_description/robots/tiago_pro.urdf": (TIAGO_LEFT, "arm_left_tool_link"),
     "pr2_description/urdf/pr2.urdf": (PR2_RIGHT, "r_gripper_tool_frame"),
+    # example-robot-data 5 (the version crocoddyl 3.2 pins): the Reach Bravo 7 arm, alone and on
+    # two underwater vehicles (their hulls held fixed)
+    "bravo7_description/urdf/bravo7_no_ee.urdf": (BRAVO, "contact_point"),
+    "bravo7_description/urdf/bravo7_gripper.urdf": (BRAVO, "grasping_poing"),    # sic
+    "falcon_description/urdf/falcon_bravo7_no_ee.urdf": (BRAVO, "contact_point"),
+    "falcon_description/urdf/falcon_bravo7_gripper.urdf": (BRAVO, "grasping_poing"),
+    "bluevolta_description/urdf/bluevolta_bravo7_no_ee.urdf": (BRAVO, "contact_point"),
+    "bluevolta_description/urdf/bluevolta_bravo7_gripper.urdf": (BRAVO, "grasping_poing"),
 }
 _LEGGED = "a floating-base legged robot; from_urdf builds fixed-base plants (its base would be bolted to the world)"
 _HUMANOID = "a floating-base humanoid; from_urdf builds fixed-base plants (its pelvis would be bolted to the world)"
 _AERIAL = "a floating-base aerial robot; from_urdf builds fixed-base plants"
+_VEHICLE = "an underwater vehicle without an arm (a floating base); from_urdf builds fixed-base plants"
 SKIPPED = {
+    **dict.fromkeys(["falcon_description/urdf/falcon.urdf", "bluevolta_description/urdf/bluevolta.urdf"], _VEHICLE),
     **dict.fromkeys(["a1_description/urdf/a1.urdf", "anymal_b_simple_description/robots/anymal.urdf",
                      "anymal_b_simple_description/robots/anymal-kinova.urdf", "anymal_c_simple_description/urdf/anymal.urdf",
                      "b1_description/urdf/b1.urdf", "b1_description/urdf/b1-z1.urdf", "bolt_description/robots/bolt.urdf",

@@ -205,8 +205,9 @@ def test_compiled_backward_pass_equals_numpy():
     D = _random_derivatives(rng)
     cb = CompiledBackward(5, 3, 2, 7, FastFunction)
     ub = rng.uniform(0, 1, (7, 3))
-    for mu, sig, u in ((0.0, 0.0, None), (0.1, 0.7, None), (0.0, 0.7, ub)):
-        a, b = backward_pass(D, mu, sig, u), cb(D, mu, sig, u)
+    hg = (rng.uniform(0, 1, (7, 3)), rng.normal(0, 1, (7, 3)))     # the clipped-noise form (h, g)
+    for mu, sig, u, nz in ((0.0, 0.0, None, None), (0.1, 0.7, None, None), (0.0, 0.7, ub, None), (0.0, 0.0, None, hg)):
+        a, b = backward_pass(D, mu, sig, u, noise=nz), cb(D, mu, sig, u, noise=nz)
         for x, y in zip(a[:2], b[:2]):
             np.testing.assert_allclose(x, y, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(a[2], b[2], rtol=1e-10)

@@ -73,12 +73,12 @@ def backward_pass(D: dict, mu: float, noise_sigma: float = 0.0, u_bar: np.ndarra
         Qx, Qv = D["lx"][t] + AT[t] @ Vx, D["lv"][t] + BT[t] @ Vx
         Qxx, Qvx = D["lxx"][t] + AT[t] @ VA, D["lvx"][t] + BT[t] @ VA
         Qvv = D["lvv"][t] + BV @ B
+        c = np.einsum("ij,ik,kj->j", D["Fu"][t], Vxx, D["Fu"][t])
+        if noise is not None:
+            c = np.maximum(c, 0.0)
+        diags[t] = c
         if noisy:
-            Fu, Sv, Sx = D["Fu"][t], D["Sv"][t], D["Sx"][t]
-            c = np.einsum("ij,ik,kj->j", Fu, Vxx, Fu)
-            if noise is not None:
-                c = np.maximum(c, 0.0)
-            diags[t] = c
+            Sv, Sx = D["Sv"][t], D["Sx"][t]
             dh, dg = c * h_all[t], c * g_all[t]
             SvD, SxD = Sv.T * dh, Sx.T * dh
             Qvv, Qvx, Qxx = Qvv + SvD @ Sv, Qvx + SvD @ Sx, Qxx + SxD @ Sx

@@ -27,10 +27,10 @@ from .spec.loader import ControllerSpec, Study, noise_aware_sigma
 
 __all__ = ["run_study", "StudyResult", "FAILED_STATUSES", "OK_STATUSES"]
 
-#: statuses that mark the run failed (exit code 3); the last five come from the checks every
+#: statuses that mark the run failed (exit code 3); the last six come from the checks every
 #: entry passes (:func:`_verdict`), whatever the solver said
 FAILED_STATUSES = ("infeasible", "max-iterations", "error", "diverged", "non_finite",
-                   "indefinite_cost", "unreached")
+                   "indefinite_cost", "unreached", "limits_exceeded")
 
 
 @dataclass
@@ -318,7 +318,8 @@ def _verdict(entry: dict, det: Rollouts, problem: Problem, main_problem: Problem
     """The checks every entry passes, whatever its solver said (docs/outputs.md, "status"):
     a diverged or non-finite deterministic rollout (states, controls, outputs, costs; by
     :data:`~hocp.simulate.BLOWUP`), R(x) not positive definite along it (a negative control
-    cost), a final error no smaller than the initial one. The first that applies sets
+    cost), an output that misses its target at the end (:func:`_unreached`), a state or
+    control beyond the plant's limits (:func:`_limits_exceeded`). The first that applies sets
     ``status`` and prefixes ``message``; a non-finite number in the entry never keeps an
     ok status."""
     verdict = None
@@ -335,6 +336,8 @@ def _verdict(entry: dict, det: Rollouts, problem: Problem, main_problem: Problem
             verdict = ("non_finite", f"{label!r}: {', '.join(bad)} not finite")
     if verdict is None:
         verdict = _unreached(entry, det, main_problem, y_target, label)
+    if verdict is None:
+        verdict = _limits_exceeded(det, problem, label)
     if entry["cost_total"] is not None and np.isfinite(entry["cost_total"]) and entry["cost_total"] < 0:
         warnings.append(f"the total cost {entry['cost_total']:.6g} is negative (q or the terminal cost take "
                         "negative values); gaps to the optimum are not meaningful ratios")
@@ -381,34 +384,79 @@ def _indefinite_R(det: Rollouts, problem: Problem, label: str):
                                f"cost is unbounded below there (cost_control = {det.cost_control[0]:.6g})")
 
 
-#: ``unreached``: an output's final error is at least this fraction of its initial one ...
-UNREACHED_RATIO = 0.999
-#: ... for an output whose initial error is at least this share of the largest one
-UNREACHED_SHARE = 0.1
+#: ``unreached``: an output ends farther from its target than this share of its scale (the
+#: largest distance from the target along the deterministic rollout, the start included) ...
+UNREACHED_RTOL = 0.05
+#: ... and than this absolute floor (relative to 1 + |target|): an output that never moves off
+#: its target is reached
+UNREACHED_ATOL = 1e-6
 
 
 def _unreached(entry: dict, det: Rollouts, main_problem: Problem, y_target, label: str):
-    """An output that did not move toward its target at all (the controls cannot reach it):
-    per output of the main task, |y_i(T) - y*_i| >= UNREACHED_RATIO |y_i(0) - y*_i| for an
-    output that started off its target by at least UNREACHED_SHARE of the largest initial
-    error (one unreachable output among reachable ones counts)."""
-    if y_target is None or not np.isfinite(det.x[0, [0, -1]]).all():
+    """Outputs that miss their target at the end, judged on the final error whatever the start:
+    per output of the main task, |y_i(T) - y*_i| > UNREACHED_RTOL s_i (and > UNREACHED_ATOL
+    (1 + |y*_i|)), s_i = max_t |y_i(t) - y*_i| along the deterministic rollout. An output that
+    starts on its target and is driven off it (s_i from the motion) counts too."""
+    if y_target is None or not np.isfinite(det.x[0]).all():
         return None
     h, p = main_problem.task.h, main_problem.p
-    y0 = np.array(h(det.x[0, 0], p), float).ravel()
-    yN = np.array(h(det.x[0, -1], p), float).ravel()
+    N1 = det.x.shape[1]
+    Y = np.array(h.map(N1)(det.x[0].T, np.repeat(p.reshape(-1, 1), N1, axis=1)), float).T
     yt = np.asarray(y_target, float).ravel()
-    e0, eN = np.abs(y0 - yt), np.abs(yN - yt)
-    # outputs that start off their target by a real part of the task's initial error (not
-    # those that start on it to within round-off or a few mm, whatever the final accuracy)
-    off = (e0 > 1e-9 * (1.0 + np.abs(yt))) & (e0 >= UNREACHED_SHARE * e0.max())
-    bad = off & (eN >= UNREACHED_RATIO * e0)
+    dev = np.abs(Y - yt)
+    scale, eN = dev.max(axis=0), dev[-1]
+    bad = (eN > UNREACHED_RTOL * scale) & (eN > UNREACHED_ATOL * (1.0 + np.abs(yt)))
     if not bad.any():
         return None
     names = main_problem.task.outputs
-    which = ", ".join(f"{names[i]}: final error {eN[i]:.6g} >= initial {e0[i]:.6g}" for i in np.nonzero(bad)[0])
-    return ("unreached", f"{label!r}: the output did not move toward its target ({which}); "
-                         "can the controls reach the output?")
+    which = ", ".join(f"{names[i]}: final error {eN[i]:.4g} (target {yt[i]:.4g}; its largest error "
+                      f"{scale[i]:.4g}{', at the start' if dev[0, i] >= scale[i] else ''})" for i in np.nonzero(bad)[0])
+    moved = (eN < 0.999 * dev[0]) | (dev[0] <= UNREACHED_ATOL * (1.0 + np.abs(yt)))
+    hint = ("it did not move toward its target: can the controls reach the output?" if not moved[bad].all()
+            else f"more than {UNREACHED_RTOL:.0%} of its largest error is left at the end")
+    return ("unreached", f"{label!r}: the output misses its target ({which}); {hint}")
+
+
+#: ``limits_exceeded``: a state or control beyond the plant's limit by more than this share of
+#: the limit's magnitude (and 1e-9 absolute)
+LIMIT_RTOL = 1e-3
+
+
+def plant_limits(plant) -> dict:
+    """{"x": (lb, ub), "u": (lb, ub)} of a plant: its control bounds and, where it has them
+    (a URDF or bioMod plant: joint ranges and velocity limits), its state limits."""
+    out = {"u": (plant.u_lb, plant.u_ub)}
+    if getattr(plant, "x_lb", None) is not None and getattr(plant, "x_ub", None) is not None:
+        out["x"] = (np.asarray(plant.x_lb, float), np.asarray(plant.x_ub, float))
+    return out
+
+
+def _limits_exceeded(det: Rollouts, problem: Problem, label: str):
+    """States (joint ranges, velocity limits) and commanded or applied controls (effort)
+    beyond the plant's limits by more than LIMIT_RTOL of the limit along the deterministic
+    rollout: the worst of each signal named, with the step and the limit."""
+    lim = plant_limits(problem.plant)
+    found = []
+    for kind, arrs, names in (("x", (det.x[0],), det.state_names), ("u", (det.u[0], det.u_applied[0]), det.control_names)):
+        if kind not in lim:
+            continue
+        lb, ub = lim[kind]
+        for arr in arrs:
+            with np.errstate(invalid="ignore"):
+                tol = LIMIT_RTOL * np.maximum(np.abs(np.where(np.isfinite(lb), lb, 0)),
+                                              np.abs(np.where(np.isfinite(ub), ub, 0))) + 1e-9
+                over = np.maximum(arr - ub, 0) + np.maximum(lb - arr, 0)
+                bad = over > tol
+            for i in np.nonzero(bad.any(axis=0))[0]:
+                k = int(np.argmax(over[:, i]))
+                lim_i = ub[i] if arr[k, i] > ub[i] else lb[i]
+                text = f"{names[i]} = {arr[k, i]:.4g} at step {k} (limit {lim_i:.4g}, {abs(arr[k, i] / lim_i) if lim_i else np.inf:.3g}x)"
+                if text not in found:
+                    found.append(text)
+    if not found:
+        return None
+    return ("limits_exceeded", f"{label!r}: beyond the plant's limits: {'; '.join(found[:6])}"
+                               + (f" and {len(found) - 6} more" if len(found) > 6 else ""))
 
 
 def _H_function(problem: Problem):
@@ -558,8 +606,8 @@ def _map_targets(ex, doc, ci, spec, study, done_all, fitted, progress, save=Fals
     return ex.map(_controller_unit, items, context=doc, names=names, progress=progress)
 
 
-_SEVERITY = ("optimal", "optimal_inaccurate", "inaccurate", "max-iterations", "infeasible", "unreached",
-             "indefinite_cost", "non_finite", "diverged", "error")
+_SEVERITY = ("optimal", "optimal_inaccurate", "inaccurate", "max-iterations", "infeasible", "limits_exceeded",
+             "unreached", "indefinite_cost", "non_finite", "diverged", "error")
 
 
 def _mean_entries(per_target: list[dict]) -> dict:

@@ -482,3 +482,61 @@ def test_cli_subprocess_diverged_run_exits_3(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["controllers"]["hier"]["status"] == "diverged"
     assert_truthful(s)
+
+
+# -- physics checks: the target at the end, the plant's limits (issue 20) -------------------------
+
+def test_an_output_driven_off_a_target_it_started_on_is_unreached():
+    """The target is the start: a controller that drives the output away and leaves it there
+    has not reached it, whatever the initial error was (zero)."""
+    doc = spec(x0=[1.0, 0.0], controllers=[{"type": "state_lq", "label": "away", "x_target": [2.0, 0.0]}])
+    e = run(doc).summary["controllers"]["away"]
+    assert e["status"] == "unreached" and e["failed"], e
+    assert "pos: final error" in e["message"] and "'away'" in e["message"]
+
+
+def test_a_reach_that_stops_halfway_is_unreached_and_an_accurate_one_is_not():
+    half = run(spec(cost_R=50.0, controllers=[{"type": "optimal", "label": "optimal"}])).summary["controllers"]
+    assert half["optimal"]["status"] == "unreached", half["optimal"]
+    assert "of its largest error is left at the end" in half["optimal"]["message"]
+    full = run(spec(controllers=[{"type": "optimal", "label": "optimal"}])).summary["controllers"]
+    assert full["optimal"]["status"] == "optimal" and full["optimal"]["final_error"] < 0.05
+
+
+TWO_LINK = """<?xml version="1.0"?>
+<robot name="two">
+  <link name="base"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="50" velocity="1.0"/></joint>
+  <link name="l1"><inertial><origin xyz="0.25 0 0"/><mass value="1"/>
+    <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.02" iyz="0" izz="0.02"/></inertial></link>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0.5 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="50" velocity="1.0"/></joint>
+  <link name="l2"><inertial><origin xyz="0.25 0 0"/><mass value="1"/>
+    <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.02" iyz="0" izz="0.02"/></inertial></link>
+  <joint name="hand_fixed" type="fixed"><parent link="l2"/><child link="hand"/><origin xyz="0.5 0 0"/></joint>
+  <link name="hand"/>
+</robot>
+"""
+
+
+def test_a_controller_beyond_the_urdf_velocity_limits_is_limits_exceeded(tmp_path):
+    """A fast reach (0.3 m in 0.3 s) with 1 rad/s joint velocity limits: the hierarchy (which
+    knows only the torque bounds) exceeds them and says which joint, by how much; the optimum
+    (bounded by the URDF's limits) does not."""
+    (tmp_path / "two.urdf").write_text(TWO_LINK)
+    doc = {"name": "fast", "plant": {"urdf": "two.urdf", "joints": ["j1", "j2"], "frame": "hand", "gravity": [0, 0, 0]},
+           "parameters": {"tx": 0.6, "ty": 0.55},
+           "task": {"h": {"px": "hand_x", "py": "hand_y", "vx": "hand_vx", "vy": "hand_vy"},
+                    "target": ["tx", "ty", 0, 0], "model": "point_mass"},
+           "cost": {"terminal": "100 * ((px - tx)**2 + (py - ty)**2) + vx**2 + vy**2", "R": 1e-3},
+           "horizon": {"steps": 30, "dt": 0.01}, "x0": [0.4, 1.2, 0, 0],
+           "controllers": [{"type": "hierarchical", "label": "hier"},
+                           {"type": "optimal", "label": "optimal"}],
+           "outputs": {"figures": False}}
+    res = run_study(build_study(doc, tmp_path))
+    e = res.summary["controllers"]
+    assert e["hier"]["status"] == "limits_exceeded" and e["hier"]["failed"], e["hier"]
+    assert "beyond the plant's limits: dq_j" in e["hier"]["message"] and "limit -1" in e["hier"]["message"]
+    assert e["optimal"]["status"] != "limits_exceeded", e["optimal"]
+    assert np.abs(res.rollouts[0]["optimal"].x[0][:, 2:]).max() <= 1.0 + 1e-6

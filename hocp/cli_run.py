@@ -51,11 +51,12 @@ def apply_codegen(study, workers) -> str:
         typ, opts = study.paper_study
         study.paper_study = (typ, {**opts, "_codegen": True})
         return "" if typ == "fig6_arm_reaching" else f"--codegen: study {typ} has no compiled path; using the CasADi VM"
-    hits = [c for c in study.controllers if c.options.get("design") == "trajopt"]
+    from .spec.loader import optimises_v
+    hits = [c for c in study.controllers if c.type == "hierarchical" and optimises_v(c.options)]
     for c in hits:
         c.options["trajopt"] = {**(c.options.get("trajopt") or {}), "codegen": True}
     if not hits:
-        return "--codegen: no controller with design: trajopt; nothing to compile"
+        return "--codegen: no controller with design: trajopt or auto; nothing to compile"
     if workers is not None:
         return "--codegen: applies in this process only; the Dask workers use the CasADi VM"
     return ""

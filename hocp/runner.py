@@ -23,7 +23,7 @@ from .optimal.search import DEFAULT_STARTS
 from .parallel import SerialExecutor
 from .progress import as_progress
 from .simulate import Rollouts, describe_state, simulate
-from .spec.loader import ControllerSpec, Study, noise_aware_sigma
+from .spec.loader import ControllerSpec, Study, design_of, noise_aware_sigma, optimises_v
 
 __all__ = ["run_study", "StudyResult", "FAILED_STATUSES", "OK_STATUSES"]
 
@@ -65,13 +65,12 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
     o = spec.options
     if spec.type == "hierarchical":
         model, R_v = (fitted[0], o.get("R_v", fitted[1].R_v)) if fitted else (o.get("_model", study.models[0]), o.get("R_v"))
+        if design_of(o) == "auto":
+            return _design_auto(spec, problem, study, model, R_v, t0)
         ll = LowLevelController(problem, model, **dict(o.get("_lowlevel", {})))
-        if o.get("design", "lq") == "trajopt":
+        if design_of(o) == "trajopt":
             from .highlevel.trajopt import design_trajopt
-            tro = dict(o.get("trajopt") or {})
-            tune = tro.pop("tune_gains", True)
-            if "starts" in tro:
-                tro["starts"] = None if tro["starts"] == "none" else tro["starts"]
+            tro, tune = _trajopt_options(o)
             # the gains under the spec's noise: training draws apart from the evaluation's (a
             # seed sequence [noise.seed, TRAINING_STREAM] instead of the integer seeds)
             ctrl = design_trajopt(ll, label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise),
@@ -92,6 +91,38 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
                                label=spec.label)
         return Designed(ctrl, "optimal", "", time.perf_counter() - t0)
     return _design_optimal(spec, problem, study, done, t0, ti)
+
+
+def _trajopt_options(o: dict) -> tuple[dict, bool]:
+    """(HighLevelTrajOpt options, tune_gains) of a spec's ``trajopt:`` section."""
+    tro = dict(o.get("trajopt") or {})
+    tune = tro.pop("tune_gains", True)
+    if "starts" in tro:
+        tro["starts"] = None if tro["starts"] == "none" else tro["starts"]
+    return tro, tune
+
+
+def _design_auto(spec: ControllerSpec, problem: Problem, study: Study, model, R_v, t0: float) -> Designed:
+    """``design: auto`` (:func:`hocp.highlevel.auto.design_auto`): the best of the reduced LQ,
+    trajopt and its null-space refinement; the entry's ``design`` says which and keeps the
+    plain design's cost and null-space share beside it."""
+    from .highlevel.auto import design_auto
+    o = spec.options
+    tro, tune = _trajopt_options(o)
+    ctrl, rec = design_auto(problem, model, dict(o.get("_lowlevel", {})), label=spec.label, R_v=R_v,
+                            noise_sigma=noise_aware_sigma(o, study.noise),
+                            tune_sigma=study.noise["sigma"] if tune else 0.0,
+                            tune_rng=[study.noise["seed"], TRAINING_STREAM], **tro)
+    costs = ", ".join(f"{k} {v:.6g}" for k, v in rec["candidates"].items())
+    res = getattr(ctrl, "trajopt", None)
+    status = res.status if res is not None else "optimal"
+    msg = _join(res.message if res is not None else "", f"design auto: {rec['design']} (of {costs})",
+                f"model: {model.name}")
+    if hasattr(ctrl, "gain_tuning"):
+        means = ctrl.gain_tuning["training_mean_cost"]
+        msg += (f"; feedback gains chosen on {TRAINING_ROLLOUTS} training rollouts under the noise: "
+                f"{ctrl.gain_tuning['chosen']} ({', '.join(f'{k} {v:.3g}' for k, v in means.items())})")
+    return Designed(ctrl, status, msg, time.perf_counter() - t0, record={"design": rec})
 
 
 #: the seed stream of the hierarchy's training rollouts (hocp.highlevel.trajopt.tuned_policy)
@@ -231,7 +262,7 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
     entry.update(designed.record)
     warnings: list[str] = []
     _lowlevel_counts(entry, det, warnings)
-    if spec.options.get("design") == "trajopt" or spec.type == "optimal":
+    if (spec.type == "hierarchical" and optimises_v(spec.options)) or spec.type == "optimal":
         entry["gains_noise_sigma"] = noise_aware_sigma(spec.options, study.noise, default=spec.type == "optimal")
     if fitted is not None:
         entry["fit"] = fitted[1].as_dict()

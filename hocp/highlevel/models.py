@@ -59,6 +59,21 @@ class HighLevelModel:
         G = ca.SX.eye(n) if G is None else G
         return cls(task, ca.SX.zeros(n, 1), G, implicit=True, name="implicit")
 
+    @classmethod
+    def automatic(cls, task: Task, dt: float, x_ref, p=None) -> "HighLevelModel":
+        """The model the low level can realise when the spec names none: the implicit model
+        (eq. 37) with one command per output that is not the derivative of another one (for
+        y = [p; pd]: G = [0; I], v the hand acceleration, the position rows implied, eq. 52);
+        G = I where no output is implied. ``name`` says which outputs the commands act on."""
+        from ..derive import Derivation
+        implied = Derivation(task, dt, x_ref=np.asarray(x_ref, float), p_ref=p).implied_outputs(x_ref, p)
+        kept = [i for i in range(task.n_y) if i not in implied]
+        G = ca.SX(np.eye(task.n_y)[:, kept])
+        model = cls.implicit_model(task, G)
+        model.name = (f"implicit (automatic: v on {', '.join(task.outputs[i] for i in kept)})" if implied
+                      else "implicit (automatic: G = I)")
+        return model
+
     def linearization(self, y0, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """F, f0, G with f(y) ~ F y + f0 and G(y) ~ G at y0 (exact for a linear model)."""
         y = self.task.y

@@ -95,6 +95,9 @@ TRAINING_ROLLOUTS, GAIN_CANDIDATES = 20, ("trajopt", "lq", "none")
 __all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
            "CONTINUATION"]
 
+#: an accepted step shorter than this raises mu instead of lowering it (HighLevelTrajOpt._stage)
+SHORT_STEP = 0.1
+
 #: the default continuation schedule on plants with activation states (module docstring)
 CONTINUATION = (1000.0, 300.0, 100.0, 30.0, 10.0, 3.0, 1.0)
 
@@ -402,12 +405,17 @@ class HighLevelTrajOpt:
                     return tr, D, bw, mu, "inaccurate", ("no step decreased the cost with mu up to mu_max"
                                                          + (f"; the last failed trial: {why}" if why else "")), it
                 continue
-            small = small + 1 if (tr.J - new.J) <= ftol * scale else 0
+            # a step accepted only at alpha < SHORT_STEP means the quadratic model is poor at
+            # this mu: raise it (and such a step says nothing about convergence), otherwise
+            # the iteration crawls at alpha ~1e-3 (null-space refinements of 4-5 link arms)
+            short = alpha < SHORT_STEP
+            small = small if short else (small + 1 if (tr.J - new.J) <= ftol * scale else 0)
             tr, it = new, it + 1
             if s == 1.0:
                 history.append(tr.J)
             D = D_new
-            mu, alpha0 = self._lower_mu(mu, D), min(1.0, 4.0 * alpha)
+            mu = self._raise_mu(mu, D) if short else self._lower_mu(mu, D)
+            alpha0 = min(1.0, 4.0 * alpha)
             if small >= 2:
                 bw, mu = self._backward_regularized(D, mu)
                 return tr, D, bw, mu, "optimal", (f"cost decrease below ftol = {ftol:g} twice "

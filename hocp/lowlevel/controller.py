@@ -99,11 +99,13 @@ class LowLevelController:
     def __init__(self, problem: Problem, model: HighLevelModel, *, form: str | None = None,
                  predictive: str = "auto", lambda1: float | None = None,
                  lambda2: float | None = None, clarabel: dict | None = None, x_ref=None,
-                 recruitment: float | str | None = "auto"):
+                 recruitment: float | str | None = "auto", nullspace: bool = False):
         plant, task = problem.plant, problem.task
         if model.task is not task:
             raise DimensionError("high-level model was declared on a different task")
         form = form or ("qp" if plant.bounded else "explicit")
+        if nullspace and form == "explicit":
+            form = "potential"          # the null-space commands act through d (eq. 13-14)
         if form not in FORMS:
             raise ValueError(f"low-level form: expected one of {FORMS}, got {form!r}")
         self.problem, self.model, self.form = problem, model, form
@@ -112,7 +114,7 @@ class LowLevelController:
         self.settings = {"form": form, "predictive": predictive, "lambda1": lambda1,
                          "lambda2": lambda2, "clarabel": dict(clarabel or {}),
                          "x_ref": None if x_ref is None else np.asarray(x_ref, float).tolist(),
-                         "recruitment": recruitment}
+                         "recruitment": recruitment, "nullspace": bool(nullspace)}
         self.lb, self.ub = plant.u_lb, plant.u_ub
         self._bounded = plant.bounded
         self._no_active = np.zeros(plant.n_u, dtype=bool)
@@ -124,7 +126,8 @@ class LowLevelController:
         self.rows = self._kept_rows(x_ref)
         self.report = self.derivation.compatibility(x_ref, self.p, predictive, rows=self.rows)
         self.recruitment, self.activations = self._recruitment(recruitment, x_ref)
-        if form == "potential" and task.g_expr is None and not self.activations:
+        self.N0 = self._null_basis(x_ref) if nullspace else np.zeros((plant.n_u, 0))
+        if form == "potential" and task.g_expr is None and not self.activations and not nullspace:
             raise DimensionError("low-level form 'potential' needs a task potential g(x)")
         self.terms = self._build_terms(problem.cost, self.report.predictive)
         self._terms_fast = FastFunction(self.terms)
@@ -149,6 +152,16 @@ class LowLevelController:
             if model.implicit or ca.is_equal(ca.simplify(model.f_expr[i] - task.y[j]), ca.SX(0), 2):
                 drop.append(i)
         return tuple(i for i in range(task.n_y) if i not in drop)
+
+    def _null_basis(self, x_ref) -> np.ndarray:
+        """N0: an orthonormal basis (n_u, n_w) of the null space of the kept rows of X = H B
+        (or H B~) at ``x_ref``: the directions of the null-space commands w."""
+        from scipy.linalg import null_space
+        d_ = self.derivation
+        X = d_.HB_tilde_expr if self.report.predictive else d_.HB_expr
+        sym = self.problem.plant.sym
+        Xr = np.array(ca.Function("X_ref", [sym.x, sym.p], [X[list(self.rows), :]])(x_ref, self.p), float)
+        return null_space(Xr)
 
     def _recruitment(self, a_min, x_ref) -> tuple[float | None, tuple]:
         if a_min is None or (isinstance(a_min, str) and a_min == "auto") or a_min == 0:
@@ -181,7 +194,9 @@ class LowLevelController:
         d_, task, model = self.derivation, self.problem.task, self.model
         sym = task.plant.sym
         x, p = sym.x, sym.p
-        v = ca.SX.sym("v", model.n_v)
+        n_w = self.N0.shape[1]
+        vw = ca.SX.sym("v", model.n_v + n_w)
+        v, w = vw[:model.n_v], vw[model.n_v:]
         X = d_.HB_tilde_expr if predictive else d_.HB_expr
         Ha = d_.Ha_tilde_expr if predictive else d_.Ha_expr
         Bn = d_.B_tilde_expr if predictive else task.plant.B_expr
@@ -189,6 +204,9 @@ class LowLevelController:
         c = ca.mtimes(G, v) if model.implicit else f + ca.mtimes(G, v) - Ha
         g = self._potential()
         d = ca.mtimes(Bn.T, ca.gradient(g, x)) if g is not None else ca.SX.zeros(sym.n_u, 1)
+        if n_w:     # null-space commands: d - R N0 w, so that at x_ref u gains N0 w (eq. 13)
+            d = d - ca.mtimes(cost.R_expr, ca.mtimes(ca.DM(self.N0), w))
+        v = vw
         rows = list(self.rows)
         return ca.Function("lowlevel_terms", [x, v, p], [X[rows, :], c[rows], cost.R_expr, d,
                                                         task.h_expr, Ha],
@@ -208,7 +226,13 @@ class LowLevelController:
 
     @property
     def n_v(self) -> int:
-        return self.model.n_v
+        """Entries of the command: the model's v and, with ``nullspace``, the null-space w."""
+        return self.model.n_v + self.N0.shape[1]
+
+    @property
+    def n_w(self) -> int:
+        """Null-space commands (``nullspace=True``): n_u minus the rank of X at x_ref."""
+        return self.N0.shape[1]
 
     @property
     def n_rows(self) -> int:

@@ -212,16 +212,30 @@ def _controllers(v, plant: Plant | None = None) -> list[ControllerSpec]:
     return out
 
 
+#: the designs of a hierarchical controller; unnamed, ``auto`` (hocp.highlevel.auto)
+DESIGNS, DEFAULT_DESIGN = ("auto", "lq", "trajopt"), "auto"
+
+
+def design_of(options: dict) -> str:
+    """The design of a hierarchical controller's options (``auto`` when none is named)."""
+    return options.get("design", DEFAULT_DESIGN)
+
+
+def optimises_v(options: dict) -> bool:
+    """Whether a hierarchical design optimises v through the augmented plant (trajopt, auto)."""
+    return design_of(options) in ("trajopt", "auto")
+
+
 def _check_hierarchical(c: dict, path: str, labels: set) -> None:
-    design = c.get("design", "lq")
-    if not isinstance(design, str) or design not in ("lq", "trajopt"):
-        raise SpecError(f"{path}.design", f"expected lq or trajopt, found {brief(design)}")
+    design = design_of(c)
+    if not isinstance(design, str) or design not in DESIGNS:
+        raise SpecError(f"{path}.design", f"expected auto, lq or trajopt, found {brief(design)}")
     tro = c.get("trajopt")
     if tro is not None:
         _need(tro, dict, f"{path}.trajopt", "trajectory-optimisation options")
         _keys(tro, set(TRAJOPT_KEYS) | set(TRAJOPT_WORDS), f"{path}.trajopt")
-        if design != "trajopt":
-            raise SpecError(f"{path}.trajopt", "trajopt options need design: trajopt")
+        if design == "lq":
+            raise SpecError(f"{path}.trajopt", "trajopt options need design: trajopt or auto")
         for k, allowed in TRAJOPT_WORDS.items():
             if k in tro and not any(tro[k] is a or (isinstance(a, str) and tro[k] == a) for a in allowed):
                 raise SpecError(f"{path}.trajopt.{k}", f"expected one of {', '.join(map(str, allowed))}, "
@@ -240,8 +254,8 @@ def _check_hierarchical(c: dict, path: str, labels: set) -> None:
                             f"need mu0 < mu_max (the regularisation's start below its cap), found mu0 = {mu0:g}, "
                             f"mu_max = {mu_max:g}")
     _check_noise_aware(c, path)
-    if c.get("noise_aware", False) is not False and design != "trajopt":
-        raise SpecError(f"{path}.noise_aware", "noise-aware gains need design: trajopt (the reduced LQ "
+    if c.get("noise_aware", False) is not False and design == "lq":
+        raise SpecError(f"{path}.noise_aware", "noise-aware gains need design: trajopt or auto (the reduced LQ "
                         "of design: lq has no model of the plant's noise)")
     for where in (c.get("model"), (c.get("task") or {}).get("model") if isinstance(c.get("task"), dict) else None):
         if isinstance(where, dict) and "fitted" in where:
@@ -544,7 +558,7 @@ def build_study(doc: dict, base_dir: str | Path | None = None, *, models_dir: st
         yt = (np.array(ca.Function("yt", [plant.sym.p], [ca.vertcat(*target)])(p), float).ravel()
               if target is not None else None)
         y_targets.append(yt)
-    models = [_build_model(model_spec, task, "task.model")]
+    models = [_build_model(model_spec, task, "task.model", problems[0])]
     for c in controllers:
         if c.type == "hierarchical":
             _hierarchical_variant(c, doc, plant, task, problems, model_spec, lowlevel)
@@ -565,7 +579,7 @@ def _check_work(doc: dict, plant: Plant, task: Task, steps: int, controllers: li
     # candidate of its gains (hocp.highlevel.trajopt.tuned_policy), counted as more rollouts
     training = TRAINING_ROLLOUTS * len(GAIN_CANDIDATES)
     tuned = sum(1 for c in controllers if noise["sigma"] > 0 and c.type == "hierarchical"
-                and c.options.get("design") == "trajopt"
+                and optimises_v(c.options)
                 and (c.options.get("trajopt") or {}).get("tune_gains", True) is not False)
     # an optimum's reference under noise simulates each of its candidates (the TVLQR and an
     # iLQG from the optimum, rest and every other controller) on its own training draws
@@ -611,7 +625,7 @@ def _check_hierarchical_design(c: ControllerSpec, problems: list[Problem], main_
     if o.get("R_v") is not None:
         o["R_v"] = check_matrix(o["R_v"], n_v, f"{c.path}.R_v", "R_v (high-level control-cost Hessian)",
                                 definite="pd").tolist()
-    design = o.get("design", "lq")
+    design = design_of(o)
     if design == "lq":
         if fitted is None and model.implicit:
             raise SpecError(f"{c.path}.design", "design: lq (the reduced LQ, eq. 59) needs an explicit high-level "
@@ -671,8 +685,8 @@ def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task
     if isinstance(model_spec, dict) and set(model_spec) == {"fitted"}:
         o["_fitted"] = _fitted_spec(_need(model_spec["fitted"], dict, f"{mpath}.fitted", "fitted model"),
                                     task, f"{mpath}.fitted")
-        model_spec = None        # placeholder until the fit replaces it
-    o["_model"] = _build_model(model_spec, task, mpath)
+        model_spec = "integrator"        # placeholder until the fit replaces it
+    o["_model"] = _build_model(model_spec, task, mpath, (o.get("_problems") or problems)[0])
     o["_lowlevel"] = {**lowlevel, **_lowlevel(o.get("lowlevel"), f"{c.path}.lowlevel")}
 
 

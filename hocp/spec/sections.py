@@ -151,7 +151,12 @@ def _build_task(d: dict, plant: Plant, path: str = "task") -> tuple[Task, list |
     return task, target
 
 
-def _build_model(d, task: Task, path: str) -> HighLevelModel:
+def _build_model(d, task: Task, path: str, ref=None) -> HighLevelModel:
+    """The high-level model a spec names; none named (``d`` None) and a reference problem
+    ``ref`` given: :meth:`HighLevelModel.automatic` (the implicit model on the outputs the low
+    level can realise), else the integrator."""
+    if d is None and ref is not None:
+        return HighLevelModel.automatic(task, ref.dt, ref.x0, ref.p)
     if d is None or d == "integrator":
         return HighLevelModel.integrator(task)
     if d == "point_mass":

@@ -53,7 +53,9 @@ class HierarchicalController:
 
 @dataclass
 class StateFeedback:
-    """u_k = u_bar[k] - K[k] (x - x_bar[k]); clamp to [lb, ub], zero gains at active bounds."""
+    """u_k = u_bar[k] - K[k] (x - x_bar[k]), clamped to [lb, ub]; with ``hold_at_bounds``
+    (default) the gains of controls whose nominal is at a bound are zeroed (they stay there),
+    without it the clamp makes such feedback one-sided (it can leave the bound inward)."""
 
     u_bar: np.ndarray            # (N, n_u)
     K: np.ndarray                # (N, n_u, n_x)
@@ -62,6 +64,7 @@ class StateFeedback:
     ub: np.ndarray
     label: str = "state-feedback"
     info: dict = field(default_factory=dict)
+    hold_at_bounds: bool = True
 
     def reset(self) -> None:
         return None
@@ -69,9 +72,9 @@ class StateFeedback:
     def step(self, x: np.ndarray, k: int):
         k = min(k, self.u_bar.shape[0] - 1)
         ub_, lb_ = self.ub, self.lb
-        at_bound = (self.u_bar[k] <= lb_) | (self.u_bar[k] >= ub_)
         du = -(self.K[k] @ (x - self.x_bar[k]))
-        du[at_bound] = 0.0
+        if self.hold_at_bounds:
+            du[(self.u_bar[k] <= lb_) | (self.u_bar[k] >= ub_)] = 0.0
         return np.clip(self.u_bar[k] + du, lb_, ub_), None
 
 

@@ -99,7 +99,7 @@ def controller_payload(ctrl, problem=None) -> tuple[dict, dict]:
     if isinstance(ctrl, StateFeedback):
         info, arrays = _json_info(ctrl.info)
         arrays.update(u_bar=ctrl.u_bar, K=ctrl.K, x_bar=ctrl.x_bar, lb=ctrl.lb, ub=ctrl.ub)
-        return {**meta, "kind": "state_feedback", "info": info}, arrays
+        return {**meta, "kind": "state_feedback", "info": info, "hold_at_bounds": bool(ctrl.hold_at_bounds)}, arrays
     if isinstance(ctrl, HierarchicalController):
         pol = ctrl.policy
         if not isinstance(pol, AffinePolicy):
@@ -180,7 +180,7 @@ def load_controller(path, problem):
             raise SpecError(str(path), f"saved gains K have shape {a['K'].shape}; this problem needs (N, {n_u}, {n_x})")
         info = {**meta.get("info", {}), **{k[5:]: v for k, v in a.items() if k.startswith("info/")}}
         return StateFeedback(u_bar=a["u_bar"], K=a["K"], x_bar=a["x_bar"], lb=a["lb"], ub=a["ub"],
-                             label=meta["label"], info=info)
+                             label=meta["label"], info=info, hold_at_bounds=bool(meta.get("hold_at_bounds", True)))
     if meta["kind"] == "hierarchical":
         model = model_from_data(meta["model"], problem.task)
         settings = dict(meta["lowlevel"])

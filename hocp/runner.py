@@ -415,8 +415,9 @@ def _indefinite_R(det: Rollouts, problem: Problem, label: str):
                                f"cost is unbounded below there (cost_control = {det.cost_control[0]:.6g})")
 
 
-#: ``unreached``: an output ends farther from its target than this share of its scale (the
-#: largest distance from the target along the deterministic rollout, the start included) ...
+#: ``unreached``: an output ends farther from its target than this share of the task's scale
+#: (the largest distance of any output from its target along the deterministic rollout, the
+#: start included) ...
 UNREACHED_RTOL = 0.05
 #: ... and than this absolute floor (relative to 1 + |target|): an output that never moves off
 #: its target is reached
@@ -425,9 +426,10 @@ UNREACHED_ATOL = 1e-6
 
 def _unreached(entry: dict, det: Rollouts, main_problem: Problem, y_target, label: str):
     """Outputs that miss their target at the end, judged on the final error whatever the start:
-    per output of the main task, |y_i(T) - y*_i| > UNREACHED_RTOL s_i (and > UNREACHED_ATOL
-    (1 + |y*_i|)), s_i = max_t |y_i(t) - y*_i| along the deterministic rollout. An output that
-    starts on its target and is driven off it (s_i from the motion) counts too."""
+    |y_i(T) - y*_i| > UNREACHED_RTOL S (and > UNREACHED_ATOL (1 + |y*_i|)), S = max_{t, j}
+    |y_j(t) - y*_j| along the deterministic rollout: the task's scale (the reach, or how far the
+    motion went), so that an output that starts on its target and is driven off it counts and
+    one that stays near it while another moves does not."""
     if y_target is None or not np.isfinite(det.x[0]).all():
         return None
     h, p = main_problem.task.h, main_problem.p
@@ -435,16 +437,16 @@ def _unreached(entry: dict, det: Rollouts, main_problem: Problem, y_target, labe
     Y = np.array(h.map(N1)(det.x[0].T, np.repeat(p.reshape(-1, 1), N1, axis=1)), float).T
     yt = np.asarray(y_target, float).ravel()
     dev = np.abs(Y - yt)
-    scale, eN = dev.max(axis=0), dev[-1]
+    scale, eN = float(dev.max()), dev[-1]
     bad = (eN > UNREACHED_RTOL * scale) & (eN > UNREACHED_ATOL * (1.0 + np.abs(yt)))
     if not bad.any():
         return None
     names = main_problem.task.outputs
-    which = ", ".join(f"{names[i]}: final error {eN[i]:.4g} (target {yt[i]:.4g}; its largest error "
-                      f"{scale[i]:.4g}{', at the start' if dev[0, i] >= scale[i] else ''})" for i in np.nonzero(bad)[0])
+    which = ", ".join(f"{names[i]}: final error {eN[i]:.4g} (target {yt[i]:.4g})" for i in np.nonzero(bad)[0])
     moved = (eN < 0.999 * dev[0]) | (dev[0] <= UNREACHED_ATOL * (1.0 + np.abs(yt)))
     hint = ("it did not move toward its target: can the controls reach the output?" if not moved[bad].all()
-            else f"more than {UNREACHED_RTOL:.0%} of its largest error is left at the end")
+            else f"more than {UNREACHED_RTOL:.0%} of the task's scale ({scale:.4g}, the largest error along "
+                 "the rollout) is left at the end")
     return ("unreached", f"{label!r}: the output misses its target ({which}); {hint}")
 
 

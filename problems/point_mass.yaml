@@ -20,10 +20,11 @@ controllers:
   # *change* made within one step, R / (dt/2)^2, far too high for y = p. Note the internal
   # dynamics: the predictive step matches the mean velocity over a step, so the velocity
   # itself oscillates around the command - y = p is a poor choice here, as Section 5.2 finds.
-  - {type: hierarchical, label: hier_p, R_v: [[1.0]]}
+  - {type: hierarchical, label: hier_p, design: lq, R_v: [[1.0]]}   # the paper's reduced LQ (eq. 59)
   # y = [p; pd] with pdd = v (eq. 51): here the hierarchy is exact (no redundancy)
   - type: hierarchical
     label: hier_p_pd
+    design: lq
     task: {h: {pos: p, vel: v}, model: point_mass}
   - {type: optimal, label: optimal, init: hier_p_pd}
 noise: {sigma: 0.1, rollouts: 100, seed: 0}

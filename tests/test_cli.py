@@ -118,7 +118,8 @@ def test_solver_failure_exits_3_and_writes_marked_results(tmp_path, capsys):
     s = json.loads((out / "summary.json").read_text())
     assert s["failed"] is True and s["controllers"]["optimal"]["status"] == "max-iterations"
     assert "Maximum_Iterations_Exceeded" in s["controllers"]["optimal"]["message"]
-    assert s["controllers"]["h"]["status"] == "optimal"      # the others are still reported
+    h = s["controllers"]["h"]                                # the others are still reported (this
+    assert h["cost_total"] is not None and h["status"] != "error"   # hierarchy misses the target: unreached)
 
 
 @pytest.mark.parametrize("spec", sorted(PROBLEMS.glob("*.yaml")) + sorted((ROOT / "tests" / "specs" / "good").glob("*.yaml")),

@@ -791,6 +791,7 @@ def test_validation_counts_the_gain_tuning_rollouts_in_the_work_limit(tmp_path):
     spec["horizon"]["steps"] = steps
     spec["noise"]["rollouts"] = R
     spec["targets"] = [spec["targets"][0]] * T
+    spec["controllers"][1]["noise_aware"] = False      # no reference under noise: its rollouts apart
     path = tmp_path / "big.yaml"
     path.write_text(yaml.safe_dump(spec))
     with pytest.raises(hocp.SpecError, match="training rollouts"):
@@ -798,6 +799,10 @@ def test_validation_counts_the_gain_tuning_rollouts_in_the_work_limit(tmp_path):
     spec["controllers"][0]["trajopt"] = {"tune_gains": False}
     path.write_text(yaml.safe_dump(spec))
     assert len(load_study(path).problems) == T
+    del spec["controllers"][1]["noise_aware"]          # the optimum's reference under noise counts too
+    path.write_text(yaml.safe_dump(spec))
+    with pytest.raises(hocp.SpecError, match="the optima's"):
+        load_study(path)
 
 
 def test_threaded_derivatives_equal_the_serial_map_to_the_bit():

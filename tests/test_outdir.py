@@ -322,7 +322,9 @@ def test_codegen_options_reach_the_solvers(monkeypatch):
 
 
 def test_codegen_flag_runs_with_a_note(tmp_path, capsys):
-    code, io = cli(["run", PM, "--out", tmp_path / "cg", "--codegen", *FAST], capsys)
+    lq_only = ["--quiet", "--set", "noise.rollouts=3",           # nothing to compile: a note, exit 0
+               "--set", "controllers=[{type: hierarchical, label: h, design: lq, R_v: [[1.0]]}]"]
+    code, io = cli(["run", PM, "--out", tmp_path / "cg", "--codegen", *lq_only], capsys)
     assert code == 0 and "--codegen" in io.err and (tmp_path / "cg" / "summary.json").is_file()
 
 

@@ -140,7 +140,7 @@ def _cases():
     add("security", "trajopt-mu0>=mu_max", _ctrl(MF, 2, trajopt={"mu0": 1e3, "mu_max": 1e2}))
     add("security", "trajopt-mu0=mu_max", _ctrl(MF, 2, trajopt={"mu0": 5.0, "mu_max": 5.0}))
     add("security", "trajopt-mu0>=default-max", _ctrl(MF, 2, trajopt={"mu0": 1e11}))
-    add("security", "trajopt-without-design", _ctrl(PM, 0, trajopt={"max_iter": 3}))
+    add("security", "trajopt-with-design-lq", _ctrl(PM, 0, design="lq", trajopt={"max_iter": 3}))
 
     # ---------------------------------------------------------------- 2. resource exhaustion
     for key in ("description", "name", "parameters", "x0", "controllers", "noise", "targets", "cost", "analysis"):
@@ -247,13 +247,16 @@ def _cases():
     add("run-crash", "u_lb-wrong-len", _mut(CP, lambda d: d["plant"].update(u_lb=[-1, -1])))
     add("run-crash", "potential-without-g", _mut(PM, lambda d: d["task"]["lowlevel"].update(form="potential")))
     add("run-crash", "potential-without-g-ctrl", _ctrl(PM, 0, lowlevel={"form": "potential"}))
-    add("run-crash", "implicit-lq", _mut(PM, lambda d: d["task"].update(model="implicit")))
+    add("run-crash", "implicit-lq", _mut(PM, lambda d: (d["task"].update(model="implicit"),
+                                                        d["controllers"][0].update(design="lq"))))
     add("run-crash", "implicit-G-lq", _ctrl(MF, 2, design="lq", trajopt=None))
-    add("run-crash", "lq-terminal-on-states", _set(PM, ["cost", "terminal"], "100 * (p - target)**2"))
-    add("run-crash", "lq-q-on-states", _set(MI, ["cost", "q"], "(x1 - 0.5)**2"))
+    add("run-crash", "lq-terminal-on-states", _mut(PM, lambda d: (d["cost"].update(terminal="100 * (p - target)**2"),
+                                                                  d["controllers"][0].update(design="lq"))))
+    add("run-crash", "lq-q-on-states", _mut(MI, lambda d: (d["cost"].update(q="(x1 - 0.5)**2"),
+                                                           d["controllers"][0].update(design="lq"))))
     add("run-crash", "clarabel-with-explicit-form",
         _mut(PM, lambda d: d["task"]["lowlevel"].update(clarabel={"max_iter": 5})))
-    add("run-crash", "noise_aware-lq", _ctrl(PM, 0, noise_aware=True))
+    add("run-crash", "noise_aware-lq", _ctrl(PM, 0, design="lq", noise_aware=True))
     add("run-crash", "noise_aware-negative", _ctrl(PM, 2, noise_aware=-1.0))
     add("run-crash", "expand-string", _ctrl(PM, 2, expand="yes"))
     add("run-crash", "init-unknown", _ctrl(PM, 2, init="later"))
@@ -609,7 +612,7 @@ def test_unknown_name_lists_exactly_the_usable_names(tmp_path):
 def test_mixed_cost_on_states_with_lq_design_is_refused_at_validate(tmp_path):
     def fn(d):
         d["cost"]["terminal"] = "10 * ((px - tx)**2 + (py - ty)**2) + 0.1 * (hand_vx**2 + hand_vy**2)"
-        d["controllers"] = [{"type": "hierarchical", "label": "p_only", "R_v": [[1.0, 0], [0, 1.0]],
+        d["controllers"] = [{"type": "hierarchical", "label": "p_only", "design": "lq", "R_v": [[1.0, 0], [0, 1.0]],
                              "task": {"h": {"px": "hand_x", "py": "hand_y"}, "model": "integrator"}}]
     e = _err(_mut(MF, fn), tmp_path)
     assert e.path == "cost.terminal" and "design: lq" in e.detail

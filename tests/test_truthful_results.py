@@ -101,7 +101,8 @@ def test_a_design_the_spec_cannot_support_is_refused_before_computing():
     """The reduced LQ with the terminal cost on the states (once a HocpError from
     design_reduced_lq after the other controllers had run) is a SpecError at validation."""
     with pytest.raises(hocp.SpecError, match="cost.terminal.*design: lq"):
-        build_study(spec(cost_terminal="100 * (p - target)**2"), None)
+        build_study(spec(cost_terminal="100 * (p - target)**2",
+                         controllers=[{"type": "hierarchical", "label": "hier", "design": "lq"}]), None)
 
 
 @pytest.mark.parametrize("case", sorted(DESIGN_FAILURES))
@@ -498,7 +499,7 @@ def test_an_output_driven_off_a_target_it_started_on_is_unreached():
 def test_a_reach_that_stops_halfway_is_unreached_and_an_accurate_one_is_not():
     half = run(spec(cost_R=50.0, controllers=[{"type": "optimal", "label": "optimal"}])).summary["controllers"]
     assert half["optimal"]["status"] == "unreached", half["optimal"]
-    assert "of its largest error is left at the end" in half["optimal"]["message"]
+    assert "of the task's scale" in half["optimal"]["message"]
     full = run(spec(controllers=[{"type": "optimal", "label": "optimal"}])).summary["controllers"]
     assert full["optimal"]["status"] == "optimal" and full["optimal"]["final_error"] < 0.05
 

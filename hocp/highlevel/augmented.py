@@ -410,16 +410,17 @@ class AugmentedPlant:
         lo, up = np.zeros((N, self.n_u), bool), np.zeros((N, self.n_u), bool)
         mode = np.ones(N)
         xs[0] = self.problem.x0
-        for k in range(N):
-            _interrupt.check()
-            vs[k] = command(k, xs[k])
-            st = ll.step(vs[k], xs[k])
-            us[k], mode[k] = st.u, st.mode
-            if ll.form in ("qp", "penalty"):
-                lo[k], up[k] = st.active_lower, st.active_upper
-            xs[k + 1] = self._F(xs[k], self._deliver(st.u), self.p)[0].ravel()
-            if not np.isfinite(xs[k + 1]).all():
-                return None
+        with np.errstate(over="ignore", invalid="ignore"):      # a diverging rollout returns None
+            for k in range(N):
+                _interrupt.check()
+                vs[k] = command(k, xs[k])
+                st = ll.step(vs[k], xs[k])
+                us[k], mode[k] = st.u, st.mode
+                if ll.form in ("qp", "penalty"):
+                    lo[k], up[k] = st.active_lower, st.active_upper
+                xs[k + 1] = self._F(xs[k], self._deliver(st.u), self.p)[0].ravel()
+                if not np.isfinite(xs[k + 1]).all():
+                    return None
         return Trajectory(xs, us, vs, lo, up, mode, self.cost(xs, us, s), compiled=False)
 
     @property

@@ -48,10 +48,12 @@ def nullspace_share(lowlevel: LowLevelController, x: np.ndarray, u: np.ndarray) 
     shares = []
     v0 = np.zeros(lowlevel.n_v)
     for k in range(u.shape[0]):
+        if not (np.isfinite(x[k]).all() and np.isfinite(u[k]).all()):
+            break                   # a diverged rollout: the share of its finite part
         X = lowlevel.evaluate(v0, x[k])[0]
         uk = u[k]
         nrm = float(uk @ uk)
-        if X.size == 0 or nrm <= 1e-300:
+        if X.size == 0 or nrm <= 1e-300 or not np.isfinite(X).all():
             continue
         Pu = X.T @ np.linalg.lstsq(X @ X.T, X @ uk, rcond=1e-12)[0]
         shares.append(float(np.sum((uk - Pu) ** 2)) / nrm)
@@ -99,7 +101,8 @@ def design_auto(problem, model, lowlevel_options: dict | None = None, *, label: 
         notes["trajopt"] = str(exc)
     if lq_ctrl is not None:
         try:
-            runs.append(dataclasses.replace(opt.solve(lq_ctrl.policy), start="reduced_lq"))
+            with np.errstate(over="ignore", invalid="ignore"):   # a diverging start is reported, not warned
+                runs.append(dataclasses.replace(opt.solve(lq_ctrl.policy), start="reduced_lq"))
         except HocpError as exc:
             notes["trajopt_from_lq"] = str(exc)
     ok = [r for r in runs if r.status != "error"]
@@ -114,7 +117,7 @@ def design_auto(problem, model, lowlevel_options: dict | None = None, *, label: 
         v0 = best[4].v if best[4] is not None else _commands(best[2], best[5])
         try:
             lln = LowLevelController(problem, model, **opts, nullspace=True)
-            ext_opts = {**trajopt_options, "continuation": None, "starts": None}
+            ext_opts = {**trajopt_options, "continuation": None, "starts": None, "short_steps": True}
             opt_n = HighLevelTrajOpt(lln, **ext_opts)
             res_n = opt_n.solve(np.hstack([v0, np.zeros((problem.steps, lln.n_w))]))
             if res_n.status != "error":

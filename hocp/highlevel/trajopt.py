@@ -95,7 +95,7 @@ TRAINING_ROLLOUTS, GAIN_CANDIDATES = 20, ("trajopt", "lq", "none")
 __all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
            "CONTINUATION"]
 
-#: an accepted step shorter than this raises mu instead of lowering it (HighLevelTrajOpt._stage)
+#: with ``short_steps``, an accepted step shorter than this raises mu instead of lowering it
 SHORT_STEP = 0.1
 
 #: the default continuation schedule on plants with activation states (module docstring)
@@ -175,7 +175,8 @@ class HighLevelTrajOpt:
                  ftol: float = 1e-6, mu0: float = 0.0, mu_max: float = 1e10,
                  cost_scale: float = 0.0, noise_sigma: float = 0.0, compiled: bool = True,
                  codegen: bool = False, continuation="auto", stage_ftol: float = 3e-3,
-                 augmented: AugmentedPlant | None = None, starts: str | None = "auto"):
+                 augmented: AugmentedPlant | None = None, starts: str | None = "auto",
+                 short_steps: bool = False):
         if not isinstance(lowlevel, LowLevelController):
             raise TypeError(f"HighLevelTrajOpt: expected a LowLevelController, got {type(lowlevel).__name__}")
         if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
@@ -194,6 +195,10 @@ class HighLevelTrajOpt:
         if starts not in ("auto", None):
             raise ValueError(f"starts: expected 'auto' or None, got {starts!r}")
         self.starts = starts
+        #: raise mu after a step accepted at alpha < SHORT_STEP (and do not count it toward
+        #: ftol): what the null-space refinement needs (hocp.highlevel.auto), where the
+        #: iteration otherwise crawls at alpha ~1e-3; elsewhere it slowed convergence
+        self.short_steps = bool(short_steps)
         #: ftol of the intermediate continuation stages (they only carry v to the next stage)
         self.stage_ftol = max(float(stage_ftol), self.ftol)
         self.plant = (augmented.bind(lowlevel) if augmented is not None
@@ -408,7 +413,7 @@ class HighLevelTrajOpt:
             # a step accepted only at alpha < SHORT_STEP means the quadratic model is poor at
             # this mu: raise it (and such a step says nothing about convergence), otherwise
             # the iteration crawls at alpha ~1e-3 (null-space refinements of 4-5 link arms)
-            short = alpha < SHORT_STEP
+            short = self.short_steps and alpha < SHORT_STEP
             small = small if short else (small + 1 if (tr.J - new.J) <= ftol * scale else 0)
             tr, it = new, it + 1
             if s == 1.0:

@@ -15,7 +15,7 @@ cost-to-go is 1/2 sum_i v_i(u) c_i, c = diag(F_u^T V_xx' F_u). The backward pass
     Q_uu = l_uu + (F_u M)^T V_xx' (F_u M) + diag(1/2 c * v''(u))_+,
     Q_ux = l_ux + (F_u M)^T V_xx' F_x,      Q_xx = l_xx + F_x^T V_xx' F_x,
 
-(c clamped at 0, the curvature of m dropped: Gauss-Newton) and solves the box-constrained QP
+(c clamped at 0, the curvature of m dropped: Gauss-Newton) (the curvature of m and of the noise term joining Q_uu where they are convex) and solves the box-constrained QP
 of the commanded control (lb <= u_bar + du <= ub, :func:`hocp.optimal.boxqp.box_qp`) for the
 step k and the gains K (zero rows for controls held at a bound). The forward pass rolls the
 mean model out under u = clip(u_bar + alpha k + K (x - x_bar)) for all line-search steps
@@ -38,7 +38,7 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
-from scipy.linalg.lapack import dpotrs
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 from .. import _interrupt
 from .._fast import FastFunction
@@ -52,7 +52,6 @@ from .feedback import trajectory_lq
 __all__ = ["ILQGResult", "NoiseAwareILQG", "ALPHAS"]
 
 #: line-search steps, tried all at once in one batched rollout
-DEBUG = False
 ALPHAS = tuple(0.5 ** i for i in range(11))
 
 
@@ -62,7 +61,8 @@ class ILQGResult:
 
     x: np.ndarray               # (N+1, n_x) mean trajectory of the model
     u: np.ndarray               # (N, n_u) nominal commanded controls
-    K: np.ndarray               # (N, n_u, n_x) gains: du = K dx
+    K: np.ndarray               # (N, n_u, n_x) gains: du = K dx (zero rows on held controls)
+    K_full: np.ndarray          # (N, n_u, n_x) the gains of every control (-Q_uu^-1 Q_ux)
     expected_cost: float        # the model's E[J] of this policy (module docstring)
     mean_cost: float            # J of the mean trajectory and the nominal controls
     iterations: int
@@ -92,6 +92,22 @@ def _batch_functions(plant, task, cost, dt: float, integrator: str, N: int, n_ba
     L = ca.Function("l_dt", [sym.t, sym.x, sym.u, sym.p], [running]).map(N * n_batch)
     phi = ca.Function("phi", [sym.x, sym.p], [cost.terminal_expr]).map(n_batch)
     return FastFunction(Fb), L, phi
+
+
+def _psd(M: np.ndarray) -> np.ndarray:
+    """The positive semidefinite part of a symmetric matrix."""
+    w, V = np.linalg.eigh(0.5 * (M + M.T))
+    return (V * np.maximum(w, 0.0)) @ V.T
+
+
+@lru_cache(maxsize=16)
+def _contracted_hessian(plant, dt: float, integrator: str) -> FastFunction:
+    """(x, w, p, lam) -> d^2 (lam . F(x, w, p)) / dx^2 (the second-order dynamics term of DDP)."""
+    from ..model import discretize
+    sym = plant.sym
+    w, lam = ca.SX.sym("w", sym.n_u), ca.SX.sym("lam", sym.n_x)
+    F = discretize(plant, dt, integrator)(sym.x, w, sym.p)
+    return FastFunction(ca.Function("Fxx_lam", [sym.x, w, sym.p, lam], [ca.hessian(ca.dot(lam, F), sym.x)[0]]))
 
 
 @lru_cache(maxsize=16)
@@ -127,11 +143,20 @@ class NoiseAwareILQG:
     relative tolerance ``tol`` on the decrease of the model cost."""
 
     def __init__(self, problem: Problem, noise: ControlNoise, *, max_iter: int = 100, tol: float = 1e-4,
-                 mu_max: float = 1e10):
+                 mu_max: float = 1e10, second_order: bool = False, merit: str = "model"):
         if not isinstance(noise, ControlNoise) or noise.n_u != problem.plant.n_u:
             raise DimensionError(f"NoiseAwareILQG: expected a ControlNoise for {problem.plant.n_u} controls")
         self.problem, self.noise = problem, noise
         self.max_iter, self.tol, self.mu_max = int(max_iter), float(tol), float(mu_max)
+        #: DDP's V_x . F_xx term (its positive semidefinite part) in Q_xx
+        self.second_order = bool(second_order)
+        #: the line search's merit: "model" (the mean trajectory's cost and the noise terms of the
+        #: backward pass) or "predicted" (the trial policy's own E[J], policy evaluation)
+        if merit not in ("model", "predicted"):
+            raise ValueError(f"merit: expected 'model' or 'predicted', got {merit!r}")
+        self.merit = merit
+        if self.second_order:
+            self._Fxx = _contracted_hessian(problem.plant, problem.dt, problem.integrator)
         pr = problem
         self.N, self.n_x, self.n_u = pr.steps, pr.plant.n_x, pr.plant.n_u
         self.lb, self.ub = pr.plant.u_lb, pr.plant.u_ub
@@ -214,24 +239,33 @@ class NoiseAwareILQG:
         m = self.noise.moments(u)
         return trajectory_lq(self.problem, x, u, u_dynamics=m.mean), m
 
-    def _backward(self, lq, mom, u_bar, mu: float, k_warm):
-        """Box-constrained Riccati sweep; (k, K, c, (d1, d2)) or None (Q_uu not PD)."""
+    def _backward(self, lq, mom, u_bar, mu: float, k_warm, x=None):
+        """Box-constrained Riccati sweep; (k, K, c, (d1, d2), K_full) or None (Q_uu not PD).
+        K has zero rows for the controls the box QP holds at a bound, K_full the gains of every
+        control (-Q_uu^-1 Q_ux); with ``second_order`` the PSD part of V_x' . F_xx joins Q_xx
+        (``x``: the trajectory)."""
         N, n_x, n_u = self.N, self.n_x, self.n_u
         Vx, Vxx = lq.qN.copy(), lq.QN.copy()
         k_ff, K, c_all = np.zeros((N, n_u)), np.zeros((N, n_u, n_x)), np.zeros((N, n_u))
+        K_full = np.zeros((N, n_u, n_x))
         d1 = d2 = 0.0
+        md = self.noise.moments(u_bar).mean if self.second_order else None
         for t in range(N - 1, -1, -1):
             _interrupt.check()
             A, B = lq.A[t], lq.B[t]
             c = np.maximum(np.einsum("ij,ik,kj->j", B, Vxx, B), 0.0)
             Bm = B * mom.dmean[t][None, :]
             VA = Vxx @ A
+            BVx = B.T @ Vx
             Qx = lq.q[t] + A.T @ Vx
-            Qu = lq.r[t] + Bm.T @ Vx + 0.5 * c * mom.dvar[t]
+            Qu = lq.r[t] + mom.dmean[t] * BVx + 0.5 * c * mom.dvar[t]
             Qxx = lq.Q[t] + A.T @ VA
+            if self.second_order:
+                Qxx = Qxx + _psd(self._Fxx(x[t], md[t], self.problem.p, Vx)[0])
             Qux = lq.S[t] + Bm.T @ VA
-            noise_uu = np.diag(np.maximum(0.5 * c * mom.d2var[t], 0.0))
-            Quu = lq.R[t] + Bm.T @ Vxx @ Bm + noise_uu
+            # the noise's and the mean map's curvature where they are convex (Gauss-Newton else)
+            curv = np.maximum(0.5 * c * mom.d2var[t], 0.0) + np.maximum(BVx * mom.d2mean[t], 0.0)
+            Quu = lq.R[t] + Bm.T @ Vxx @ Bm + np.diag(curv)
             Quu = 0.5 * (Quu + Quu.T)
             # the step and gains from V_xx + mu I (Tassa, Erez & Todorov 2012: a regularised
             # state cost-to-go keeps the step's scale in the plant's units)
@@ -244,6 +278,8 @@ class NoiseAwareILQG:
             kt, Kt = qp.z, np.zeros((n_u, n_x))
             if qp.free.any():
                 Kt[qp.free] = -dpotrs(qp.chol_free, Qux_r[qp.free], lower=1)[0]
+            L, info = dpotrf(Quu_r, lower=1, clean=1)
+            K_full[t] = -dpotrs(L, Qux_r, lower=1)[0] if info == 0 else Kt
             KQ = Kt.T @ Quu
             Vx = Qx + KQ @ kt + Kt.T @ Qu + Qux.T @ kt
             Vxx = Qxx + KQ @ Kt + Kt.T @ Qux + Qux.T @ Kt
@@ -251,7 +287,7 @@ class NoiseAwareILQG:
             d1 += kt @ Qu
             d2 += 0.5 * kt @ Quu @ kt
             k_ff[t], K[t], c_all[t] = kt, Kt, c
-        return k_ff, K, c_all, (d1, d2)
+        return k_ff, K, c_all, (d1, d2), K_full
 
     def expected_cost(self, x: np.ndarray, u: np.ndarray, K: np.ndarray, lq=None, mom=None) -> float:
         """The model's E[J] of the policy (x, u, K) (module docstring: policy evaluation)."""
@@ -292,14 +328,14 @@ class NoiseAwareILQG:
         lq, mom = self._linearise(x, u)
         while True:
             _interrupt.check()
-            bw = self._backward(lq, mom, u, mu, k_warm)
+            bw = self._backward(lq, mom, u, mu, k_warm, x)
             if bw is None:
                 mu = max(10 * mu, self._mu_floor(lq))
                 if mu > self.mu_max:
                     status, message = "inaccurate", "Q_uu not positive definite up to mu_max"
                     break
                 continue
-            k_ff, K, c, (d1, d2) = bw
+            k_ff, K, c, (d1, d2), _ = bw
             J0 = self.mean_cost(x, u) + 0.5 * float(np.sum(mom.var * c))
             expected = -(d1 + d2)
             if expected <= self.tol * abs(J0):
@@ -310,7 +346,17 @@ class NoiseAwareILQG:
             Js, xs, us = self._forward(x, u, k_ff, K, c)
             alphas = np.array(ALPHAS)
             exp_a = -(alphas * d1 + alphas ** 2 * d2)
-            good = (Js < J0) & ((J0 - Js) > 1e-4 * np.maximum(exp_a, 0))
+            if self.merit == "predicted":     # the policy's own E[J], the new gains on both sides
+                J0 = self.expected_cost(x, u, K, lq, mom)
+                good = np.zeros(len(ALPHAS), bool)
+                for j in range(len(ALPHAS)):
+                    if np.isfinite(Js[j]):
+                        Js[j] = self.expected_cost(xs[:, :, j], us[:, :, j], K)
+                        if Js[j] < J0:
+                            good[j] = True
+                            break
+            else:
+                good = (Js < J0) & ((J0 - Js) > 1e-4 * np.maximum(exp_a, 0))
             if not good.any():
                 mu = max(10 * mu, self._mu_floor(lq))
                 if mu > self.mu_max:
@@ -318,7 +364,6 @@ class NoiseAwareILQG:
                     break
                 continue
             j = int(np.argmax(good))
-            if DEBUG: print(it, "alpha", ALPHAS[j], "mu", mu, "J", Js[j], "exp", expected)
             small = small + 1 if J0 - Js[j] <= self.tol * abs(J0) else 0
             x, u = xs[:, :, j], us[:, :, j]
             it += 1
@@ -328,26 +373,31 @@ class NoiseAwareILQG:
             if small >= 2:
                 status, message = "optimal", "model cost decrease below tol twice"
                 break
-        K = self._final_gains(lq, mom, u, mu)
+        K, K_full = self._final_gains(lq, mom, u, x)
         E = self.expected_cost(x, u, K, lq, mom)
-        return ILQGResult(x=x, u=u, K=K, expected_cost=E, mean_cost=self.mean_cost(x, u), iterations=it,
+        return ILQGResult(x=x, u=u, K=K, K_full=K_full, expected_cost=E, mean_cost=self.mean_cost(x, u), iterations=it,
                           status=status, message=message, sigma=self.noise.sigma,
                           solve_time_s=time.perf_counter() - t0, start=start, history=tuple(history))
 
-    def _final_gains(self, lq, mom, u, mu) -> np.ndarray:
-        """Gains of a backward pass at the final nominal with the least regularisation that
-        keeps Q_uu positive definite."""
+    def _final_gains(self, lq, mom, u, x) -> tuple[np.ndarray, np.ndarray]:
+        """(K, K_full) of a backward pass at the final nominal with the least regularisation
+        that keeps Q_uu positive definite."""
         m = 0.0
         while m <= self.mu_max:
-            bw = self._backward(lq, mom, u, m, None)
+            bw = self._backward(lq, mom, u, m, None, x)
             if bw is not None:
-                return bw[1]
+                return bw[1], bw[4]
             m = max(10 * m, self._mu_floor(lq))
-        return np.zeros((self.N, self.n_u, self.n_x))
+        zero = np.zeros((self.N, self.n_u, self.n_x))
+        return zero, zero.copy()
 
-    def controller(self, result: ILQGResult, label: str = "optimal") -> StateFeedback:
-        """The policy as a :class:`~hocp.controllers.StateFeedback` (u = u_bar - K' (x - x_bar),
-        K' = -K; gain rows of controls at a bound zeroed)."""
-        return StateFeedback(u_bar=result.u.copy(), K=-result.K, x_bar=result.x[:-1].copy(), lb=self.lb,
-                             ub=self.ub, label=label,
-                             info={"ilqg": result.summary(), "noise_sigma": result.sigma})
+    def controller(self, result: ILQGResult, label: str = "optimal", gains: str = "clamped") -> StateFeedback:
+        """The policy as a :class:`~hocp.controllers.StateFeedback` (u = u_bar - K' (x - x_bar)):
+        ``gains`` "clamped" (K, zero rows on held controls, which stay held) or "full"
+        (K_full on every control; the clamp makes it one-sided at a bound)."""
+        if gains not in ("clamped", "full"):
+            raise ValueError(f"gains: expected 'clamped' or 'full', got {gains!r}")
+        K = result.K if gains == "clamped" else result.K_full
+        return StateFeedback(u_bar=result.u.copy(), K=-K, x_bar=result.x[:-1].copy(), lb=self.lb,
+                             ub=self.ub, label=label, hold_at_bounds=gains == "clamped",
+                             info={"ilqg": {**result.summary(), "gains": gains}, "noise_sigma": result.sigma})

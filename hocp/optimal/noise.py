@@ -5,14 +5,23 @@ applies, chosen on training draws kept apart from the evaluation's.
 
 - ``tvlqr``: the deterministic optimum with its time-varying LQR (what the optimum does
   without a model of the noise);
-- ``ilqg_<start>``: the noise-aware iLQG (:class:`hocp.optimal.ilqg.NoiseAwareILQG`, exact
-  moments of the clipped control) started from the deterministic optimum (``optimum``), from
-  the controls that hold the plant at rest (``rest``), and from every trajectory passed in
-  ``starts`` (the run's other controllers, hierarchies included);
+- ``ilqg_<start>/<gains>``: the noise-aware iLQG (:class:`hocp.optimal.ilqg.NoiseAwareILQG`,
+  exact moments of the clipped control) started from the deterministic optimum (``optimum``),
+  from the controls that hold the plant at rest (``rest``), and from every trajectory passed
+  in ``starts`` (the run's other controllers, hierarchies included), each with its gains
+  clamped (held controls stay held) or full (every control's feedback, one-sided at a bound);
+- ``ilqg_so_<start>/<gains>``: the same with DDP's second-order dynamics term (its PSD part)
+  from the optimum and rest (:data:`SECOND_ORDER_STARTS`): noise moves the mean through the
+  plant's curvature too;
+- ``ilqg_pe_optimum/<gains>``: from the optimum with the trial policy's own predicted E[J]
+  as the line search's merit (:data:`PREDICTED_STARTS`);
 
-simulates each on the training draws (common random numbers: all candidates meet the same
-eps) and keeps the one with the lowest Monte Carlo mean. The record names the winner and
-holds every candidate's training mean and, for the iLQG ones, the model's predicted E[J].
+simulates each on the training draws (:data:`TRAINING_ROLLOUTS`, compiled; common random
+numbers: all candidates meet the same eps) and keeps the one with the lowest Monte Carlo mean.
+On Figure 6 the choice among candidates whose means differ by a few percent needs that many
+rollouts: at 40 the costs' heavy tail picked a candidate 12% worse on the evaluation draws. The
+record names the winner and holds every candidate's training mean and, for the iLQG ones, the
+model's predicted E[J].
 """
 from __future__ import annotations
 
@@ -24,16 +33,23 @@ import numpy as np
 from ..errors import DimensionError, HocpError, SolverError
 from ..model import Problem
 from ..noise import ControlNoise
-from ..simulate import Rollouts, simulate
+from ..simulate import Rollouts
 from .feedback import optimal_feedback
 from .ilqg import NoiseAwareILQG
+from .montecarlo import feedback_costs
 from .nlp import OptimalResult
 from .search import rest_controls
 
 __all__ = ["NoisyReference", "noise_aware_reference", "TRAINING_ROLLOUTS", "TRAINING_STREAM"]
 
-#: training rollouts per candidate of the reference under noise
-TRAINING_ROLLOUTS = 40
+#: training rollouts per candidate of the reference under noise (compiled: hocp.optimal.montecarlo)
+TRAINING_ROLLOUTS = 200
+#: the gain variants of each iLQG candidate (NoiseAwareILQG.controller)
+GAINS = ("clamped", "full")
+#: the starts from which the iLQG also runs with DDP's second-order dynamics term
+SECOND_ORDER_STARTS = ("optimum", "rest")
+#: the starts from which it also runs with the policy's own E[J] as the line search's merit
+PREDICTED_STARTS = ("optimum",)
 #: the seed stream of the reference's training draws ([noise seed, TRAINING_STREAM, target])
 TRAINING_STREAM = 7727
 
@@ -80,7 +96,8 @@ def _controls(problem: Problem, start) -> np.ndarray | None:
 
 def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: OptimalResult,
                           starts: dict | None = None, *, training_eps: np.ndarray,
-                          label: str = "optimal", max_iter: int = 100):
+                          label: str = "optimal", max_iter: int = 100,
+                          second_order_starts=SECOND_ORDER_STARTS):
     """(controller, :class:`NoisyReference`): the candidate with the lowest mean cost on
     ``training_eps`` (R, N, n_u) (module docstring)."""
     if noise.sigma <= 0:
@@ -93,30 +110,33 @@ def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: Optima
         failed["tvlqr"] = f"{type(exc).__name__}: {exc}"
     seeds = {"optimum": optimum.u, "rest": np.tile(rest_controls(problem), (problem.steps, 1))}
     seeds.update({name: _controls(problem, s) for name, s in (starts or {}).items()})
-    ilqg = NoiseAwareILQG(problem, noise, max_iter=max_iter)
-    for name, u0 in seeds.items():
-        if u0 is None:
-            continue
-        key = f"ilqg_{name}"
-        try:
-            res = ilqg.solve(u0, start=name)
-        except (HocpError, ValueError, ArithmeticError) as exc:     # LinAlgError is a ValueError
-            failed[key] = f"{type(exc).__name__}: {exc}"
-            continue
-        if not np.isfinite(res.expected_cost):
-            failed[key] = "non-finite expected cost"
-            continue
-        cands[key] = ilqg.controller(res, label)
-        predicted[key], iters[key], statuses[key] = float(res.expected_cost), res.iterations, res.status
+    runs = [(NoiseAwareILQG(problem, noise, max_iter=max_iter), "", seeds)]
+    so = {k: v for k, v in seeds.items() if k in second_order_starts}
+    if so:
+        runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, second_order=True), "_so", so))
+    pe = {k: v for k, v in seeds.items() if k in PREDICTED_STARTS}
+    if pe:
+        runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, merit="predicted"), "_pe", pe))
+    for ilqg, tag, group in runs:
+        for name, u0 in group.items():
+            if u0 is None:
+                continue
+            key = f"ilqg{tag}_{name}"
+            try:
+                res = ilqg.solve(u0, start=name)
+            except (HocpError, ValueError, ArithmeticError) as exc:     # LinAlgError is a ValueError
+                failed[key] = f"{type(exc).__name__}: {exc}"
+                continue
+            if not np.isfinite(res.expected_cost):
+                failed[key] = "non-finite expected cost"
+                continue
+            for gains in GAINS:
+                cands[f"{key}/{gains}"] = ilqg.controller(res, label, gains)
+                predicted[f"{key}/{gains}"] = float(res.expected_cost)
+            iters[key], statuses[key] = res.iterations, res.status
     if not cands:
         raise SolverError(f"noise_aware_reference: no candidate could be built ({failed})")
-    means = {}
-    R = training_eps.shape[0]
-    for name, ctrl in cands.items():
-        ro = simulate(problem, ctrl, sigma=noise.sigma, rollouts=R, eps=training_eps, clip=noise.clip,
-                      on_diverge="record")
-        good = ~ro.diverged
-        means[name] = float(ro.cost_total[good].mean()) if good.all() else float("inf")
+    means = {name: float(np.mean(feedback_costs(problem, ctrl, noise, training_eps))) for name, ctrl in cands.items()}
     chosen = min(means, key=means.get)
     rec = NoisyReference(chosen=chosen, training_mean=means, predicted=predicted, iterations=iters,
                          statuses=statuses, solve_time_s=time.perf_counter() - t0, failed=failed)

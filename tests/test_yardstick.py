@@ -237,3 +237,31 @@ def test_design_order_puts_an_optimum_after_what_does_not_need_it():
     cs[3] = spec("hierarchical", "h2", _fitted=type("F", (), {"data": "opt"})())    # fitted on the optimum's data
     # h2 needs opt's rollouts: opt comes first, then h2 (ready, not an optimum), then opt2
     assert [cs[i].label for i in design_order(cs)] == ["h1", "opt", "h2", "opt2"]
+
+
+def test_compiled_monte_carlo_equals_simulate_for_both_gain_variants():
+    """hocp.optimal.montecarlo.feedback_costs against hocp.simulate on the same draws: clipped
+    noise on a bounded plant, gains held at the bounds or one-sided (full), and the saved
+    controller keeps which."""
+    from hocp.optimal.montecarlo import feedback_costs
+    from hocp.persist import controller_payload, write_payload, load_controller
+    S = hocp.symbols(states=["p", "v"], controls=["f1", "f2"], params={})
+    plant = hocp.Plant(S, a=ca.vertcat(S["v"], -0.5 * S["v"]), B=ca.horzcat(ca.vertcat(0, 1), ca.vertcat(0, -0.6)),
+                       u_lb=[0, 0], u_ub=[1, 1])
+    task = hocp.Task(plant, h=S["p"])
+    cost = hocp.Cost(S, q=10 * (S["p"] - 0.3) ** 2, R=[0.05, 0.05], terminal=(S["p"] - 0.3) ** 2)
+    pr = hocp.Problem(plant, task, cost, dt=0.05, steps=30, x0=[0.0, 0.0])
+    nz = ControlNoise.for_plant(plant, 1.0)
+    il = NoiseAwareILQG(pr, nz)
+    res = il.solve(OptimalControl(pr).solve().u)
+    eps = nz.draws(np.random.default_rng(4), 25, pr.steps)
+    for gains in ("clamped", "full"):
+        ctrl = il.controller(res, gains=gains)
+        ro = hocp.simulate(pr, ctrl, sigma=1.0, rollouts=25, eps=eps)
+        np.testing.assert_allclose(feedback_costs(pr, ctrl, nz, eps), ro.cost_total, rtol=1e-12)
+    full = il.controller(res, gains="full")
+    assert not full.hold_at_bounds and (np.abs(full.K) > 0).sum() > (np.abs(il.controller(res).K) > 0).sum()
+    import tempfile, pathlib
+    with tempfile.TemporaryDirectory() as d:
+        path = write_payload(controller_payload(full, pr), pathlib.Path(d) / "c.npz")
+        assert load_controller(path, pr).hold_at_bounds is False

@@ -191,6 +191,11 @@ class Model:
         phi = pr.cost.terminal(x, p)
         self.step = ca.Function("F", [x, ud], [xn])
         self.jac_u = ca.Function("F_u", [x, ud], [Fu])
+        # second-order dynamics terms for DDP (dynamics="second_order"): lam^T F_xx, lam^T F_ux
+        lam = ca.SX.sym("lam", self.n)
+        gx = ca.gradient(ca.dot(lam, xn), x)
+        self.F_xu_zero = not ca.depends_on(gx, ud)
+        self.lam_hess = ca.Function("lamFxx", [x, ud, lam], [ca.jacobian(gx, x), ca.jacobian(gx, ud).T])
         self.lin = ca.Function("lin", [t, x, u, ud], [Fx, Fu, l, lx, lu, lxx, luu, lux]).map(self.N)
         self.term = ca.Function("phi", [x], [phi, ca.gradient(phi, x), ca.hessian(phi, x)[0]])
         self.run_cost = ca.Function("l", [t, x, u], [l])
@@ -219,6 +224,21 @@ class Model:
             xs[k + 1] = np.array(self.step(xs[k], ud)).ravel()
         return xs, us
 
+    def mean_rollouts(self, ubar, xbar, Ls, kffs, sigma):
+        """A batch of new nominals (line-search candidates c): u = clip(u_bar + kffs[c] +
+        Ls[c] (x - x_bar)) along the mean dynamics. Ls (C, N, m, n), kffs (C, N, m)."""
+        C = Ls.shape[0]
+        Fm = self._map(("F", C), lambda: self.step.map(C))
+        X = np.zeros((C, self.N + 1, self.n))
+        U = np.zeros((C, self.N, self.m))
+        X[:, 0] = self.x0
+        for k in range(self.N):
+            u = ubar[k] + kffs[:, k] + np.einsum("cij,cj->ci", Ls[:, k], X[:, k] - xbar[k])
+            U[:, k] = np.clip(u, self.lb, self.ub)
+            ud = clipped_moments(U[:, k], sigma, self.ubs)["m"]
+            X[:, k + 1] = np.array(Fm(X[:, k].T, ud.T)).T
+        return X, U
+
     def open_loop(self, us, sigma=0.0):
         """Mean-model (sigma > 0) or deterministic (sigma = 0) trajectory of open-loop us."""
         xs = np.zeros((self.N + 1, self.n))
@@ -240,7 +260,7 @@ class Model:
         return self._maps[key]
 
     # -- Monte Carlo ---------------------------------------------------------------------------
-    def simulate(self, policy: dict, eps: np.ndarray, sigma: float) -> dict:
+    def simulate(self, policy: dict, eps: np.ndarray, sigma: float, clip: bool = True) -> dict:
         """Rollouts of u = clip(u_bar + L (x - x_bar), lb, ub), delivered
         clip(u (1 + sigma eps), lb, ub) (the operations of hocp.simulate, in its order),
         vectorised over the rollouts. eps: (R, N, m)."""
@@ -253,8 +273,11 @@ class Model:
         ubar, xbar, L = policy["u"], policy["x"], policy["L"]
         for k in range(N):
             dx = X[:, k] - xbar[k]
-            u = np.clip(ubar[k] + dx @ L[k].T, self.lb, self.ub)
-            ua = np.clip(u * (1.0 + sigma * eps[:, k]), self.lb, self.ub)
+            u = ubar[k] + dx @ L[k].T
+            ua = u * (1.0 + sigma * eps[:, k])
+            if clip:         # clip=False only for the self-test of the linear-Gaussian prediction
+                u = np.clip(u, self.lb, self.ub)
+                ua = np.clip(u * (1.0 + sigma * eps[:, k]), self.lb, self.ub)
             U[:, k] = u
             X[:, k + 1] = np.array(Fm(X[:, k].T, ua.T)).T
         cm = self._map(("cost", R), lambda: self.run_cost.map(R * N))
@@ -347,6 +370,7 @@ def _derivs(model: Model, xs, us, sigma, d=None) -> dict:
     if d is None:
         d = model.derivatives(xs, us, mom["m"])
     d["mom"] = mom
+    d["x"], d["ud"] = xs, mom["m"]
     d["J_nom"] = float(d["l"].sum() + d["phi"])
     return d
 
@@ -368,7 +392,7 @@ def covariance_prediction(model: Model, d: dict, L) -> float:
     return d["J_nom"] + Jv
 
 
-def backward(model: Model, d: dict, us, mu, kprev, L_fixed=None, curvature="clamped"):
+def backward(model: Model, d: dict, us, mu, kprev, L_fixed=None, curvature="clamped", dynamics="gn"):
     """One backward pass over the second-order expected cost-to-go (module docstring).
 
     Optimisation (L_fixed None): box QP per step, returns k, L (clamped rows zero), L_full;
@@ -399,6 +423,15 @@ def backward(model: Model, d: dict, us, mu, kprev, L_fixed=None, curvature="clam
         Qu = d["lu"][k] + dm * gm + 0.5 * ds2 * c
         Qxx = d["lxx"][k] + Fx.T @ Vxx @ Fx
         Qux = d["lux"][k] + G.T @ Vxx @ Fx
+        if dynamics in ("second_order", "second_order_psd"):   # DDP: V'_x . F_xx (and F_ux)
+            Hxx, Hux = model.lam_hess(d["x"][k], d["ud"][k], Vx)
+            Hxx = np.array(Hxx)
+            if dynamics == "second_order_psd":     # only its positive semidefinite part
+                w, Q = np.linalg.eigh(0.5 * (Hxx + Hxx.T))
+                Hxx = (Q * np.maximum(w, 0.0)) @ Q.T
+            Qxx = Qxx + Hxx
+            if not model.F_xu_zero:
+                Qux = Qux + dm[:, None] * np.array(Hux)
         Quu0 = d["luu"][k] + G.T @ Vxx @ G
         curv = gm * d2m + 0.5 * d2s2 * c
         Quu = Quu0 + np.diag(curv)
@@ -444,7 +477,8 @@ def backward(model: Model, d: dict, us, mu, kprev, L_fixed=None, curvature="clam
             "noise_terms": noise_terms, "clamped_curvature_steps": n_clamped_curv}
 
 
-def predicted_cost(model: Model, xs, us, L, sigma, d=None, curvature="clamped") -> tuple[float, dict]:
+def predicted_cost(model: Model, xs, us, L, sigma, d=None, curvature="clamped",
+                   dynamics="gn") -> tuple[float, dict]:
     """Predicted E[J] of the policy (x_bar = xs, u_bar = us, L) (module docstring): the
     mean-trajectory cost plus the accumulated noise terms of the policy's own second-order
     value function. Returns (E[J], derivatives at xs, us)."""
@@ -452,24 +486,28 @@ def predicted_cost(model: Model, xs, us, L, sigma, d=None, curvature="clamped") 
     if sigma == 0.0:
         d["J_var"] = 0.0
         return d["J_nom"], d
-    ev = backward(model, d, us, 0.0, None, L_fixed=L, curvature=curvature)
+    ev = backward(model, d, us, 0.0, None, L_fixed=L, curvature=curvature, dynamics=dynamics)
     d["J_var"] = float(ev["noise_terms"].sum())
     return d["J_nom"] + d["J_var"], d
 
 
 def ilqg(model: Model, u_init, sigma: float, *, max_iter=300, tol=1e-7, patience=3, mu0=1e-3,
-         mu_min=1e-8, mu_max=1e6, L_init=None, x_init=None, curvature="clamped",
+         mu_min=1e-8, mu_max=1e6, L_init=None, x_init=None, curvature="clamped", dynamics="gn",
          verbose=False) -> dict:
-    """iLQG from the open-loop controls u_init (or the policy (x_init, u_init, L_init))."""
+    """iLQG (dynamics="gn": F linearised, Todorov & Li 2005) or its second-order variant
+    (dynamics="second_order": V'_x . F_xx in Q_xx, as in DDP) from the open-loop controls
+    u_init (or the policy (x_init, u_init, L_init)), with the line search on the predicted
+    E[J] of the same model."""
     N, n, m = model.N, model.n, model.m
     t0 = time.perf_counter()
+    kw = {"curvature": curvature, "dynamics": dynamics}
     us = np.clip(np.asarray(u_init, float), model.lb, model.ub)
     L = np.zeros((N, m, n)) if L_init is None else np.array(L_init)
     if x_init is None:
         xs = model.open_loop(us, sigma)
     else:   # re-centre the given policy on the mean dynamics at this sigma
         xs, us = model.mean_rollout(us, x_init, L, np.zeros((N, m)), 0.0, sigma)
-    J, d = predicted_cost(model, xs, us, L, sigma, curvature=curvature)
+    J, d = predicted_cost(model, xs, us, L, sigma, **kw)
     mu, dmu = mu0, 1.0
     kprev = np.zeros((N, m))
     alphas = 0.5 ** np.arange(11)
@@ -479,7 +517,7 @@ def ilqg(model: Model, u_init, sigma: float, *, max_iter=300, tol=1e-7, patience
     for it in range(1, max_iter + 1):
         bp = None
         while bp is None:
-            bp = backward(model, d, us, mu, kprev, curvature=curvature)
+            bp = backward(model, d, us, mu, kprev, **kw)
             if bp is None:
                 dmu = max(dmu * 1.6, 1.6)
                 mu = max(mu * dmu, mu_min)
@@ -488,18 +526,21 @@ def ilqg(model: Model, u_init, sigma: float, *, max_iter=300, tol=1e-7, patience
         if bp is None:
             status = "mu_max"
             break
+        # candidates: every alpha with the new gains and with the current ones (the new gains
+        # belong to the clamped set of the full step u_bar + k; for a short step the current
+        # gains can predict better); all rolled out at once, evaluated in order of alpha
+        Ls = np.concatenate([np.repeat(bp["L"][None], alphas.size, 0), np.repeat(L[None], alphas.size, 0)])
+        ks = np.concatenate([alphas[:, None, None] * bp["k"][None]] * 2)
+        Xc, Uc = model.mean_rollouts(us, xs, Ls, ks, sigma)
         accepted = False
-        for a in alphas:
-            # the new gains, and the current ones: the new gains belong to the clamped set of
-            # the full step u_bar + k, so for a short step the current gains can be better
+        for ia, a in enumerate(alphas):
             best = None
-            for Lc in (bp["L"], L):
-                xn, un = model.mean_rollout(us, xs, Lc, bp["k"], a, sigma)
-                if not np.isfinite(xn).all():
+            for c in (ia, ia + alphas.size):
+                if not np.isfinite(Xc[c]).all():
                     continue
-                Jn, dn = predicted_cost(model, xn, un, Lc, sigma, curvature=curvature)
+                Jn, dn = predicted_cost(model, Xc[c], Uc[c], Ls[c], sigma, **kw)
                 if best is None or Jn < best[0]:
-                    best = (Jn, dn, xn, un, Lc)
+                    best = (Jn, dn, Xc[c], Uc[c], Ls[c])
             if best is not None and best[0] < J - 1e-14 * abs(J):
                 Jn, dn, xn, un, Lnew = best
                 accepted = True
@@ -527,18 +568,24 @@ def ilqg(model: Model, u_init, sigma: float, *, max_iter=300, tol=1e-7, patience
     # final gains at the converged nominal (smallest regularisation that works)
     mu_f = mu_min
     bp = None
-    while bp is None and mu_f <= mu_max:
-        bp = backward(model, d, us, mu_f, np.zeros((N, m)), curvature=curvature)
+    while bp is None and mu_f <= 1e10:
+        bp = backward(model, d, us, mu_f, np.zeros((N, m)), **kw)
         if bp is None:
             mu_f *= 10
     Lc = bp["L"] if bp is not None else L
     Lf = bp["L_full"] if bp is not None else L
-    Jc, dc = predicted_cost(model, xs, us, Lc, sigma, curvature=curvature)
+    Jc, dc = predicted_cost(model, xs, us, Lc, sigma, **kw)
     if Jc > J:                 # the iteration's gains predict better: keep them
         Lc, Jc = L, J
-        dc = predicted_cost(model, xs, us, Lc, sigma, d, curvature=curvature)[1]
-    Jf, _ = predicted_cost(model, xs, us, Lf, sigma, curvature=curvature)
+        dc = predicted_cost(model, xs, us, Lc, sigma, d, **kw)[1]
+    Jf, _ = predicted_cost(model, xs, us, Lf, sigma, **kw)
+    # both models' predictions of the returned policies (for the report)
+    other = "gn" if dynamics == "second_order" else "second_order"
+    pred = {dynamics: {"clamped": Jc, "full": Jf},
+            other: {g: predicted_cost(model, xs, us, Lg, sigma, curvature=curvature, dynamics=other)[0]
+                    for g, Lg in (("clamped", Lc), ("full", Lf))}}
     return {"x": xs, "u": us, "L": Lc, "L_full": Lf, "J_pred": Jc, "J_pred_full": Jf,
+            "predictions": pred, "dynamics": dynamics,
             "J_pred_cov": covariance_prediction(model, dc, Lc), "J_nom_mean": dc["J_nom"],
             "status": status, "iterations": it, "mu": mu_f, "history": hist,
             "seconds": time.perf_counter() - t0, "free": None if bp is None else bp["free"]}
@@ -598,75 +645,72 @@ def hocp_check(problem, model, policy, i, sigma) -> float:
     return float(np.max(np.abs(mine - ro.cost_total) / np.abs(ro.cost_total)))
 
 
+#: (name, start, dynamics model, continuation on sigma): the candidate iLQG runs per target
+RUNS = (("rest", "rest", "gn", False), ("zero", "zero", "gn", False), ("nlp", "nlp", "gn", False),
+        ("nlp_cont", "nlp", "gn", True), ("rest_cont", "rest", "gn", True),
+        ("rest_so", "rest", "second_order_psd", False), ("nlp_so", "nlp", "second_order_psd", False))
+CONTINUATION = (0.25, 0.5, 0.75, 1.0)
+
+
 def solve_target(i, o, setup, *, sigma=1.0, train_rollouts=200, verbose=False) -> dict:
     t_start = time.perf_counter()
     pr = fig6_problem(setup, i)
     model = Model(pr)
     N, m = model.N, model.m
     a0 = np.asarray(setup["a0"], float)
-    starts_u, timing, info = {}, {}, {}
     t0 = time.perf_counter()
     nlp = nlp_optimum(pr, o)
-    timing["nlp"] = time.perf_counter() - t0
-    info["nlp_status"], info["nlp_cost"] = nlp.status, float(nlp.cost.total)
-    t0 = time.perf_counter()
-    rest_u = np.tile(a0, (N, 1))
-    nlp_r = nlp_optimum(pr, o, (model.open_loop(rest_u), rest_u))
-    timing["nlp_from_rest"] = time.perf_counter() - t0
-    info["nlp_from_rest_status"], info["nlp_from_rest_cost"] = nlp_r.status, float(nlp_r.cost.total)
+    timing = {"nlp": time.perf_counter() - t0}
+    info = {"status": nlp.status, "cost": float(nlp.cost.total)}
+    starts = {"rest": np.tile(a0, (N, 1)), "zero": np.zeros((N, m)), "nlp": nlp.u}
 
     runs = {}
-    def run(name, u0, **kw):
-        r = ilqg(model, u0, sigma, verbose=verbose, **kw)
-        runs[name] = r
-        if verbose:
-            print(f"target {i} start {name}: J_pred {r['J_pred']:.4e} ({r['status']}, {r['iterations']} it, "
-                  f"{r['seconds']:.1f} s)", flush=True)
-        return r
-
-    run("rest", rest_u)
-    run("zero", np.zeros((N, m)))
-    run("nlp", nlp.u)
-    run("nlp_from_rest", nlp_r.u)
-    for base, u0 in (("nlp", nlp.u), ("rest", rest_u)):
+    for name, start, dyn, cont in RUNS:
         t0 = time.perf_counter()
         r = None
-        for s in (0.25, 0.5, 0.75, 1.0):
-            r = ilqg(model, u0 if r is None else r["u"], s,
+        for s in (CONTINUATION if cont else (sigma,)):
+            s = s * sigma if cont else s
+            r = ilqg(model, starts[start] if r is None else r["u"], s, dynamics=dyn,
                      **({} if r is None else {"x_init": r["x"], "L_init": r["L"]}))
         r["seconds"] = time.perf_counter() - t0
-        runs[f"{base}_cont"] = r
+        runs[name] = r
         if verbose:
-            print(f"target {i} start {base}_cont: J_pred {r['J_pred']:.4e} ({r['status']})", flush=True)
+            print(f"target {i} {name}: J_pred {r['J_pred']:.4e} ({r['status']}, {r['iterations']} it, "
+                  f"{r['seconds']:.1f} s)", flush=True)
 
-    # choice on training rollouts
+    # choice on training rollouts (common random numbers for all candidates)
+    t0 = time.perf_counter()
     eps_tr = train_eps(i, train_rollouts, N, m)
     train = {}
     for name, r in runs.items():
         for var, Lv in (("clamped", r["L"]), ("full", r["L_full"])):
-            pol = {"u": r["u"], "x": r["x"], "L": Lv}
-            c = model.simulate(pol, eps_tr, sigma)["cost"]
+            c = model.simulate({"u": r["u"], "x": r["x"], "L": Lv}, eps_tr, sigma)["cost"]
             train[f"{name}/{var}"] = float(np.mean(c)) if np.isfinite(c).all() else float("inf")
+    timing["training_rollouts"] = time.perf_counter() - t0
     chosen = min(train, key=train.get)
     name, var = chosen.split("/")
     r = runs[name]
     policy = {"u": r["u"], "x": r["x"], "L": r["L"] if var == "clamped" else r["L_full"]}
     ev = model.simulate(policy, eval_eps(i, EVAL_ROLLOUTS, N, m), sigma)["cost"]
-    pred = r["J_pred"] if var == "clamped" else r["J_pred_full"]
+    pred_so = r["predictions"]["second_order"][var]
     det_closed = model.simulate(policy, np.zeros((1, N, m)), 0.0)["cost"][0]
     det_open = model.cost(model.open_loop(r["u"]), r["u"])
     check = hocp_check(pr, model, policy, i, sigma)
-    out = {
+    return {
         "target": i, "target_xy": list(map(float, setup["targets"][i])),
         "eval_mean": float(np.mean(ev)), "eval_se": float(np.std(ev, ddof=1) / np.sqrt(ev.size)),
-        "eval_costs": ev.tolist(), "predicted": float(pred), "chosen": chosen,
-        "chosen_start": name, "chosen_gains": var,
+        "eval_costs": ev.tolist(),
+        "predicted": float(r["predictions"][r["dynamics"]][var]),
+        "predicted_model": r["dynamics"],
+        "predicted_second_order": float(pred_so),
+        "predicted_gn": float(r["predictions"]["gn"][var]),
+        "chosen": chosen, "chosen_start": name, "chosen_gains": var,
         "training_means": train, "training_rollouts": train_rollouts,
-        "predicted_per_start": {k: {"clamped": v["J_pred"], "full": v["J_pred_full"],
-                                    "covariance_diagnostic": v["J_pred_cov"],
-                                    "mean_trajectory_cost": v["J_nom_mean"],
-                                    "status": v["status"], "iterations": v["iterations"],
-                                    "seconds": v["seconds"]} for k, v in runs.items()},
+        "runs": {k: {"start": st, "dynamics": dy, "continuation": list(CONTINUATION) if co else None,
+                     "predictions": v["predictions"], "covariance_diagnostic": float(v["J_pred_cov"]),
+                     "mean_trajectory_cost": v["J_nom_mean"], "status": v["status"],
+                     "iterations": v["iterations"], "seconds": v["seconds"]}
+                 for (k, st, dy, co), v in zip(RUNS, runs.values())},
         "deterministic_cost_open_loop": float(det_open),
         "deterministic_cost_closed_loop": float(det_closed),
         "mean_trajectory_cost": float(r["J_nom_mean"]),
@@ -675,7 +719,6 @@ def solve_target(i, o, setup, *, sigma=1.0, train_rollouts=200, verbose=False) -
         "policy": "u_k = clip(nominal_u[k] + gains[k] @ (x_k - nominal_x[k]), 0, 1)",
         "timing": timing, "seconds": time.perf_counter() - t_start,
     }
-    return out
 
 
 def write_json(path, obj):
@@ -806,24 +849,52 @@ def selftest(verbose=True) -> dict:
     res["ilqg_sigma0_from_rest_vs_nlp"] = {"value": (rr["J_pred"] - nlp.cost.total) / nlp.cost.total}
     if verbose:
         print(f"  info iLQG sigma = 0 from rest vs NLP optimum (rel): {res['ilqg_sigma0_from_rest_vs_nlp']['value']:+.3e}")
-    # the prediction: the policy's value-function noise terms (what the line search uses)
-    # against the forward covariance propagation and Monte Carlo, at small and moderate sigma
-    for s_small, lim_cov, lim_mc in ((0.05, 1e-2, 5e-2), (0.3, 1e-1, 2e-1)):
-        rs = ilqg(model, nlp.u, s_small)
-        pol_s = {"u": rs["u"], "x": rs["x"], "L": rs["L"]}
-        c = model.simulate(pol_s, np.random.default_rng(11).standard_normal((4000, N, m)), s_small)["cost"]
-        ex_pred, ex_cov = rs["J_pred"] - rs["J_nom_mean"], rs["J_pred_cov"] - rs["J_nom_mean"]
-        ex_mc, se_mc = c.mean() - rs["J_nom_mean"], c.std() / np.sqrt(c.size)
-        res[f"prediction_sigma_{s_small}"] = {"mc_mean": float(c.mean()), "mc_se": float(se_mc),
-                                             "predicted": rs["J_pred"], "covariance": rs["J_pred_cov"],
-                                             "mean_trajectory_cost": rs["J_nom_mean"]}
-        report(f"sigma = {s_small}: noise part of E[J], value function vs forward covariance (rel)",
-               abs(ex_pred - ex_cov) / abs(ex_cov), lim_cov)
-        report(f"sigma = {s_small}: noise part of E[J], predicted vs Monte Carlo (4000 rollouts, rel)",
-               abs(ex_pred - ex_mc) / abs(ex_mc), lim_mc)
+    # lam^T F_xx (second-order model) against central differences of lam^T F_x
+    # (at a state away from the plant's branch points: F has if_else in the force-velocity
+    # curve at v = 0 and in the activation factor at a = 0, where F_xx jumps)
+    lam = rng.standard_normal(n)
+    xk = np.concatenate([model.x0[:2] + [0.1, -0.2], [0.7, -0.4], np.full(m, 0.3)])
+    Hxx = np.array(model.lam_hess(xk, uk, lam)[0])
+    fx = ca.Function("Fx", [model.step.sx_in(0), model.step.sx_in(1)],
+                     [ca.jacobian(model.step(model.step.sx_in(0), model.step.sx_in(1)), model.step.sx_in(0))])
+    def cdiff(h):
+        return np.column_stack([(lam @ np.array(fx(xk + h * e, uk)) - lam @ np.array(fx(xk - h * e, uk))) / (2 * h)
+                                for e in np.eye(n)])
+    fd = (4 * cdiff(1e-4) - cdiff(2e-4)) / 3           # Richardson: O(h^4)
+    report("lam^T F_xx vs central differences of lam^T F_x (rel)", np.abs(Hxx - fd).max() / np.abs(Hxx).max(), 1e-6)
+    # the prediction of a fixed policy whose nominal controls stay inside (0, 1)
+    # (u_bar = clip(NLP, 0.05, 0.95), its full gains), so that neither clip acts at small
+    # sigma: Monte Carlo with antithetic pairs (the O(sigma) part of the cost cancels, the
+    # O(sigma^2) mean remains) against the second-order model (exact to O(sigma^2)), and the
+    # iLQG (Gauss-Newton dynamics) model's value-function noise terms against its own forward
+    # covariance propagation (the same model, two ways)
+    ub_in = np.clip(nlp.u, 0.05, 0.95)
+    E = np.random.default_rng(11).standard_normal((2000, N, m))
+    E = np.concatenate([E, -E])
+    for s_small, lim_cov, lim_mc in ((0.01, 1e-2, 5e-2), (0.05, 1e-1, 1e-1)):
+        xin = model.open_loop(ub_in, s_small)
+        d_in = _derivs(model, xin, ub_in, s_small)
+        bp = backward(model, d_in, ub_in, 1e-6, np.zeros((N, m)))
+        Jg, dd = predicted_cost(model, xin, ub_in, bp["L_full"], s_small)
+        Js, _ = predicted_cost(model, xin, ub_in, bp["L_full"], s_small, dynamics="second_order")
+        Jc = covariance_prediction(model, dd, bp["L_full"])
+        pol_s = {"u": ub_in, "x": xin, "L": bp["L_full"]}
+        sim = model.simulate(pol_s, E, s_small)
+        c = sim["cost"]
+        pair = 0.5 * (c[:2000] + c[2000:])
+        J0 = dd["J_nom"]
+        ex_mc, se_mc = pair.mean() - J0, pair.std() / np.sqrt(pair.size)
+        res[f"prediction_sigma_{s_small}"] = {"mc_mean": float(c.mean()), "mc_se_antithetic": float(se_mc),
+                                             "predicted_gn": Jg, "predicted_second_order": Js,
+                                             "covariance_gn": Jc, "mean_trajectory_cost": J0}
+        report(f"sigma = {s_small}: noise part of E[J], iLQG value function vs its forward covariance (rel)",
+               abs(Jg - Jc) / abs(Jc - J0), lim_cov)
+        report(f"sigma = {s_small}: noise part of E[J], second-order model vs Monte Carlo (4000 antithetic, rel)",
+               abs(Js - J0 - ex_mc) / abs(ex_mc), lim_mc)
         if verbose:
-            print(f"    (E[J] - J(x_bar, u_bar): predicted {ex_pred:.4e}, covariance {ex_cov:.4e}, "
-                  f"MC {ex_mc:.4e} +- {se_mc:.1e})")
+            print(f"    (E[J] - J(x_bar, u_bar): second-order {Js - J0:.4e}, iLQG {Jg - J0:.4e}, "
+                  f"iLQG covariance {Jc - J0:.4e}, MC {ex_mc:.4e} +- {se_mc:.1e}; "
+                  f"commands at a bound {int(((sim['u'] <= 0) | (sim['u'] >= 1)).sum())})")
     # box QP against a brute-force check (scipy)
     from scipy.optimize import minimize
     err_qp = 0.0

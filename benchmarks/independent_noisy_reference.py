@@ -39,31 +39,51 @@ constant for the arm: checked). Expected cost-to-go, quadratic in (dx, du) aroun
 
     Q_x  = l_x + F_x^T V'_x
     Q_u  = l_u + m' * (F_u^T V'_x) + 1/2 s2' * c,           c_i = (F_u^T V'_xx F_u)_ii
-    Q_xx = l_xx + F_x^T V'_xx F_x
+    Q_xx = l_xx + F_x^T V'_xx F_x        [+ V'_x . F_xx in the second-order variant]
     Q_ux = l_ux + G^T V'_xx F_x,                             G = F_u diag(m')
     Q_uu = l_uu + G^T V'_xx G + diag([ (F_u^T V'_x) m'' ]_+ + [ 1/2 s2'' c ]_+)
 
 i.e. the noise term 1/2 tr(V'_xx Sigma_w(u)) enters with its exact gradient and its exact
 second derivative where that is >= 0 (else dropped: Gauss-Newton), and so does the curvature
-m'' of the mean control map. du solves the box QP min 1/2 du^T (Q_uu + mu diag(l_uu)) du +
-Q_u^T du, -u_bar <= du <= ub - u_bar (Tassa 2014's projected-Newton boxQP, warm-started),
-mu a Levenberg-Marquardt regularisation (scaled by the control Hessian dt R). The gains are
-L = -Q_uu,ff^-1 Q_ux,f on the free controls, 0 on the clamped ones; the value update is
-V_x = Q_x + L^T Q_uu k + L^T Q_u + Q_ux^T k, V_xx = Q_xx + L^T Q_uu L + L^T Q_ux + Q_ux^T L.
+m'' of the mean control map (``curvature="clamped"``, the same in the optimisation and in the
+prediction, so that the model stays bounded below; with the exact negative parts the
+prediction went negative from some starts). du solves the box QP
+min 1/2 du^T (Q_uu + mu diag(l_uu)) du + Q_u^T du, -u_bar <= du <= ub - u_bar (Tassa 2014's
+projected-Newton boxQP, warm-started), mu a Levenberg-Marquardt regularisation (scaled by
+the control Hessian dt R). The gains are L = -Q_uu,ff^-1 Q_ux,f on the free controls, 0 on
+the clamped ones; the value update is V_x = Q_x + L^T Q_uu k + L^T Q_u + Q_ux^T k,
+V_xx = Q_xx + L^T Q_uu L + L^T Q_ux + Q_ux^T L.
+
+Predicted E[J] (line search, convergence, report): "mean-trajectory cost + accumulated noise
+terms" of the policy itself. For a policy (x_bar, u_bar, L) the same recursion run with k = 0
+and L fixed (policy evaluation) gives its quadratic value function, and
+
+    E[J] ~ J(x_bar, u_bar) + sum_k 1/2 s2(u_bar_k) . c_k,     c_k from that policy's V_xx,
+
+J(x_bar, u_bar) the cost of the mean trajectory with the commanded nominal controls. For the
+linear-Gaussian model this equals the closed-loop covariance propagation
+Sigma_{k+1} = (F_x + G L) Sigma_k (.)^T + F_u diag(s2) F_u^T (checked; kept as a diagnostic).
 
 Forward pass: u_k = clip(u_bar_k + alpha k_k + L_k (x_k - x_bar_k), 0, ub) along the mean
-dynamics. The line search (alpha = 1, 0.5, ..., 2^-10) and the convergence test use the
-PREDICTED E[J] of the new policy: the closed-loop covariance propagation of the linearised
-model around the new nominal, Sigma_0 = 0,
+dynamics, alpha = 1, 1/2, ..., 2^-10, each with the new gains and with the current ones (the
+new gains belong to the clamped set of the full step; for short steps the current ones can
+predict better), all rolled out at once; the first alpha whose better candidate lowers the
+predicted E[J] is accepted. mu is lowered after a success and raised after a failure; stop
+after 3 accepted steps in a row with a relative decrease < ``tol`` ("converged") or when mu
+exceeds mu_max ("no_descent": the iLQG direction no longer lowers the prediction -- iLQG
+neglects how the noise terms' V_xx depends on the nominal, so its fixed point is not exactly
+a stationary point of its own prediction; the two differ by ~1e-3 of E[J] here). A final
+backward pass at the returned nominal gives the exported gains.
 
-    Sigma_{k+1} = (F_x + G L) Sigma_k (F_x + G L)^T + F_u diag(s2(u_k)) F_u^T,
-    E[J] ~ J(x_bar, u_bar) + sum_k 1/2 tr([l_xx + L^T l_ux + l_ux^T L + L^T l_uu L] Sigma_k)
-           + 1/2 tr(phi_xx Sigma_N)
-
-(J(x_bar, u_bar): the cost of the mean trajectory with the commanded nominal controls). A
-step is accepted if it lowers this prediction; mu is lowered after a success and raised
-after a failure; stop at a relative decrease < ``tol`` or mu > mu_max. A final backward pass
-at the converged nominal gives the reported gains.
+Two dynamics models: ``gn`` (iLQG proper, F linearised) and ``second_order`` (DDP: V'_x .
+F_xx added to Q_xx). Only the second-order model predicts E[J] correctly at small noise: the
+noise drives the mean through the curvature of the plant (e.g. the convex activation-force
+map), an effect as large as the variance term (self-test: at sigma = 0.01 the iLQG model
+predicts half the Monte Carlo excess cost, the second-order model matches it to 0.3%). At
+sigma = 1 the full second-order model is indefinite and its optimiser exploits it (predicted
+E[J] < 0 from one start); the optimised variant therefore uses only its positive
+semidefinite part (``second_order_psd``), and the report gives both models' predictions of
+every returned policy.
 
 Controller (what is simulated and exported): u = clip(u_bar_k + L_k (x - x_bar_k), 0, ub),
 x_bar the mean-model nominal; ``gains`` = "clamped" (L rows zero on clamped controls, the
@@ -72,23 +92,28 @@ makes it one-sided at a bound).
 
 Starts and choice (training draws only)
 ---------------------------------------
-rest (u = a0), zero, the NLP optimum (hocp.optimal.OptimalControl from zero), the NLP
-solved from the rest trajectory, and continuations on sigma (0.25, 0.5, 0.75, 1) from the
-NLP optimum and from rest; each start is optimised by the iLQG at sigma = 1, each with the
-two gain variants. The candidate with the lowest Monte-Carlo mean on ``--train-rollouts``
-(200) TRAINING rollouts (rng = default_rng([2005, i, 99]), never the evaluation draws) is
-chosen, then evaluated on the 40 EVALUATION rollouts (rng = default_rng([2005, i]), one
-standard_normal(6) per step, rollout-major: the same numbers as standard_normal((40, 50, 6)),
-checked) with the same simulator as hocp (checked against hocp.simulate per rollout).
+Runs (``RUNS``): iLQG (gn) from rest (u = a0), from zero, from the NLP optimum
+(hocp.optimal.OptimalControl from zero; the NLP from the rest trajectory found the same
+optimum on all 8 targets in a trial run, so it is not repeated), continuations on sigma
+(0.25, 0.5, 0.75, 1, each stage from the previous policy) from the NLP optimum and from rest,
+and the second_order_psd variant from rest and from the NLP optimum; each with the two gain
+variants. The candidate with the lowest Monte-Carlo mean on ``--train-rollouts`` (200)
+TRAINING rollouts (rng = default_rng([2005, i, 99]), never the evaluation draws, common to
+all candidates) is chosen, then evaluated on the 40 EVALUATION rollouts
+(rng = default_rng([2005, i]), one standard_normal(6) per step, rollout-major: the same
+numbers as standard_normal((40, 50, 6)), checked) with the same simulator as hocp (checked
+against hocp.simulate per rollout, for every target's chosen policy).
 
 Checks (``--selftest``)
 -----------------------
 moments and their first/second derivatives against numerical integration (scipy quad) and
-finite differences, at u = 0, 1e-9, ..., 1 and sigma in {0.25, 1, 2}; Monte Carlo check of
-m and s2; the draw order; this simulator against hocp.simulate (per-rollout costs, relative
-1e-12); the mean dynamics against a Monte-Carlo mean of F(x, u~); the iLQG at sigma = 0 against
-the NLP optimum; the covariance prediction against the value-function noise terms (the same
-number for the linear model) and against Monte Carlo at small sigma.
+finite differences, at u = 0, 1e-9, ..., 1, sigma in {0.25, 1, 2}, ub in {1, 0.7}; Monte
+Carlo check of m and s2; the draw order; this simulator against hocp.simulate (per-rollout
+costs, relative 1e-12, random gains); the NLP optimum's cost; the mean dynamics and the noise
+covariance against Monte Carlo of F(x, u~); the iLQG at sigma = 0 against the NLP optimum;
+lam^T F_xx against finite differences; for a fixed interior policy at sigma = 0.01 and 0.05,
+the iLQG prediction against its forward covariance propagation and the second-order
+prediction against antithetic Monte Carlo; the box QP against L-BFGS-B.
 
 Command
 -------
@@ -580,10 +605,11 @@ def ilqg(model: Model, u_init, sigma: float, *, max_iter=300, tol=1e-7, patience
         dc = predicted_cost(model, xs, us, Lc, sigma, d, **kw)[1]
     Jf, _ = predicted_cost(model, xs, us, Lf, sigma, **kw)
     # both models' predictions of the returned policies (for the report)
-    other = "gn" if dynamics == "second_order" else "second_order"
-    pred = {dynamics: {"clamped": Jc, "full": Jf},
-            other: {g: predicted_cost(model, xs, us, Lg, sigma, curvature=curvature, dynamics=other)[0]
-                    for g, Lg in (("clamped", Lc), ("full", Lf))}}
+    pred = {dynamics: {"clamped": Jc, "full": Jf}}
+    for other in ("gn", "second_order"):
+        if other != dynamics:
+            pred[other] = {g: predicted_cost(model, xs, us, Lg, sigma, curvature=curvature, dynamics=other)[0]
+                           for g, Lg in (("clamped", Lc), ("full", Lf))}
     return {"x": xs, "u": us, "L": Lc, "L_full": Lf, "J_pred": Jc, "J_pred_full": Jf,
             "predictions": pred, "dynamics": dynamics,
             "J_pred_cov": covariance_prediction(model, dc, Lc), "J_nom_mean": dc["J_nom"],

@@ -54,7 +54,7 @@ def test_predicted_cost_equals_exact_second_moments_for_any_linear_policy():
     il = NoiseAwareILQG(pr, ControlNoise.for_plant(pr.plant, SIG))
     rng = np.random.default_rng(0)
     u_bar = rng.normal(0, 0.5, (N_, 1))
-    x_bar = il.mean_rollout(u_bar)
+    x_bar = il.model.rollout(u_bar)
     Kg = rng.normal(-0.8, 0.3, (N_, 1, 1))
     m, s2, J = 1.0, 1.0, 0.0            # E[x], E[x^2]
     for k in range(N_):
@@ -155,7 +155,8 @@ def test_reference_chooses_on_training_draws_and_reports_its_prediction():
     nz = ControlNoise.for_plant(plant, 0.8)
     eps = nz.draws(np.random.default_rng(11), 40, pr.steps)
     ctrl, rec = noise_aware_reference(pr, nz, opt, {"other": opt.u * 0.5}, training_eps=eps)
-    assert set(rec.training_mean) == {"tvlqr", "ilqg_optimum", "ilqg_rest", "ilqg_other"}
+    runs = ["ilqg_optimum", "ilqg_rest", "ilqg_other", "ilqg_so_optimum", "ilqg_so_rest", "ilqg_pe_optimum"]
+    assert set(rec.training_mean) == {"tvlqr"} | {f"{r}/{g}" for r in runs for g in ("clamped", "full")}
     assert rec.chosen == min(rec.training_mean, key=rec.training_mean.get)
     again = hocp.simulate(pr, ctrl, sigma=0.8, rollouts=40, eps=eps).cost_total.mean()
     assert again == pytest.approx(rec.training_mean[rec.chosen], rel=1e-12)
@@ -194,9 +195,9 @@ def test_compiled_line_search_equals_its_stepwise_twin():
     il = NoiseAwareILQG(pr, ControlNoise.for_plant(plant, 1.0))
     rng = np.random.default_rng(2)
     u = rng.uniform(0, 1, (40, 2))
-    x = il.mean_rollout(u)
+    x = il.model.rollout(u)
     args = (x, u, rng.normal(0, 0.3, (40, 2)), rng.normal(0, 2, (40, 2, 3)), rng.uniform(0, 1, (40, 2)))
-    a, b = il._forward(*args), il._forward_stepwise(*args)
+    a, b = il.model.forward(*args), il.model.forward_stepwise(*args)
     for p, q in zip(a, b):
         np.testing.assert_allclose(p, q, rtol=1e-12, atol=1e-14)
 

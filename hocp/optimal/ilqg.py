@@ -48,11 +48,10 @@ from ..model import Problem
 from ..noise import ControlNoise
 from .boxqp import box_qp
 from .feedback import trajectory_lq
+from .meanmodel import ALPHAS, MeanModel
 
-__all__ = ["ILQGResult", "NoiseAwareILQG", "ALPHAS"]
+__all__ = ["ILQGResult", "NoiseAwareILQG"]
 
-#: line-search steps, tried all at once in one batched rollout
-ALPHAS = tuple(0.5 ** i for i in range(11))
 
 
 @dataclass(frozen=True)
@@ -78,22 +77,6 @@ class ILQGResult:
                 "status": self.status, "start": self.start, "solve_time_s": self.solve_time_s}
 
 
-@lru_cache(maxsize=16)
-def _batch_functions(plant, task, cost, dt: float, integrator: str, N: int, n_batch: int):
-    """F over a batch of states (n_x, n_batch) with one parameter vector, the running cost over
-    N x n_batch samples and the terminal cost over n_batch (built once per structure)."""
-    from ..model import discretize
-    sym = plant.sym
-    F = discretize(plant, dt, integrator)
-    X, U = ca.SX.sym("X", sym.n_x, n_batch), ca.SX.sym("U", sym.n_u, n_batch)
-    p = ca.SX.sym("p", sym.p.numel())
-    Fb = ca.Function("F_batch", [X, U, p], [F.map(n_batch)(X, U, ca.repmat(p, 1, n_batch))])
-    running = dt * (cost.q_expr + 0.5 * ca.bilin(cost.R_expr, sym.u, sym.u))
-    L = ca.Function("l_dt", [sym.t, sym.x, sym.u, sym.p], [running]).map(N * n_batch)
-    phi = ca.Function("phi", [sym.x, sym.p], [cost.terminal_expr]).map(n_batch)
-    return FastFunction(Fb), L, phi
-
-
 def _psd(M: np.ndarray) -> np.ndarray:
     """The positive semidefinite part of a symmetric matrix."""
     w, V = np.linalg.eigh(0.5 * (M + M.T))
@@ -108,34 +91,6 @@ def _contracted_hessian(plant, dt: float, integrator: str) -> FastFunction:
     w, lam = ca.SX.sym("w", sym.n_u), ca.SX.sym("lam", sym.n_x)
     F = discretize(plant, dt, integrator)(sym.x, w, sym.p)
     return FastFunction(ca.Function("Fxx_lam", [sym.x, w, sym.p, lam], [ca.hessian(ca.dot(lam, F), sym.x)[0]]))
-
-
-@lru_cache(maxsize=16)
-def _forward_function(plant, task, cost, dt: float, integrator: str, N: int, n_batch: int, noise_key: tuple):
-    """The line search's rollouts of the mean model as one CasADi Function (a mapaccum over
-    the steps, mapped over the step lengths): (x0 (n_x, B), columns (n_col, N B), alpha (1, N B),
-    p (n_p, N B)) -> (x_{k+1}, u_k, l_k + the noise term) per step; the columns of a step are
-    [u_bar; k; vec K; x_bar; c; t]."""
-    from ..model import discretize
-    sigma, lb, ub, clip = noise_key
-    noise = ControlNoise(sigma, np.array(lb), np.array(ub), clip)
-    sym = plant.sym
-    n_x, n_u = sym.n_x, sym.n_u
-    x, p, alpha = sym.x, sym.p, ca.SX.sym("alpha")
-    col = ca.SX.sym("col", 2 * n_u + n_u * n_x + n_x + n_u + 1)
-    o = 2 * n_u + n_u * n_x
-    ub_, k = col[:n_u], col[n_u:2 * n_u]
-    K = ca.reshape(col[2 * n_u:o], n_u, n_x)
-    xb, c, t = col[o:o + n_x], col[o + n_x:o + n_x + n_u], col[-1]
-    lo = ca.DM(np.where(np.isfinite(lb), lb, -1e300))
-    hi = ca.DM(np.where(np.isfinite(ub), ub, 1e300))
-    u = ca.fmin(ca.fmax(ub_ + alpha * k + ca.mtimes(K, x - xb), lo), hi)
-    m, var = noise.moments_expr(u)
-    xn = discretize(plant, dt, integrator)(x, m, p)
-    q = ca.substitute(cost.q_expr, sym.t, t)
-    l = dt * (q + 0.5 * ca.bilin(cost.R_expr, u, u)) + 0.5 * ca.dot(c, var)
-    step = ca.Function("ilqg_step", [x, col, alpha, p], [xn, u, l])
-    return FastFunction(step.mapaccum("ilqg_forward", N).map(n_batch))
 
 
 class NoiseAwareILQG:
@@ -160,79 +115,8 @@ class NoiseAwareILQG:
         pr = problem
         self.N, self.n_x, self.n_u = pr.steps, pr.plant.n_x, pr.plant.n_u
         self.lb, self.ub = pr.plant.u_lb, pr.plant.u_ub
-        key = (pr.plant, pr.task, pr.cost, pr.dt, pr.integrator, pr.steps)
-        self._F1 = _batch_functions(*key, 1)[0]
-        self._Fb, self._L, self._phi = _batch_functions(*key, len(ALPHAS))
-        self._L1, self._phi1 = _batch_functions(*key, 1)[1:]
-        nkey = (noise.sigma, tuple(noise.lb), tuple(noise.ub), noise.clip)
-        self._fwd = _forward_function(*key, len(ALPHAS), nkey)
-
-    # -- model rollouts --------------------------------------------------------------------
-    def mean_rollout(self, u: np.ndarray) -> np.ndarray:
-        """The mean trajectory x_{k+1} = F(x_k, m(u_k)) of open-loop commands u (N, n_u)."""
-        m = self.noise.moments(u).mean
-        x = np.zeros((self.N + 1, self.n_x))
-        x[0] = self.problem.x0
-        with np.errstate(all="ignore"):
-            for k in range(self.N):
-                x[k + 1] = self._F1(x[k][:, None], m[k][:, None], self.problem.p)[0].ravel()
-        return x
-
-    def _costs(self, x: np.ndarray, u: np.ndarray, L, phi) -> np.ndarray:
-        """J per batch member: x (N+1, n_x, B), u (N, n_u, B)."""
-        N, Bn = self.N, x.shape[2]
-        t = np.repeat(self.problem.times[:-1], Bn).reshape(1, -1)
-        P = np.repeat(self.problem.p.reshape(-1, 1), N * Bn, axis=1)
-        xs = x[:-1].transpose(1, 0, 2).reshape(self.n_x, -1)
-        us = u.transpose(1, 0, 2).reshape(self.n_u, -1)
-        with np.errstate(all="ignore"):
-            run = np.array(L(t, xs, us, P), float).reshape(N, Bn).sum(axis=0)
-            term = np.array(phi(x[-1], np.repeat(self.problem.p.reshape(-1, 1), Bn, axis=1)), float).ravel()
-        return run + term
-
-    def mean_cost(self, x: np.ndarray, u: np.ndarray) -> float:
-        return float(self._costs(x[:, :, None], u[:, :, None], self._L1, self._phi1)[0])
-
-    def _forward(self, x_bar, u_bar, k_ff, K, c):
-        """The batched line search's rollouts, compiled: (model costs (n_alpha,), x (N+1, n_x,
-        n_alpha), u (N, n_u, n_alpha)); :meth:`_forward_stepwise` is its reference twin."""
-        nA, N, n_x, n_u = len(ALPHAS), self.N, self.n_x, self.n_u
-        col = np.hstack([u_bar, k_ff, K.transpose(0, 2, 1).reshape(N, -1), x_bar[:N], c,
-                         self.problem.times[:-1, None]]).T
-        cols = np.tile(col, (1, nA))
-        alpha = np.repeat(np.array(ALPHAS), N).reshape(1, -1)
-        P = np.repeat(self.problem.p.reshape(-1, 1), N * nA, axis=1)
-        x0 = np.repeat(self.problem.x0.reshape(-1, 1), nA, axis=1)
-        with np.errstate(all="ignore"):
-            xn, us, l = self._fwd(x0, cols, alpha, P)
-            xs = np.concatenate([x0[None], xn.reshape(n_x, nA, N).transpose(2, 0, 1)], axis=0)
-            us = us.reshape(n_u, nA, N).transpose(2, 0, 1)
-            J = l.reshape(nA, N).sum(axis=1) + np.array(
-                self._phi(xs[-1], np.repeat(self.problem.p.reshape(-1, 1), nA, axis=1)), float).ravel()
-        bad = ~np.isfinite(J) | ~np.isfinite(xs).all(axis=(0, 1))
-        J[bad] = np.inf
-        return J, xs, us
-
-    def _forward_stepwise(self, x_bar, u_bar, k_ff, K, c):
-        """:meth:`_forward` step by step in numpy (the reference the tests hold it to)."""
-        nA, N = len(ALPHAS), self.N
-        alphas = np.array(ALPHAS)
-        xs = np.zeros((N + 1, self.n_x, nA))
-        us = np.zeros((N, self.n_u, nA))
-        noise_term = np.zeros(nA)
-        xs[0] = self.problem.x0[:, None]
-        with np.errstate(all="ignore"):
-            for k in range(N):
-                du = alphas[None, :] * k_ff[k][:, None] + K[k] @ (xs[k] - x_bar[k][:, None])
-                u = np.clip(u_bar[k][:, None] + du, self.lb[:, None], self.ub[:, None])
-                mom = self.noise.moments(u.T)
-                noise_term += 0.5 * mom.var @ c[k]
-                us[k] = u
-                xs[k + 1] = self._Fb(xs[k], mom.mean.T, self.problem.p)[0]
-            J = self._costs(xs, us, self._L, self._phi) + noise_term
-        bad = ~np.isfinite(J) | ~np.isfinite(xs).all(axis=(0, 1))
-        J[bad] = np.inf
-        return J, xs, us
+        #: the mean model's rollouts and costs (hocp.optimal.meanmodel)
+        self.model = MeanModel(problem, noise)
 
     # -- backward pass ---------------------------------------------------------------------
     def _linearise(self, x, u):
@@ -304,7 +188,7 @@ class NoiseAwareILQG:
             P = (lq.Q[t] + Kt.T @ (lq.R[t] + np.diag(0.5 * c * mom.d2var[t])) @ Kt + Kt.T @ lq.S[t]
                  + lq.S[t].T @ Kt + Acl.T @ P @ Acl)
             P = 0.5 * (P + P.T)
-        return self.mean_cost(x, u) + noise
+        return self.model.cost(x, u) + noise
 
     # -- the iteration ---------------------------------------------------------------------
     def _mu_floor(self, lq) -> float:
@@ -319,7 +203,7 @@ class NoiseAwareILQG:
         u = np.clip(np.asarray(u_init, float), self.lb, self.ub)
         if u.shape != (self.N, self.n_u) or not np.isfinite(u).all():
             raise DimensionError(f"NoiseAwareILQG.solve: expected finite controls of shape {(self.N, self.n_u)}")
-        x = self.mean_rollout(u)
+        x = self.model.rollout(u)
         if not np.isfinite(x).all():
             raise DimensionError("NoiseAwareILQG.solve: the start's mean trajectory is not finite")
         mu, it, history = 0.0, 0, []
@@ -336,14 +220,14 @@ class NoiseAwareILQG:
                     break
                 continue
             k_ff, K, c, (d1, d2), _ = bw
-            J0 = self.mean_cost(x, u) + 0.5 * float(np.sum(mom.var * c))
+            J0 = self.model.cost(x, u) + 0.5 * float(np.sum(mom.var * c))
             expected = -(d1 + d2)
             if expected <= self.tol * abs(J0):
                 status, message = "optimal", "expected decrease below tolerance"
                 break
             if it >= self.max_iter:
                 break
-            Js, xs, us = self._forward(x, u, k_ff, K, c)
+            Js, xs, us = self.model.forward(x, u, k_ff, K, c)
             alphas = np.array(ALPHAS)
             exp_a = -(alphas * d1 + alphas ** 2 * d2)
             if self.merit == "predicted":     # the policy's own E[J], the new gains on both sides
@@ -375,7 +259,7 @@ class NoiseAwareILQG:
                 break
         K, K_full = self._final_gains(lq, mom, u, x)
         E = self.expected_cost(x, u, K, lq, mom)
-        return ILQGResult(x=x, u=u, K=K, K_full=K_full, expected_cost=E, mean_cost=self.mean_cost(x, u), iterations=it,
+        return ILQGResult(x=x, u=u, K=K, K_full=K_full, expected_cost=E, mean_cost=self.model.cost(x, u), iterations=it,
                           status=status, message=message, sigma=self.noise.sigma,
                           solve_time_s=time.perf_counter() - t0, start=start, history=tuple(history))
 

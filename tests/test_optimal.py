@@ -560,3 +560,157 @@ def test_optimal_solve_reraises_an_interrupt_swallowed_by_the_solver():
     assert not _interrupt.requested()
     opt.solver = real
     assert opt.solve().status == "optimal"
+
+
+# --------------------------------------------------------------------------- stage-wise NLP, fatrop, C
+
+def _reference_nlp_optimum(pr, x_lb=None, x_ub=None):
+    """The transcription hocp used before the stage-wise one, written out here as the reference
+    twin: w = [vec X; vec U], g = [x_0 - x0; vec(x_{k+1} - F(x_k, u_k))], the same IPOPT options."""
+    from hocp.optimal.solvers import ipopt_defaults
+    sym, N, dt = pr.plant.sym, pr.steps, pr.dt
+    n_x, n_u = sym.n_x, sym.n_u
+    X, U = ca.MX.sym("X", n_x, N + 1), ca.MX.sym("U", n_u, N)
+    P = ca.repmat(ca.DM(pr.p), 1, N)
+    L = ca.Function("l", [sym.t, sym.x, sym.u, sym.p],
+                    [dt * pr.cost.q_expr + dt * 0.5 * ca.bilin(pr.cost.R_expr, sym.u, sym.u)]).map(N)
+    J = ca.sum2(L(ca.DM(pr.times[:-1].reshape(1, -1)), X[:, :-1], U, P)) + pr.cost.terminal(X[:, N], pr.p)
+    g = ca.vertcat(X[:, 0] - pr.x0, ca.vec(X[:, 1:] - pr.F.map(N)(X[:, :-1], U, P)))
+    opts = {"expand": True, "print_time": False, **{f"ipopt.{k}": v for k, v in ipopt_defaults(pr).items()}}
+    solver = ca.nlpsol("reference", "ipopt", {"x": ca.vertcat(ca.vec(X), ca.vec(U)), "f": J, "g": g}, opts)
+    xl = np.broadcast_to(-np.inf if x_lb is None else np.asarray(x_lb, float), (N + 1, n_x))
+    xu = np.broadcast_to(np.inf if x_ub is None else np.asarray(x_ub, float), (N + 1, n_x))
+    w0 = np.concatenate([np.tile(pr.x0, N + 1), np.zeros(N * n_u)])
+    sol = solver(x0=w0, lbg=0, ubg=0, lbx=np.concatenate([xl.ravel(), np.tile(pr.plant.u_lb, N)]),
+                 ubx=np.concatenate([xu.ravel(), np.tile(pr.plant.u_ub, N)]))
+    assert solver.stats()["return_status"] == "Solve_Succeeded"
+    w = np.array(sol["x"]).ravel()
+    return float(sol["f"]), w[:n_x * (N + 1)].reshape(N + 1, n_x), w[n_x * (N + 1):].reshape(N, n_u)
+
+
+def _reachable_bound():
+    pr = point_mass_problem(0.5)
+    x_ub = np.full((pr.steps + 1, 2), np.inf)
+    x_ub[-1, 0] = 0.2
+    return pr, {"x_ub": x_ub}
+
+
+#: the problems of this file the NLP is checked on (the state bound active at the end)
+NLP_CASES = {
+    "linear euler": lambda: (linear_problem(), {}),
+    "linear rk4": lambda: (linear_problem(integrator="rk4"), {}),
+    "point mass": lambda: (point_mass_problem(), {}),
+    "point mass |f| <= 0.7": lambda: (point_mass_problem(0.7), {}),
+    "pendulum |tau| <= 2": lambda: (pendulum_problem(bound=2.0), {}),
+    "redundant sum, decay 1": lambda: (redundant_sum_problem(1.0), {}),
+    "point mass, x_N <= 0.2": _reachable_bound,
+}
+
+
+@pytest.mark.parametrize("case", NLP_CASES)
+def test_stagewise_nlp_has_the_optimum_of_the_previous_transcription(case):
+    pr, kw = NLP_CASES[case]()
+    res = OptimalControl(pr, **kw).solve()
+    J_ref, x_ref, u_ref = _reference_nlp_optimum(pr, **kw)
+    assert res.status == "optimal"
+    assert res.cost.total == pytest.approx(J_ref, rel=1e-8)
+    assert res.objective == pytest.approx(res.cost.total, rel=1e-12, abs=1e-15)
+    np.testing.assert_allclose(res.u, u_ref, atol=1e-6 * max(1.0, np.abs(u_ref).max()))
+    np.testing.assert_allclose(res.x, x_ref, atol=1e-7)
+
+
+def test_stagewise_layout_packs_and_orders_the_constraints_per_stage():
+    from hocp.optimal.transcription import StageLayout, transcribe
+    pr = pendulum_problem(steps=5)
+    lay = StageLayout(5, 2, 1)
+    rng = np.random.default_rng(0)
+    x, u = rng.normal(size=(6, 2)), rng.normal(size=(5, 1))
+    w = lay.pack(x, u)
+    np.testing.assert_array_equal(w[:3], [*x[0], u[0, 0]])               # x_0, u_0, x_1, ...
+    np.testing.assert_array_equal(w[-2:], x[-1])
+    x2, u2 = lay.unpack(w)
+    np.testing.assert_array_equal(x2, x)
+    np.testing.assert_array_equal(u2, u)
+    nlp = transcribe(pr)
+    par = np.concatenate([pr.p, pr.x0, [1.0]])
+    g = np.array(ca.Function("g", [nlp["x"], nlp["p"]], [nlp["g"]])(w, par)).ravel()
+    F = lambda xx, uu: np.array(pr.F(xx, uu, pr.p)).ravel()  # noqa: E731
+    init, gaps = lay.constraint_violations(g)
+    np.testing.assert_allclose(g[:2], x[1] - F(x[0], u[0]), atol=1e-14)     # the gap of stage 0 first
+    np.testing.assert_allclose(init, x[0] - pr.x0, atol=1e-14)             # then stage 0's x0 row
+    np.testing.assert_allclose(gaps, [x[k + 1] - F(x[k], u[k]) for k in range(5)], atol=1e-14)
+    f = float(ca.Function("f", [nlp["x"], nlp["p"]], [nlp["f"]])(w, par))
+    assert f == pytest.approx(pr.evaluate_cost(x, u).total, rel=1e-14)
+
+
+@pytest.mark.parametrize("case", NLP_CASES)
+def test_fatrop_equals_ipopt(case):
+    pr, kw = NLP_CASES[case]()
+    a = OptimalControl(pr, **kw).solve()
+    b = OptimalControl(pr, solver="fatrop", **kw).solve()
+    assert a.status == b.status == "optimal" and b.message == "Fatrop_Converged"
+    assert b.cost.total == pytest.approx(a.cost.total, rel=1e-8)
+    assert b.objective == pytest.approx(b.cost.total, rel=1e-12, abs=1e-15)
+    np.testing.assert_allclose(b.x, a.x, atol=1e-6)
+    # fatrop's own bound relaxation is undone: the declared bounds hold as IPOPT's do
+    assert np.all(b.u <= pr.plant.u_ub + 1e-12) and np.all(b.u >= pr.plant.u_lb - 1e-12)
+    if "x_ub" in kw:
+        assert b.x[-1, 0] <= 0.2 + 1e-12
+    assert b.constraint_violation < 1e-9
+
+
+def test_fatrop_statuses_options_and_guards():
+    from hocp.optimal import FATROP_STATUS
+    assert FATROP_STATUS[0] == "optimal" and set(FATROP_STATUS.values()) <= {"optimal", "error"}
+    pr = point_mass_problem(0.5)
+    res = OptimalControl(pr, solver="fatrop", x_lb=[0.1, -10.0], x_ub=[1.0, 10.0]).solve()
+    assert res.status == "infeasible" and "infeasible point" in res.message and res.constraint_violation > 1e-3
+    res = OptimalControl(pendulum_problem(), solver="fatrop", fatrop={"max_iter": 2}).solve()
+    assert res.status == "max-iterations" and np.isfinite(res.cost.total)
+    # a start where the gradient is infinite: refused before fatrop runs (it would not stop)
+    S = hocp.symbols(["x"], ["u"])
+    pl = hocp.Plant(S, 0 * S["x"], 1.0)
+    nan_pr = hocp.Problem(pl, hocp.Task(pl, S["x"]), hocp.Cost(S, q=ca.log(S["x"] - S.t), R=1.0),
+                          dt=0.1, steps=10, x0=[0.5])
+    res = OptimalControl(nan_pr, solver="fatrop").solve()
+    assert res.status == "error" and "not finite at the initial guess" in res.message
+    with pytest.raises(SolverError, match="no_such_option"):
+        OptimalControl(pr, solver="fatrop", fatrop={"no_such_option": 1})
+    with pytest.raises(TypeError, match="solver='fatrop'"):
+        OptimalControl(pr, solver="fatrop", ipopt={"tol": 1e-6})
+    with pytest.raises(ValueError, match="ipopt, fatrop"):
+        OptimalControl(pr, solver="snopt")
+    ocp = OptimalControl(pr, solver="fatrop")
+    assert ocp.solver_name == "fatrop" and ocp.options["fatrop"]["tol"] == 1e-10
+    # bind shares the solver: another target, nothing rebuilt
+    other = ocp.bind(pr.with_params(target=0.2))
+    assert other.solver is ocp.solver
+    r = other.solve()
+    ref = OptimalControl(pr.with_params(target=0.2)).solve()
+    assert r.status == "optimal" and r.cost.total == pytest.approx(ref.cost.total, rel=1e-8)
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
+def test_compiled_nlp_equals_the_vm_and_is_built_once(solver, tmp_path, monkeypatch):
+    from hocp import _codegen
+    monkeypatch.setenv("HOCP_CACHE_DIR", str(tmp_path))
+    pr = point_mass_problem(0.7, steps=30)
+    vm = OptimalControl(pr, solver=solver)
+    if _codegen.compiler() is not None:
+        c = OptimalControl(pr, solver=solver, codegen=True)
+        libs = sorted(tmp_path.glob("nlp_*.so"))
+        assert len(libs) == 1 and "external" in c.solver.oracle().class_name().lower()
+        for init, r_scale in ((None, 1.0), (None, 10.0), ((vm.solve().x, vm.solve().u), 1.0)):
+            a, b = vm.solve(init, r_scale=r_scale), c.solve(init, r_scale=r_scale)
+            assert a.status == b.status == "optimal" and a.iterations == b.iterations
+            assert b.cost.total == pytest.approx(a.cost.total, rel=1e-12)
+            np.testing.assert_allclose(b.u, a.u, atol=1e-12)
+        # another target and another x0 are parameters: the library is found, nothing compiled
+        again = OptimalControl(pr.with_params(target=0.1), solver=solver, codegen=True)
+        assert sorted(tmp_path.glob("nlp_*.so")) == libs
+        ref = OptimalControl(pr.with_params(target=0.1), solver=solver).solve()
+        assert again.solve().cost.total == pytest.approx(ref.cost.total, rel=1e-12)
+    monkeypatch.setattr(_codegen, "compiler", lambda: None)
+    with pytest.warns(UserWarning, match="no C compiler"):
+        fallback = OptimalControl(pr, solver=solver, codegen=True)
+    assert fallback.solve().cost.total == pytest.approx(vm.solve().cost.total, rel=1e-14)

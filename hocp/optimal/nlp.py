@@ -1,7 +1,7 @@
-"""The reference optimum's NLP: the full optimal-control problem, solved by IPOPT.
+"""The reference optimum's NLP: the full optimal-control problem, solved by IPOPT or fatrop.
 
 :class:`OptimalControl` transcribes a :class:`~hocp.model.Problem` by direct multiple
-shooting over all states and all controls,
+shooting over all states and all controls, stage by stage (:mod:`.transcription`),
 
     min   phi(x_N) + dt * sum_{k=0}^{N-1} [ q(t_k, x_k) + 1/2 u_k^T R(x_k) u_k ]
     s.t.  x_0 = x0,   x_{k+1} = F(x_k, u_k, p)             (k = 0 .. N-1)
@@ -9,25 +9,18 @@ shooting over all states and all controls,
 
 with exactly ``problem.F`` (the Euler or RK4 step the simulator uses) and exactly the cost
 convention of :mod:`hocp.model`, so the NLP objective and ``problem.evaluate_cost`` of the
-returned trajectory agree to round-off. IPOPT solves it through ``casadi.nlpsol`` with exact
-derivatives. ``x_0`` is a variable tied to ``x0`` by an equality constraint (not by fixing
-its bounds), so an ``x0`` outside the state bounds is reported by IPOPT as infeasible
-instead of being a malformed bound.
+returned trajectory agree to round-off. IPOPT (the default) or fatrop solves it through
+``casadi.nlpsol`` with exact derivatives (:mod:`.solvers`: options, statuses, and why IPOPT
+is the default). ``x_0`` is a variable tied to ``x0`` by an equality constraint (not by
+fixing its bounds), so an ``x0`` outside the state bounds is reported as infeasible instead
+of being a malformed bound.
 
-IPOPT status -> hocp status (DESIGN.md, house style 3) is the explicit map
-:data:`IPOPT_STATUS`. ``Restoration_Failed`` maps to ``infeasible``: the restoration phase
-is entered when IPOPT cannot reduce the constraint violation, and for hocp's problems (smooth
-dynamics, box bounds, exact derivatives) its failure means it found no feasible point; the
-IPOPT name is kept in ``message`` for anyone who wants to tell the two apart. Any status not
-in the map is ``error``, and so is any non-finite solution, whatever IPOPT said.
-
-Inaccurate but feasible: IPOPT stops with ``Search_Direction_Becomes_Too_Small`` (or
-``Feasible_Point_Found``, ``Error_In_Step_Computation``) when it cannot improve any more,
-typically at the optimum within round-off. Such a stop is ``optimal_inaccurate`` (usable,
-like ``optimal``; :data:`OK_STATUSES`) when the returned point is finite and feasible: its
-max constraint violation (dynamics, x0, bounds) is at most :data:`FEASIBLE_TOL` x (1 + max
-|w|). The message then says so and gives the violation and IPOPT's last dual infeasibility.
-Otherwise it stays ``error``.
+With ``codegen=True`` the NLP's functions (constraints, objective gradient, constraint
+Jacobian, Lagrangian Hessian) are compiled to C once per machine and problem structure
+(:func:`hocp._codegen.compiled_nlpsol`); starts, targets (parameter values), x0, bounds and
+the continuation weight are inputs of the compiled functions, so a multi-start or a study
+over targets compiles nothing new. It is opt-in: benchmarks/RESULTS.md ("the NLP compiled")
+has the measurements.
 
 The feedback around the optimum lives in :mod:`hocp.optimal.feedback`.
 """
@@ -35,76 +28,32 @@ from __future__ import annotations
 
 import copy
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-import casadi as ca
 import numpy as np
 
 from .. import _interrupt
 from ..errors import DimensionError, SolverError
 from ..model import CostBreakdown, Problem
 from ..simulate import Rollouts
+from .solvers import (DEFAULT_FATROP, DEFAULT_IPOPT, DEFAULT_SOLVER, FATROP_STATUS, FEASIBLE_TOL,
+                      INACCURATE_FEASIBLE, IPOPT_STATUS, OK_STATUSES, SOLVERS, build_solver, classify_fatrop,
+                      classify_ipopt, fatrop_bounds, fatrop_objective_scale, ipopt_defaults, solver_options)
+from .transcription import StageLayout, transcribe
 
-__all__ = ["OptimalControl", "OptimalResult", "IPOPT_STATUS", "DEFAULT_IPOPT", "ipopt_defaults",
-           "solve_optimal", "OK_STATUSES", "INACCURATE_FEASIBLE", "classify_ipopt"]
-
-#: IPOPT ``return_status`` -> hocp status. Anything not listed is ``error``.
-IPOPT_STATUS: dict[str, str] = {
-    "Solve_Succeeded": "optimal",
-    "Solved_To_Acceptable_Level": "inaccurate",
-    "Infeasible_Problem_Detected": "infeasible",
-    "Restoration_Failed": "infeasible",
-    "Maximum_Iterations_Exceeded": "max-iterations",
-    "Maximum_CpuTime_Exceeded": "max-iterations",
-    "Maximum_WallTime_Exceeded": "max-iterations",
-    "Search_Direction_Becomes_Too_Small": "error",
-    "Diverging_Iterates": "error",
-    "User_Requested_Stop": "error",
-    "Feasible_Point_Found": "error",
-    "Error_In_Step_Computation": "error",
-    "Not_Enough_Degrees_Of_Freedom": "error",
-    "Invalid_Problem_Definition": "error",
-    "Invalid_Option": "error",
-    "Invalid_Number_Detected": "error",
-    "Unrecoverable_Exception": "error",
-    "NonIpopt_Exception_Thrown": "error",
-    "Insufficient_Memory": "error",
-    "Internal_Error": "error",
-}
-
-#: IPOPT stops that are usable when the point is feasible (``optimal_inaccurate``)
-INACCURATE_FEASIBLE = ("Search_Direction_Becomes_Too_Small", "Feasible_Point_Found", "Error_In_Step_Computation")
-#: the relative constraint violation up to which such a point counts as feasible
-FEASIBLE_TOL = 1e-6
-#: statuses of a usable solve (``OptimalResult.success``; best-of selections keep them)
-OK_STATUSES = ("optimal", "inaccurate", "optimal_inaccurate")
-
-#: hocp's IPOPT defaults; each is overridden by the same key in ``ipopt=``. A reference
-#: optimum should be tighter than the controllers it judges: ``tol`` 1e-10 (IPOPT: 1e-8).
-#: With ``bound_relax_factor`` 0 the iterates never leave the bounds, so the returned optimum
-#: respects them exactly and no final projection separates IPOPT's objective from the cost
-#: of the returned trajectory. See also :func:`ipopt_defaults` (objective scaling 1/dt).
-DEFAULT_IPOPT = {"print_level": 0, "sb": "yes", "tol": 1e-10, "bound_relax_factor": 0.0}
-
-
-def ipopt_defaults(problem: Problem) -> dict:
-    """:data:`DEFAULT_IPOPT` plus ``obj_scaling_factor`` = 1 / dt.
-
-    Every running-cost term carries a factor dt, so gradients and bound multipliers are
-    O(dt); an interior point then stops ~mu / multiplier away from an active bound, which at
-    dt = 0.01 costs ~1e-7 relative accuracy. Scaling the objective by 1/dt (IPOPT unscales
-    f and the multipliers it returns) gives O(1) multipliers per step.
-    """
-    return {**DEFAULT_IPOPT, "obj_scaling_factor": 1.0 / problem.dt}
+__all__ = ["OptimalControl", "OptimalResult", "IPOPT_STATUS", "FATROP_STATUS", "DEFAULT_IPOPT", "DEFAULT_FATROP",
+           "ipopt_defaults", "solve_optimal", "OK_STATUSES", "INACCURATE_FEASIBLE", "FEASIBLE_TOL",
+           "classify_ipopt", "SOLVERS", "DEFAULT_SOLVER"]
 
 
 @dataclass(frozen=True)
 class OptimalResult:
-    """One NLP solve: hocp status, IPOPT's message, the trajectory and its cost breakdown."""
+    """One NLP solve: hocp status, the solver's message, the trajectory and its cost breakdown."""
 
     status: str                  # optimal | inaccurate | optimal_inaccurate | infeasible | max-iterations | error
-    message: str                 # IPOPT's return_status (or casadi's exception text)
+    message: str                 # IPOPT's return_status, fatrop's (solvers.FATROP_MESSAGE) or casadi's exception text
     iterations: int
     solve_time_s: float
     t: np.ndarray                # (N+1,)
@@ -113,7 +62,7 @@ class OptimalResult:
     cost: CostBreakdown          # problem.evaluate_cost(x, u)
     state_names: tuple[str, ...]
     control_names: tuple[str, ...]
-    objective: float             # the NLP objective IPOPT reports (equals cost.total)
+    objective: float             # the NLP objective the solver reports (equals cost.total)
     constraint_violation: float  # max violation of dynamics, x0 and bounds at the solution
 
     @property
@@ -169,37 +118,33 @@ def _state_bounds(vals, default: float, N: int, n_x: int, what: str) -> np.ndarr
     return np.array(arr, dtype=float)
 
 
-def _solver_options(expand: bool, ipopt: Mapping[str, Any] | None, defaults: dict) -> dict:
-    if ipopt is not None and not isinstance(ipopt, Mapping):
-        raise TypeError(f"ipopt: expected a dict of IPOPT options, got {type(ipopt).__name__}")
-    user = dict(ipopt or {})
-    # 'print_time' is casadi's option, not IPOPT's (IPOPT would reject it): hand it to casadi.
-    opts = {"expand": bool(expand), "error_on_fail": False,
-            "print_time": bool(user.pop("print_time", False))}
-    for key, value in {**defaults, **user}.items():
-        opts[f"ipopt.{key}"] = value
-    return opts
-
-
 class OptimalControl:
-    """The full optimal-control NLP of a problem (multiple shooting, IPOPT, exact derivatives).
+    """The full optimal-control NLP of a problem (stage-wise multiple shooting, exact derivatives).
 
-    ``expand`` expands the MX graph into SX before solving (faster evaluation); ``ipopt`` is a
-    dict of IPOPT options passed through under casadi's ``ipopt.`` prefix, each overriding
-    :func:`ipopt_defaults` (the one exception: ``print_time``, casadi's own timing printout,
-    default False, goes to casadi since IPOPT has no such option); ``x_lb`` / ``x_ub`` are
-    optional state bounds: a scalar, one value per state, or one row per step (N+1, n_x),
-    applied at every k = 0 .. N. Unknown keywords raise TypeError (Python's, naming them);
-    options casadi or IPOPT reject raise :class:`~hocp.errors.SolverError` here.
+    ``solver`` is ``"ipopt"`` (default, :data:`DEFAULT_SOLVER`) or ``"fatrop"``; ``ipopt`` /
+    ``fatrop`` is a dict of that solver's options, passed through (IPOPT's under casadi's
+    ``ipopt.`` prefix), each overriding hocp's defaults (:func:`ipopt_defaults`,
+    :data:`DEFAULT_FATROP`; the one exception: ``print_time``, casadi's own timing printout,
+    default False, goes to casadi); ``expand`` expands the MX graph into SX before solving
+    (faster evaluation in the CasADi VM); ``codegen`` compiles the NLP's functions to C
+    (module docstring; the compiled functions come from the MX graph, so ``expand`` then
+    only concerns the VM fallback); ``x_lb`` / ``x_ub`` are optional state bounds: a scalar,
+    one value per state, or one row per step (N+1, n_x), applied at every k = 0 .. N.
+    Unknown keywords raise TypeError (Python's, naming them); options casadi or the solver
+    reject raise :class:`~hocp.errors.SolverError` here. Should fatrop's structure detection
+    reject the NLP (it accepts every stage-wise transcription hocp builds), IPOPT solves it,
+    with a warning, and ``solver_name`` says so.
     """
 
-    def __init__(self, problem: Problem, *, expand: bool = True,
-                 ipopt: Mapping[str, Any] | None = None, x_lb=None, x_ub=None):
+    def __init__(self, problem: Problem, *, solver: str = DEFAULT_SOLVER, expand: bool = True,
+                 ipopt: Mapping[str, Any] | None = None, fatrop: Mapping[str, Any] | None = None,
+                 codegen: bool = False, x_lb=None, x_ub=None):
         if not isinstance(problem, Problem):
             raise TypeError(f"OptimalControl: expected a hocp Problem, "
                             f"got {type(problem).__name__}")
-        self.problem, self.expand = problem, bool(expand)
+        self.problem, self.expand, self.codegen = problem, bool(expand), bool(codegen)
         N, n_x = problem.steps, problem.plant.n_x
+        self.layout = StageLayout(N, n_x, problem.plant.n_u)
         self.x_lb = _state_bounds(x_lb, -np.inf, N, n_x, "x_lb")
         self.x_ub = _state_bounds(x_ub, np.inf, N, n_x, "x_ub")
         bad = np.argwhere(self.x_lb > self.x_ub)
@@ -208,19 +153,32 @@ class OptimalControl:
             raise DimensionError(f"state bounds: x_lb > x_ub for state "
                                  f"{problem.plant.sym.states[i]!r} at step {k} "
                                  f"({self.x_lb[k, i]} > {self.x_ub[k, i]})")
-        self.options = _solver_options(self.expand, ipopt, ipopt_defaults(problem))
-        nlp = self._transcribe()
-        try:
-            self.solver = ca.nlpsol("hocp_optimal", "ipopt", nlp, self.options)
-        except RuntimeError as exc:
-            raise SolverError(f"OptimalControl: casadi rejected the NLP or its options "
-                              f"(check the ipopt= dict): {exc}") from None
+        self.options = solver_options(solver, problem, self.layout.n_g, expand=self.expand,
+                                      ipopt=ipopt, fatrop=fatrop)
+        self.solver_name = solver
+        self._obj_scale = fatrop_objective_scale(problem) if solver == "fatrop" else 1.0
+        self.solver = self._build()
         self._bounds = self._bound_vectors()
+
+    def _build(self):
+        nlp = transcribe(self.problem, self._obj_scale)
+        if self.solver_name != "fatrop":
+            return build_solver(nlp, self.solver_name, self.options, codegen=self.codegen)
+        try:
+            return build_solver(nlp, "fatrop", self.options, codegen=self.codegen)
+        except SolverError as exc:
+            if "structure" not in str(exc).lower():
+                raise
+            warnings.warn(f"OptimalControl: fatrop's structure detection rejected the NLP; solving with "
+                          f"IPOPT ({exc!s:.200})", stacklevel=3)
+        self.solver_name, self._obj_scale = "ipopt", 1.0
+        self.options = solver_options("ipopt", self.problem, self.layout.n_g, expand=self.expand)
+        return build_solver(transcribe(self.problem), "ipopt", self.options, codegen=self.codegen)
 
     def bind(self, problem: Problem) -> "OptimalControl":
         """The same NLP for another problem of the same plant, task, cost and horizon (another
-        target: its parameter values and x0 are NLP parameters): the IPOPT solver is shared,
-        nothing is rebuilt (build once, solve many)."""
+        target: its parameter values and x0 are NLP parameters): the solver is shared,
+        nothing is rebuilt or recompiled (build once, solve many)."""
         from ..lowlevel.controller import _check_same_structure
         _check_same_structure(self.problem, problem, "OptimalControl.bind")
         other = copy.copy(self)
@@ -228,36 +186,17 @@ class OptimalControl:
         other._bounds = other._bound_vectors()
         return other
 
-    def _transcribe(self) -> dict:
-        """The multiple-shooting NLP: w = [vec(X); vec(U)], parameters [p; x0; r_scale]
-        (r_scale weights the control cost: 1 is the problem's own, larger values are the
-        stages of a continuation on R, :func:`hocp.optimal.search.search_optimum`)."""
-        pr = self.problem
-        sym, N, dt = pr.plant.sym, pr.steps, pr.dt
-        n_x, n_u, n_p = sym.n_x, sym.n_u, sym.p.numel()
-        X = ca.MX.sym("X", n_x, N + 1)
-        U = ca.MX.sym("U", n_u, N)
-        par = ca.MX.sym("par", n_p + n_x + 1)
-        p, x0, r_scale = par[:n_p], par[n_p:n_p + n_x], par[n_p + n_x]
-        P = ca.repmat(p, 1, N)
-        x, u, t, s = sym.x, sym.u, sym.t, ca.SX.sym("r_scale")
-        running = dt * pr.cost.q_expr + s * dt * 0.5 * ca.bilin(pr.cost.R_expr, u, u)
-        L = ca.Function("l_dt", [t, x, u, sym.p, s], [running]).map(N)
-        T = ca.DM(pr.times[:-1].reshape(1, -1))
-        J = ca.sum2(L(T, X[:, :-1], U, P, r_scale)) + pr.cost.terminal(X[:, N], p)
-        defects = X[:, 1:] - pr.F.map(N)(X[:, :-1], U, P)
-        g = ca.vertcat(X[:, 0] - x0, ca.vec(defects))
-        return {"x": ca.vertcat(ca.vec(X), ca.vec(U)), "p": par, "f": J, "g": g}
-
     def _bound_vectors(self) -> dict:
-        pr = self.problem
+        """The solver's bounds and parameters; the declared bounds (the ones the result is checked
+        against) are kept apart when the solver's differ (fatrop's, :func:`~.solvers.fatrop_bounds`)."""
+        pr, lay = self.problem, self.layout
         N = pr.steps
-        lbu = np.tile(pr.plant.u_lb, N)
-        ubu = np.tile(pr.plant.u_ub, N)
-        n_g = pr.plant.n_x * (N + 1)
-        return {"lbx": np.concatenate([self.x_lb.reshape(-1), lbu]),
-                "ubx": np.concatenate([self.x_ub.reshape(-1), ubu]),
-                "lbg": np.zeros(n_g), "ubg": np.zeros(n_g),
+        lbu, ubu = np.tile(pr.plant.u_lb, (N, 1)), np.tile(pr.plant.u_ub, (N, 1))
+        lbx, ubx = lay.pack(self.x_lb, lbu), lay.pack(self.x_ub, ubu)
+        self._declared = (lbx, ubx)
+        if self.solver_name == "fatrop":
+            lbx, ubx = fatrop_bounds(lbx, ubx)
+        return {"lbx": lbx, "ubx": ubx, "lbg": np.zeros(lay.n_g), "ubg": np.zeros(lay.n_g),
                 "p": np.concatenate([pr.p, pr.x0, [1.0]])}
 
     def initial_guess(self, init=None) -> tuple[np.ndarray, np.ndarray]:
@@ -289,39 +228,58 @@ class OptimalControl:
         if not (np.isfinite(r_scale) and r_scale > 0):
             raise DimensionError(f"solve(r_scale=...): must be a finite number > 0, got {r_scale}")
         xs, us = self.initial_guess(init)
-        w0 = np.concatenate([xs.reshape(-1), us.reshape(-1)])
+        w0 = self.layout.pack(xs, us)
         t0 = time.perf_counter()
         self._inf_du = None
         bounds = dict(self._bounds)
         bounds["p"] = np.concatenate([bounds["p"][:-1], [float(r_scale)]])
+        if self.solver_name == "fatrop" and not self._finite_at(w0, bounds["p"]):
+            nan = np.full(self._bounds["lbg"].shape, np.nan)
+            return self._result(w0, np.nan, nan, "Fatrop_Not_Started: the NLP or its derivatives are not finite "
+                                "at the initial guess", 0, time.perf_counter() - t0)
         try:
-            with _interrupt.guard():    # Ctrl-C during IPOPT is raised, not reported as a failure
+            with _interrupt.guard():    # Ctrl-C during the solve is raised, not reported as a failure
                 sol = self.solver(x0=w0, **bounds)
             stats = self.solver.stats()
             inf_du = (stats.get("iterations") or {}).get("inf_du") or []
             self._inf_du = float(inf_du[-1]) if len(inf_du) else None
-            message = str(stats.get("return_status", "unknown"))
+            message = stats.get("return_status", "unknown")
             w = np.array(sol["x"], float).reshape(-1)
-            f, g = float(sol["f"]), np.array(sol["g"], float).reshape(-1)
+            f, g = float(sol["f"]) / self._obj_scale, np.array(sol["g"], float).reshape(-1)
         except RuntimeError as exc:  # casadi errors during the solve become status "error"
             stats, message = {}, f"casadi: {exc}"
             w, f, g = np.full(w0.shape, np.nan), np.nan, np.full(self._bounds["lbg"].shape, np.nan)
         elapsed = time.perf_counter() - t0
-        return self._result(w, f, g, message, int(stats.get("iter_count", 0)), elapsed)
+        iterations = int(stats.get("iter_count", 0))
+        if self.solver_name == "fatrop" and isinstance(message, int):
+            return self._result(w, f, g, message, iterations, elapsed, fatrop_code=message)
+        return self._result(w, f, g, str(message), iterations, elapsed)
 
-    def _result(self, w, f, g, message, iterations, elapsed) -> OptimalResult:
+    def _finite_at(self, w0: np.ndarray, p: np.ndarray) -> bool:
+        """Whether the objective, constraints and their derivatives are finite at w0: fatrop
+        does not stop on an infinite gradient at its first iterate (it ran on, for minutes, in
+        tests/test_optimal.py's NaN problem), where IPOPT stops with Invalid_Number_Detected."""
+        n_g = self.layout.n_g
+        with np.errstate(all="ignore"):
+            outs = (self.solver.get_function("nlp_grad_f").call([w0, p])
+                    + self.solver.get_function("nlp_jac_g").call([w0, p])
+                    + self.solver.get_function("nlp_hess_l").call([w0, p, 1.0, np.zeros(n_g)]))
+        return all(np.isfinite(o.nonzeros()).all() for o in outs)
+
+    def _result(self, w, f, g, message, iterations, elapsed, fatrop_code: int | None = None) -> OptimalResult:
         pr = self.problem
-        N, n_x, n_u = pr.steps, pr.plant.n_x, pr.plant.n_u
-        status = IPOPT_STATUS.get(message, "error")
-        x = w[:n_x * (N + 1)].reshape(N + 1, n_x)
-        u = w[n_x * (N + 1):].reshape(N, n_u)
+        x, u = self.layout.unpack(w)
         cost = (pr.evaluate_cost(x, u) if np.isfinite(w).all()
                 else CostBreakdown(np.nan, np.nan, np.nan))
+        lbx, ubx = self._declared
+        viol = np.concatenate([np.abs(g), np.maximum(lbx - w, 0), np.maximum(w - ubx, 0)])
+        if fatrop_code is not None:
+            max_iter = int(self.options["fatrop"].get("max_iter", 1000))
+            status, message = classify_fatrop(fatrop_code, iterations, max_iter, w, viol)
+        else:
+            status = IPOPT_STATUS.get(message, "error")
         if not (np.isfinite(f) and np.isfinite(g).all() and np.isfinite(cost.total)):
             status, message = "error", f"{message} (non-finite solution)"
-        b = self._bounds
-        viol = np.concatenate([np.abs(g), np.maximum(b["lbx"] - w, 0),
-                               np.maximum(w - b["ubx"], 0)])
         if status == "error" and message in INACCURATE_FEASIBLE:
             status, message = classify_ipopt(message, w, viol, getattr(self, "_inf_du", None))
         return OptimalResult(status=status, message=message, iterations=iterations,
@@ -332,23 +290,13 @@ class OptimalControl:
 
     def __repr__(self) -> str:
         bounded = bool(np.isfinite(self.x_lb).any() or np.isfinite(self.x_ub).any())
-        return (f"OptimalControl({self.problem.name!r}, steps={self.problem.steps}, "
-                f"expand={self.expand}, state_bounds={bounded})")
+        return (f"OptimalControl({self.problem.name!r}, steps={self.problem.steps}, solver={self.solver_name!r}, "
+                f"expand={self.expand}, codegen={self.codegen}, state_bounds={bounded})")
 
 
-def classify_ipopt(message: str, w: np.ndarray, viol: np.ndarray, inf_du: float | None = None) -> tuple[str, str]:
-    """(status, message) of an IPOPT stop in :data:`INACCURATE_FEASIBLE`: ``optimal_inaccurate``
-    at a finite, feasible point (module docstring), else ``error``; the message says which."""
-    v = float(np.max(viol)) if np.size(viol) else 0.0
-    tol = FEASIBLE_TOL * (1.0 + (float(np.max(np.abs(w))) if np.size(w) else 0.0))
-    du = "" if inf_du is None else f", last dual infeasibility {inf_du:.3g}"
-    if np.isfinite(w).all() and np.isfinite(v) and v <= tol:
-        return "optimal_inaccurate", (f"{message}: IPOPT stopped short of its tolerance at a feasible point "
-                                      f"(max constraint violation {v:.3g}{du}); kept as optimal_inaccurate")
-    return "error", f"{message} at an infeasible point (max constraint violation {v:.3g}{du})"
-
-
-def solve_optimal(problem: Problem, *, init=None, expand: bool = True,
-                  ipopt: Mapping[str, Any] | None = None, x_lb=None, x_ub=None) -> OptimalResult:
+def solve_optimal(problem: Problem, *, init=None, solver: str = DEFAULT_SOLVER, expand: bool = True,
+                  ipopt: Mapping[str, Any] | None = None, fatrop: Mapping[str, Any] | None = None,
+                  codegen: bool = False, x_lb=None, x_ub=None) -> OptimalResult:
     """One-shot: ``OptimalControl(problem, ...).solve(init)``."""
-    return OptimalControl(problem, expand=expand, ipopt=ipopt, x_lb=x_lb, x_ub=x_ub).solve(init)
+    return OptimalControl(problem, solver=solver, expand=expand, ipopt=ipopt, fatrop=fatrop, codegen=codegen,
+                          x_lb=x_lb, x_ub=x_ub).solve(init)

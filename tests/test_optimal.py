@@ -714,3 +714,30 @@ def test_compiled_nlp_equals_the_vm_and_is_built_once(solver, tmp_path, monkeypa
     with pytest.warns(UserWarning, match="no C compiler"):
         fallback = OptimalControl(pr, solver=solver, codegen=True)
     assert fallback.solve().cost.total == pytest.approx(vm.solve().cost.total, rel=1e-14)
+
+
+def test_spec_solver_key():
+    from hocp.errors import SpecError
+    from hocp.spec.loader import build_study
+    doc = {"plant": {"builtin": "point_mass"}, "task": {"h": {"pos": "p"}}, "horizon": {"steps": 10, "dt": 0.1},
+           "x0": [0, 0], "controllers": [{"type": "optimal", "solver": "fatrop"}]}
+    assert build_study(doc).controllers[0].options["solver"] == "fatrop"
+    for bad in ("snopt", 3, None, ["ipopt"]):
+        doc["controllers"] = [{"type": "optimal", "solver": bad}]
+        with pytest.raises(SpecError, match=r"controllers\[0\]\.solver"):
+            build_study(doc)
+    doc["controllers"] = [{"type": "optimal", "solver": "fatrop", "ipopt": {"tol": 1e-6}}]
+    with pytest.raises(SpecError, match=r"controllers\[0\]\.ipopt"):
+        build_study(doc)
+
+
+@pytest.mark.xfail(strict=True, reason="hocp/runner.py does not pass the spec's `solver` to OptimalControl yet "
+                                       "(one keyword in _design_optimal, outside this change)")
+def test_spec_solver_reaches_the_nlp(tmp_path):
+    from hocp.runner import run_study
+    from hocp.spec.loader import build_study
+    doc = {"plant": {"builtin": "point_mass"}, "task": {"h": {"pos": "p"}}, "horizon": {"steps": 10, "dt": 0.1},
+           "x0": [0, 0], "cost": {"terminal": "(pos - 0.3)**2", "R": 0.01},
+           "controllers": [{"type": "optimal", "solver": "fatrop", "starts": "none"}]}
+    res = run_study(build_study(doc))
+    assert "Fatrop" in res.summary["controllers"]["optimal"]["message"]

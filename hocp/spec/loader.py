@@ -17,6 +17,7 @@ from ..errors import DimensionError, HocpError, ModelError, SpecError
 from ..highlevel import HighLevelModel
 from ..highlevel.trajopt import GAIN_CANDIDATES, TRAINING_ROLLOUTS
 from ..optimal.noise import TRAINING_ROLLOUTS as REFERENCE_ROLLOUTS
+from ..optimal.solvers import DEFAULT_SOLVER, SOLVERS
 from ..model import INTEGRATORS, Plant, Problem, Task
 from .models import apply_state_bounds, build_file_plant, is_file_plant
 from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
@@ -35,7 +36,7 @@ CONTROLLER_TYPES = ("hierarchical", "state_lq", "optimal")
 _CONTROLLER_KEYS = {
     "hierarchical": {"type", "label", "design", "R_v", "model", "lowlevel", "task", "trajopt", "noise_aware"},
     "state_lq": {"type", "label", "x_target", "Q", "QN"},
-    "optimal": {"type", "label", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub", "starts"},
+    "optimal": {"type", "label", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub", "starts", "solver"},
 }
 
 
@@ -271,14 +272,21 @@ def noise_aware_sigma(options: dict, noise: dict, default: bool = False) -> floa
 
 
 def _check_optimal(c: dict, path: str, plant: Plant | None) -> dict:
-    """An ``optimal`` controller: vetted IPOPT options (:data:`~hocp.spec.options.IPOPT_OPTIONS`;
-    no file or library options), state bounds (a number or one per state, +-inf allowed,
+    """An ``optimal`` controller: the NLP ``solver`` (one of :data:`~hocp.optimal.solvers.SOLVERS`),
+    vetted IPOPT options (:data:`~hocp.spec.options.IPOPT_OPTIONS`; no file or library options;
+    only with solver ipopt), state bounds (a number or one per state, +-inf allowed,
     lower <= upper). Returns the entry with its bounds as float lists."""
     c = dict(c)
     if c.get("ipopt") is not None:
         c["ipopt"] = check_solver_options(c["ipopt"], IPOPT_OPTIONS, f"{path}.ipopt", "IPOPT")
     if not isinstance(c.get("expand", True), bool):
         raise SpecError(f"{path}.expand", f"expected true or false, found {brief(c['expand'])}")
+    solver = c.get("solver", DEFAULT_SOLVER)
+    if not isinstance(solver, str) or solver not in SOLVERS:
+        raise SpecError(f"{path}.solver", f"expected one of {', '.join(SOLVERS)} (default {DEFAULT_SOLVER}), "
+                        f"found {brief(solver)}")
+    if solver != "ipopt" and c.get("ipopt") is not None:
+        raise SpecError(f"{path}.ipopt", f"ipopt options apply to solver: ipopt; this controller's solver is {solver}")
     if c.get("starts", "auto") not in ("auto", "none") or not isinstance(c.get("starts", "auto"), str):
         raise SpecError(f"{path}.starts", f"expected auto (zero, rest, a continuation on R and every other "
                         f"controller's rollout) or none (init alone), found {brief(c.get('starts'))}")

@@ -682,6 +682,12 @@ def test_fatrop_statuses_options_and_guards():
         OptimalControl(pr, solver="snopt")
     ocp = OptimalControl(pr, solver="fatrop")
     assert ocp.solver_name == "fatrop" and ocp.options["fatrop"]["tol"] == 1e-10
+    assert ocp._obj_scale == pytest.approx(1 / pr.dt)            # as IPOPT's obj_scaling_factor, hocp's key
+    scaled = OptimalControl(pr, solver="fatrop", fatrop={"obj_scaling_factor": 10.0})
+    assert scaled._obj_scale == 10.0 and "obj_scaling_factor" not in scaled.options["fatrop"]
+    assert scaled.solve().cost.total == pytest.approx(ocp.solve().cost.total, rel=1e-8)
+    with pytest.raises(ValueError, match="obj_scaling_factor"):
+        OptimalControl(pr, solver="fatrop", fatrop={"obj_scaling_factor": -1.0})
     # bind shares the solver: another target, nothing rebuilt
     other = ocp.bind(pr.with_params(target=0.2))
     assert other.solver is ocp.solver

@@ -156,7 +156,7 @@ class OptimalControl:
         self.options = solver_options(solver, problem, self.layout.n_g, expand=self.expand,
                                       ipopt=ipopt, fatrop=fatrop)
         self.solver_name = solver
-        self._obj_scale = fatrop_objective_scale(problem) if solver == "fatrop" else 1.0
+        self._obj_scale = fatrop_objective_scale(problem, fatrop) if solver == "fatrop" else 1.0
         self.solver = self._build()
         self._bounds = self._bound_vectors()
 
@@ -256,14 +256,12 @@ class OptimalControl:
         return self._result(w, f, g, str(message), iterations, elapsed)
 
     def _finite_at(self, w0: np.ndarray, p: np.ndarray) -> bool:
-        """Whether the objective, constraints and their derivatives are finite at w0: fatrop
-        does not stop on an infinite gradient at its first iterate (it ran on, for minutes, in
-        tests/test_optimal.py's NaN problem), where IPOPT stops with Invalid_Number_Detected."""
-        n_g = self.layout.n_g
+        """Whether the objective, the constraints and the objective's gradient are finite at w0:
+        fatrop does not stop on an infinite value at its first iterate (it ran on, for minutes,
+        on tests/test_optimal.py's NaN problem), where IPOPT stops with Invalid_Number_Detected.
+        (The two cheapest evaluations, ~0.1 ms: the Jacobian and Hessian are not checked.)"""
         with np.errstate(all="ignore"):
-            outs = (self.solver.get_function("nlp_grad_f").call([w0, p])
-                    + self.solver.get_function("nlp_jac_g").call([w0, p])
-                    + self.solver.get_function("nlp_hess_l").call([w0, p, 1.0, np.zeros(n_g)]))
+            outs = self.solver.oracle().call([w0, p]) + self.solver.get_function("nlp_grad_f").call([w0, p])
         return all(np.isfinite(o.nonzeros()).all() for o in outs)
 
     def _result(self, w, f, g, message, iterations, elapsed, fatrop_code: int | None = None) -> OptimalResult:

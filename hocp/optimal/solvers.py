@@ -22,7 +22,8 @@ iteration limit ``max-iterations``; before it at an infeasible point ``infeasibl
 stops when its restoration phase cannot reduce the violation, IPOPT's Restoration_Failed);
 at a feasible point ``optimal_inaccurate`` as above. fatrop has no objective scaling option:
 its objective is the cost times 1 / dt (:func:`fatrop_objective_scale`, the reason of
-:func:`ipopt_defaults`), divided out again in the result. Nor can casadi set its
+:func:`ipopt_defaults`; ``obj_scaling_factor`` in ``fatrop=`` sets another factor, as in
+``ipopt=``), divided out again in the result. Nor can casadi set its
 ``bound_relax_factor``: fatrop widens every bound b by 1e-8 max(1, |b|), and its optimum sits
 that far outside an active bound (2e-8 on a torque limit of 2), below IPOPT's by ~1e-8
 relative; hocp hands it bounds narrowed by the same amount (:func:`fatrop_bounds`), so the
@@ -106,9 +107,14 @@ def ipopt_defaults(problem: Problem) -> dict:
     return {**DEFAULT_IPOPT, "obj_scaling_factor": 1.0 / problem.dt}
 
 
-def fatrop_objective_scale(problem: Problem) -> float:
-    """The factor on fatrop's objective: 1 / dt, as :func:`ipopt_defaults` scales IPOPT's."""
-    return 1.0 / problem.dt
+def fatrop_objective_scale(problem: Problem, fatrop: Mapping[str, Any] | None = None) -> float:
+    """The factor on fatrop's objective: ``obj_scaling_factor`` of the ``fatrop=`` dict (hocp's
+    key, named after IPOPT's: fatrop has no such option), else 1 / dt as :func:`ipopt_defaults`
+    scales IPOPT's."""
+    value = (fatrop or {}).get("obj_scaling_factor", 1.0 / problem.dt)
+    if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+        raise ValueError(f"fatrop obj_scaling_factor: expected a number > 0, got {value!r}")
+    return float(value)
 
 
 #: fatrop's bound relaxation factor (its option bound_relax_factor, which casadi cannot set)
@@ -180,6 +186,7 @@ def solver_options(solver: str, problem: Problem, n_g: int, *, expand: bool,
         for key, value in {**ipopt_defaults(problem), **user}.items():
             opts[f"ipopt.{key}"] = value
         return opts
+    user.pop("obj_scaling_factor", None)          # hocp's, applied in the objective (fatrop_objective_scale)
     opts.update({"structure_detection": "auto", "equality": [True] * n_g,
                  "fatrop": {**DEFAULT_FATROP, **user}})
     return opts

@@ -46,8 +46,13 @@ __all__ = ["SOLVERS", "DEFAULT_SOLVER", "IPOPT_STATUS", "FATROP_STATUS", "OK_STA
 
 #: the NLP solvers of :class:`~hocp.optimal.OptimalControl`
 SOLVERS = ("ipopt", "fatrop")
-#: the default (benchmarks/RESULTS.md, "IPOPT or fatrop": fatrop is faster but stops short of
-#: IPOPT's optimum on some bundled problems, so the reference stays IPOPT's)
+#: the default. fatrop reached IPOPT's optimum (within 1e-6, mostly 1e-12) from every start of the
+#: bundled problems in 0.6-1.0x IPOPT's time (benchmarks/RESULTS.md, "IPOPT or fatrop"), but it is
+#: not reliably better: it returns 0 / 1 / -1 only (infeasible and iteration-limited stops are
+#: inferred here, not diagnosed by the solver), runs on without stopping from a start with an
+#: infinite gradient (refused before it runs), widens bounds unless they are narrowed for it, and
+#: needs its objective scaled by hand; the ``ipopt=`` options, the spec's ``ipopt:`` key and the
+#: messages the runs report are IPOPT's. So IPOPT stays the default and fatrop is opt-in.
 DEFAULT_SOLVER = "ipopt"
 
 #: IPOPT ``return_status`` -> hocp status. Anything not listed is ``error``.

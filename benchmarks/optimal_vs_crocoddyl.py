@@ -15,9 +15,12 @@ RK4 is hocp's), a control cost R/2 |u|^2 per unit time and a terminal ``FrameTra
 (weight 20: crocoddyl's activation is 1/2 |r|^2) plus ``FrameVelocity`` (LOCAL_WORLD_ALIGNED,
 linear x-y part, weight 0.2). RK4 rather than hocp's default Euler: crocoddyl's Euler is
 semi-implicit (q+ = q + dt v+), a different discrete problem, and a Python action model with
-hocp's Euler step would time Python callbacks rather than crocoddyl. Before timing the script
+hocp's Euler step would time Python callbacks rather than crocoddyl. After timing the script
 checks that it is the same problem: crocoddyl's rollout of hocp's optimal controls equals
-hocp's states, and crocoddyl's cost of that trajectory equals ``problem.evaluate_cost``.
+hocp's states (to 1e-6: the two evaluate the dynamics differently, ABA against casadi's
+solve, and the round-off grows over the steps to ~5e-9 at N = 500; another integrator would
+differ by ~1e-3), and crocoddyl's cost of that trajectory equals ``problem.evaluate_cost``
+(to 1e-10 relative).
 
 Contestants, all from the zero start (u = 0, the states held at x0): crocoddyl ``SolverFDDP``
 (``th_stop`` 1e-9, its default; the problem's ``nthreads`` = 1, as hocp's solvers use one core),
@@ -194,7 +197,7 @@ def main(argv=None) -> None:
             xc, uc, itc = out["crocoddyl FDDP"]
             Jc = pr.evaluate_cost(xc, uc).total
             dx, dJ = check_same_problem(pr, cp, out["IPOPT (VM)"][0], out["IPOPT (VM)"][1])
-            if dx > 1e-9 or dJ > 1e-10:
+            if dx > 1e-6 or dJ > 1e-10:      # round-off grows over N steps (5e-9 at N = 500); Euler vs RK4: ~1e-3
                 raise SystemExit(f"not the same discrete problem: rollout differs by {dx:.2e}, cost by {dJ:.2e} "
                                  "(crocoddyl built against another pinocchio? see the module docstring)")
             t_c, c_c = statistics.median(times["crocoddyl FDDP"]), statistics.median(cpu["crocoddyl FDDP"])

@@ -105,8 +105,8 @@ def crocoddyl_problem(croc, pin, model, N: int, target: np.ndarray):
         costs = croc.CostModelSum(state, act.nu)
         if terminal:
             pos = croc.ResidualModelFrameTranslation(state, hand, np.r_[target, 0.0], act.nu)
-            vel = croc.ResidualModelFrameVelocity(state, hand, pin.Motion.Zero(), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED,
-                                                  act.nu)
+            vel = croc.ResidualModelFrameVelocity(state, hand, pin.Motion.Zero(),
+                                                  pin.ReferenceFrame.LOCAL_WORLD_ALIGNED, act.nu)
             costs.addCost("hand", croc.CostModelResidual(state, pos), 2 * W_POS)
             costs.addCost("hand_velocity", croc.CostModelResidual(
                 state, croc.ActivationModelWeightedQuad(np.array([1.0, 1.0, 0, 0, 0, 0])), vel), 2 * W_VEL)
@@ -141,6 +141,53 @@ def machine() -> str:
     return f"{platform.machine()}, {cpu}"
 
 
+CONTESTANTS = {"IPOPT (VM)": {}, "IPOPT (C)": {"codegen": True}, "fatrop (VM)": {"solver": "fatrop"},
+               "fatrop (C)": {"solver": "fatrop", "codegen": True}}
+
+
+def timed_rounds(fddp, x_init, u_init, contestants: dict, repeats: int) -> tuple[dict, dict, dict]:
+    """The contestants in turn, ``repeats`` rounds: (wall times, CPU times, last outputs)."""
+    wall, cpu, out = {}, {}, {}
+
+    def record(name, fn):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out[name] = fn()
+        wall.setdefault(name, []).append(time.perf_counter() - t0)
+        cpu.setdefault(name, []).append(time.process_time() - c0)
+
+    for _ in range(repeats):
+        record("crocoddyl FDDP", lambda: (fddp.solve(x_init, u_init, 1000, False),
+                                          np.array(fddp.xs), np.array(fddp.us), fddp.iter)[1:])
+        for n, oc in contestants.items():
+            record(n, lambda oc=oc: (lambda r: (r.x, r.u, r.iterations, r.status))(oc.solve()))
+    return wall, cpu, out
+
+
+def reach_rows(N, ang, pr, cp, contestants, builds, repeats, summary) -> None:
+    """Time one reach, check it is crocoddyl's problem, print its rows, collect the ratios."""
+    import crocoddyl as croc
+    fddp = croc.SolverFDDP(cp)
+    wall, cpu, out = timed_rounds(fddp, [cp.x0] * (N + 1), [np.zeros(2)] * N, contestants, repeats)
+    xc, uc, itc = out["crocoddyl FDDP"]
+    Jc = pr.evaluate_cost(xc, uc).total
+    dx, dJ = check_same_problem(pr, cp, out["IPOPT (VM)"][0], out["IPOPT (VM)"][1])
+    if dx > 1e-6 or dJ > 1e-10:      # round-off grows over N steps (5e-9 at N = 500); Euler vs RK4: ~1e-3
+        raise SystemExit(f"not the same discrete problem: rollout differs by {dx:.2e}, cost by {dJ:.2e} "
+                         "(crocoddyl built against another pinocchio? see the module docstring)")
+    t_c, c_c = statistics.median(wall["crocoddyl FDDP"]), statistics.median(cpu["crocoddyl FDDP"])
+    print(f"| {N} | {ang:.0f} deg | crocoddyl FDDP | - | {itc} | {1e3 * t_c:.2f} | 1 | {1e3 * c_c:.2f} | 1 | "
+          f"{Jc:.10g} | - | - |")
+    for n in contestants:
+        x, u, it, status = out[n]
+        J = pr.evaluate_cost(x, u).total
+        rel = (J - Jc) / Jc
+        t, c = statistics.median(wall[n]), statistics.median(cpu[n])
+        summary.setdefault((N, n), []).append((t / t_c, c / c_c))
+        print(f"| {N} | {ang:.0f} deg | hocp {n} | {builds[n]:.2f} | {it} | {1e3 * t:.2f} | {t / t_c:.2f} | "
+              f"{1e3 * c:.2f} | {c / c_c:.2f} | {J:.10g} | {rel:+.1e} | "
+              f"{'yes' if abs(rel) <= 1e-6 and status == 'optimal' else 'NO'} |", flush=True)
+
+
 def main(argv=None) -> None:
     import crocoddyl as croc
     import pinocchio as pin
@@ -165,60 +212,20 @@ def main(argv=None) -> None:
         for ang in np.linspace(0, 360, args.reaches, endpoint=False):
             target = hand0 + REACH * np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
             pr = hocp_problem(N, target)
-            cp = crocoddyl_problem(croc, pin, model, N, target)
-            contestants, builds = {}, {}
-            for name, kw in (("IPOPT (VM)", {}), ("IPOPT (C)", {"codegen": True}),
-                             ("fatrop (VM)", {"solver": "fatrop"}), ("fatrop (C)", {"solver": "fatrop", "codegen": True})):
-                key = (name, N)
+            builds = {}
+            for name, kw in CONTESTANTS.items():         # built for the first reach, bound to the others
                 t0 = time.perf_counter()
-                ocps[key] = ocps[key].bind(pr) if key in ocps else OptimalControl(pr, **kw)
+                ocps[name] = ocps[name].bind(pr) if name in ocps else OptimalControl(pr, **kw)
                 builds[name] = time.perf_counter() - t0
-                contestants[name] = ocps[key]
-            fddp = croc.SolverFDDP(cp)
-            x_init, u_init = [cp.x0] * (N + 1), [np.zeros(2)] * N
-
-            def run_fddp():
-                fddp.solve(x_init, u_init, 1000, False)
-                return np.array(fddp.xs), np.array(fddp.us), fddp.iter
-            times = {n: [] for n in ["crocoddyl FDDP", *contestants]}
-            cpu = {n: [] for n in times}
-            out = {}
-            for _ in range(args.repeats):
-                t0, c0 = time.perf_counter(), time.process_time()
-                out["crocoddyl FDDP"] = run_fddp()
-                times["crocoddyl FDDP"].append(time.perf_counter() - t0)
-                cpu["crocoddyl FDDP"].append(time.process_time() - c0)
-                for n, oc in contestants.items():
-                    t0, c0 = time.perf_counter(), time.process_time()
-                    r = oc.solve()
-                    times[n].append(time.perf_counter() - t0)
-                    cpu[n].append(time.process_time() - c0)
-                    out[n] = (r.x, r.u, r.iterations, r.status)
-            xc, uc, itc = out["crocoddyl FDDP"]
-            Jc = pr.evaluate_cost(xc, uc).total
-            dx, dJ = check_same_problem(pr, cp, out["IPOPT (VM)"][0], out["IPOPT (VM)"][1])
-            if dx > 1e-6 or dJ > 1e-10:      # round-off grows over N steps (5e-9 at N = 500); Euler vs RK4: ~1e-3
-                raise SystemExit(f"not the same discrete problem: rollout differs by {dx:.2e}, cost by {dJ:.2e} "
-                                 "(crocoddyl built against another pinocchio? see the module docstring)")
-            t_c, c_c = statistics.median(times["crocoddyl FDDP"]), statistics.median(cpu["crocoddyl FDDP"])
-            print(f"| {N} | {ang:.0f} deg | crocoddyl FDDP | - | {itc} | {1e3 * t_c:.2f} | 1 | {1e3 * c_c:.2f} | 1 | "
-                  f"{Jc:.10g} | - | - |")
-            for n in contestants:
-                x, u, it, status = out[n]
-                J = pr.evaluate_cost(x, u).total
-                rel = (J - Jc) / Jc
-                t, c = statistics.median(times[n]), statistics.median(cpu[n])
-                summary.setdefault((N, n), []).append((t / t_c, c / c_c))
-                print(f"| {N} | {ang:.0f} deg | hocp {n} | {builds[n]:.2f} | {it} | {1e3 * t:.2f} | {t / t_c:.2f} | "
-                      f"{1e3 * c:.2f} | {c / c_c:.2f} | {J:.10g} | {rel:+.1e} | "
-                      f"{'yes' if abs(rel) <= 1e-6 and status == 'optimal' else 'NO'} |", flush=True)
-    names = ("IPOPT (VM)", "IPOPT (C)", "fatrop (VM)", "fatrop (C)")
+            reach_rows(N, ang, pr, crocoddyl_problem(croc, pin, model, N, target), dict(ocps), builds,
+                       args.repeats, summary)
     print("\nMedian ratio hocp / crocoddyl FDDP over the reaches, wall (CPU):\n")
-    print("| N | " + " | ".join(names) + " |")
+    print("| N | " + " | ".join(CONTESTANTS) + " |")
     print("|---:|---:|---:|---:|---:|")
     for N in sorted({k[0] for k in summary}):
-        print(f"| {N} | " + " | ".join(f"{statistics.median(r[0] for r in summary[(N, n)]):.2f} "
-                                       f"({statistics.median(r[1] for r in summary[(N, n)]):.2f})" for n in names) + " |")
+        cells = [f"{statistics.median(r[0] for r in summary[(N, n)]):.2f} "
+                 f"({statistics.median(r[1] for r in summary[(N, n)]):.2f})" for n in CONTESTANTS]
+        print(f"| {N} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

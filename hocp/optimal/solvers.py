@@ -41,7 +41,8 @@ from ..errors import SolverError
 from ..model import Problem
 
 __all__ = ["SOLVERS", "DEFAULT_SOLVER", "IPOPT_STATUS", "FATROP_STATUS", "OK_STATUSES", "INACCURATE_FEASIBLE",
-           "FEASIBLE_TOL", "DEFAULT_IPOPT", "DEFAULT_FATROP", "ipopt_defaults", "fatrop_objective_scale", "fatrop_bounds",
+           "FEASIBLE_TOL", "DEFAULT_IPOPT", "DEFAULT_FATROP", "ipopt_defaults", "fatrop_objective_scale",
+           "fatrop_bounds",
            "classify_ipopt", "classify_fatrop", "solver_options", "build_solver"]
 
 #: the NLP solvers of :class:`~hocp.optimal.OptimalControl`

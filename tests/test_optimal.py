@@ -696,6 +696,25 @@ def test_fatrop_statuses_options_and_guards():
     assert r.status == "optimal" and r.cost.total == pytest.approx(ref.cost.total, rel=1e-8)
 
 
+def test_fatrop_rejecting_the_structure_falls_back_to_ipopt(monkeypatch):
+    from hocp.optimal import nlp, solvers
+    real = solvers.build_solver
+
+    def rejecting(nlp_, solver, options, **kw):
+        if solver == "fatrop":
+            raise SolverError("Fatrop: specified structure of A does not correspond to what the interface can handle")
+        return real(nlp_, solver, options, **kw)
+
+    monkeypatch.setattr(nlp, "build_solver", rejecting)
+    pr = point_mass_problem(0.7)
+    with pytest.warns(UserWarning, match="structure detection rejected"):
+        ocp = OptimalControl(pr, solver="fatrop")
+    assert ocp.solver_name == "ipopt" and "ipopt.tol" in ocp.options
+    res = ocp.solve()
+    assert res.message == "Solve_Succeeded"
+    assert res.cost.total == pytest.approx(OptimalControl(pr).solve().cost.total, rel=1e-12)
+
+
 @pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
 def test_compiled_nlp_equals_the_vm_and_is_built_once(solver, tmp_path, monkeypatch):
     from hocp import _codegen

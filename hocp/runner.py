@@ -164,8 +164,8 @@ def _design_optimal(spec: ControllerSpec, problem: Problem, study: Study, done: 
     from .optimal.noise import TRAINING_ROLLOUTS as REF_ROLLOUTS, TRAINING_STREAM as REF_STREAM
     from .optimal.reference import design_reference
     o = spec.options
-    ocp = OptimalControl(problem, expand=o.get("expand", True), ipopt=o.get("ipopt"),
-                         x_lb=o.get("x_lb"), x_ub=o.get("x_ub"))
+    ocp = OptimalControl(problem, solver=o.get("solver", "ipopt"), expand=o.get("expand", True),
+                         ipopt=o.get("ipopt"), x_lb=o.get("x_lb"), x_ub=o.get("x_ub"))
     init, note = o.get("init", "zero"), ""
     labels = [c.label for c in study.controllers]
     if init != "zero" and init not in done and init in labels[:labels.index(spec.label)]:

@@ -756,8 +756,6 @@ def test_spec_solver_key():
         build_study(doc)
 
 
-@pytest.mark.xfail(strict=True, reason="hocp/runner.py does not pass the spec's `solver` to OptimalControl yet "
-                                       "(one keyword in _design_optimal, outside this change)")
 def test_spec_solver_reaches_the_nlp(tmp_path):
     from hocp.runner import run_study
     from hocp.spec.loader import build_study

@@ -83,7 +83,8 @@ def design_auto(problem, model, lowlevel_options: dict | None = None, *, label: 
         det = simulate(problem, ctrl, label=label, on_diverge="record")
         c = float(det.cost_total[0]) if not det.divergence else np.inf
         costs[name] = c
-        if best is None or c < best[1] - TIE_RTOL * abs(best[1]):
+        margin = TIE_RTOL * abs(best[1]) if best is not None and np.isfinite(best[1]) else 0.0
+        if best is None or c < best[1] - margin:
             best = (name, c, ctrl, opt, res, det)
 
     lq_ctrl = None

@@ -18,5 +18,5 @@ cost:
 horizon: {steps: 100, dt: 0.01}
 x0: [0.0, 0.0]
 controllers:
-  - {type: hierarchical, label: hierarchical, R_v: [[1.0]]}
+  - {type: hierarchical, label: hierarchical, design: lq, R_v: [[1.0]]}
 noise: {sigma: 0.1, rollouts: 20, seed: 0}

@@ -387,7 +387,7 @@ def _ucm_plane(ax, noisy: Mapping, styles: Mapping, problem, info: dict, target)
         else:
             ax.scatter(*xy.T, s=6, alpha=0.5, color=st["color"], marker=st["marker"] or "o", lw=0, label=label)
         _ellipse(ax, xy, st["color"], st["ls"], 3.0 if k == 0 else 1.6)
-    if target is not None and len(info["rows"]) == 1:
+    if target is not None and len(info["rows"]) == 1 and np.isfinite(np.ravel(target)[info["rows"][0]]):
         _manifold(ax, problem, info, float(np.ravel(target)[info["rows"][0]]), lo - pad, hi + pad,
                   next(iter(noisy.values())).x[:, -1].mean(axis=0))
     names, u = info["names"], info["unit"]

@@ -197,12 +197,14 @@ def _design_optimal(spec: ControllerSpec, problem: Problem, study: Study, done: 
 
 
 def _final_error(ro: Rollouts, y_target, problem: Problem) -> float | None:
-    """Mean |h(x_N) - y*| with the spec's main task h (comparable across y maps)."""
+    """Mean |h(x_N) - y*| with the spec's main task h (comparable across y maps), over the
+    outputs that have a target (a null entry of ``task.target`` has none)."""
     if y_target is None:
         return None
+    has = np.isfinite(np.asarray(y_target, float))
     h = problem.task.h
     yN = np.array([np.array(h(x, problem.p), float).ravel() for x in ro.x[:, -1, :]])
-    return float(np.linalg.norm(yN - y_target, axis=1).mean())
+    return float(np.linalg.norm((yN - y_target)[:, has], axis=1).mean())
 
 
 def _clean(obj):
@@ -436,14 +438,17 @@ def _unreached(entry: dict, det: Rollouts, main_problem: Problem, y_target, labe
     N1 = det.x.shape[1]
     Y = np.array(h.map(N1)(det.x[0].T, np.repeat(p.reshape(-1, 1), N1, axis=1)), float).T
     yt = np.asarray(y_target, float).ravel()
-    dev = np.abs(Y - yt)
+    has = np.isfinite(yt)                          # outputs with a target (null: none)
+    if not has.any():
+        return None
+    dev = np.where(has, np.abs(Y - np.where(has, yt, 0.0)), 0.0)
     scale, eN = float(dev.max()), dev[-1]
-    bad = (eN > UNREACHED_RTOL * scale) & (eN > UNREACHED_ATOL * (1.0 + np.abs(yt)))
+    bad = has & (eN > UNREACHED_RTOL * scale) & (eN > UNREACHED_ATOL * (1.0 + np.abs(np.where(has, yt, 0.0))))
     if not bad.any():
         return None
     names = main_problem.task.outputs
     which = ", ".join(f"{names[i]}: final error {eN[i]:.4g} (target {yt[i]:.4g})" for i in np.nonzero(bad)[0])
-    moved = (eN < 0.999 * dev[0]) | (dev[0] <= UNREACHED_ATOL * (1.0 + np.abs(yt)))
+    moved = (eN < 0.999 * dev[0]) | (dev[0] <= UNREACHED_ATOL * (1.0 + np.abs(np.where(has, yt, 0.0))))
     hint = ("it did not move toward its target: can the controls reach the output?" if not moved[bad].all()
             else f"more than {UNREACHED_RTOL:.0%} of the task's scale ({scale:.4g}, the largest error along "
                  "the rollout) is left at the end")

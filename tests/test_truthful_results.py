@@ -541,3 +541,18 @@ def test_a_controller_beyond_the_urdf_velocity_limits_is_limits_exceeded(tmp_pat
     assert "beyond the plant's limits: dq_j" in e["hier"]["message"] and "limit -1" in e["hier"]["message"]
     assert e["optimal"]["status"] != "limits_exceeded", e["optimal"]
     assert np.abs(res.rollouts[0]["optimal"].x[0][:, 2:]).max() <= 1.0 + 1e-6
+
+
+def test_a_null_target_entry_is_not_judged():
+    """task.target may leave an output without a target (null): a reach whose cost asks for the
+    position only ends moving; with a velocity target of 0 that is unreached, with null it is
+    not, and final_error counts the position alone."""
+    base = dict(task={"h": {"pos": "p", "vel": "v"}, "target": ["target", 0], "model": "integrator"},
+                cost={"terminal": "100 * (pos - target)**2", "R": 0.01},
+                controllers=[{"type": "optimal", "label": "optimal"}], noise={"sigma": 0.0})
+    moving = run(spec(**base)).summary["controllers"]["optimal"]
+    assert moving["status"] == "unreached" and "vel: final error" in moving["message"]
+    base["task"] = {**base["task"], "target": ["target", None]}
+    e = run(spec(**base)).summary["controllers"]["optimal"]
+    assert e["status"] == "optimal", e["message"]
+    assert e["final_error"] < 0.05 < moving["final_error"]

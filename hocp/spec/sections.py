@@ -147,7 +147,11 @@ def _build_task(d: dict, plant: Plant, path: str = "task") -> tuple[Task, list |
     target = None
     if d.get("target") is not None:
         pnames = {n: plant.sym[n] for n in plant.sym.params}
-        target = _vector_of_exprs(d["target"], task.n_y, pnames, f"{path}.target")
+        _need(d["target"], list, f"{path}.target", "vector")
+        # null: an output with no target (not judged by final_error and the unreached check)
+        given = [e if e is not None else 0 for e in d["target"]]
+        target = [ca.SX(np.nan) if e is None else x for e, x in
+                  zip(d["target"], _vector_of_exprs(given, task.n_y, pnames, f"{path}.target"))]
     return task, target
 
 

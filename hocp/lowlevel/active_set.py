@@ -58,7 +58,9 @@ _TOL = 1e-9           # feasibility / sign tolerances of the scaled problem
 @dataclass(frozen=True)
 class ActiveSetResult:
     """One numpy solve: u, the equality multipliers nu (unscaled), the active sets, whether
-    the set converged, and the mode (1: eq. 7, 0: the eq. 15 fallback)."""
+    the set converged, and the mode (1: eq. 7, 0: the eq. 15 fallback; -1: eq. 15 with the
+    limit rows penalised, :mod:`.active_rows`). With limit rows: their active sets and
+    multipliers rho (unscaled; >= 0 at a lower, <= 0 at an upper bound)."""
 
     u: np.ndarray
     nu: np.ndarray
@@ -67,6 +69,9 @@ class ActiveSetResult:
     converged: bool
     mode: int
     iterations: int
+    rlo: np.ndarray | None = None
+    rup: np.ndarray | None = None
+    rho: np.ndarray | None = None
 
 
 class QPScaling:
@@ -117,8 +122,9 @@ def _problem_data(X, c, W, d, mode, lam, lib):
     return H, h, mode * X, mode * c
 
 
-def _masked_np(H, h, E, e, lb, ub, lo, up):
-    """u, nu and the reduced gradient g for one active set (numpy; one KKT solve)."""
+def _masked_np(H, h, E, e, lb, ub, lo, up, reg=None):
+    """u, nu and the reduced gradient g for one active set (numpy; one KKT solve). ``reg``:
+    the dual block's regularisation per row (default _EPS each)."""
     free = ~(lo | up)
     b = np.where(lo, lb, 0.0) + np.where(up, ub, 0.0)
     b[free] = 0.0
@@ -132,12 +138,13 @@ def _masked_np(H, h, E, e, lb, ub, lo, up):
         if m:
             Ef = E[:, f]
             K[:f.size, f.size:], K[f.size:, :f.size] = Ef.T, Ef
-            K[f.size:, f.size:] = -_EPS * np.eye(m)
+            K[f.size:, f.size:] = -_EPS * np.eye(m) if reg is None else -np.diag(reg)
         rhs = np.concatenate([-(h + H @ b)[f], e - E @ b]) if m else -(h + H @ b)[f]
         s = np.linalg.solve(K, rhs)
         u[f], nu = s[:f.size], s[f.size:]
     elif m:
-        nu = np.linalg.lstsq(E @ E.T + _EPS * np.eye(m), -(E @ (H @ u + h)), rcond=None)[0]
+        nu = np.linalg.lstsq(E @ E.T + (_EPS * np.eye(m) if reg is None else np.diag(reg)),
+                             -(E @ (H @ u + h)), rcond=None)[0]
     g = H @ u + h + E.T @ nu
     return u, nu, g
 
@@ -196,13 +203,21 @@ def qp_solve(X, c, W, d, lb, ub, lo=None, up=None, *, mode: int = 1,
     return ActiveSetResult(u, np.zeros(Xs.shape[0]), lo, up, False, mode, max_iter)
 
 
-def bound_duals(X, W, d, u, nu, lo, up, lb, ub) -> np.ndarray:
+def bound_duals(X, W, d, u, nu, lo, up, lb, ub, limits=None) -> np.ndarray:
     """The multipliers of an exact eq. 7 solution in Clarabel's convention (rows
     [X; I (finite ub); -I (finite lb)], see :func:`hocp.lowlevel.kkt_residuals`): nu, then
-    -g on active upper and g on active lower bounds, g = W u + d + X^T nu, zero elsewhere."""
+    -g on active upper and g on active lower bounds, g = W u + d + X^T nu, zero elsewhere.
+    ``limits`` (E, l, h, rho, rlo, rup): limit rows with their multipliers rho and active
+    sets; g then has - E^T rho, and the rows [E (finite h); -E (finite l)] get -rho on the
+    active upper and rho on the active lower rows."""
     g = W @ u + d + X.T @ nu
     iu, il = np.isfinite(ub), np.isfinite(lb)
-    return np.concatenate([nu, np.where(up, -g, 0.0)[iu], np.where(lo, g, 0.0)[il]])
+    if limits is None:
+        return np.concatenate([nu, np.where(up, -g, 0.0)[iu], np.where(lo, g, 0.0)[il]])
+    E, l, h, rho, rlo, rup = limits
+    g = g - E.T @ rho
+    return np.concatenate([nu, np.where(up, -g, 0.0)[iu], np.where(lo, g, 0.0)[il],
+                           np.where(rup, -rho, 0.0)[np.isfinite(h)], np.where(rlo, rho, 0.0)[np.isfinite(l)]])
 
 
 def masked_solve_sx(X, c, W, d, lb, ub, lo, up, mode, lam: float = PENALTY_WEIGHT):
@@ -253,12 +268,17 @@ def _pdas_sx(X, c, W, d, lbv, ubv, fin_lb, fin_ub, lo, up, mode: int, iterations
     return u, lo, up, ok
 
 
-def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERATIONS):
+def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERATIONS, rows=None):
     """The compiled solve: active-set steps on eq. 7 from the warm start (lo0, up0), then, if
     they do not converge to a checked solution, from no active bound (a warm start from a
     quite different step can cycle where a cold one settles in 2-3 steps), then the eq. 15
     fallback. Returns (u, lo, up, mode, ok) as SX; ``ok`` 0 means nothing checked out (the
-    caller falls back to the stepwise reference)."""
+    caller falls back to the stepwise reference). ``rows`` (E, l, h, fin_l, fin_h): limit
+    rows l <= E u <= h, solved by :func:`.active_rows.qp_solve_rows_sx` (lo0, up0, lo, up
+    then hold the controls' flags followed by the rows')."""
+    if rows is not None:
+        from .active_rows import qp_solve_rows_sx
+        return qp_solve_rows_sx(X, c, W, d, lb, ub, lo0, up0, rows)
     n = W.shape[0]
     fin_lb = ca.DM([1.0 if np.isfinite(v) else 0.0 for v in np.asarray(lb, float).ravel()])
     fin_ub = ca.DM([1.0 if np.isfinite(v) else 0.0 for v in np.asarray(ub, float).ravel()])

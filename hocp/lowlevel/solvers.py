@@ -126,15 +126,21 @@ def _penalty_step(X, c, W, d, lambda1: float) -> np.ndarray:
     return WiXt @ mu - Wid
 
 
-def kkt_residuals(X, c, W, d, lb, ub, u, z) -> dict[str, float]:
+def kkt_residuals(X, c, W, d, lb, ub, u, z, limits=None) -> dict[str, float]:
     """KKT residuals of the QP of eq. 7 at (u, z) in Clarabel's sign convention.
 
     Constraint rows: [X; I (finite ub); -I (finite lb)] u + s = [c; ub; -lb], s in
-    {0} x R+; stationarity W u + d + A^T z = 0, z_bounds >= 0, s_i z_i = 0.
+    {0} x R+; stationarity W u + d + A^T z = 0, z_bounds >= 0, s_i z_i = 0. ``limits``
+    (E, l, h): limit rows l <= E u <= h, rows [E (finite h); -E (finite l)] after the bounds.
     """
     iu, il = np.isfinite(ub), np.isfinite(lb)
     A = np.vstack([X, np.eye(len(u))[iu], -np.eye(len(u))[il]])
     b = np.concatenate([c, ub[iu], -lb[il]])
+    if limits is not None:
+        E, l, h = limits
+        ih, ilo = np.isfinite(h), np.isfinite(l)
+        A = np.vstack([A, E[ih], -E[ilo]])
+        b = np.concatenate([b, h[ih], -l[ilo]])
     s = b - A @ u
     n_eq = X.shape[0]
     zb, sb = z[n_eq:], s[n_eq:]
@@ -146,14 +152,21 @@ def kkt_residuals(X, c, W, d, lb, ub, u, z) -> dict[str, float]:
 
 
 class _ClarabelQP:
-    """Persistent Clarabel solver for min 1/2 u^T W u + d^T u, X u = c, box bounds."""
+    """Persistent Clarabel solver for min 1/2 u^T W u + d^T u, X u = c, box bounds, and
+    (``rows`` = (fin_lo, fin_hi) of n_l limit rows) l <= E u <= h: constraint rows
+    [X; I (finite ub); -I (finite lb); E (finite h); -E (finite l)]."""
 
-    def __init__(self, n_y: int, n_u: int, lb: np.ndarray, ub: np.ndarray, settings: dict):
+    def __init__(self, n_y: int, n_u: int, lb: np.ndarray, ub: np.ndarray, settings: dict,
+                 rows: tuple[np.ndarray, np.ndarray] | None = None):
         self.n_y, self.n_u = n_y, n_u
         self.iu, self.il = np.isfinite(ub), np.isfinite(lb)
         self.b_bounds = np.concatenate([ub[self.iu], -lb[self.il]])
         n_b = int(self.iu.sum() + self.il.sum())
-        self.m = n_y + n_b
+        self.n_b = n_b
+        self.rows = rows
+        self.rh, self.rl = (np.asarray(rows[1], bool), np.asarray(rows[0], bool)) if rows is not None else (None, None)
+        n_r = int(self.rh.sum() + self.rl.sum()) if rows is not None else 0
+        self.m = n_y + n_b + n_r
         # dense pattern for P (upper triangle) and the X block; bound rows fixed
         rows, cols = np.triu_indices(n_u)
         order = np.lexsort((rows, cols))
@@ -169,11 +182,14 @@ class _ClarabelQP:
                 A_rows.append(n_y + int(k))
                 A_cols.append(j)
                 A_vals_fixed.append(bound_sign[k])
+            A_rows += list(range(n_y + n_b, n_y + n_b + n_r))
+            A_cols += [j] * n_r
+            A_vals_fixed += [np.nan] * n_r
         self.A_rows, self.A_cols = np.array(A_rows), np.array(A_cols)
         self.A_fixed = np.array(A_vals_fixed)
         self.A_var = np.isnan(self.A_fixed)
         self.cones = (([clarabel.ZeroConeT(n_y)] if n_y else [])
-                      + ([clarabel.NonnegativeConeT(n_b)] if n_b else []))
+                      + ([clarabel.NonnegativeConeT(n_b + n_r)] if n_b + n_r else []))
         st = clarabel.DefaultSettings()
         st.verbose = False
         st.presolve_enable = False
@@ -201,7 +217,7 @@ class _ClarabelQP:
     def active_guess(self, u: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) bounds an interior-point solution holds active: the dual exceeds
         the slack (an interior point stops ~1e-7 inside an active bound)."""
-        zb = z[self.n_y:]
+        zb = z[self.n_y:self.n_y + self.n_b]
         n_up = int(self.iu.sum())
         up_idx, lo_idx = np.nonzero(self.iu)[0], np.nonzero(self.il)[0]
         ub_b, lb_b = self.b_bounds[:n_up], -self.b_bounds[n_up:]
@@ -214,7 +230,7 @@ class _ClarabelQP:
         """Clip to the box and put controls whose bound is active (dual > slack: an interior
         point stops ~1e-7 inside an active bound) exactly on that bound."""
         u = u.copy()
-        zb = z[self.n_y:]
+        zb = z[self.n_y:self.n_y + self.n_b]
         n_up = int(self.iu.sum())
         up_idx, lo_idx = np.nonzero(self.iu)[0], np.nonzero(self.il)[0]
         ub_b, lb_b = self.b_bounds[:n_up], -self.b_bounds[n_up:]
@@ -224,15 +240,36 @@ class _ClarabelQP:
         u[lo_idx[act_lo]] = lb_b[act_lo]
         return u
 
-    def _data(self, X, W):
+    def row_guess(self, E: np.ndarray, l: np.ndarray, h: np.ndarray, u: np.ndarray,
+                  z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) limit rows an interior-point solution holds active (dual > slack)."""
+        zr = z[self.n_y + self.n_b:]
+        n_h = int(self.rh.sum())
+        Eu = E @ u
+        rlo, rup = np.zeros(E.shape[0], bool), np.zeros(E.shape[0], bool)
+        rup[self.rh] = zr[:n_h] > h[self.rh] - Eu[self.rh]
+        rlo[self.rl] = zr[n_h:] > Eu[self.rl] - l[self.rl]
+        return rlo, rup & ~rlo
+
+    def _data(self, X, W, E=None):
         P = W[self.P_rows, self.P_cols]
         A = self.A_fixed.copy()
-        A[self.A_var] = X[self.A_rows[self.A_var], self.A_cols[self.A_var]]
+        if self.rows is None:
+            A[self.A_var] = X[self.A_rows[self.A_var], self.A_cols[self.A_var]]
+        else:
+            M = np.vstack([X, np.zeros((self.n_b, self.n_u)), E[self.rh], -E[self.rl]])
+            A[self.A_var] = M[self.A_rows[self.A_var], self.A_cols[self.A_var]]
         return P, A
 
-    def solve(self, X, c, W, d):
-        P_data, A_data = self._data(X, W)
-        b = np.concatenate([c, self.b_bounds])
+    def solve(self, X, c, W, d, limits=None):
+        """Solve for the data; ``limits`` (E, l, h) when the solver has limit rows."""
+        if self.rows is None:
+            P_data, A_data = self._data(X, W)
+            b = np.concatenate([c, self.b_bounds])
+        else:
+            E, l, h = limits
+            P_data, A_data = self._data(X, W, E)
+            b = np.concatenate([c, self.b_bounds, h[self.rh], -l[self.rl]])
         if self.solver is None:
             P = sp.csc_matrix((P_data, (self.P_rows, self.P_cols)), shape=(self.n_u, self.n_u))
             A = sp.csc_matrix((A_data, (self.A_rows, self.A_cols)), shape=(self.m, self.n_u))

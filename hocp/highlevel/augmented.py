@@ -58,9 +58,9 @@ class Trajectory:
     x: np.ndarray        # (N+1, n_x)
     u: np.ndarray        # (N, n_u)
     v: np.ndarray        # (N, n_v)
-    lo: np.ndarray       # (N, n_u) bool: held at the lower bound
-    up: np.ndarray       # (N, n_u) bool
-    mode: np.ndarray     # (N,) 1: eq. 7 (or the explicit form), 0: eq. 15
+    lo: np.ndarray       # (N, n_u [+ n_limits]) bool: held at the lower bound (controls, then
+    up: np.ndarray       # the low level's state-limit rows when it has them)
+    mode: np.ndarray     # (N,) 1: eq. 7 (or the explicit form), 0: eq. 15, -1: eq. 15 with the limits penalised
     J: float             # J_s at the weight s of the rollout
     compiled: bool = True
 
@@ -99,6 +99,8 @@ class AugmentedPlant:
         self.noise = noise if noise is not None and noise.clipped else None
         pr = self.problem
         self.N, self.n_x, self.n_u, self.n_v = pr.steps, pr.plant.n_x, pr.plant.n_u, lowlevel.n_v
+        #: active-set flags per step: the controls' and the low level's state-limit rows'
+        self.n_a = self.n_u + lowlevel.n_limits
         self.p = np.asarray(lowlevel.p, float)
         self.codegen = bool(codegen)
         self._F = FastFunction(pr.F)
@@ -179,7 +181,7 @@ class AugmentedPlant:
         """(t, x, v, p, lo, up, mode, s) -> A, B, F_u, S_v, S_x, l_x, l_v, l_xx, l_vv, l_vx."""
         t, x, usym, p, s = self._symbols()
         v = ca.SX.sym("v", self.n_v)
-        lo, up, mode = ca.SX.sym("lo", self.n_u), ca.SX.sym("up", self.n_u), ca.SX.sym("mode")
+        lo, up, mode = ca.SX.sym("lo", self.n_a), ca.SX.sym("up", self.n_a), ca.SX.sym("mode")
         u, _ = sensitivity_expressions(self.lowlevel, x, v, p, lo, up, mode)
         Sx, Sv = ca.jacobian(u, x), ca.jacobian(u, v)
         wsym = ca.SX.sym("w", self.n_u)             # the delivered control
@@ -210,18 +212,18 @@ class AugmentedPlant:
         """One compiled closed-loop step: (x, [v_bar; k; vec K; x_bar; lo0; up0], alpha, p, t, s)
         -> (x+, u, v, lo, up, mode, ok, l)."""
         ll, pr = self.lowlevel, self.problem
-        n_x, n_v, n_u = self.n_x, self.n_v, self.n_u
+        n_x, n_v, n_u, n_a = self.n_x, self.n_v, self.n_u, self.n_a
         t, x, _, p, s = self._symbols()
-        col = ca.SX.sym("col", 2 * n_v + n_v * n_x + n_x + 2 * n_u)
+        col = ca.SX.sym("col", 2 * n_v + n_v * n_x + n_x + 2 * n_a)
         alpha = ca.SX.sym("alpha")
         o = 2 * n_v + n_v * n_x
         vb, kf = col[:n_v], col[n_v:2 * n_v]
         K = ca.reshape(col[2 * n_v:o], n_v, n_x)
-        xb, lo0, up0 = col[o:o + n_x], col[o + n_x:o + n_x + n_u], col[o + n_x + n_u:]
+        xb, lo0, up0 = col[o:o + n_x], col[o + n_x:o + n_x + n_a], col[o + n_x + n_a:]
         v = vb + alpha * kf + ca.mtimes(K, x - xb)
         X, c, W, d = ll.terms(x, v, p)[:4]
         if ll.form == "qp":
-            u, lo, up, mode, ok = qp_solve_sx(X, c, W, d, ll.lb, ll.ub, lo0, up0)
+            u, lo, up, mode, ok = qp_solve_sx(X, c, W, d, ll.lb, ll.ub, lo0, up0, rows=_limit_rows(ll, x, p))
         else:
             zero = ca.SX.zeros(n_u, 1)
             u, _ = sensitivity_expressions(ll, x, v, p, zero, zero, ca.SX(1))
@@ -241,7 +243,7 @@ class AugmentedPlant:
         ll, pr = self.lowlevel, self.problem
         n_x, n_v, n_u, n_y = self.n_x, self.n_v, self.n_u, pr.task.n_y
         t, x, _, p, _ = self._symbols()
-        lo0, up0 = ca.SX.sym("lo0", n_u), ca.SX.sym("up0", n_u)     # the last step's active set
+        lo0, up0 = ca.SX.sym("lo0", self.n_a), ca.SX.sym("up0", self.n_a)     # the last step's active set
         col = ca.SX.sym("col", n_v + n_v * n_y + n_y + n_u)
         sigma = ca.SX.sym("sigma")
         vb, K = col[:n_v], ca.reshape(col[n_v:n_v + n_v * n_y], n_v, n_y)
@@ -250,7 +252,7 @@ class AugmentedPlant:
         X, c, W, d = ll.terms(x, v, p)[:4]
         zero = ca.SX.zeros(n_u, 1)
         if ll.form == "qp":
-            u, lo, up, _, ok = qp_solve_sx(X, c, W, d, ll.lb, ll.ub, lo0, up0)
+            u, lo, up, _, ok = qp_solve_sx(X, c, W, d, ll.lb, ll.ub, lo0, up0, rows=_limit_rows(ll, x, p))
         else:
             u, _ = sensitivity_expressions(ll, x, v, p, zero, zero, ca.SX(1))
             lo, up, ok = zero, zero, ca.SX(1)
@@ -278,7 +280,7 @@ class AugmentedPlant:
         cols = np.hstack([np.hstack([base, eps[r]]).T for r in range(R)])
         P = np.repeat(self.p.reshape(-1, 1), N * R, axis=1)
         T = np.tile(self.problem.times[:-1], R).reshape(1, -1)
-        x0 = np.concatenate([self.problem.x0, np.zeros(2 * self.n_u)])
+        x0 = np.concatenate([self.problem.x0, np.zeros(2 * self.n_a)])
         xs, ok, l = self._noisy(np.repeat(x0.reshape(-1, 1), R, axis=1), cols, P, T,
                                 np.full((1, N * R), float(sigma)))
         xN = xs.reshape(-1, R, N)[:self.n_x, :, -1]
@@ -309,7 +311,7 @@ class AugmentedPlant:
         return float(self._cost(self.problem.times[:-1], xs.T, us.T, self.p, s)[0][0, 0])
 
     def _cols(self, v_bar, x_bar, k_ff, K, warm):
-        N, n_x, n_v, n_u = self.N, self.n_x, self.n_v, self.n_u
+        N, n_x, n_v, n_u = self.N, self.n_x, self.n_v, self.n_a
         if k_ff is None:
             k_ff, K, x_bar = np.zeros((N, n_v)), np.zeros((N, n_v, n_x)), np.zeros((N + 1, n_x))
         lo, up = (np.zeros((N, n_u)), np.zeros((N, n_u))) if warm is None else warm
@@ -334,7 +336,7 @@ class AugmentedPlant:
         T, S = self.problem.times[:-1].reshape(1, -1), np.full((1, N), float(s))
         xs = np.zeros((N + 1, n_x))
         us, vs = np.zeros((N, n_u)), np.zeros((N, self.n_v))
-        lo, up, mode = np.zeros((N, n_u), bool), np.zeros((N, n_u), bool), np.ones(N)
+        lo, up, mode = np.zeros((N, self.n_a), bool), np.zeros((N, self.n_a), bool), np.ones(N)
         xs[0], start, resumes = self.problem.x0, 0, 0
         while start < N:
             _interrupt.check()
@@ -359,7 +361,7 @@ class AugmentedPlant:
                 v += alpha * k_ff[k] + K[k] @ (xs[k] - x_bar[k])
             st = self.lowlevel.step(v, xs[k])
             us[k], vs[k], mode[k] = st.u, v, st.mode
-            lo[k], up[k] = st.active_lower, st.active_upper
+            lo[k], up[k] = _flags(st)
             xs[k + 1] = self._F(xs[k], self._deliver(st.u), self.p)[0].ravel()
             if not np.isfinite(xs[k + 1]).all():
                 return None
@@ -381,7 +383,8 @@ class AugmentedPlant:
             if k_ff is not None:
                 v += alpha * k_ff[k] + K[k] @ (xs[k] - x_bar[k])
             st = self.lowlevel.step(v, xs[k])
-            us[k], vs[k], mode[k], lo[k], up[k] = st.u, v, st.mode, st.active_lower, st.active_upper
+            us[k], vs[k], mode[k] = st.u, v, st.mode
+            lo[k], up[k] = _flags(st)
             xs[k + 1] = self._F(xs[k], self._deliver(st.u), self.p)[0].ravel()
             if not np.isfinite(xs[k + 1]).all():
                 return None
@@ -407,7 +410,7 @@ class AugmentedPlant:
         N, ll = self.N, self.lowlevel
         xs = np.zeros((N + 1, self.n_x))
         us, vs = np.zeros((N, self.n_u)), np.zeros((N, self.n_v))
-        lo, up = np.zeros((N, self.n_u), bool), np.zeros((N, self.n_u), bool)
+        lo, up = np.zeros((N, self.n_a), bool), np.zeros((N, self.n_a), bool)
         mode = np.ones(N)
         xs[0] = self.problem.x0
         for k in range(N):
@@ -416,7 +419,7 @@ class AugmentedPlant:
             st = ll.step(vs[k], xs[k])
             us[k], mode[k] = st.u, st.mode
             if ll.form in ("qp", "penalty"):
-                lo[k], up[k] = st.active_lower, st.active_upper
+                lo[k], up[k] = _flags(st)
             xs[k + 1] = self._F(xs[k], self._deliver(st.u), self.p)[0].ravel()
             if not np.isfinite(xs[k + 1]).all():
                 return None
@@ -468,6 +471,21 @@ class AugmentedPlant:
         c = run(self.problem.times[:-1].reshape(1, -1), tr.x[:-1].T, P)[0]
         return {**D, "lxx": D["lxx"] + c.reshape(n_x, N, n_x).transpose(1, 0, 2),
                 "pxx": D["pxx"] + term(tr.x[-1], self.p)[0]}
+
+
+def _limit_rows(ll: LowLevelController, x, p):
+    """The low level's state-limit rows (E, l, h, fin_l, fin_h) as SX, or None."""
+    if ll.limits is None:
+        return None
+    E, lo, hi = ll.limits.expressions(x, p)
+    return E, lo, hi, ca.DM(ll.limits.fin_lo.astype(float)), ca.DM(ll.limits.fin_hi.astype(float))
+
+
+def _flags(st) -> tuple[np.ndarray, np.ndarray]:
+    """A step's active flags: the controls', then its state-limit rows' when it has them."""
+    if st.rows_lower is None:
+        return st.active_lower, st.active_upper
+    return np.r_[st.active_lower, st.rows_lower], np.r_[st.active_upper, st.rows_upper]
 
 
 def _dropped_curvature(e_x: ca.SX, e_y: ca.SX | None, task, x: ca.SX) -> ca.SX:

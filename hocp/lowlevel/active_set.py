@@ -32,7 +32,9 @@ tolerance is relative.
 Everything here exists twice, with one algorithm: in CasADi SX (:func:`qp_solve_sx`,
 :func:`masked_solve_sx`, evaluated inside the compiled rollout and differentiated with the
 active set held fixed) and in numpy (:func:`qp_solve`, the stepwise reference). Tests hold
-them equal, and equal to Clarabel and to an enumeration of every active set.
+them equal, and equal to Clarabel and to an enumeration of every active set. The same QP with
+the state-limit rows l <= E u <= h of :mod:`.limits` is :mod:`.active_rows` (``qp_solve_sx``
+hands it over when given ``rows``).
 """
 from __future__ import annotations
 

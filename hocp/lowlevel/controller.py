@@ -33,7 +33,9 @@ from .._fast import FastFunction
 from ..derive import Derivation, activation_states, numeric_rank
 from ..errors import DimensionError, SolverError
 from ..model import Cost, Problem
-from .active_set import PENALTY_WEIGHT, _scaled_np, bound_duals, qp_solve
+from .active_rows import LIMIT_PENALTY_WEIGHT, qp_solve_rows, scaled_rows
+from .active_set import PENALTY_WEIGHT, ActiveSetResult, _scaled_np, bound_duals, qp_solve
+from .limits import StateLimits, resolve_state_bounds, state_limits
 from .solvers import (_RANK_RTOL, _ClarabelQP, _chol_rank_ok, _explicit, penalty_solve,
                       potential_solve)
 
@@ -60,7 +62,10 @@ class LowLevelStep:
     time_s: float
     duals: np.ndarray | None = None   # QP: Clarabel's z (equalities first, then bounds)
     full_rank: bool = False    # known to have full row rank (skips the rank computation)
-    mode: int = 1              # 1: the problem of the form; 0: the eq. 15 problem (fallback or penalty form)
+    mode: int = 1              # 1: the problem of the form; 0: the eq. 15 problem (fallback or penalty form);
+                               # -1: eq. 15 with the state-limit rows penalised too (qp with limits)
+    rows_lower: np.ndarray | None = None   # state-limit rows held at their lower / upper bound (None: no rows)
+    rows_upper: np.ndarray | None = None
 
     @cached_property
     def rank(self) -> int:
@@ -99,20 +104,24 @@ class LowLevelController:
     def __init__(self, problem: Problem, model: HighLevelModel, *, form: str | None = None,
                  predictive: str = "auto", lambda1: float | None = None,
                  lambda2: float | None = None, clarabel: dict | None = None, x_ref=None,
-                 recruitment: float | str | None = "auto"):
+                 recruitment: float | str | None = "auto", state_bounds="auto"):
         plant, task = problem.plant, problem.task
         if model.task is not task:
             raise DimensionError("high-level model was declared on a different task")
         form = form or ("qp" if plant.bounded else "explicit")
         if form not in FORMS:
             raise ValueError(f"low-level form: expected one of {FORMS}, got {form!r}")
+        bounds = resolve_state_bounds(plant, state_bounds)
+        if bounds is not None and form != "qp" and not isinstance(state_bounds, str):
+            raise ValueError(f"state_bounds: the state-limit rows are constraints of the bounded QP; "
+                             f"form {form!r} cannot keep them (use form='qp')")
         self.problem, self.model, self.form = problem, model, form
         #: the constructor's keyword settings (form resolved): enough, with the problem and the
         #: model, to build the same low level again (saving and reloading a controller)
         self.settings = {"form": form, "predictive": predictive, "lambda1": lambda1,
                          "lambda2": lambda2, "clarabel": dict(clarabel or {}),
                          "x_ref": None if x_ref is None else np.asarray(x_ref, float).tolist(),
-                         "recruitment": recruitment}
+                         "recruitment": recruitment, "state_bounds": _settings_bounds(state_bounds, bounds)}
         self.lb, self.ub = plant.u_lb, plant.u_ub
         self._bounded = plant.bounded
         self._no_active = np.zeros(plant.n_u, dtype=bool)
@@ -128,13 +137,25 @@ class LowLevelController:
             raise DimensionError("low-level form 'potential' needs a task potential g(x)")
         self.terms = self._build_terms(problem.cost, self.report.predictive)
         self._terms_fast = FastFunction(self.terms)
+        #: the state-limit rows l(x) <= E(x) u <= h(x) (:mod:`hocp.lowlevel.limits`), or None
+        self.limits: StateLimits | None = (state_limits(plant, problem.dt, bounds, x_ref, self.p)
+                                           if form == "qp" else None)
+        self._limits_fast = FastFunction(self.limits.function) if self.limits is not None else None
         self.W_inv = (np.linalg.inv(np.array(problem.cost.R(x_ref, self.p), float))
                       if problem.cost.R_constant else None)
         n_r = len(self.rows)
-        self._qp = (_ClarabelQP(n_r, plant.n_u, self.lb, self.ub, dict(clarabel or {}))
+        lim = self.limits
+        rows = (lim.fin_lo, lim.fin_hi) if lim is not None else None
+        self._qp = (_ClarabelQP(n_r, plant.n_u, self.lb, self.ub, dict(clarabel or {}), rows)
                     if form == "qp" else None)
-        self._qp_fallback = (_ClarabelQP(0, plant.n_u, self.lb, self.ub, dict(clarabel or {}))
+        self._qp_fallback = (_ClarabelQP(0, plant.n_u, self.lb, self.ub, dict(clarabel or {}), rows)
                              if form == "qp" else None)
+        if lim is not None:
+            # eq. 15 with the rows penalised, as a QP in (u, s): + LIMIT weight |s|^2,
+            # l <= E u - s <= h (s the rows' violation); its solution starts the exact solve
+            inf = np.full(lim.n, np.inf)
+            self._qp_soft = _ClarabelQP(0, plant.n_u + lim.n, np.r_[self.lb, -inf], np.r_[self.ub, inf],
+                                        dict(clarabel or {}), rows)
         if form != "qp" and clarabel:
             raise TypeError("clarabel settings given but the low-level form is not 'qp'")
 
@@ -204,6 +225,8 @@ class LowLevelController:
         if self._qp is not None:
             other._qp = self._qp.fresh()
             other._qp_fallback = self._qp_fallback.fresh()
+            if self.limits is not None:
+                other._qp_soft = self._qp_soft.fresh()
         return other
 
     @property
@@ -214,6 +237,19 @@ class LowLevelController:
     def n_rows(self) -> int:
         """Rows of the low-level constraint X u = c (the task's outputs less implied rows)."""
         return len(self.rows)
+
+    @property
+    def n_limits(self) -> int:
+        """Rows of the state limits l <= E u <= h (0 without state bounds)."""
+        return 0 if self.limits is None else self.limits.n
+
+    def limit_rows(self, x) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """E, l, h of the state-limit rows at x (+-inf on sides without a bound), or None."""
+        if self.limits is None:
+            return None
+        E, lo, hi = self._limits_fast(x, self.p)
+        lim = self.limits
+        return E, np.where(lim.fin_lo, lo.ravel(), -np.inf), np.where(lim.fin_hi, hi.ravel(), np.inf)
 
     def evaluate(self, v, x) -> tuple[np.ndarray, ...]:
         """X, c, W, d, y, Ha at (v, x) as numpy arrays."""
@@ -232,6 +268,8 @@ class LowLevelController:
         if v.shape != (self.n_v,):
             raise DimensionError(f"low-level step: v must have {self.n_v} entries, got shape {v.shape}")
         X, c, W, d, _, _ = self.evaluate(v, x)
+        if self.limits is not None:
+            return self.solve(X, c, W, d, t0, limits=self.limit_rows(x))
         return self.solve(X, c, W, d, t0)
 
     def _solve_qp(self, X, c, W, d):
@@ -256,9 +294,17 @@ class LowLevelController:
         u = r.u if r.converged else np.clip(np.nan_to_num(u0), self.lb, self.ub)
         return u, r.lo, r.up, status, f"qp {status}", None, 0
 
-    def solve(self, X, c, W, d, t0: float | None = None) -> LowLevelStep:
-        """Solve the low-level problem for given data (used by ``step`` and by tests)."""
+    def solve(self, X, c, W, d, t0: float | None = None, *, limits=None) -> LowLevelStep:
+        """Solve the low-level problem for given data (used by ``step`` and by tests);
+        ``limits`` the state-limit rows (E, l, h) at the step's state (:meth:`limit_rows`),
+        required when the controller has them."""
         t0 = time.perf_counter() if t0 is None else t0
+        if (limits is None) != (self.limits is None):
+            raise ValueError("LowLevelController.solve: " + (
+                "this low level keeps state limits: pass limits=ll.limit_rows(x)" if limits is None
+                else "limits given but this low level has no state-limit rows"))
+        if limits is not None:
+            return self._solve_limited(X, c, W, d, limits, t0)
         u, status, fallback, duals, full, act = None, "optimal", None, None, False, None
         form, mode = self.form, 1
         if form == "explicit":
@@ -295,9 +341,91 @@ class LowLevelController:
                             X=X, full_rank=full, time_s=time.perf_counter() - t0, duals=duals,
                             mode=mode)
 
+    def _solve_limited(self, X, c, W, d, limits, t0) -> LowLevelStep:
+        """The QP with state-limit rows (:mod:`hocp.lowlevel.active_rows`) and its fallbacks:
+        eq. 7 with the rows (mode 1); when infeasible, eq. 15 with the rows hard (mode 0,
+        fallback ``"qp <status>; eq. 15, state limits hard"``); when that is infeasible too
+        (the limits cannot be kept with the control bounds alone), eq. 15 with the rows
+        penalised (mode -1, ``"...; eq. 15, state limits penalised"``)."""
+        E, l, h = limits
+        scaled, rsc = _scaled_np(X, c, W, d), scaled_rows(E, l, h)
+        Xs, cs, Ws, ds, _, _ = scaled
+        Es, ls, hs, _ = rsc
+        u, z, status = self._qp.solve(Xs, cs, Ws, ds, (Es, ls, hs))
+        r, note = None, None
+        if status in ("optimal", "inaccurate") and np.isfinite(u).all():
+            r = self._polish(scaled, rsc, self._qp, u, z, 1)
+            if r is None:
+                status = "inaccurate"
+        if r is None:
+            H, hv = Ws + 2 * PENALTY_WEIGHT * Xs.T @ Xs, ds - 2 * PENALTY_WEIGHT * Xs.T @ cs
+            u0, z0, st0 = self._qp_fallback.solve(np.zeros((0, len(d))), np.zeros(0), H, hv, (Es, ls, hs))
+            if st0 in ("optimal", "inaccurate") and np.isfinite(u0).all():
+                r = self._polish(scaled, rsc, self._qp_fallback, u0, z0, 0)
+                note = f"qp {status}; eq. 15, state limits hard"
+            if r is None:
+                r = self._solve_soft(scaled, rsc, H, hv)
+                note = f"qp {status}; eq. 15, state limits penalised" + ("" if r.converged else " (inexact)")
+        if r.mode == 1:
+            duals = bound_duals(X, W, d, r.u, r.nu, r.lo, r.up, self.lb, self.ub, (E, l, h, r.rho, r.rlo, r.rup))
+            status = "optimal"
+        else:
+            duals = None
+        if not np.isfinite(r.u).all():
+            raise SolverError("low-level step produced a non-finite control (qp with state limits); "
+                              "check the plant and task at this state")
+        return LowLevelStep(u=r.u, residual=float(np.abs(X @ r.u - c).max()) if X.size else 0.0,
+                            active_lower=r.lo, active_upper=r.up, status=status,
+                            form="qp" if r.mode == 1 else "penalty", fallback=note, X=X,
+                            time_s=time.perf_counter() - t0, duals=duals, mode=r.mode,
+                            rows_lower=r.rlo, rows_upper=r.rup)
+
+    def _polish(self, scaled, rsc, qp, u, z, mode):
+        """The exact solve of ``mode`` from Clarabel's active set, then from a cold start;
+        None when neither checks out."""
+        Es, ls, hs, _ = rsc
+        lo, up = qp.active_guess(u, z)
+        rlo, rup = qp.row_guess(Es, ls, hs, u, z)
+        r = qp_solve_rows(scaled, rsc, self.lb, self.ub, lo, up, rlo, rup, mode=mode)
+        if not r.converged:
+            r = qp_solve_rows(scaled, rsc, self.lb, self.ub, mode=mode)
+        return r if r.converged else None
+
+    def _solve_soft(self, scaled, rsc, H, hv):
+        """Mode -1: Clarabel on the QP in (u, s) of eq. 15 with the rows penalised, its active
+        set (violated rows: s != 0) polished by the exact solve; Clarabel's u (clipped to the
+        bounds) when that does not check out (``converged`` False)."""
+        Es, ls, hs, _ = rsc
+        n, n_l = H.shape[0], Es.shape[0]
+        P = np.zeros((n + n_l, n + n_l))
+        P[:n, :n], P[n:, n:] = H, 2 * LIMIT_PENALTY_WEIGHT * np.eye(n_l)
+        Ext = np.hstack([Es, -np.eye(n_l)])
+        us, zs, st = self._qp_soft.solve(np.zeros((0, n + n_l)), np.zeros(0), P, np.r_[hv, np.zeros(n_l)],
+                                         (Ext, ls, hs))
+        guess = {}
+        if np.isfinite(us).all():
+            lo, up = self._qp_soft.active_guess(us, zs)
+            s = us[n:]
+            tol = 1e-9 * (1 + np.abs(Es @ us[:n]))
+            guess = dict(lo=lo[:n], up=up[:n], rlo=s < -tol, rup=s > tol)
+        r = qp_solve_rows(scaled, rsc, self.lb, self.ub, **guess, mode=-1, max_iter=60)
+        if not r.converged:
+            r = qp_solve_rows(scaled, rsc, self.lb, self.ub, mode=-1, max_iter=60)
+        if not r.converged:
+            u = np.clip(np.nan_to_num(us[:n]), self.lb, self.ub)
+            r = ActiveSetResult(u, r.nu, r.lo, r.up, False, -1, r.iterations, r.rlo, r.rup, r.rho)
+        return r
+
     def __repr__(self) -> str:
         return (f"LowLevelController(form={self.form!r}, predictive={self.report.predictive}, "
                 f"implicit={self.model.implicit}, n_v={self.n_v}, rows={list(self.rows)})")
+
+
+def _settings_bounds(given, bounds):
+    """``state_bounds`` as the settings keep it (JSON: +-inf as None)."""
+    if given is None or isinstance(given, (str, bool)) or bounds is None:
+        return given if isinstance(given, (str, bool)) or given is None else None
+    return [[None if not np.isfinite(v) else float(v) for v in b] for b in bounds]
 
 
 def _check_same_structure(a: Problem, b: Problem, what: str) -> None:

@@ -28,6 +28,7 @@ import numpy as np
 
 from .._fast import FastFunction
 from ..errors import DimensionError
+from .active_rows import masked_rows_sx
 from .active_set import QPScaling, masked_solve_sx
 from .controller import LowLevelController, LowLevelStep
 
@@ -43,15 +44,21 @@ class Sensitivity:
     du_dx: np.ndarray      # (n_u, n_x)
     active: np.ndarray     # (n_u,) bool: control held at a bound
     multipliers: np.ndarray  # (n_rows,) nu of X u = c (stationarity W u + d + X^T nu + ... = 0)
-    approximate: bool      # the step used the penalty form
+    approximate: bool      # the step used the penalty form (eq. 15 with its bound penalty)
     step: LowLevelStep
+    active_rows: np.ndarray | None = None   # (n_limits,) bool: state-limit rows held at a bound
 
 
 def sensitivity_expressions(lowlevel: LowLevelController, x, v, p, lo, up, mode):
     """u(v, x) for a fixed active set (lo, up: 0/1 per control) and ``mode`` (1: eq. 7,
-    0: eq. 15 with hard bounds) as SX, with the unscaled multipliers nu."""
+    0: eq. 15 with hard bounds) as SX, with the unscaled multipliers nu. With state-limit
+    rows (``lowlevel.limits``) lo / up hold the controls' flags, then the rows' (the rows
+    held at a bound are held fixed like active controls), and ``mode`` -1 is eq. 15 with the
+    rows penalised (:mod:`hocp.lowlevel.active_rows`)."""
     X, c, W, d = lowlevel.terms(x, v, p)[:4]
     plant = lowlevel.problem.plant
+    if lowlevel.limits is not None:
+        return _limited_expressions(lowlevel, X, c, W, d, x, p, lo, up, mode)
     if lowlevel.form == "explicit":
         d = ca.SX.zeros(plant.n_u, 1)
     if lowlevel.form in ("explicit", "potential"):
@@ -61,6 +68,17 @@ def sensitivity_expressions(lowlevel: LowLevelController, x, v, p, lo, up, mode)
     u, nu, _, _ = masked_solve_sx(X, c, W, d, lb, ub, lo, up, mode)
     w, rs = QPScaling.scales(X, W, ca)
     return u, nu * rs * w
+
+
+def _limited_expressions(lowlevel, X, c, W, d, x, p, lo, up, mode):
+    plant, lim = lowlevel.problem.plant, lowlevel.limits
+    n = plant.n_u
+    lb = ca.DM(np.where(np.isfinite(plant.u_lb), plant.u_lb, 0.0))
+    ub = ca.DM(np.where(np.isfinite(plant.u_ub), plant.u_ub, 0.0))
+    E, l, h = lim.expressions(x, p)
+    rows = (E, l, h, ca.DM(lim.fin_lo.astype(float)), ca.DM(lim.fin_hi.astype(float)))
+    u, nu, _, _ = masked_rows_sx(X, c, W, d, lb, ub, lo[:n], up[:n], mode, rows, lo[n:], up[n:])
+    return u, nu
 
 
 class LowLevelSensitivity:
@@ -78,6 +96,7 @@ class LowLevelSensitivity:
         plant = lowlevel.problem.plant
         self.n_x, self.n_u = plant.n_x, plant.n_u
         self.n_y, self.n_v = lowlevel.n_rows, lowlevel.n_v
+        self.n_l = lowlevel.n_limits
         self.use_bounds = lowlevel.form in ("qp", "penalty")
         self.jac = self._build()
         self._mapped: dict[int, FastFunction] = {}
@@ -88,7 +107,7 @@ class LowLevelSensitivity:
         x = ca.SX.sym("x", self.n_x)
         v = ca.SX.sym("v", self.n_v)
         p = ca.SX.sym("p", sym.p.numel())
-        lo, up = ca.SX.sym("lo", self.n_u), ca.SX.sym("up", self.n_u)
+        lo, up = ca.SX.sym("lo", self.n_u + self.n_l), ca.SX.sym("up", self.n_u + self.n_l)
         mode = ca.SX.sym("mode")
         u, nu = sensitivity_expressions(self.lowlevel, x, v, p, lo, up, mode)
         outs = [u, ca.jacobian(u, v), ca.jacobian(u, x), nu]
@@ -109,12 +128,14 @@ class LowLevelSensitivity:
         at_lo = active & (np.abs(U - lb) <= np.abs(U - ub))
         return at_lo.astype(float), (active & ~at_lo).astype(float)
 
-    def batch(self, V, Xs, U, active, modes=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def batch(self, V, Xs, U, active, modes=None, rows=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """du/dv (N, n_u, n_v), du/dx (N, n_u, n_x) and nu (N, n_rows) at N points.
 
         ``V`` (N, n_v), ``Xs`` (N, n_x) the points, ``U`` (N, n_u) the low-level solutions
         there, ``active`` (N, n_u) bool the controls held at a bound, ``modes`` (N,) the
-        problem each step solved (1: eq. 7, 0: eq. 15; default 1).
+        problem each step solved (1: eq. 7, 0: eq. 15, -1: eq. 15 with the limit rows
+        penalised; default 1), ``rows`` (rlo, rup), each (N, n_limits) bool, the state-limit
+        rows held at their lower / upper bound (default none).
         """
         V, Xs, U = (np.atleast_2d(np.asarray(a, float)) for a in (V, Xs, U))
         active = np.atleast_2d(np.asarray(active, bool))
@@ -129,6 +150,10 @@ class LowLevelSensitivity:
         if fn is None:
             fn = self._mapped[N] = FastFunction(self.jac.map(N))
         lo, up = self._split(U, active)
+        if self.n_l:
+            rlo, rup = ((np.zeros((N, self.n_l)),) * 2 if rows is None else
+                        (np.atleast_2d(np.asarray(r, float)).reshape(N, self.n_l) for r in rows))
+            lo, up = np.hstack([lo, rlo]), np.hstack([up, rup])
         P = np.repeat(self.lowlevel.p.reshape(-1, 1), N, axis=1)
         _, Sv, Sx, nu = fn(Xs.T, V.T, P, lo.T, up.T, modes.reshape(1, -1))
         blocks = lambda a, cols: a.reshape(a.shape[0], N, cols).transpose(1, 0, 2)  # noqa: E731
@@ -140,10 +165,12 @@ class LowLevelSensitivity:
         x = np.asarray(x, float).reshape(-1)
         step = self.lowlevel.step(v, x) if step is None else step
         active = self.active_set(step)
+        rows = None if step.rows_lower is None else (step.rows_lower[None], step.rows_upper[None])
         du_dv, du_dx, lam = self.batch(v[None], x[None], step.u[None], active[None],
-                                       np.array([step.mode]))
+                                       np.array([step.mode]), rows)
         return Sensitivity(u=step.u, du_dv=du_dv[0], du_dx=du_dx[0], active=active,
-                           multipliers=lam[0], approximate=step.form == "penalty", step=step)
+                           multipliers=lam[0], approximate=step.form == "penalty",
+                           step=step, active_rows=None if rows is None else rows[0][0] | rows[1][0])
 
     def __repr__(self) -> str:
         return f"LowLevelSensitivity({self.lowlevel!r})"

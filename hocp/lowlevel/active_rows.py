@@ -55,7 +55,7 @@ __all__ = ["LIMIT_PENALTY_WEIGHT", "scaled_rows", "qp_solve_rows", "masked_rows_
 LIMIT_PENALTY_WEIGHT = 1e2 * PENALTY_WEIGHT
 #: active-set iterations of the compiled solve with limit rows, from a warm and from a cold
 #: start (one change of the set per iteration in the hard modes)
-ROW_ITERATIONS = (6, 12)
+ROW_ITERATIONS = (6, 8)
 _BIG = 1e300
 #: the dual block's regularisation of a hard limit row: far below _EPS (the X rows'), because
 #: with eq. 15's penalty on X the rows' multipliers reach ~1e8 (scaled) and E u - t = reg nu;
@@ -100,9 +100,17 @@ def _masked_rows_np(H, h, Xs, cs, Es, ls, hs, lb, ub, lo, up, rlo, rup, mode: in
     Eall = np.vstack([Xs, Es[act]])
     eall = np.concatenate([cs, t[act]])
     reg = _regs(mode, m, kappa, act)
-    u, nu_all, g = _masked_np(H, h, Eall, eall, lb, ub, lo, up, reg)
     hard = np.r_[np.full(m, mode == 1), np.full(int(act.sum()), mode >= 0)]
     shift = np.zeros_like(eall)
+    if not (~(lo | up)).any():       # every control at a bound: E u - reg nu = e alone, as in SX
+        u = np.where(lo, lb, 0.0) + np.where(up, ub, 0.0)
+        nu_all = (Eall @ u - eall) / reg
+        for _ in range(REFINEMENTS):
+            shift += hard * reg * nu_all
+            nu_all = (Eall @ u - eall + shift) / reg
+        rho[act] = -nu_all[m:]
+        return u, nu_all[:m], H @ u + h + Eall.T @ nu_all, rho
+    u, nu_all, g = _masked_np(H, h, Eall, eall, lb, ub, lo, up, reg)
     for _ in range(REFINEMENTS if hard.any() else 0):    # the hard rows' targets shifted by reg nu
         shift += hard * reg * nu_all
         u, nu_all, g = _masked_np(H, h, Eall, eall - shift, lb, ub, lo, up, reg)

@@ -16,6 +16,17 @@ Documented fallback: when X is rank deficient (explicit / potential) or the boun
 infeasible or fails, the step returns the penalty-form solution (with the bound penalty
 when bounds exist) and says so in ``LowLevelStep.fallback``. No step returns NaN: a
 non-finite result raises :class:`~hocp.errors.SolverError` naming the state.
+
+State limits (``state_bounds``, the ``qp`` form): with state bounds x_lb <= x <= x_ub (by
+default a model-file plant's joint ranges and velocity limits) the QP also keeps the next
+state inside them, l(x) <= E(x) u <= h(x) (:mod:`hocp.lowlevel.limits`: one Euler step for a
+velocity, two for a position), solved exactly by :mod:`hocp.lowlevel.active_rows`. The
+fallbacks then are, in order: eq. 15 (the task X u = c a penalty) with the limit rows as
+hard constraints, ``fallback = "qp <status>; eq. 15, state limits hard"`` (mode 0), when
+the task cannot be met within the limits and the control bounds; and, when even that is
+infeasible (the limits cannot be kept with the control bounds alone), eq. 15 with the limit
+rows penalised too, ``"...; eq. 15, state limits penalised"`` (mode -1). Without state
+bounds every step is the same, to the bit, as without this option.
 """
 from __future__ import annotations
 
@@ -82,7 +93,11 @@ class LowLevelController:
     (None: 1e8 and 1e8 times the scale ratio tr(W) / tr(X^T X) at each step);
     ``clarabel`` a dict of Clarabel settings passed through; ``recruitment`` the a_min of
     the recruitment potential (below), ``"auto"`` (default) 0.01 on plants with activation
-    states and none elsewhere, a number, or None.
+    states and none elsewhere, a number, or None; ``state_bounds`` the state bounds the ``qp``
+    form keeps one step ahead (module doc): ``"auto"`` (default) the plant's ``x_lb`` /
+    ``x_ub`` when it has them (:class:`~hocp.plants.ModelPlant`; ignored by the other forms),
+    ``None`` / ``"none"`` off, or a pair (x_lb, x_ub) of arrays (+-inf: no bound; ``qp`` only).
+    ``limits`` holds the rows (None without), ``n_limits`` their number.
 
     Implied rows (eq. 52): the constraint rows of outputs whose derivative is another output
     (p' = pd for y = [p; pd], eq. 47) are left out when no command enters them (a zero row

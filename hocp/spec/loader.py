@@ -380,7 +380,7 @@ def _flags(v, path: str, allowed: dict) -> dict:
 
 def _lowlevel(v, path: str = "task.lowlevel") -> dict:
     v = {} if v is None else v
-    _keys(v, {"form", "predictive", "lambda1", "lambda2", "clarabel"}, path)
+    _keys(v, {"form", "predictive", "lambda1", "lambda2", "clarabel", "state_bounds"}, path)
     from ..lowlevel import FORMS
     from ..derive import PREDICTIVE_MODES
     if v.get("form") is not None and (not isinstance(v["form"], str) or v["form"] not in FORMS):
@@ -391,6 +391,10 @@ def _lowlevel(v, path: str = "task.lowlevel") -> dict:
     for k in ("lambda1", "lambda2"):
         if v.get(k) is not None:
             _number(v[k], f"{path}.{k}", positive=True)
+    sb = v.get("state_bounds", "auto")
+    if not isinstance(sb, str) or sb not in ("auto", "none"):
+        raise SpecError(f"{path}.state_bounds", f"expected auto (the model file's joint ranges and velocity "
+                        f"limits) or none, found {brief(sb)}")
     v = dict(v)
     if v.get("clarabel") is not None:
         v["clarabel"] = check_solver_options(v["clarabel"], CLARABEL_OPTIONS, f"{path}.clarabel", "Clarabel")

@@ -63,11 +63,11 @@ def test_limit_rows_are_the_plants_euler_steps(rng):
         E, l, h = ll.limit_rows(x)
         x1 = np.array(pr.F(x, u, pr.p)).ravel()
         x2 = np.array(pr.F(x1, rng.uniform(-2, 2, 4), pr.p)).ravel()
-        lo_margin = np.minimum((x1[3:] - lb[3:]) / dt, np.where(np.isfinite(lb[:3]), (x2[:3] - lb[:3]) / dt ** 2, np.inf))
-        hi_margin = np.minimum((ub[3:] - x1[3:]) / dt, np.where(np.isfinite(ub[:3]), (ub[:3] - x2[:3]) / dt ** 2, np.inf))
-        lo_margin = np.where(np.isfinite(lb[3:]) | np.isfinite(lb[:3]), lo_margin, np.inf)
-        np.testing.assert_allclose(E @ u - l, np.where(np.isfinite(l), lo_margin, np.inf), rtol=1e-9, atol=1e-7)
-        np.testing.assert_allclose(h - E @ u, np.where(np.isfinite(h), hi_margin, np.inf), rtol=1e-9, atol=1e-7)
+        # the margins (infinite without a bound): velocity after one step, position after two
+        lo_margin = np.minimum((x1[3:] - lb[3:]) / dt, (x2[:3] - lb[:3]) / dt ** 2)
+        hi_margin = np.minimum((ub[3:] - x1[3:]) / dt, (ub[:3] - x2[:3]) / dt ** 2)
+        np.testing.assert_allclose(E @ u - l, lo_margin, rtol=1e-9, atol=1e-7)
+        np.testing.assert_allclose(h - E @ u, hi_margin, rtol=1e-9, atol=1e-7)
 
 
 def test_limit_rows_skip_what_the_step_cannot_reach():
@@ -85,8 +85,8 @@ def test_limit_rows_skip_what_the_step_cannot_reach():
     ub = np.r_[3.0, 2.8, 5.0, 5.0, np.ones(6)]
     lim = state_limits(pl, pr.dt, (lb, ub), pr.x0, pr.p)
     assert lim.rows == ((2,), (3,)) and lim.kinds == ("two-step", "two-step")
-    assert dict(lim.skipped) == {0: "no control reaches it within two steps", 1: "no control reaches it within two steps",
-                                 **{j: "activation state kept in range by the control bounds" for j in range(4, 10)}}
+    far, kept = "no control reaches it within two steps", "activation state kept in range by the control bounds"
+    assert dict(lim.skipped) == {0: far, 1: far, **{j: kept for j in range(4, 10)}}
     rng = np.random.default_rng(0)
     errs = []
     for dt in (0.01, 0.005):

@@ -10,6 +10,7 @@ from .sensitivity import LowLevelSensitivity, Sensitivity, lowlevel_sensitivity
 from .solvers import (CLARABEL_STATUS, chol_rank_ok_batch, kkt_residuals, penalty_solve,
                       potential_solve, weighted_pinv_solve)
 
-__all__ = ["LowLevelController", "LowLevelStep", "FORMS", "StateLimits", "state_limits", "LowLevelSensitivity", "Sensitivity",
+__all__ = ["LowLevelController", "LowLevelStep", "FORMS", "StateLimits", "state_limits",
+           "LowLevelSensitivity", "Sensitivity",
            "lowlevel_sensitivity", "CLARABEL_STATUS", "chol_rank_ok_batch", "kkt_residuals",
            "penalty_solve", "potential_solve", "weighted_pinv_solve"]

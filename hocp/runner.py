@@ -19,7 +19,7 @@ from .highlevel.trajopt import TRAINING_ROLLOUTS
 from .lowlevel import LowLevelController
 from .model import Problem
 from .optimal.nlp import OK_STATUSES
-from .optimal.search import DEFAULT_STARTS
+from .optimal.search import DEFAULT_STARTS, HOPS, RANDOM_STARTS
 from .parallel import SerialExecutor
 from .progress import as_progress
 from .simulate import Rollouts, describe_state, simulate
@@ -125,6 +125,9 @@ def _design_auto(spec: ControllerSpec, problem: Problem, study: Study, model, R_
     return Designed(ctrl, status, msg, time.perf_counter() - t0, record={"design": rec})
 
 
+#: the seed stream of the optimum's globalisation (random starts and basin hops)
+SEARCH_STREAM = 6007
+
 #: the seed stream of the hierarchy's training rollouts (hocp.highlevel.trajopt.tuned_policy)
 TRAINING_STREAM = 104729
 
@@ -173,17 +176,21 @@ def _design_optimal(spec: ControllerSpec, problem: Problem, study: Study, done: 
     if init != "zero" and init not in done:
         raise SpecError(f"{spec.path}.init", f"'zero' or the label of a controller listed before "
                         f"this one; found {init!r} (have {', '.join(done) or 'none'})")
+    search = {"random": RANDOM_STARTS, "hops": HOPS, **(o.get("search") or {})}
     if o.get("starts", "auto") == "auto":
         starts, builtin = dict(done), DEFAULT_STARTS
     else:
         starts, builtin = ({init: done[init]} if init != "zero" else {}), (("zero",) if init == "zero" else ())
+        search = {"random": 0, "hops": 0}
     nz = study.noise
     sigma = noise_aware_sigma(o, nz, default=True)
     noise = ControlNoise.for_plant(problem.plant, sigma, nz["clip"]) if sigma > 0 and nz["rollouts"] > 0 else None
     eps = None
     if noise is not None:
         eps = noise.draws(np.random.default_rng([nz["seed"], REF_STREAM, ti]), REF_ROLLOUTS, problem.steps)
-    ref = design_reference(ocp, starts, builtin=builtin, noise=noise, training_eps=eps, label=spec.label)
+    ref = design_reference(ocp, starts, builtin=builtin, noise=noise, training_eps=eps, label=spec.label,
+                           random=int(search["random"]), hops=int(search["hops"]),
+                           seed=[nz["seed"], SEARCH_STREAM, ti])
     res = ref.optimum.result
     record = {"optimum": ref.optimum.summary()}
     n = len(ref.optimum.starts)

@@ -95,7 +95,8 @@ def _arm(n=3, angle=np.pi / 4, R=1e-3):
     S, sig = pl.sym, pl.signals
     task = hocp.Task(pl, ca.vertcat(sig["hand_x"], sig["hand_y"], sig["hand_vx"], sig["hand_vy"]),
                      outputs=["px", "py", "vx", "vy"])
-    x0 = np.concatenate([(0.3, 0.9, 0.9)[:n], np.zeros(n)])
+    q0 = {3: (0.3, 0.9, 0.9), 4: (0.3, 0.6, 0.6, 0.6), 5: (0.3, 0.5, 0.5, 0.5, 0.5)}[n]
+    x0 = np.concatenate([q0, np.zeros(n)])
     p0 = np.array(task.h(x0, S.param_vector())).ravel()[:2]
     tgt = p0 + 0.15 * np.array([np.cos(angle), np.sin(angle)])
     y = task.y
@@ -214,7 +215,7 @@ def test_run_searches_the_optimum_and_warns_when_a_controller_beats_it():
     for t in auto:
         c = t["controllers"]
         assert c["hierarchical"]["cost_total"] >= c["optimal"]["cost_total"]
-        assert set(c["optimal"]["optimum"]["starts"]) == {"zero", "continuation", "hierarchical"}
+        assert {"zero", "continuation", "hierarchical"} <= set(c["optimal"]["optimum"]["starts"])
         assert "warnings" not in c["optimal"]
     assert auto[0]["controllers"]["optimal"]["optimum"]["start"] == "continuation"
     assert auto[0]["controllers"]["optimal"]["cost_total"] < 0.5 * auto[0]["controllers"]["optimal"]["optimum"][
@@ -266,3 +267,18 @@ def test_compiled_monte_carlo_equals_simulate_for_both_gain_variants():
     with tempfile.TemporaryDirectory() as d:
         path = write_payload(controller_payload(full, pr), pathlib.Path(d) / "c.npz")
         assert load_controller(path, pr).hold_at_bounds is False
+
+
+def test_basin_hops_find_the_better_optimum_of_a_4_link_reach():
+    """A planar 4-link reach (315 degrees, the style of problems/planar_arm_reach.yaml) whose
+    zero start, continuation and rest stop at 2.5x the best optimum an outside search of 101
+    starts found (3.2180e-07); the search's random starts and hops reach it, and seeded they
+    reach it again to the bit."""
+    pr = _arm(4, np.radians(315), R=2e-4)
+    ocp = OptimalControl(pr)
+    plain = search_optimum(ocp)
+    assert plain.result.cost.total > 2.0 * 3.2180e-07
+    a, b = (search_optimum(ocp, random=6, hops=12, seed=3) for _ in range(2))
+    assert a.result.cost.total <= 1.01 * 3.2180e-07 and a.result.success
+    assert a.result.cost.total == b.result.cost.total and a.start == b.start
+    assert a.start.startswith(("random_", "hop_"))

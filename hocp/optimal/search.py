@@ -14,7 +14,23 @@ hierarchy's rollout). :func:`search_optimum` solves the NLP of an :class:`Optima
   parameter ``r_scale``), each stage started from the last, the last at the problem's own cost
   (with R high the optimum is smooth and near the start; lowering it follows that basin);
 - every trajectory passed in ``starts`` (the rollouts of the run's other controllers,
-  hierarchies included), by name.
+  hierarchies included), by name;
+
+then a globalisation from the best so far (``random``, ``hops``; seeded, so reproducible), which
+stops early where every start, the first ``PROBES`` random ones included, reached the same
+optimum (a problem with one basin, as Figure 6's targets mostly are):
+
+- ``random_i``: smooth random controls (a cubic spline through 3-7 normal knots per control,
+  zero-centred, twice the best solution's RMS control; rest-centred where the controls are
+  bounded), rolled out and halved until the rollout stays finite and moderate;
+- ``hop_i``: basin hopping, the best solution's controls plus such a spline (alternately twice
+  and half the RMS), kept when the solve from it is lower; it stops after ``patience``
+  hops in a row that do not improve.
+
+On planar 4-link reaches whose zero start stops at 2.6-5.2x the best known optimum, neither
+the built-in starts nor hops alone got out of that basin; 10 random starts moved it to
++46..+240%, and the hops from there reached the best known on all four (an outside search of
+4395 starts over 48 such reaches).
 
 The result keeps the lowest-cost usable solve (status in ``OK_STATUSES``). A start that is
 itself a feasible trajectory cheaper than every solve (IPOPT moved away from it and stopped
@@ -28,6 +44,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 from .. import _interrupt
 from .._fast import FastFunction
@@ -36,12 +53,15 @@ from ..model import Problem
 from ..simulate import Rollouts
 from .nlp import OK_STATUSES, OptimalControl, OptimalResult
 
-__all__ = ["CONTINUATION", "GlobalOptimum", "StartRecord", "rest_controls", "search_optimum", "DEFAULT_STARTS"]
+__all__ = ["CONTINUATION", "GlobalOptimum", "StartRecord", "rest_controls", "search_optimum", "DEFAULT_STARTS",
+           "RANDOM_STARTS", "HOPS", "PATIENCE"]
 
 #: the control-cost weights of the continuation start, the last the problem's own
 CONTINUATION = (1000.0, 100.0, 10.0, 1.0)
 #: the built-in starts :func:`search_optimum` tries by default
 DEFAULT_STARTS = ("zero", "rest", "continuation")
+#: the globalisation's defaults: random starts, basin hops, hops without improvement to stop
+RANDOM_STARTS, HOPS, PATIENCE = 6, 12, 6
 
 
 @dataclass(frozen=True)
@@ -158,9 +178,11 @@ def _trajectory_cost(problem: Problem, x: np.ndarray, u: np.ndarray, ocp: Optima
 
 
 def search_optimum(ocp: OptimalControl, starts: dict | None = None, *,
-                   builtin=DEFAULT_STARTS, schedule=CONTINUATION) -> GlobalOptimum:
+                   builtin=DEFAULT_STARTS, schedule=CONTINUATION, random: int = 0, hops: int = 0,
+                   patience: int = PATIENCE, seed=0) -> GlobalOptimum:
     """The lowest-cost solve of ``ocp`` over the built-in starts ``builtin`` (a subset of
-    :data:`DEFAULT_STARTS`) and the named trajectories ``starts`` (module docstring)."""
+    :data:`DEFAULT_STARTS`), the named trajectories ``starts`` and ``random`` random starts and
+    ``hops`` basin hops seeded with ``seed`` (module docstring)."""
     unknown = set(builtin) - set(DEFAULT_STARTS)
     if unknown:
         raise ValueError(f"search_optimum: unknown built-in starts {sorted(unknown)}; "
@@ -172,8 +194,8 @@ def search_optimum(ocp: OptimalControl, starts: dict | None = None, *,
     if "zero" in builtin:
         sols["zero"] = ocp.solve(None)
         records.append(_record("zero", sols["zero"]))
+    u_rest = rest_controls(problem) if "rest" in builtin or random else None
     if "rest" in builtin:
-        u_rest = rest_controls(problem)
         zero_u = np.clip(np.zeros(problem.plant.n_u), problem.plant.u_lb, problem.plant.u_ub)
         start = _rollout(problem, u_rest)
         if start is not None and not ("zero" in builtin and np.allclose(u_rest, zero_u, rtol=0, atol=1e-12)):
@@ -193,9 +215,15 @@ def search_optimum(ocp: OptimalControl, starts: dict | None = None, *,
         c = _trajectory_cost(problem, *pair, ocp)
         if c is not None:
             own[name] = c
+    if random or hops:
+        _globalise(ocp, sols, records, u_rest, random, hops, patience, np.random.default_rng(seed))
     ok = {n: r for n, r in sols.items() if r.status in OK_STATUSES and np.isfinite(r.cost.total)}
     pool = ok or {n: r for n, r in sols.items() if np.isfinite(r.cost.total)} or sols
-    name = min(pool, key=lambda n: pool[n].cost.total if np.isfinite(pool[n].cost.total) else np.inf)
+    low = min((r.cost.total for r in pool.values() if np.isfinite(r.cost.total)), default=np.inf)
+    # the first start (in the order tried) at the lowest cost, to round-off: the same optimum
+    # found again by a later start does not rename the winner
+    name = next((n for n, r in pool.items() if np.isfinite(low) and r.cost.total <= low + SAME_RTOL * abs(low)),
+                next(iter(pool)))
     best = pool[name]
     cheaper = {n: c for n, c in own.items() if c < best.cost.total}
     if ok and cheaper:
@@ -203,6 +231,79 @@ def search_optimum(ocp: OptimalControl, starts: dict | None = None, *,
         best = _start_as_result(ocp, n0, starts[n0], best)
         name = n0 + " (as given)"
     return GlobalOptimum(result=best, start=name, starts=tuple(records), solve_time_s=time.perf_counter() - t0)
+
+
+#: two starts whose optima differ by more than this (relative) show the problem is multimodal
+DISTINCT_RTOL = 1e-6
+#: random starts tried before the search may stop because every start found the same optimum
+PROBES = 2
+#: optima within this (relative) of the lowest are the same one (IPOPT's tol is 1e-10)
+SAME_RTOL = 1e-8
+
+
+def _multimodal(sols: dict) -> bool:
+    """Whether the starts so far reached more than one local optimum (else the globalisation
+    is skipped: every start led to the same solution)."""
+    costs = sorted(r.cost.total for r in sols.values() if r.status in OK_STATUSES and np.isfinite(r.cost.total))
+    return len(costs) >= 2 and costs[-1] > costs[0] * (1 + DISTINCT_RTOL) + 1e-300
+
+
+def _best_ok(sols: dict) -> OptimalResult | None:
+    ok = [r for r in sols.values() if r.status in OK_STATUSES and np.isfinite(r.cost.total)]
+    return min(ok, key=lambda r: r.cost.total) if ok else None
+
+
+def _spline_start(problem: Problem, rng, center: np.ndarray, scale: np.ndarray):
+    """A rollout of center + a smooth random spline (cubic through 3-7 normal knots per
+    control, times ``scale``), clipped to the bounds and halved until finite and moderate
+    (|x| within 100 (1 + |x0|)); None if it never is."""
+    times = problem.times
+    knots = int(rng.integers(3, 8))
+    tk = np.linspace(0.0, times[-1], knots)
+    vals = rng.standard_normal((knots, problem.plant.n_u))
+    limit = 100.0 * (1.0 + np.abs(problem.x0).max())
+    for _ in range(8):
+        u = np.clip(center + CubicSpline(tk, vals * scale, axis=0)(times[:-1]), problem.plant.u_lb, problem.plant.u_ub)
+        start = _rollout(problem, u)
+        if start is not None and np.abs(start[0]).max() <= limit:
+            return start
+        scale = 0.5 * scale
+    return None
+
+
+def _globalise(ocp, sols, records, u_rest, random: int, hops: int, patience: int, rng) -> None:
+    """The random starts and basin hops of the module docstring, into ``sols`` / ``records``."""
+    problem = ocp.problem
+    best = _best_ok(sols)
+    if best is None:
+        return
+    rms = lambda u: np.maximum(np.sqrt(np.mean(u ** 2, axis=0)), 1e-6 * np.sqrt(np.mean(u ** 2)) + 1e-300)  # noqa: E731
+    bounded = np.isfinite(problem.plant.u_lb) | np.isfinite(problem.plant.u_ub)
+    center = np.where(bounded, u_rest, 0.0)
+    for i in range(random):
+        _interrupt.check()
+        if i >= PROBES and not _multimodal(sols):
+            return              # every start so far, random ones included, found the same optimum
+        start = _spline_start(problem, rng, np.broadcast_to(center, best.u.shape), 2.0 * rms(best.u))
+        if start is not None:
+            sols[f"random_{i}"] = r = ocp.solve(start)
+            records.append(_record(f"random_{i}", r))
+    if random and not _multimodal(sols):
+        return
+    best, misses = _best_ok(sols), 0
+    for i in range(hops):
+        _interrupt.check()
+        start = _spline_start(problem, rng, best.u, (2.0 if i % 2 == 0 else 0.5) * rms(best.u))
+        if start is None:
+            continue
+        sols[f"hop_{i}"] = r = ocp.solve(start)
+        records.append(_record(f"hop_{i}", r))
+        if r.status in OK_STATUSES and r.cost.total < best.cost.total * (1 - 1e-9):
+            best, misses = r, 0
+        else:
+            misses += 1
+            if misses >= patience:
+                break
 
 
 def _start_as_result(ocp: OptimalControl, name: str, init, solved: OptimalResult) -> OptimalResult:

@@ -36,7 +36,7 @@ CONTROLLER_TYPES = ("hierarchical", "state_lq", "optimal")
 _CONTROLLER_KEYS = {
     "hierarchical": {"type", "label", "design", "R_v", "model", "lowlevel", "task", "trajopt", "noise_aware"},
     "state_lq": {"type", "label", "x_target", "Q", "QN"},
-    "optimal": {"type", "label", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub", "starts", "solver"},
+    "optimal": {"type", "label", "noise_aware", "ipopt", "init", "expand", "x_lb", "x_ub", "starts", "search", "solver"},
 }
 
 
@@ -301,6 +301,13 @@ def _check_optimal(c: dict, path: str, plant: Plant | None) -> dict:
                         f"found {brief(solver)}")
     if solver != "ipopt" and c.get("ipopt") is not None:
         raise SpecError(f"{path}.ipopt", f"ipopt options apply to solver: ipopt; this controller's solver is {solver}")
+    if c.get("search") is not None:
+        _need(c["search"], dict, f"{path}.search", "mapping of random, hops")
+        _keys(c["search"], {"random", "hops"}, f"{path}.search")
+        for k, v in c["search"].items():
+            n = _number(v, f"{path}.search.{k}", integer=True)
+            if not 0 <= n <= 200:
+                raise SpecError(f"{path}.search.{k}", f"must be an integer between 0 and 200, found {brief(v)}")
     if c.get("starts", "auto") not in ("auto", "none") or not isinstance(c.get("starts", "auto"), str):
         raise SpecError(f"{path}.starts", f"expected auto (zero, rest, a continuation on R and every other "
                         f"controller's rollout) or none (init alone), found {brief(c.get('starts'))}")

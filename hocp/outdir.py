@@ -26,12 +26,19 @@ The rules (the same before computing and again just before the rename):
   is left untouched and the finished results are written to the first free sibling
   ``NAME.1``, ``NAME.2``, ... instead; :meth:`OutputDir.write` then raises
   :class:`OutputMoved` (the CLI: a message naming both, exit 2).
+
+Permissions follow the user's umask: the run directory and every file in it get the modes a
+plain ``mkdir`` / ``open`` would give (0o777 / 0o666 less the umask: 755 / 644 under umask
+022, 700 / 600 under 077). :func:`temp_dir` and :func:`temp_file` are ``tempfile.mkdtemp`` /
+``mkstemp`` without their fixed 0o700 / 0o600 modes, which the final rename would otherwise
+carry into place; files are written whole under a temporary name and renamed
+(:func:`write_atomic`).
 """
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
-import tempfile
 import time
 from pathlib import Path
 from typing import Callable
@@ -39,11 +46,57 @@ from typing import Callable
 from . import _interrupt
 from .errors import SpecError
 
-__all__ = ["OutputDir", "OutputMoved", "is_hocp_dir"]
+__all__ = ["OutputDir", "OutputMoved", "is_hocp_dir", "temp_dir", "temp_file", "write_atomic"]
 
 #: the environment variable of a test hook: seconds to pause inside the final rename
 PAUSE_ENV = "HOCP_TEST_PAUSE_AT_SWAP"
 MAX_SIBLINGS = 999
+_TEMP_TRIES = 100
+
+
+def _temp_names(prefix: str, suffix: str, folder):
+    for _ in range(_TEMP_TRIES):
+        yield Path(folder) / f"{prefix}{secrets.token_hex(4)}{suffix}"
+
+
+def temp_dir(prefix: str, folder) -> Path:
+    """A new empty directory ``folder/PREFIXxxxxxxxx`` created with mode 0o777 less the umask
+    (``tempfile.mkdtemp`` always makes it 0o700)."""
+    for p in _temp_names(prefix, "", folder):
+        try:
+            os.mkdir(p, 0o777)
+        except FileExistsError:
+            continue
+        return p
+    raise FileExistsError(f"no free temporary name {prefix}... in {folder} after {_TEMP_TRIES} tries")
+
+
+def temp_file(prefix: str, folder, suffix: str = "") -> tuple[int, Path]:
+    """(fd, path) of a new file ``folder/PREFIXxxxxxxxxSUFFIX`` opened for writing, with mode
+    0o666 less the umask (``tempfile.mkstemp`` always makes it 0o600)."""
+    flags = os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_BINARY", 0)
+    for p in _temp_names(prefix, suffix, folder):
+        try:
+            return os.open(p, flags, 0o666), p
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name {prefix}...{suffix} in {folder} after {_TEMP_TRIES} tries")
+
+
+def write_atomic(path, write: Callable[[Path], None], suffix: str = "") -> None:
+    """``write(tmp)`` fills a new temporary file beside ``path`` (its mode from the umask),
+    then it is renamed to ``path``: the file is there whole or not at all (an old one stays
+    on failure). ``suffix``: the temporary name's ending, for writers that look at it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = temp_file(f".{path.name}.", path.parent, suffix)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 class OutputMoved(SpecError):
@@ -131,8 +184,7 @@ class OutputDir:
         if not q.is_dir():
             raise SpecError("--out", f"cannot create {self.raw!r}: {q} is not a directory")
         try:
-            probe = tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=q)
-            os.rmdir(probe)
+            os.rmdir(temp_dir(f".{self.path.name}.", q))
         except OSError as exc:
             raise SpecError("--out", f"cannot write in {q} ({exc.strerror or exc}); choose a writable "
                                      "location") from None
@@ -147,7 +199,7 @@ class OutputDir:
         created = self._make_parents()
         tmp = None
         try:
-            tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
+            tmp = temp_dir(f".{self.path.name}.", self.path.parent)      # mode: the umask's
             fill(tmp)
             _interrupt.check()
             dest = self._commit(tmp, final)
@@ -189,7 +241,7 @@ class OutputDir:
                 raise KeyboardInterrupt        # arrived before the rename: roll back
             why = self._problem()
             if why is None and self.force and os.path.isdir(self.path):
-                trash = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.old.", dir=self.path.parent))
+                trash = temp_dir(f".{self.path.name}.old.", self.path.parent)
                 os.replace(self.path, trash / self.path.name)
                 _pause()
                 try:

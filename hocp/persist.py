@@ -26,8 +26,6 @@ equal the original's to the last bit.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -119,16 +117,10 @@ def _version() -> dict:
 
 
 def _write_npz(path: Path, arrays: dict) -> None:
-    """Write whole or not at all: a temporary file in the same folder, then a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
-    os.close(fd)
-    try:
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write whole or not at all: a temporary file in the same folder (its mode from the
+    umask), then a rename."""
+    from .outdir import write_atomic
+    write_atomic(path, lambda tmp: np.savez(tmp, **arrays), suffix=".npz")
 
 
 def save_controller(ctrl, path, problem=None) -> Path:

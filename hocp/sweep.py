@@ -218,11 +218,12 @@ def sweep_dir(out, *, resume: bool = False, force: bool = False, spec=None):
 
 def _start_root(root, spec_path, grid, force: bool) -> bool:
     """Create (or, with --force, empty) the sweep root; True if this call created it."""
+    from .outdir import temp_dir
     path = root.path
     created = not path.exists()
     with _interrupt.deferred():
         if force and path.is_dir() and any(path.iterdir()):
-            trash = Path(tempfile.mkdtemp(prefix=f".{path.name}.old.", dir=path.parent))
+            trash = temp_dir(f".{path.name}.old.", path.parent)
             os.replace(path, trash / path.name)
             created = True
         else:

@@ -339,3 +339,53 @@ def test_spec_error_class_is_exit_2_for_every_outdir_refusal():
     with pytest.raises(SpecError) as e:
         OutputDir("").check()
     assert e.value.path == "--out"
+
+
+# --- permissions: the umask's, never tempfile's fixed 0700 / 0600 -----------------------------
+def _modes(folder: Path) -> dict:
+    out = {".": folder.stat().st_mode & 0o777}
+    for p in folder.rglob("*"):
+        out[str(p.relative_to(folder))] = p.stat().st_mode & 0o777
+    return out
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077], ids=["022", "077"])
+def test_run_and_sweep_directories_follow_the_umask(umask, tmp_path, capsys):
+    """Every directory and file hocp run / sweep writes (summary.json, results.csv,
+    trajectories.npz, figures, controllers/*.npz, sweep.csv, point dirs) has the mode a plain
+    mkdir / open gives under the umask; --force replacing a run keeps it so."""
+    old = os.umask(umask)
+    try:
+        out = tmp_path / "run"
+        assert cli(["run", PM, "--out", out, *FAST, "--save-controllers"], capsys)[0] == 0
+        assert cli(["run", PM, "--out", out, "--force", *FAST, "--save-controllers"], capsys)[0] == 0
+        sw = tmp_path / "sweep"
+        assert cli([*SWEEP, "--out", sw, *FAST[1:]], capsys)[0] == 0
+    finally:
+        os.umask(old)
+    want_dir, want_file = 0o777 & ~umask, 0o666 & ~umask
+    for root in (out, sw):
+        modes = _modes(root)
+        for name, mode in modes.items():
+            want = want_dir if (root / name).is_dir() else want_file
+            assert mode == want, f"{root.name}/{name}: mode {mode:o}, the umask {umask:03o} gives {want:o}"
+    names = set(_modes(out)) | {f"sweep/{k}" for k in _modes(sw)}
+    for f in ("summary.json", "results.csv", "trajectories.npz", "comparison.png", "controllers/h.npz",
+              "sweep/sweep.csv", "sweep/sweep.json"):
+        assert f in names, sorted(names)
+    assert any(n.startswith("sweep/000-") and n.endswith("point.json") for n in names)
+    assert not dots(tmp_path)
+
+
+def test_write_atomic_keeps_the_old_file_on_failure(tmp_path):
+    from hocp.outdir import write_atomic
+    f = tmp_path / "a.csv"
+    write_atomic(f, lambda tmp: tmp.write_text("one"))
+    assert f.read_text() == "one"
+
+    def half(tmp):
+        tmp.write_text("tw")
+        raise OSError("disk full")
+    with pytest.raises(OSError):
+        write_atomic(f, half)
+    assert f.read_text() == "one" and [p.name for p in tmp_path.iterdir()] == ["a.csv"]

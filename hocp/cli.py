@@ -22,6 +22,7 @@ from pathlib import Path  # noqa: E402
 
 from . import _interrupt  # noqa: E402
 from .cli_run import _run  # noqa: E402
+from .cli_show import _show  # noqa: E402
 from .errors import (EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_OK, EXIT_SOLVER, EXIT_SPEC,  # noqa: E402
                      INTERRUPTED, HocpError, SpecError)
 
@@ -115,55 +116,12 @@ def load(args):
         raise SpecError(where, f"cannot load {args.spec} ({type(exc).__name__}: {exc})") from None
 
 
-def _show(args) -> int:
-    import numpy as np
-    from .derive import Derivation
-    study = load(args)
-    if study.paper_study is not None:
-        from .studies import STUDIES
-        typ, opts = study.paper_study
-        out = {"problem": study.name, "study_type": typ, "description": STUDIES[typ].description,
-               "options": opts}
-        if args.json:
-            _print(json.dumps(out, indent=2, default=str))
-        else:
-            _print("\n".join([f"{k:>12}: {out[k]}" for k in ("problem", "study_type", "description")]
-                             + ["    settings:"] + [f"{k:>24}: {v}" for k, v in opts.items()]))
-        return EXIT_OK
-    prob = study.problems[0]
-    der = Derivation(prob.task, prob.dt, x_ref=prob.x0, p_ref=prob.p)
-    d = der.at(prob.x0, prob.p)
-    mode = study.lowlevel.get("predictive", "auto")
-    rep = der.compatibility(prob.x0, prob.p, mode)
-    form = study.lowlevel.get("form") or ("qp" if prob.plant.bounded else "explicit")
-    out = {"problem": study.name, "n_x": prob.plant.n_x, "n_u": prob.plant.n_u, "n_y": prob.task.n_y,
-           "states": list(prob.plant.sym.states), "controls": list(prob.plant.sym.controls),
-           "outputs": list(prob.task.outputs), "x0": prob.x0.tolist(), "dt": prob.dt,
-           **{k: np.asarray(d[k]).tolist() for k in ("H", "HB", "T", "B_tilde", "HB_tilde")},
-           "compatibility": rep.as_dict(), "lowlevel_form": form,
-           "condition_35": _condition_35(prob),
-           "highlevel_model": study.models[0].name, "T_squarings": der.squarings}
-    _print(json.dumps(out, indent=2, default=str) if args.json
-           else "\n".join(f"{k:>16}: {v}" for k, v in out.items()))
-    return EXIT_OK
-
-
 def _validate(args) -> int:
     study = load(args)
     what = (f"study {study.paper_study[0]}" if study.paper_study else
             f"{len(study.problems)} target(s), {len(study.controllers)} controller(s)")
     _print(f"{args.spec}: ok ({study.name}: {what})")
     return EXIT_OK
-
-
-def _condition_35(prob) -> dict:
-    """Condition 35/36 (does an exact f(y) = H a exist?) on states sampled around x0."""
-    import numpy as np
-    from .highlevel.fitting import passive_compatibility
-    try:
-        return passive_compatibility(prob, samples=50, rng=np.random.default_rng(0))
-    except HocpError as exc:
-        return {"error": str(exc)}
 
 
 def _description(f: Path) -> str:

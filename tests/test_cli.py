@@ -1,5 +1,6 @@
 """The hocp command: end-to-end runs of bundled problems, exit codes, atomic outputs."""
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -73,6 +74,63 @@ def test_show_json_point_mass(capsys):
     assert d["condition_35"]["condition"] == "36" and d["condition_35"]["holds"] is False
     code, io = run(["show", PROBLEMS / "minimal_intervention.yaml", "--json"], capsys)
     assert json.loads(io.out)["condition_35"]["holds"] is True      # H a = 0 for the redundant sum
+
+
+REPRS = ("DM(", "array(", "np.", "float64", "Function(", "SX(")
+
+
+def _leaves(d):
+    if isinstance(d, dict):
+        for v in d.values():
+            yield from _leaves(v)
+    elif isinstance(d, list):
+        for v in d:
+            yield from _leaves(v)
+    else:
+        yield d
+
+
+def _matrix_block(lines: list, key: str) -> tuple[list, list]:
+    """The header line and the rows of the table printed under ``key: R x C (...)``."""
+    i = next(i for i, ln in enumerate(lines) if ln.strip().startswith(f"{key}: "))
+    n_rows = int(lines[i].split(":")[1].split("x")[0])
+    return lines[i + 1], lines[i + 2:i + 2 + n_rows]
+
+
+def test_show_prints_plain_aligned_numbers(capsys):
+    """hocp show: no numpy / CasADi reprs; matrices as aligned tables labelled by signal
+    names whose numbers are the JSON's (6 significant digits); --json numbers are numbers."""
+    code, io = run(["show", PROBLEMS / "planar_arm_reach.yaml"], capsys)
+    assert code == 0 and not [r for r in REPRS if r in io.out], io.out
+    text = io.out.splitlines()
+    code, io = run(["show", PROBLEMS / "planar_arm_reach.yaml", "--json"], capsys)
+    assert code == 0 and not [r for r in REPRS if r in io.out]
+    d = json.loads(io.out)
+    assert all(isinstance(v, (str, int, float, bool)) or v is None for v in _leaves(d))
+    assert isinstance(d["condition_35"]["relative_violation"], float)
+    assert all(isinstance(v, float) for row in d["H"] for v in row)
+    for key, rows, cols in (("H", "outputs", "states"), ("B_tilde", "states", "controls")):
+        header, body = _matrix_block(text, key)
+        assert header.split() == d[cols] and [r.split()[0] for r in body] == d[rows]
+        np.testing.assert_allclose([[float(c) for c in r.split()[1:]] for r in body], d[key], rtol=1e-5, atol=1e-12)
+        ends = {tuple(m.end() for m in re.finditer(r"\S+", ln))[-len(d[cols]):] for ln in [header] + body}
+        assert len(ends) == 1, f"{key}: columns not aligned\n" + "\n".join([header] + body)
+    assert any(ln.strip() == "relative_violation: 0.538482" for ln in text)
+    i = next(i for i, ln in enumerate(text) if ln.strip().startswith("x0:"))
+    assert text[i + 1].split() == d["states"] and [float(c) for c in text[i + 2].split()] == d["x0"]
+
+
+def test_plain_turns_numpy_and_casadi_values_into_python_numbers():
+    import casadi as ca
+    from hocp.cli_show import format_number, plain, show_json
+    v = {"dm": ca.DM([[1, 2], [3, -0.0]]), "f": np.float64(2.5), "b": np.bool_(True), "i": np.int64(3),
+         "a": np.array([1.0, np.nan, np.inf]), (1, 2): ("x", None)}
+    assert plain(v, finite_only=True) == {"dm": [[1.0, 2.0], [3.0, 0.0]], "f": 2.5, "b": True, "i": 3,
+                                          "a": [1.0, None, None], "(1, 2)": ["x", None]}
+    assert [type(x) for x in plain(v)["a"]] == [float] * 3
+    assert json.loads(show_json(v))["a"] == [1.0, None, None]
+    assert [format_number(x) for x in (0.005, -0.0, 1e-8, 3, 0.73489123456, True, float("nan"))] == \
+        ["0.005", "0", "1e-08", "3", "0.734891", "true", "nan"]
 
 
 def test_validate_list_and_bad_spec(tmp_path, capsys):

@@ -10,8 +10,9 @@ Two kinds of figure:
   one in a notebook by making it the cell's value; save it with :func:`save_figure` (PNG for
   quick looks, PDF for papers).
 
-Axis labels carry units: :func:`signal_units` knows the builtin plants; signals of a user's
-plant are labelled "(spec units)". Curves that coincide are said to coincide in the panel
+Axis labels carry units: :func:`signal_units` knows the builtin plants and takes those a
+model file's plant declares (URDF, bioMod: ``plant.units``); signals of a user's plant are
+labelled "(spec units)". Curves that coincide are said to coincide in the panel
 title (:func:`coincidences`), and each controller has its own colour, dash and marker, drawn
 widest first, so no curve hides another without the figure saying so.
 """
@@ -70,12 +71,14 @@ def _builtin_units(name: str) -> dict[str, str]:
 
 
 def signal_units(plant, task=None) -> dict[str, str]:
-    """Unit of every state, control, signal and task output of a builtin plant.
+    """Unit of every state, control, signal and task output: a plant from a model file
+    declares its own (``plant.units``: URDF joints rad, rad/s, torques N m, frame m, m/s;
+    bioMod likewise), the builtin plants are known by name.
 
     A task output gets the unit of the state or signal it equals, or "a.u." when it only
     involves dimensionless states; anything else is :data:`UNKNOWN_UNIT`.
     """
-    known = _builtin_units(plant.name)
+    known = getattr(plant, "units", None) or _builtin_units(plant.name)
     sym = plant.sym
     names = list(sym.states) + list(sym.controls) + list(plant.signals)
     units = {n: known.get(n, UNKNOWN_UNIT) for n in names}

@@ -129,6 +129,9 @@ def test_shipped_arm_skeleton_is_the_papers():
 def test_marker_signals_and_state_bounds():
     plant = from_biomod(ARM6, markers=["hand"])
     assert set(plant.signals) == {f"hand_{c}" for c in ("x", "y", "z", "vx", "vy", "vz")}
+    u = plant.units
+    assert (u["q_upperarm_RotZ"], u["dq_forearm_RotZ"], u["hand_x"], u["hand_vy"]) == ("rad", "rad/s", "m", "m/s")
+    assert u["a_SF"] == "activation, 0-1" and u["u_BX"] == "excitation, 0-1"
     np.testing.assert_allclose(plant.x_lb[:2], [-0.5236, 0.0])
     np.testing.assert_allclose(plant.x_ub[:2], [3.1416, 2.7925])
     np.testing.assert_array_equal(plant.x_ub[4:], 1.0)
@@ -145,6 +148,7 @@ def test_torque_driven_biomod_uses_generalised_forces(tmp_path):
     path.write_text(TORQUE_ONLY)
     plant = from_biomod(path)
     assert plant.sym.controls == ("tau_link1_RotZ", "tau_link2_RotX", "tau_link2_RotZ")
+    assert plant.units["tau_link2_RotX"] == "N m" and plant.units["q_link1_RotZ"] == "rad"
     ref = biorbd.Model(str(path))
     rng = np.random.default_rng(1)
     for _ in range(10):

@@ -349,3 +349,20 @@ def test_signal_units():
     S = hocp.symbols(["z"], ["w"])
     pl = hocp.Plant(S, -S.x, ca.DM(1.0))
     assert signal_units(pl, hocp.Task(pl, 2 * S.x))["y0"] == "spec units"
+    arm = hocp.plants.planar_manipulator(4)
+    u = signal_units(arm, hocp.Task(arm, ca.vertcat(arm.signals["hand_x"], arm.signals["hand_vy"]), outputs=["px", "vy"]))
+    assert (u["q4"], u["dq1"], u["tau3"], u["px"], u["vy"]) == ("rad", "rad/s", "N m", "m", "m/s")
+
+
+def test_signal_units_of_a_urdf_plant_and_its_task():
+    """A URDF robot: q_<joint> rad, dq_<joint> rad/s, tau_<joint> N m, <frame>_x m ... and
+    the task outputs that equal them; every name of the bundled 7-DOF arm spec has a unit."""
+    from pathlib import Path
+    spec = Path(__file__).resolve().parent.parent / "problems" / "arm7_reach.yaml"
+    prob = hocp.load_study(spec).problems[0]
+    u = signal_units(prob.plant, prob.task)
+    assert [k for k, v in u.items() if v == "spec units"] == []
+    assert (u["q_j7"], u["dq_j1"], u["tau_j4"], u["ee_z"], u["pz"], u["vx"]) == ("rad", "rad/s", "N m", "m", "m", "m/s")
+    with pytest.raises(hocp.plants.modelfile.ModelFileError, match="not states, controls or signals"):
+        type(prob.plant)(prob.plant.sym, prob.plant.a_expr, prob.plant.B_expr, x_lb=prob.plant.x_lb,
+                         x_ub=prob.plant.x_ub, source="x.urdf", joints=(), units={"q_nope": "rad"})

@@ -135,6 +135,10 @@ def test_names_signals_and_bounds_from_the_urdf():
     assert plant.sym.states[:2] == ("q_j1", "q_j2") and plant.sym.states[7] == "dq_j1"
     assert plant.sym.controls[0] == "tau_j1"
     assert set(plant.signals) == {"ee_x", "ee_y", "ee_z", "ee_vx", "ee_vy", "ee_vz", "kinetic_energy"}
+    u = plant.units          # revolute joints: rad, rad/s; torques N m; the frame m, m/s
+    assert {u[f"q_{j}"] for j in JOINTS} == {"rad"} and {u[f"dq_{j}"] for j in JOINTS} == {"rad/s"}
+    assert {u[f"tau_{j}"] for j in JOINTS} == {"N m"} and u["kinetic_energy"] == "J"
+    assert [u[f"ee_{c}"] for c in ("x", "vz")] == ["m", "m/s"]
     assert isinstance(plant.a_expr, ca.SX) and isinstance(plant.B_expr, ca.SX)
     # data sheet values written into arm7.urdf: +-170 / +-120 deg, 320 ... 40 N m, 85 deg/s
     np.testing.assert_allclose(plant.x_ub[:2], np.deg2rad([170, 120]), rtol=1e-7)
@@ -161,6 +165,7 @@ def test_continuous_joint_is_unbounded_and_actuator_map(tmp_path):
     plant = from_urdf(path, ["a", "b", "c"], "tool",
                       actuators={"u_ab": {"a": 1.0, "b": -0.5}, "u_c": {"c": 2.0}})
     assert plant.sym.controls == ("u_ab", "u_c")
+    assert "u_ab" not in plant.units and plant.units["q_c"] == "rad"    # an actuator's unit is not known
     assert np.isinf(plant.x_lb[2]) and np.isinf(plant.x_ub[2]) and plant.x_ub[0] == 1.5
     assert not plant.bounded                       # effort limits apply to joint torques only
     F = urdf_functions(path, ["a", "b", "c"], "tool")

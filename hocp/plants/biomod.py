@@ -15,7 +15,9 @@ Names: states ``q_<dof>``, ``dq_<dof>`` (biorbd's degree-of-freedom names, e.g.
 ``upperarm_RotZ``) and ``a_<muscle>``, controls ``u_<muscle>`` (or ``tau_<dof>``),
 signals ``<marker>_x``, ``_y``, ``_z`` and ``<marker>_vx``, ``_vy``, ``_vz`` for every
 marker. State bounds: the bioMod's ``rangesQ`` / ``rangesQdot`` (biorbd's defaults where the
-file gives none) and [0, 1] for activations.
+file gives none) and [0, 1] for activations. Units (``plant.units``): from biorbd's degree-of-
+freedom names, ``..._Rot[XYZ]`` rad, rad/s (generalised force N m), ``..._Trans[XYZ]`` m, m/s
+(N); activations and excitations 0-1; markers m, m/s.
 
 The file is untrusted: it is read once by :func:`~hocp.plants.modelfile.read_model_text`,
 keywords that make biorbd open other files (``meshfile``, ``mesh_folder_prefix``) are
@@ -172,7 +174,26 @@ def from_biomod(path: str | Path, *, tau: float = DEFAULT_TAU, damping=None,
     signals = _marker_signals(mk(q), q, qd, marker_names, chosen)
     return ModelPlant(sym, a, B, u_lb=u_lb, u_ub=u_ub, name=name or Path(path).stem, signals=signals,
                       x_lb=np.r_[x_lb, np.zeros(nm)], x_ub=np.r_[x_ub, np.ones(nm)],
-                      source=str(path), joints=tuple(dofs))
+                      source=str(path), joints=tuple(dofs), units=_units(dofs, muscles, signals))
+
+
+#: biorbd names a degree of freedom SEGMENT_RotX ... SEGMENT_TransZ
+_DOF_KIND = re.compile(r"_(Rot|Trans)[XYZ]$")
+
+
+def _units(dofs: list[str], muscles: list[str], signals: dict) -> dict[str, str]:
+    out = {}
+    for d in dofs:
+        kind = _DOF_KIND.search(d)
+        if kind:
+            rot = kind.group(1) == "Rot"
+            out.update({f"q_{d}": "rad" if rot else "m", f"dq_{d}": "rad/s" if rot else "m/s"})
+            if not muscles:
+                out[f"tau_{d}"] = "N m" if rot else "N"
+    out.update({f"a_{m}": "activation, 0-1" for m in muscles})
+    out.update({f"u_{m}": "excitation, 0-1" for m in muscles})
+    out.update({s: "m/s" if s.rsplit("_", 1)[-1].startswith("v") else "m" for s in signals})
+    return out
 
 
 def _chosen_markers(markers, names: list[str], path) -> list[str]:

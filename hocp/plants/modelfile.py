@@ -149,13 +149,21 @@ class ModelPlant(Plant):
     beyond the dynamics: state bounds ``x_lb``, ``x_ub`` (joint ranges; pass them to
     :class:`hocp.OptimalControl`), the ``source`` file, the model's joint / coordinate
     names in state order (``joints``), the model's moving joints that are not states and
-    are held fixed at 0 (``held_joints``), and what the model's parser printed or warned
-    while it was read (``messages``, one line each; see :func:`captured_output`)."""
+    are held fixed at 0 (``held_joints``), what the model's parser printed or warned
+    while it was read (``messages``, one line each; see :func:`captured_output`), and the
+    unit of each state, control and signal the file determines (``units``: name -> unit,
+    e.g. ``q_j1: rad``; the axis labels of :mod:`hocp.plotting`)."""
 
     def __init__(self, sym, a, B, *, x_lb, x_ub, source: str, joints: tuple[str, ...],
                  u_lb=None, u_ub=None, name: str = "plant", signals=None,
-                 held_joints: tuple[str, ...] = (), messages: tuple[str, ...] = ()):
+                 held_joints: tuple[str, ...] = (), messages: tuple[str, ...] = (),
+                 units: dict[str, str] | None = None):
         super().__init__(sym, a, B, u_lb=u_lb, u_ub=u_ub, name=name, signals=signals)
+        self.units = dict(units or {})
+        unknown = sorted(set(self.units) - set(sym.states) - set(sym.controls) - set(self.signals))
+        if unknown:
+            raise ModelFileError(source, "path", f"units given for {unknown}, which are not states, "
+                                 "controls or signals of this plant")
         self.x_lb = np.asarray(x_lb, float).reshape(-1)
         self.x_ub = np.asarray(x_ub, float).reshape(-1)
         if self.x_lb.shape != (sym.n_x,) or self.x_ub.shape != (sym.n_x,):

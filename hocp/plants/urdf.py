@@ -27,7 +27,8 @@ names), signals ``<frame>_x``, ``<frame>_y``, ``<frame>_z`` (the frame origin in
 frame) and ``<frame>_vx``, ``<frame>_vy``, ``<frame>_vz`` (its velocity J qd, J the linear
 rows of the frame Jacobian) and ``kinetic_energy`` (1/2 qd^T M qd: as a null-space potential
 g, eq. 12, its qd-gradient gives the low level d = B^T grad g = qd, joint damping in the
-redundant directions). Joint ranges and velocity limits become the state bounds
+redundant directions). Units (``plant.units``): rad, rad/s (the joints are revolute),
+N m (the joint torques; actuator controls are left without one), m, m/s and J. Joint ranges and velocity limits become the state bounds
 ``plant.x_lb`` / ``plant.x_ub``; effort limits the control bounds (joint torques only).
 """
 from __future__ import annotations
@@ -372,7 +373,19 @@ def from_urdf(path: str | Path, joints: Sequence[str], frame: str, *,
     x_lb, x_ub = _state_bounds(desc, joints)
     return ModelPlant(sym, a, B, u_lb=u_lb, u_ub=u_ub, name=name or desc.name, signals=signals,
                       x_lb=x_lb, x_ub=x_ub, source=str(path), joints=joints, held_joints=held,
-                      messages=tuple(lines))
+                      messages=tuple(lines), units=_units(js, controls if actuators is None else (), pre))
+
+
+def _units(joints: Sequence[str], torques: Sequence[str], frame: str) -> dict[str, str]:
+    """Units of a URDF plant's names: listed joints are revolute or continuous (prismatic ones
+    are refused), ``torques`` the controls that are joint torques."""
+    out = {f"q_{j}": "rad" for j in joints}
+    out.update({f"dq_{j}": "rad/s" for j in joints})
+    out.update({c: "N m" for c in torques})
+    out.update({f"{frame}_{c}": "m" for c in "xyz"})
+    out.update({f"{frame}_v{c}": "m/s" for c in "xyz"})
+    out["kinetic_energy"] = "J"
+    return out
 
 
 @dataclass(frozen=True)

@@ -30,11 +30,13 @@ def _write_outputs(tmp: Path, study, result) -> None:
     if study.outputs["trajectories"]:
         np.savez_compressed(tmp / "trajectories.npz", **result.arrays)
     if study.outputs["figures"]:
+        import itertools
         import matplotlib.pyplot as plt
-        from .plotting import run_figures, save_figure
-        for name, fig in {**result.figures, **run_figures(study, result)}.items():
+        from .plotting import save_figure
+        from .run_plots import iter_run_figures
+        for name, fig in itertools.chain(result.figures.items(), iter_run_figures(study, result)):
             _interrupt.check()
-            save_figure(fig, tmp / name)     # NAME.png and NAME.pdf
+            save_figure(fig, tmp / name)     # NAME.png and NAME.pdf, one figure at a time
             plt.close(fig)
 
 

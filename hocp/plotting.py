@@ -4,7 +4,8 @@ Two kinds of figure:
 
 - ``Rollouts.plot()`` (:func:`plot_rollouts`) draws with pyplot, for interactive use
   (``plt.show()`` shows it).
-- The figures of a run (:func:`run_figures`: ``comparison``, ``ucm``) and of the paper
+- The figures of a run (:func:`run_figures`: ``comparison``, ``states``, ``ucm`` per
+  target, ``paths``; :mod:`hocp.run_plots`) and of the paper
   studies are built on :func:`new_figure`, a bare ``matplotlib.figure.Figure`` that pyplot
   does not track: nothing global, no second copy shown by a notebook's inline backend. Show
   one in a notebook by making it the cell's value; save it with :func:`save_figure` (PNG for
@@ -28,7 +29,7 @@ from matplotlib.figure import Figure
 
 __all__ = ["plot_rollouts", "plot_comparison", "plot_ucm", "ucm_setup", "coincidences", "failed_figure",
            "signal_units", "axis_label", "new_figure", "save_figure", "set_scale", "run_figures",
-           "HocpFigure", "STYLES", "UNKNOWN_UNIT"]
+           "grid_axes", "grid_columns", "HocpFigure", "STYLES", "UNKNOWN_UNIT"]
 
 UNKNOWN_UNIT = "spec units"
 
@@ -227,45 +228,98 @@ def _draw_controller(ax, ro, name: str, style: dict, k: int, step: bool) -> None
                         step="post" if step else None, zorder=1)
 
 
-def plot_comparison(results: Mapping, signals: Sequence[str], *, units=None, title: str | None = None,
-                    rtol: float = 1e-3):
+def grid_columns(n: int) -> int:
+    """Columns of a grid of ``n`` small panels: 1 up to 4 panels, 2 up to 8, else 3."""
+    return 1 if n <= 4 else 2 if n <= 8 else 3
+
+
+def _groups(signals) -> list[list[str]]:
+    items = list(signals)
+    if all(isinstance(x, str) for x in items):
+        return [items]
+    return [[x] if isinstance(x, str) else list(x) for x in items]
+
+
+def grid_axes(fig, groups: Sequence[Sequence[str]], ncols: int) -> list:
+    """One axes per name, ``ncols`` a row, each group starting a new row, all sharing the
+    time axis; tick labels and "time (s)" only under the lowest panel of each column.
+    Returns [(name, axes)] in order."""
+    rows = sum(-(-len(g) // ncols) for g in groups)
+    gs = fig.add_gridspec(rows, ncols)
+    placed, r, first = [], 0, None
+    for g in groups:
+        for k, name in enumerate(g):
+            ax = fig.add_subplot(gs[r + k // ncols, k % ncols], sharex=first)
+            first = first or ax
+            placed.append((name, ax, r + k // ncols, k % ncols))
+        r += -(-len(g) // ncols)
+    lowest = {c: max(row for _, _, row, col in placed if col == c) for c in {p[3] for p in placed}}
+    for _, ax, row, col in placed:
+        if row == lowest[col]:
+            ax.set_xlabel("time (s)")
+        else:
+            ax.tick_params(labelbottom=False)
+    return [(name, ax) for name, ax, _, _ in placed]
+
+
+def plot_comparison(results: Mapping, signals: Sequence, *, units=None, title: str | None = None,
+                    rtol: float = 1e-3, ncols: int | None = None, targets: Mapping[str, float] | None = None,
+                    scale: str = "auto"):
     """The same signals for several controllers, one panel per signal, mean +- 1 s.d. band.
 
-    Each controller keeps one style in every panel; a panel's title names controllers whose
-    curves coincide (within ``rtol`` of the panel's scale) and those that lack the signal.
+    ``signals``: names, or groups of names (each group starts a new row of the grid, e.g.
+    the outputs, then the controls); ``ncols`` panels a row (default :func:`grid_columns`
+    of the number of panels: one column up to 4 panels), all panels sharing the time axis.
+    ``targets``: {signal: value} drawn as a dotted line in that panel. ``scale``: "auto"
+    (:func:`set_scale`: log or symlog for curves spanning decades) or "linear" (states:
+    an angle that passes near 0 is no reason for a log axis). Each controller
+    keeps one style in every panel and is named in the figure's legend; a panel's title
+    names controllers whose curves coincide (within ``rtol`` of the panel's scale) and
+    those that lack the signal.
     """
-    signals = list(signals)
-    if not results or not signals:
+    groups = [g for g in _groups(signals) if g]
+    n = sum(len(g) for g in groups)
+    if not results or not n:
         raise ValueError("plot_comparison: need at least one controller and one signal")
-    fig = new_figure((7.5, 1.9 * len(signals) + 1.2))
-    axes = fig.subplots(len(signals), 1, sharex=True, squeeze=False)[:, 0]
-    for ax, name in zip(axes, signals):
-        have = {k: ro for k, ro in results.items() if _has(ro, name)}
-        step = any(name in ro.control_names for ro in have.values())
-        for k, (label, ro) in enumerate(have.items()):
-            _draw_controller(ax, ro, name, STYLES[list(results).index(label) % len(STYLES)], k, step)
-        scale = set_scale(ax, [_time_and_stats(ro, name)[1] for ro in have.values()])
-        ax.set_ylabel(axis_label(name, units) + (f"\n[{scale}]" if scale != "linear" else ""), fontsize=9)
-        notes = [f"{' = '.join(g)} coincide (max |difference| {d:.1e})" for g, d in coincidences(have, name, rtol)]
-        missing = [k for k in results if k not in have]
-        if missing:
-            notes.append(f"not a signal of {', '.join(missing)}")
-        ax.set_title("; ".join(notes) or " ", fontsize=8, loc="left")
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("time (s)")
-    handles, labels = axes[0].get_legend_handles_labels()
-    for ax in axes[1:]:
+    ncols = max(1, int(ncols or grid_columns(n)))
+    rows = sum(-(-len(g) // ncols) for g in groups)
+    fig = new_figure((7.5, 1.9 * rows + 1.2) if ncols == 1 else (4.2 * ncols, 1.75 * rows + 1.6))
+    placed = grid_axes(fig, groups, ncols)
+    for name, ax in placed:
+        _comparison_panel(ax, results, name, units, rtol, (targets or {}).get(name), 100 // ncols, scale)
+    handles, labels = [], []
+    for _, ax in placed:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             if lab not in labels:
                 handles.append(h)
                 labels.append(lab)
-    fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 4), fontsize=8)
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 6), fontsize=8)
     if title is None:
         ro0 = next(iter(results.values()))
         band = (f"mean +- 1 s.d. over {ro0.n_rollouts} rollouts" if ro0.n_rollouts > 1 else "deterministic")
-        title = f"{', '.join(signals)} of each controller ({band})"
-    fig.suptitle(_wrap(title.replace("+-", "\u00b1"), 95), fontsize=9)
+        title = f"{', '.join(name for name, _ in placed)} of each controller ({band})"
+    fig.suptitle(_wrap(title.replace("+-", "\u00b1"), 95 if ncols == 1 else 60 * ncols), fontsize=9)
     return fig
+
+
+def _comparison_panel(ax, results: Mapping, name: str, units, rtol: float, target, width: int,
+                      scale: str = "auto") -> None:
+    have = {k: ro for k, ro in results.items() if _has(ro, name)}
+    step = any(name in ro.control_names for ro in have.values())
+    for k, (label, ro) in enumerate(have.items()):
+        _draw_controller(ax, ro, name, STYLES[list(results).index(label) % len(STYLES)], k, step)
+    if target is not None and np.isfinite(target):
+        ax.axhline(float(target), color="k", ls=":", lw=1.0, zorder=1.5, label="target")
+    curves = [_time_and_stats(ro, name)[1] for ro in have.values()]
+    if scale != "linear":
+        scale = set_scale(ax, curves + ([np.array([float(target)])] if target is not None and np.isfinite(target) else []))
+    ax.set_ylabel(axis_label(name, units) + (f"\n[{scale}]" if scale != "linear" else ""), fontsize=9)
+    notes = [f"{' = '.join(g)} coincide (max |difference| {d:.1e})" for g, d in coincidences(have, name, rtol)]
+    missing = [k for k in results if k not in have]
+    if missing:
+        notes.append(f"not a signal of {', '.join(missing)}")
+    ax.set_title(_wrap("; ".join(notes), width) or " ", fontsize=8 if width >= 50 else 7, loc="left")
+    ax.grid(alpha=0.3)
 
 
 def _wrap(text: str, width: int) -> str:
@@ -424,63 +478,8 @@ def _manifold(ax, problem, info: dict, level: float, lo, hi, x_ref) -> None:
 
 
 def run_figures(study, result) -> dict:
-    """The figures of a controller study (``hocp run`` without ``study:``): ``comparison``
-    (outputs and controls of every controller) and ``ucm`` (only for a redundant task).
-
-    Rollouts that diverged are left out (the title says whose); a controller without one of
-    the signals is left out of that panel (its title says so). A figure that fails anyway
-    becomes a note naming the error (:func:`failed_figure`), never an exception."""
-    if not study.problems or not result.rollouts:
-        return {}
-    figs = {}
-    for name, make in (("comparison", _comparison_figure), ("ucm", _ucm_figure)):
-        try:
-            fig = make(study, result)
-        except Exception as exc:  # noqa: BLE001 - a figure must not lose the computed results
-            fig = failed_figure(name, exc)
-        if fig is not None:
-            figs[name] = fig
-    return figs
-
-
-def _finite_runs(runs: Mapping) -> tuple[dict, list[str]]:
-    """The rollouts of each controller that did not diverge; labels with none left."""
-    out, gone = {}, []
-    for label, ro in runs.items():
-        good = ro.finite() if hasattr(ro, "finite") else ro
-        if good is None:
-            gone.append(label)
-        else:
-            out[label] = good
-    return out, gone
-
-
-def _comparison_figure(study, result):
-    first = study.problems[0]
-    runs, gone = _finite_runs(result.noisy[0] or result.rollouts[0])
-    if not runs:
-        return None
-    units = signal_units(first.plant, first.task)
-    ro0 = next(iter(runs.values()))
-    what = (f"mean \u00b1 1 s.d. over {ro0.n_rollouts} rollouts, {100 * ro0.sigma:g}% control-multiplicative noise"
-            if ro0.n_rollouts > 1 else "deterministic rollouts")
-    desc = (study.description or "").strip().splitlines()
-    title = f"{study.name}: outputs and controls of each controller ({what})" + (f"\n{desc[0][:110]}" if desc else "")
-    left_out = {label: ro.n_rollouts - runs[label].n_rollouts for label, ro in (result.noisy[0] or {}).items()
-                if label in runs and runs[label].n_rollouts < ro.n_rollouts}
-    if gone or left_out:
-        title += "\n" + "; ".join([f"{', '.join(gone)}: diverged, not shown"] * bool(gone) +
-                                  [f"{k}: {n} diverged rollouts left out" for k, n in left_out.items()])
-    return plot_comparison(runs, list(first.task.outputs) + list(first.plant.sym.controls), units=units, title=title)
-
-
-def _ucm_figure(study, result):
-    if not (study.analysis.get("ucm") and result.noisy[0]):
-        return None
-    first = study.problems[0]
-    runs, _ = _finite_runs(result.noisy[0])
-    if not runs:
-        return None
-    desc = (study.description or "").strip().splitlines()
-    return plot_ucm(runs, first, target=study.y_target[0] if study.y_target else None,
-                    units=signal_units(first.plant, first.task), title=desc[0][:140] if desc else None)
+    """The figures of a controller study (``hocp run`` without ``study:``), by file name:
+    :func:`hocp.run_plots.iter_run_figures` (per target: ``comparison``, ``states``,
+    ``ucm``; with several targets ``comparison_target0`` ... and ``paths``)."""
+    from .run_plots import iter_run_figures
+    return dict(iter_run_figures(study, result))

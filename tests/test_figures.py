@@ -251,7 +251,7 @@ def test_comparison_and_ucm_of_figure_2(minimal_intervention, tmp_path):
     hierarchy keeps its own style (drawn underneath, wider) instead of vanishing."""
     study, result = minimal_intervention
     figs = run_figures(study, result)
-    assert set(figs) == {"comparison", "ucm"}
+    assert set(figs) == {"comparison", "states", "ucm"}          # one target: no suffix
     axes = check_figure(figs["comparison"], tmp_path, "comparison", 3)
     assert all("hierarchical = optimal coincide" in a.get_title(loc="left") for a in axes)
     styles = {ln.get_label(): (ln.get_linestyle(), ln.get_linewidth()) for ln in axes[0].lines}
@@ -304,6 +304,96 @@ def test_ucm_on_the_task_jacobian_of_arms(tmp_path):
     fig = plot_ucm({"hierarchical": ro}, three, units=units)
     axes = check_figure(fig, tmp_path, "ucm_arm", 1)
     assert "(rad)$^2$" in axes[0].get_ylabel()
+
+
+#: the bundled planar 4-link reach, two of its targets, a short horizon, few rollouts
+PLANAR = ["targets=[{tx: 0.43571, ty: 0.73489}, {tx: 0.28571, ty: 0.88489}]", "horizon.steps=30",
+          "horizon.dt=0.01", "noise.rollouts=6", "noise.sigma=0.05", "analysis.ucm=true",
+          "controllers=[{type: hierarchical, label: hierarchical, design: trajopt, trajopt: {max_iter: 40}}, "
+          "{type: optimal, label: optimal, starts: none, noise_aware: false}]"]
+
+
+@pytest.fixture(scope="module")
+def planar_two_targets():
+    from pathlib import Path
+    study = hocp.load_study(Path(__file__).resolve().parent.parent / "problems" / "planar_arm_reach.yaml", PLANAR)
+    return study, hocp.run_study(study)
+
+
+def _columns(axes) -> int:
+    return len({round(a.get_position().x0, 3) for a in axes})
+
+
+def test_run_figures_for_every_target(planar_two_targets, tmp_path):
+    """Several targets: comparison, states and ucm per target (file names say which), the
+    target's index and parameters in every title, units on every axis, a grid of panels that
+    share the time axis (labelled under the lowest panel of each column), the output targets
+    as dotted lines, and one figure with every target's task-space paths."""
+    study, result = planar_two_targets
+    figs = run_figures(study, result)
+    assert set(figs) == {f"{k}_target{i}" for k in ("comparison", "states", "ucm") for i in (0, 1)} | {"paths"}
+    for i, params in enumerate(("tx = 0.43571, ty = 0.73489", "tx = 0.28571, ty = 0.88489")):
+        head = f"planar_arm_reach, target {i} of targets 0-1 ({params})"
+        comp = check_figure(figs[f"comparison_target{i}"], tmp_path, f"c{i}", 8)
+        assert figs[f"comparison_target{i}"].get_suptitle().startswith(head)
+        assert _columns(comp) == 2
+        assert [a.get_ylabel() for a in comp] == ["px (m)", "py (m)", "vx (m/s)", "vy (m/s)",
+                                                  "tau1 (N m)", "tau2 (N m)", "tau3 (N m)", "tau4 (N m)"]
+        assert [a.get_xlabel() for a in comp] == [""] * 6 + ["time (s)"] * 2
+        dotted = [ln for ln in comp[0].lines if ln.get_label() == "target"]
+        assert len(dotted) == 1 and dotted[0].get_ydata()[0] == pytest.approx(study.y_target[i][0])
+        legend = [t.get_text() for t in figs[f"comparison_target{i}"].legends[0].get_texts()]
+        assert legend == ["hierarchical", "optimal", "target"]
+        states = check_figure(figs[f"states_target{i}"], tmp_path, f"s{i}", 8)
+        assert [a.get_ylabel() for a in states][::4] == ["q1 (rad)", "dq1 (rad/s)"] and _columns(states) == 2
+        assert figs[f"states_target{i}"].get_suptitle().startswith(head)
+        check_figure(figs[f"ucm_target{i}"], tmp_path, f"u{i}", 1)
+        assert f"target {i} of targets 0-1 ({params})" in figs[f"ucm_target{i}"].get_suptitle()
+    paths = check_figure(figs["paths"], tmp_path, "paths", 1)
+    assert (paths[0].get_xlabel(), paths[0].get_ylabel()) == ("px (m)", "py (m)")
+    marks = [ln for ln in paths[0].lines if ln.get_marker() == "x"]
+    np.testing.assert_allclose([(m.get_xdata()[0], m.get_ydata()[0]) for m in marks], [(0.43571, 0.73489),
+                                                                                        (0.28571, 0.88489)])
+    assert [t.get_text() for t in paths[0].texts] == ["0", "1"]
+    first = next(ln for ln in paths[0].lines if ln.get_label() == "hierarchical")     # target 0's path
+    np.testing.assert_allclose((first.get_xdata()[-1], first.get_ydata()[-1]), result.rollouts[0]["hierarchical"].y[0, -1, :2])
+
+
+class _Stub:
+    """Rollouts-like: named signals, R = 3 rollouts of 11 samples."""
+
+    def __init__(self, label, outputs, controls, k):
+        self.label, self.t, self.sigma = label, np.linspace(0, 1, 11), 0.1
+        self.output_names, self.control_names, self.state_names = tuple(outputs), tuple(controls), ()
+        self.n_rollouts = 3
+        self._k = k
+
+    def signal(self, name):
+        names = self.output_names + self.control_names
+        i = names.index(name)
+        n = 10 if name in self.control_names else 11
+        base = np.sin(np.linspace(0, 6, n) + i) * (i + 1)        # signed: linear axes
+        return base + self._k * 0.1 + np.arange(3)[:, None] * 0.01
+
+
+def test_many_signals_make_a_compact_grid(tmp_path):
+    """A 7-joint arm: 6 outputs and 7 torques in 3 columns (the outputs' rows, then the
+    torques' rows), every panel with its unit and all on one time axis."""
+    outputs = ["px", "py", "pz", "vx", "vy", "vz"]
+    controls = [f"tau_j{i}" for i in range(1, 8)]
+    units = {**{o: "m" if o[0] == "p" else "m/s" for o in outputs}, **{c: "N m" for c in controls}}
+    runs = {lab: _Stub(lab, outputs, controls, k) for k, lab in enumerate(["hier_lq", "hier_trajopt", "optimal"])}
+    fig = plot_comparison(runs, [outputs, controls], units=units, title="arm7: outputs and controls")
+    axes = check_figure(fig, tmp_path, "grid", 13)
+    assert _columns(axes) == 3
+    rows = sorted({round(a.get_position().y0, 3) for a in axes}, reverse=True)
+    assert len(rows) == 5                          # 2 rows of outputs, 3 of torques (7 = 3 + 3 + 1)
+    assert [round(a.get_position().y0, 3) for a in axes[6:9]] == [rows[2]] * 3   # torques start a new row
+    assert all(a.get_shared_x_axes().joined(a, axes[0]) for a in axes)
+    assert [a.get_xlabel() for a in axes].count("time (s)") == 3
+    assert axes[-1].get_ylabel() == "tau_j7 (N m)" and axes[0].get_ylabel() == "px (m)"
+    assert fig.get_size_inches()[1] < 12          # not 13 stacked panels
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == list(runs)
 
 
 def test_cli_writes_png_and_pdf(tmp_path):

@@ -277,6 +277,8 @@ def plot_comparison(results: Mapping, signals: Sequence, *, units=None, title: s
     names controllers whose curves coincide (within ``rtol`` of the panel's scale) and
     those that lack the signal.
     """
+    if scale not in ("auto", "linear"):
+        raise ValueError(f"plot_comparison: scale must be 'auto' or 'linear', found {scale!r}")
     groups = [g for g in _groups(signals) if g]
     n = sum(len(g) for g in groups)
     if not results or not n:

@@ -228,9 +228,18 @@ def _draw_controller(ax, ro, name: str, style: dict, k: int, step: bool) -> None
                         step="post" if step else None, zorder=1)
 
 
-def grid_columns(n: int) -> int:
-    """Columns of a grid of ``n`` small panels: 1 up to 4 panels, 2 up to 8, else 3."""
-    return 1 if n <= 4 else 2 if n <= 8 else 3
+def grid_columns(sizes: Sequence[int] | int) -> int:
+    """Columns of a grid of panels in groups of ``sizes`` (each group starts a row): one up
+    to 4 panels, else 2, 3 or 4, whichever needs the fewest rows plus empty slots (ties: the
+    fewer columns). A 7-DOF arm's 6 outputs and 7 torques: 3; its 7 + 7 states: 4."""
+    sizes = [sizes] if isinstance(sizes, int) else [int(n) for n in sizes if n]
+    if sum(sizes) <= 4:
+        return 1
+
+    def cost(c: int) -> int:
+        rows = sum(-(-n // c) for n in sizes)
+        return rows + (rows * c - sum(sizes))
+    return min((2, 3, 4), key=lambda c: (cost(c), c))
 
 
 def _groups(signals) -> list[list[str]]:
@@ -268,14 +277,15 @@ def plot_comparison(results: Mapping, signals: Sequence, *, units=None, title: s
     """The same signals for several controllers, one panel per signal, mean +- 1 s.d. band.
 
     ``signals``: names, or groups of names (each group starts a new row of the grid, e.g.
-    the outputs, then the controls); ``ncols`` panels a row (default :func:`grid_columns`
-    of the number of panels: one column up to 4 panels), all panels sharing the time axis.
+    the outputs, then the controls); ``ncols`` panels a row (default :func:`grid_columns`:
+    one column up to 4 panels), all panels sharing the time axis.
     ``targets``: {signal: value} drawn as a dotted line in that panel. ``scale``: "auto"
     (:func:`set_scale`: log or symlog for curves spanning decades) or "linear" (states:
     an angle that passes near 0 is no reason for a log axis). Each controller
     keeps one style in every panel and is named in the figure's legend; a panel's title
     names controllers whose curves coincide (within ``rtol`` of the panel's scale) and
-    those that lack the signal.
+    those that lack the signal; controllers that coincide in every panel are named once,
+    under the figure's title.
     """
     if scale not in ("auto", "linear"):
         raise ValueError(f"plot_comparison: scale must be 'auto' or 'linear', found {scale!r}")
@@ -283,12 +293,21 @@ def plot_comparison(results: Mapping, signals: Sequence, *, units=None, title: s
     n = sum(len(g) for g in groups)
     if not results or not n:
         raise ValueError("plot_comparison: need at least one controller and one signal")
-    ncols = max(1, int(ncols or grid_columns(n)))
+    ncols = max(1, int(ncols or grid_columns([len(g) for g in groups])))
     rows = sum(-(-len(g) // ncols) for g in groups)
-    fig = new_figure((7.5, 1.9 * rows + 1.2) if ncols == 1 else (4.2 * ncols, 1.75 * rows + 1.6))
+    fig = new_figure((7.5, 1.9 * rows + 1.2) if ncols == 1 else ((4.2 if ncols < 4 else 3.7) * ncols,
+                                                                 1.75 * rows + 1.6))
     placed = grid_axes(fig, groups, ncols)
+    same = {name: _comparison_panel(ax, results, name, units, (targets or {}).get(name), scale, rtol)
+            for name, ax in placed}
+    everywhere = set.intersection(*[set(g) for g in same.values()]) if len(same) > 1 else set()
     for name, ax in placed:
-        _comparison_panel(ax, results, name, units, rtol, (targets or {}).get(name), 100 // ncols, scale)
+        notes = [f"{' = '.join(g)} coincide (max |difference| {d:.1e})" for g, d in same[name].items()
+                 if g not in everywhere]
+        missing = [k for k in results if not _has(results[k], name)]
+        if missing:
+            notes.append(f"not a signal of {', '.join(missing)}")
+        ax.set_title(_wrap("; ".join(notes), 100 // ncols) or " ", fontsize=8 if ncols < 2 else 7, loc="left")
     handles, labels = [], []
     for _, ax in placed:
         for h, lab in zip(*ax.get_legend_handles_labels()):
@@ -300,12 +319,15 @@ def plot_comparison(results: Mapping, signals: Sequence, *, units=None, title: s
         ro0 = next(iter(results.values()))
         band = (f"mean +- 1 s.d. over {ro0.n_rollouts} rollouts" if ro0.n_rollouts > 1 else "deterministic")
         title = f"{', '.join(name for name, _ in placed)} of each controller ({band})"
+    if everywhere:
+        title += "\n" + "; ".join(f"{' = '.join(g)} coincide in every panel (max |difference| "
+                                  f"{max(same[n][g] for n in same):.1e})" for g in sorted(everywhere))
     fig.suptitle(_wrap(title.replace("+-", "\u00b1"), 95 if ncols == 1 else 60 * ncols), fontsize=9)
     return fig
 
 
-def _comparison_panel(ax, results: Mapping, name: str, units, rtol: float, target, width: int,
-                      scale: str = "auto") -> None:
+def _comparison_panel(ax, results: Mapping, name: str, units, target, scale: str, rtol: float) -> dict:
+    """Draw one panel; returns {(labels that coincide): max |difference|}."""
     have = {k: ro for k, ro in results.items() if _has(ro, name)}
     step = any(name in ro.control_names for ro in have.values())
     for k, (label, ro) in enumerate(have.items()):
@@ -316,12 +338,8 @@ def _comparison_panel(ax, results: Mapping, name: str, units, rtol: float, targe
     if scale != "linear":
         scale = set_scale(ax, curves + ([np.array([float(target)])] if target is not None and np.isfinite(target) else []))
     ax.set_ylabel(axis_label(name, units) + (f"\n[{scale}]" if scale != "linear" else ""), fontsize=9)
-    notes = [f"{' = '.join(g)} coincide (max |difference| {d:.1e})" for g, d in coincidences(have, name, rtol)]
-    missing = [k for k in results if k not in have]
-    if missing:
-        notes.append(f"not a signal of {', '.join(missing)}")
-    ax.set_title(_wrap("; ".join(notes), width) or " ", fontsize=8 if width >= 50 else 7, loc="left")
     ax.grid(alpha=0.3)
+    return {tuple(g): d for g, d in coincidences(have, name, rtol)}
 
 
 def _wrap(text: str, width: int) -> str:

@@ -253,7 +253,8 @@ def test_comparison_and_ucm_of_figure_2(minimal_intervention, tmp_path):
     figs = run_figures(study, result)
     assert set(figs) == {"comparison", "states", "ucm"}          # one target: no suffix
     axes = check_figure(figs["comparison"], tmp_path, "comparison", 3)
-    assert all("hierarchical = optimal coincide" in a.get_title(loc="left") for a in axes)
+    assert "hierarchical = optimal coincide in every panel" in figs["comparison"].get_suptitle()
+    assert not any("coincide" in a.get_title(loc="left") for a in axes)       # said once, not per panel
     styles = {ln.get_label(): (ln.get_linestyle(), ln.get_linewidth()) for ln in axes[0].lines}
     assert styles["hierarchical"] != styles["optimal"] and styles["hierarchical"][1] > styles["optimal"][1]
     ucm = check_figure(figs["ucm"], tmp_path, "ucm", 2)
@@ -336,16 +337,16 @@ def test_run_figures_for_every_target(planar_two_targets, tmp_path):
         head = f"planar_arm_reach, target {i} of targets 0-1 ({params})"
         comp = check_figure(figs[f"comparison_target{i}"], tmp_path, f"c{i}", 8)
         assert figs[f"comparison_target{i}"].get_suptitle().startswith(head)
-        assert _columns(comp) == 2
+        assert _columns(comp) == 4                 # px py vx vy / tau1 ... tau4
         assert [a.get_ylabel() for a in comp] == ["px (m)", "py (m)", "vx (m/s)", "vy (m/s)",
                                                   "tau1 (N m)", "tau2 (N m)", "tau3 (N m)", "tau4 (N m)"]
-        assert [a.get_xlabel() for a in comp] == [""] * 6 + ["time (s)"] * 2
+        assert [a.get_xlabel() for a in comp] == [""] * 4 + ["time (s)"] * 4
         dotted = [ln for ln in comp[0].lines if ln.get_label() == "target"]
         assert len(dotted) == 1 and dotted[0].get_ydata()[0] == pytest.approx(study.y_target[i][0])
         legend = [t.get_text() for t in figs[f"comparison_target{i}"].legends[0].get_texts()]
         assert legend == ["hierarchical", "optimal", "target"]
         states = check_figure(figs[f"states_target{i}"], tmp_path, f"s{i}", 8)
-        assert [a.get_ylabel() for a in states][::4] == ["q1 (rad)", "dq1 (rad/s)"] and _columns(states) == 2
+        assert [a.get_ylabel() for a in states][::4] == ["q1 (rad)", "dq1 (rad/s)"] and _columns(states) == 4
         assert figs[f"states_target{i}"].get_suptitle().startswith(head)
         check_figure(figs[f"ucm_target{i}"], tmp_path, f"u{i}", 1)
         assert f"target {i} of targets 0-1 ({params})" in figs[f"ucm_target{i}"].get_suptitle()
@@ -394,6 +395,16 @@ def test_many_signals_make_a_compact_grid(tmp_path):
     assert axes[-1].get_ylabel() == "tau_j7 (N m)" and axes[0].get_ylabel() == "px (m)"
     assert fig.get_size_inches()[1] < 12          # not 13 stacked panels
     assert [t.get_text() for t in fig.legends[0].get_texts()] == list(runs)
+    from hocp.plotting import grid_columns
+    assert [grid_columns(s) for s in ([6, 7], [7, 7], [4, 4], [3], 4, [2, 2, 6], [4, 6])] == [3, 4, 4, 1, 1, 2, 2]
+    with pytest.raises(ValueError, match="scale must be"):
+        plot_comparison(runs, outputs, scale="log")
+    twin = _Stub("twin", outputs, controls, 0)
+    twin.signal = lambda name: runs["hier_lq"].signal(name) + (0.5 if name in outputs else 0.0)
+    fig = plot_comparison({**runs, "twin": twin}, [outputs, controls], units=units, title="twin")
+    axes = check_figure(fig, tmp_path, "twin", 13)
+    assert ["hier_lq = twin coincide" in a.get_title(loc="left") for a in axes] == [False] * 6 + [True] * 7
+    assert "every panel" not in fig.get_suptitle()
 
 
 def test_cli_writes_png_and_pdf(tmp_path):

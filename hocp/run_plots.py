@@ -187,8 +187,9 @@ def _paths(study, result, units: Mapping):
     fig = new_figure((5.2 * len(pairs), 5.4 if len(pairs) == 1 else 4.9))
     axes = fig.subplots(1, len(pairs), squeeze=False)[0]
     names = prob.task.outputs
+    gone: list[str] = []
     for ax, (i, j) in zip(axes, pairs):
-        _path_panel(ax, study, result, labels, i, j)
+        gone = _path_panel(ax, study, result, labels, i, j)
         ax.set(xlabel=f"{names[i]} (m)", ylabel=f"{names[j]} (m)")
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
@@ -200,21 +201,31 @@ def _paths(study, result, units: Mapping):
     head = (f"{study.name}: task-space paths of each controller to each of the {len(result.rollouts)} targets "
             f"(lines: deterministic rollouts{dots}; x: target i, numbered 0-{len(result.rollouts) - 1})")
     desc = _description(study)
+    if gone:
+        head += f"\ndiverged, not drawn: {', '.join(gone)}"
     fig.suptitle(_wrap(head + (f"\n{desc}" if desc else ""), 50 * len(pairs) + 30), fontsize=9)
     return fig
 
 
-def _path_panel(ax, study, result, labels: list, i: int, j: int) -> None:
+def _path_panel(ax, study, result, labels: list, i: int, j: int) -> list[str]:
+    """Draw the paths in the plane of outputs i, j; returns 'label (target t)' of the
+    deterministic rollouts left out because they diverged."""
+    gone, named = [], set()       # each controller (and "target") named once in the legend
     for ti, per in enumerate(result.rollouts):
         for label in labels:
             ro = per.get(label)
             if ro is None or not hasattr(ro, "y"):
                 continue
+            if hasattr(ro, "finite") and ro.finite() is None:
+                gone.append(f"{label} (target {ti})")
+                continue
             st = STYLES[labels.index(label) % len(STYLES)]
             y = np.asarray(ro.y)[0]
             ok = np.isfinite(y[:, i]) & np.isfinite(y[:, j])
             ax.plot(y[ok, i], y[ok, j], color=st["color"], ls=st["ls"], lw=min(st["lw"], 2.4),
-                    alpha=st.get("alpha", 1.0), label=label if ti == 0 else None, zorder=2 + labels.index(label))
+                    alpha=st.get("alpha", 1.0), label=None if label in named else label,
+                    zorder=2 + labels.index(label))
+            named.add(label)
             noisy = _noisy(result, ti).get(label)
             good = noisy.finite() if noisy is not None and hasattr(noisy, "finite") else None
             if good is not None and good.n_rollouts > 1:
@@ -222,9 +233,10 @@ def _path_panel(ax, study, result, labels: list, i: int, j: int) -> None:
                 ax.scatter(end[:, i], end[:, j], s=5, color=st["color"], alpha=0.45, lw=0, zorder=2)
         yt = study.y_target[ti] if ti < len(study.y_target) else None
         if yt is not None:
-            ax.plot([yt[i]], [yt[j]], "kx", ms=8, mew=1.6, zorder=10, label="target" if ti == 0 else None)
+            ax.plot([yt[i]], [yt[j]], "kx", ms=8, mew=1.6, zorder=10, label=None if ti else "target")
             ax.annotate(str(ti), (yt[i], yt[j]), textcoords="offset points", xytext=(5, 4), fontsize=8)
     first = next((per[k] for per in result.rollouts for k in labels if k in per and hasattr(per[k], "y")), None)
     if first is not None:
         y0 = np.asarray(first.y)[0, 0]
         ax.plot([y0[i]], [y0[j]], "ko", ms=5, mfc="white", zorder=11, label="start")
+    return gone

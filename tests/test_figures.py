@@ -360,6 +360,21 @@ def test_run_figures_for_every_target(planar_two_targets, tmp_path):
     np.testing.assert_allclose((first.get_xdata()[-1], first.get_ydata()[-1]), result.rollouts[0]["hierarchical"].y[0, -1, :2])
 
 
+def test_paths_leave_out_a_diverged_rollout_and_say_so(planar_two_targets, tmp_path):
+    """A deterministic rollout that diverged (recorded in its divergence) is not drawn, the
+    title names it, and its controller is still in the legend from the other target."""
+    import dataclasses
+    study, result = planar_two_targets
+    bad = dataclasses.replace(result.rollouts[0]["optimal"], divergence=({"rollout": 0, "step": 3},))
+    hurt = dataclasses.replace(result, rollouts=[{**result.rollouts[0], "optimal": bad}, result.rollouts[1]])
+    fig = run_figures(study, hurt)["paths"]
+    axes = check_figure(fig, tmp_path, "paths_gone", 1)
+    assert "diverged, not drawn: optimal (target 0)" in fig.get_suptitle()
+    drawn = [ln for ln in axes[0].lines if ln.get_color() == "C3" and len(ln.get_xdata()) > 1]
+    assert len(drawn) == 1                        # optimal's path to target 1 only
+    assert "optimal" in [t.get_text() for t in fig.legends[0].get_texts()]
+
+
 class _Stub:
     """Rollouts-like: named signals, R = 3 rollouts of 11 samples."""
 

@@ -19,7 +19,6 @@ from .highlevel.trajopt import TRAINING_ROLLOUTS
 from .lowlevel import LowLevelController
 from .model import Problem
 from .optimal.nlp import OK_STATUSES
-from .optimal.search import DEFAULT_STARTS, HOPS, RANDOM_STARTS
 from .parallel import SerialExecutor
 from .progress import as_progress
 from .simulate import Rollouts, describe_state, simulate
@@ -58,7 +57,8 @@ class Designed:
     record: dict = field(default_factory=dict)
 
 
-def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fitted=None, ti: int = 0) -> Designed:
+def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fitted=None, ti: int = 0,
+            optimum=None) -> Designed:
     """Build one controller for target ``ti``; ``done`` holds the deterministic rollouts of
     the controllers designed before it (label -> Rollouts)."""
     t0 = time.perf_counter()
@@ -90,7 +90,7 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
         ctrl = design_state_lq(problem, Q=o.get("Q"), QN=o.get("QN"), x_target=o.get("x_target"),
                                label=spec.label)
         return Designed(ctrl, "optimal", "", time.perf_counter() - t0)
-    return _design_optimal(spec, problem, study, done, t0, ti)
+    return _design_optimal(spec, problem, study, done, t0, ti, optimum)
 
 
 def _trajopt_options(o: dict) -> tuple[dict, bool]:
@@ -125,9 +125,6 @@ def _design_auto(spec: ControllerSpec, problem: Problem, study: Study, model, R_
     return Designed(ctrl, status, msg, time.perf_counter() - t0, record={"design": rec})
 
 
-#: the seed stream of the optimum's globalisation (random starts and basin hops)
-SEARCH_STREAM = 6007
-
 #: the seed stream of the hierarchy's training rollouts (hocp.highlevel.trajopt.tuned_policy)
 TRAINING_STREAM = 104729
 
@@ -156,41 +153,29 @@ def _fit(spec: ControllerSpec, study: Study, done_all: dict, noisy_all: dict):
 
 
 def _design_optimal(spec: ControllerSpec, problem: Problem, study: Study, done: dict, t0: float,
-                    ti: int) -> Designed:
-    """The reference (:func:`hocp.optimal.reference.design_reference`): the NLP from zero, rest,
-    a continuation on R and every other controller's deterministic rollout (``starts: auto``,
-    the default), or from ``init`` alone (``starts: none``); under the spec's noise (unless
-    ``noise_aware: false``) the noise-aware reference, chosen on training draws of the stream
-    [noise.seed, TRAINING_STREAM, target]."""
+                    ti: int, optimum=None) -> Designed:
+    """The reference (:func:`hocp.optimal.reference.design_reference`): the NLP searched from
+    zero, rest, a continuation on R, every other controller's deterministic rollout and random
+    starts and hops (``starts: auto``, the default; :mod:`hocp.optimum_runs`), or from ``init``
+    alone (``starts: none``), or ``optimum`` already searched (across targets); under the spec's
+    noise (unless ``noise_aware: false``) the noise-aware reference, chosen on training draws
+    of the stream [noise.seed, TRAINING_STREAM, target]."""
     from .noise import ControlNoise
-    from .optimal import OptimalControl
     from .optimal.noise import TRAINING_ROLLOUTS as REF_ROLLOUTS, TRAINING_STREAM as REF_STREAM
     from .optimal.reference import design_reference
+    from .optimum_runs import optimal_control, optimum_starts, search_target
     o = spec.options
-    ocp = OptimalControl(problem, solver=o.get("solver", "ipopt"), expand=o.get("expand", True),
-                         ipopt=o.get("ipopt"), x_lb=o.get("x_lb"), x_ub=o.get("x_ub"))
-    init, note = o.get("init", "zero"), ""
-    labels = [c.label for c in study.controllers]
-    if init != "zero" and init not in done and init in labels[:labels.index(spec.label)]:
-        init, note = "zero", f"init: controller {o.get('init')!r} has no rollout (it failed); started from zero"
-    if init != "zero" and init not in done:
-        raise SpecError(f"{spec.path}.init", f"'zero' or the label of a controller listed before "
-                        f"this one; found {init!r} (have {', '.join(done) or 'none'})")
-    search = {"random": RANDOM_STARTS, "hops": HOPS, **(o.get("search") or {})}
-    if o.get("starts", "auto") == "auto":
-        starts, builtin = dict(done), DEFAULT_STARTS
-    else:
-        starts, builtin = ({init: done[init]} if init != "zero" else {}), (("zero",) if init == "zero" else ())
-        search = {"random": 0, "hops": 0}
+    starts, _, _, note = optimum_starts(spec, study, done)
+    if optimum is None:
+        optimum, note = search_target(spec, problem, study, done, ti)
     nz = study.noise
     sigma = noise_aware_sigma(o, nz, default=True)
     noise = ControlNoise.for_plant(problem.plant, sigma, nz["clip"]) if sigma > 0 and nz["rollouts"] > 0 else None
     eps = None
     if noise is not None:
         eps = noise.draws(np.random.default_rng([nz["seed"], REF_STREAM, ti]), REF_ROLLOUTS, problem.steps)
-    ref = design_reference(ocp, starts, builtin=builtin, noise=noise, training_eps=eps, label=spec.label,
-                           random=int(search["random"]), hops=int(search["hops"]),
-                           seed=[nz["seed"], SEARCH_STREAM, ti])
+    ref = design_reference(optimal_control(spec, problem), starts, noise=noise, training_eps=eps, label=spec.label,
+                           optimum=optimum)
     res = ref.optimum.result
     record = {"optimum": ref.optimum.summary()}
     n = len(ref.optimum.starts)
@@ -245,10 +230,10 @@ def _caught(exc: Exception, what: str) -> dict:
     return _failed_entry("error", f"{what} failed: {type(exc).__name__}: {exc}", 0.0)
 
 
-def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, on_design=None):
+def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, on_design=None, optimum=None):
     problem = spec.options.get("_problems", study.problems)[ti]
     try:
-        designed = _design(spec, problem, study, done, fitted, ti)
+        designed = _design(spec, problem, study, done, fitted, ti, optimum)
     except SpecError:
         raise
     except Exception as exc:  # noqa: BLE001 - any solver's failure becomes this controller's entry
@@ -607,7 +592,7 @@ def _controller_unit(recipe: dict, item: tuple, progress=None):
     """One (controller, target) unit, in process or on a worker: (entry, det, noisy, saved)."""
     from .parallel import cached_study
     from .persist import controller_payload, model_from_data
-    ci, ti, done, fitted_data, save = item
+    ci, ti, done, fitted_data, save, optimum = item
     study = cached_study(recipe["doc"], recipe["base_dir"])
     spec = study.controllers[ci]
     fitted = None
@@ -626,7 +611,7 @@ def _controller_unit(recipe: dict, item: tuple, progress=None):
     name = spec.label + (f", target {ti}" if len(study.problems) > 1 else "")
     with bar.sub(name, n_roll or None, "rollout") as sub:     # the noisy rollouts of this unit
         try:
-            entry, det, noisy = _one_controller(spec, study.problems[ti], study, ti, done, sub, fitted, keep)
+            entry, det, noisy = _one_controller(spec, study.problems[ti], study, ti, done, sub, fitted, keep, optimum)
         except SpecError:
             raise
         except Exception as exc:  # noqa: BLE001 - a diverging rollout, a singular design, a solver's error
@@ -635,18 +620,53 @@ def _controller_unit(recipe: dict, item: tuple, progress=None):
     return entry, det, noisy, (saved or None)
 
 
+def _done_for(spec, done_all: dict, ti: int) -> dict:
+    """The deterministic rollouts an optimum starts from: every controller designed before it
+    (a diverged rollout is no initial guess); the other controllers need none."""
+    if spec.type != "optimal":
+        return {}
+    return {label: runs[ti] for label, runs in done_all.items() if runs[ti] is not None and not runs[ti].divergence}
+
+
+def _search_unit(recipe: dict, item: tuple, progress=None):
+    """The searched optimum of one (optimal controller, target), in process or on a worker:
+    (GlobalOptimum, None) or (None, the error's text)."""
+    from .optimum_runs import search_target
+    from .parallel import cached_study
+    ci, ti, done = item
+    study = cached_study(recipe["doc"], recipe["base_dir"])
+    spec = study.controllers[ci]
+    try:
+        return search_target(spec, study.problems[ti], study, done, ti)[0], None
+    except SpecError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the design of this target will say so again
+        from . import _interrupt
+        if _interrupt.requested():
+            raise KeyboardInterrupt
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def _searched_optima(ex, doc, ci, spec, study, done_all, progress) -> list:
+    """An optimum's targets searched one unit each, then improved across targets
+    (:func:`hocp.optimum_runs.cross_targets`); None where a search failed."""
+    from .optimum_runs import cross_targets
+    n_t = len(study.problems)
+    items = [(ci, ti, _done_for(spec, done_all, ti)) for ti in range(n_t)]
+    names = [f"search of {spec.label!r}, target {ti}" for ti in range(n_t)]
+    found = [r[0] if r else None for r in ex.map(_search_unit, items, context=doc, names=names)]
+    return cross_targets(spec, study.problems, found)
+
+
 def _map_targets(ex, doc, ci, spec, study, done_all, fitted, progress, save=False) -> list:
-    """Every target of controller ``ci`` as one unit each, on the executor, in target order."""
+    """Every target of controller ``ci`` as one unit each, on the executor, in target order (an
+    optimum of several targets: its searched optima first, :func:`_searched_optima`)."""
     from .persist import model_to_data
     shipped = None if fitted is None else (model_to_data(fitted[0]), fitted[1])
-    items = []
-    for ti in range(len(study.problems)):
-        # an optimum starts from the deterministic rollouts of every controller designed before
-        # it (a diverged rollout is no initial guess); the others need none
-        done = ({label: runs[ti] for label, runs in done_all.items()
-                 if runs[ti] is not None and not runs[ti].divergence} if spec.type == "optimal" else {})
-        items.append((ci, ti, done, shipped, save))
     n_t = len(study.problems)
+    optima = ([None] * n_t if spec.type != "optimal" or n_t < 2 or spec.options.get("starts", "auto") != "auto"
+              else _searched_optima(ex, doc, ci, spec, study, done_all, progress))
+    items = [(ci, ti, _done_for(spec, done_all, ti), shipped, save, optima[ti]) for ti in range(n_t)]
     names = [f"controller {spec.label!r}" + (f", target {ti}" if n_t > 1 else "") for ti in range(n_t)]
     return ex.map(_controller_unit, items, context=doc, names=names, progress=progress)
 

@@ -34,7 +34,7 @@ BASE = {
     "cost": {"terminal": "100 * (pos - target)**2", "R": 0.01},
     "horizon": {"steps": 50, "dt": 0.02},
     "x0": [0.0, 0.0],
-    "controllers": [{"type": "hierarchical", "label": "hier", "R_v": [[1.0]]},
+    "controllers": [{"type": "hierarchical", "label": "hier", "design": "lq", "R_v": [[1.0]]},
                     {"type": "state_lq", "label": "slq", "x_target": [1.0, 0.0]}],
     "noise": {"sigma": 0.1, "rollouts": 4, "seed": 0},
     "outputs": {"figures": False},
@@ -200,6 +200,21 @@ def test_garbage_results_are_never_optimal():
             assert "step" in e["message"], (case, e["message"])
         assert_truthful(res.summary)
     assert len(seen) == len(GARBAGE) >= 12
+
+
+def test_garbage_results_of_the_default_design_are_never_optimal():
+    """The same garbage with the default design (auto: trajopt, its starts, the LQ): whatever
+    the design finds, the checks never let a garbage result pass as ok."""
+    from hocp.runner import OK_STATUSES
+    for case, (doc, _, _) in GARBAGE.items():
+        doc = copy.deepcopy(doc)
+        for c in doc["controllers"]:
+            if c.get("label") == "hier":
+                c.pop("design", None)
+        summary = run(doc).summary
+        e = summary["controllers"]["hier"]
+        assert e["status"] not in OK_STATUSES, (case, e["status"], e["message"])
+        assert_truthful(summary)
 
 
 def test_one_unreachable_output_among_reachable_ones_is_flagged():
@@ -522,9 +537,10 @@ TWO_LINK = """<?xml version="1.0"?>
 
 
 def test_a_controller_beyond_the_urdf_velocity_limits_is_limits_exceeded(tmp_path):
-    """A fast reach (0.3 m in 0.3 s) with 1 rad/s joint velocity limits: the hierarchy (which
-    knows only the torque bounds) exceeds them and says which joint, by how much; the optimum
-    (bounded by the URDF's limits) does not."""
+    """A fast reach (0.3 m in 0.3 s) with 1 rad/s joint velocity limits: the hierarchy whose low
+    level is told to ignore them (state_bounds: none, torque bounds only) exceeds them, and the
+    entry says which joint and by how much; with the default low level (the limits one step
+    ahead) and for the optimum (the URDF's limits as NLP bounds) they hold."""
     (tmp_path / "two.urdf").write_text(TWO_LINK)
     doc = {"name": "fast", "plant": {"urdf": "two.urdf", "joints": ["j1", "j2"], "frame": "hand", "gravity": [0, 0, 0]},
            "parameters": {"tx": 0.6, "ty": 0.55},
@@ -532,15 +548,17 @@ def test_a_controller_beyond_the_urdf_velocity_limits_is_limits_exceeded(tmp_pat
                     "target": ["tx", "ty", 0, 0], "model": "point_mass"},
            "cost": {"terminal": "100 * ((px - tx)**2 + (py - ty)**2) + vx**2 + vy**2", "R": 1e-3},
            "horizon": {"steps": 30, "dt": 0.01}, "x0": [0.4, 1.2, 0, 0],
-           "controllers": [{"type": "hierarchical", "label": "hier"},
+           "controllers": [{"type": "hierarchical", "label": "hier", "lowlevel": {"state_bounds": "none"}},
+                           {"type": "hierarchical", "label": "limited"},
                            {"type": "optimal", "label": "optimal"}],
            "outputs": {"figures": False}}
     res = run_study(build_study(doc, tmp_path))
     e = res.summary["controllers"]
     assert e["hier"]["status"] == "limits_exceeded" and e["hier"]["failed"], e["hier"]
     assert "beyond the plant's limits: dq_j" in e["hier"]["message"] and "limit -1" in e["hier"]["message"]
-    assert e["optimal"]["status"] != "limits_exceeded", e["optimal"]
-    assert np.abs(res.rollouts[0]["optimal"].x[0][:, 2:]).max() <= 1.0 + 1e-6
+    for label in ("limited", "optimal"):
+        assert e[label]["status"] != "limits_exceeded", e[label]
+        assert np.abs(res.rollouts[0][label].x[0][:, 2:]).max() <= 1.0 + 1e-6
 
 
 def test_a_null_target_entry_is_not_judged():

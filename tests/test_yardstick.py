@@ -282,3 +282,40 @@ def test_basin_hops_find_the_better_optimum_of_a_4_link_reach():
     assert a.result.cost.total <= 1.01 * 3.2180e-07 and a.result.success
     assert a.result.cost.total == b.result.cost.total and a.start == b.start
     assert a.start.startswith(("random_", "hop_"))
+
+
+def test_cross_targets_hands_one_target_the_basin_another_found():
+    """hocp.optimum_runs.cross_targets: of two targets (here the same reach), one searched into
+    the better basin (the continuation) and one left in the zero start's; the pass solves the
+    second from the first's optimum and keeps it, naming the start."""
+    from hocp.optimum_runs import cross_targets
+    from hocp.spec.loader import ControllerSpec
+    pr = _arm()
+    spec = ControllerSpec("optimal", "optimal", {}, "controllers[0]")
+    ocp = OptimalControl(pr)
+    good, bad = search_optimum(ocp), search_optimum(ocp, builtin=("zero",))
+    assert bad.result.cost.total > 2 * good.result.cost.total
+    out = cross_targets(spec, [pr, pr], [good, bad])
+    assert out[1].result.cost.total == pytest.approx(good.result.cost.total, rel=1e-6)
+    assert out[1].start == "target 0" and out[1].starts[-1].name == "target 0"
+    assert out[0].result.cost.total == good.result.cost.total        # nothing better for the first
+    none = ControllerSpec("optimal", "optimal", {"starts": "none"}, "controllers[0]")
+    assert cross_targets(none, [pr, pr], [good, bad])[1] is bad      # starts: none searches nothing
+
+
+def test_the_automatic_model_cancels_what_the_low_level_can():
+    """HighLevelModel.automatic: on a torque-driven arm (H B full rank on the velocity rows)
+    the kinematic model f = [pd; 0], G = [0; I] (the point mass of eq. 51); on the muscle arm
+    (H B = 0, prediction needed) the implicit model with the same G."""
+    pr = _arm()
+    m = hocp.HighLevelModel.automatic(pr.task, pr.dt, pr.x0, pr.p)
+    pm = hocp.HighLevelModel.point_mass(pr.task)
+    assert not m.implicit and "kinematic" in m.name
+    for a, b in ((m.f_expr, pm.f_expr), (m.G_expr, pm.G_expr)):
+        assert ca.is_equal(ca.simplify(a - b), ca.SX.zeros(*a.shape), 2)
+    from hocp.studies import STUDIES, fig6
+    o = dict(STUDIES["fig6_arm_reaching"].defaults)
+    setup = fig6.reaching_setup(o)
+    arm = fig6._problem(setup, "y_p_pd", setup["targets"][0])
+    mi = hocp.HighLevelModel.automatic(arm.task, arm.dt, arm.x0, arm.p)
+    assert mi.implicit and mi.n_v == 2 and "implicit" in mi.name

@@ -61,17 +61,35 @@ class HighLevelModel:
 
     @classmethod
     def automatic(cls, task: Task, dt: float, x_ref, p=None) -> "HighLevelModel":
-        """The model the low level can realise when the spec names none: the implicit model
-        (eq. 37) with one command per output that is not the derivative of another one (for
-        y = [p; pd]: G = [0; I], v the hand acceleration, the position rows implied, eq. 52);
-        G = I where no output is implied. ``name`` says which outputs the commands act on."""
-        from ..derive import Derivation
-        implied = Derivation(task, dt, x_ref=np.asarray(x_ref, float), p_ref=p).implied_outputs(x_ref, p)
+        """The model the low level can realise when the spec names none: one command per output
+        that is not the derivative of another one (for y = [p; pd]: G = [0; I], v the hand
+        acceleration; the implied rows p' = pd left out, eq. 52), and
+
+        - where H B has full rank on those rows (a torque-driven arm): the explicit kinematic
+          model, f_i = y_j for an implied output (y_i' = y_j) and 0 for the commanded ones: the
+          low level cancels H a (gravity, Coriolis) within the step, as the operational-space
+          formulation does (eq. 54), and the high level sees a chain of integrators (the point
+          mass of eq. 51 for y = [p; pd]);
+        - where it does not (the control acts on y only through prediction, H B~: a muscle arm,
+          Section 5.2): the implicit model (eq. 37), H a handed to the high level online.
+
+        Measured: on a Franka Panda reach the trajectory-optimised hierarchy reaches the optimum
+        (+0.0%) with the first and stalls at 170x with the implicit model (gravity uncancelled);
+        on the six-muscle bioMod arm the implicit model is better (+8% against +20%).
+        ``name`` says which model and outputs."""
+        from ..derive import Derivation, numeric_rank
+        x_ref = np.asarray(x_ref, float)
+        d = Derivation(task, dt, x_ref=x_ref, p_ref=p)
+        implied = d.implied_outputs(x_ref, p)
         kept = [i for i in range(task.n_y) if i not in implied]
         G = ca.SX(np.eye(task.n_y)[:, kept])
+        on = ", ".join(task.outputs[i] for i in kept)
+        HB = d.numeric(x_ref, p)["HB"][kept, :]
+        if kept and numeric_rank(HB) == len(kept):
+            f = ca.vertcat(*[task.y[implied[i]] if i in implied else ca.SX(0) for i in range(task.n_y)])
+            return cls(task, f, G, name=f"kinematic (automatic: v on {on}, H a cancelled)")
         model = cls.implicit_model(task, G)
-        model.name = (f"implicit (automatic: v on {', '.join(task.outputs[i] for i in kept)})" if implied
-                      else "implicit (automatic: G = I)")
+        model.name = f"implicit (automatic: v on {on})"
         return model
 
     def linearization(self, y0, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -295,8 +295,8 @@ def _record(det, noisy, target) -> dict:
 
 def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> dict:
     """The reference for one target (:func:`hocp.optimal.reference.design_reference`): the NLP
-    from zero, rest, a continuation on R and (``optimum_restarts``) each hierarchy's trajectory,
-    the lowest cost kept; under noise (``noise_aware``) the noise-aware iLQG from the optimum,
+    from zero, rest, a continuation on R and (``optimum_restarts``) each hierarchy's trajectory
+    and random starts and hops where those disagree, the lowest cost kept; under noise (``noise_aware``) the noise-aware iLQG from the optimum,
     rest and each hierarchy, with the optimum's TVLQR, the one with the lowest mean cost on
     training rollouts (seeds apart from the evaluation's)."""
     from ..noise import ControlNoise
@@ -305,8 +305,12 @@ def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> dict:
     ocp = solvers["ocp"].bind(pr)
     noise = ControlNoise.for_plant(pr.plant, o["noise_sigma"]) if o["noise_aware"] and o["noise_sigma"] > 0 else None
     eps = None if noise is None else noise.draws(np.random.default_rng([o["seed"], i, 1]), TRAINING_ROLLOUTS, pr.steps)
+    from ..optimal.search import HOPS, RANDOM_STARTS
+    from ..optimum_runs import SEARCH_STREAM
     ref = design_reference(ocp, {k: (r.x, r.u) for k, r in starts.items()} if o["optimum_restarts"] else None,
-                           noise=noise, training_eps=eps, label=LABELS["optimal"])
+                           noise=noise, training_eps=eps, label=LABELS["optimal"],
+                           random=RANDOM_STARTS if o["optimum_restarts"] else 0, hops=HOPS if o["optimum_restarts"] else 0,
+                           seed=[o["seed"], SEARCH_STREAM, i])
     rec = {r.name: r for r in ref.optimum.starts}
     zero = rec["zero"]
     tuning = ({"chosen": ref.noisy.chosen, "mean_cost": ref.noisy.training_mean,

@@ -221,11 +221,14 @@ class DaskExecutor(Executor):
         self.workers = int(workers)
         try:
             # an interrupt during the start-up (a few seconds) waits for it to finish, so
-            # that the cluster can be shut down whole: no orphaned worker processes
+            # that the cluster can be shut down whole: no orphaned worker processes. Dask's
+            # own logs are silenced up to CRITICAL: a unit's failure reaches the user through
+            # map's results, and the heartbeats a loaded machine's workers miss while the
+            # cluster shuts down after an interrupt are logged by Dask as ERROR tracebacks
             with _interrupt.deferred():
                 self.cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                                         host="127.0.0.1", dashboard_address=None,
-                                                        silence_logs=logging.ERROR)
+                                                        silence_logs=logging.CRITICAL)
                 self.client = distributed.Client(self.cluster)
         except (RuntimeError, OSError, TimeoutError) as exc:
             raise SpecError("--workers", f"cannot start a local Dask cluster of {self.workers} worker(s) ({exc}); "

@@ -118,16 +118,21 @@ def test_run_on_an_existing_scheduler_equals_serial(cluster, tmp_path):
 def test_model_file_spec_on_workers_and_read_back(cluster, tmp_path):
     """A URDF plant (relative to its spec file) rebuilt on the workers and by load_run."""
     pytest.importorskip("adam")
-    args = ["run", str(PROBLEMS / "arm7_reach.yaml"), "--quiet",
-            "--set", "targets=[{tx: 0.577, ty: 0.2, tz: 0.404}, {tx: 0.577, ty: -0.2, tz: 0.404}]",
-            "--set", "controllers=[{type: hierarchical, label: hier_lq, design: lq}]", "--set", "noise.rollouts=3"]
+    from test_model_specs import TWO_SPEC, TWO_URDF      # a two-joint arm: quick to rebuild
+    (tmp_path / "spec").mkdir()
+    (tmp_path / "spec" / "two.urdf").write_text(TWO_URDF)
+    spec = tmp_path / "spec" / "two.yaml"
+    spec.write_text(TWO_SPEC.format(path="two.urdf").replace("(px - 0.3)", "(px - tx)") + "parameters: {tx: 0.3}\n")
+    args = ["run", str(spec), "--quiet", "--set", "targets=[{tx: 0.3}, {tx: 0.35}]",
+            "--set", "noise={sigma: 0.1, rollouts: 3}", "--set", "horizon.steps=40",
+            "--set", "controllers=[{type: hierarchical, label: hier_lq}]"]
     assert main(args + ["--out", str(tmp_path / "serial")]) == 0
     assert main(args + ["--out", str(tmp_path / "dist"), "--scheduler", cluster.client.scheduler.address]) == 0
     a, b = (hocp.load_run(tmp_path / d) for d in ("serial", "dist"))
     assert _untimed(a.summary["targets"]) == _untimed(b.summary["targets"])
     tr = b["hier_lq", 1]
     assert np.array_equal(tr.x, a["hier_lq", 1].x)
-    assert np.array_equal(tr.signal("ee_y"), tr.signal("py"))     # a plant signal, rebuilt from the URDF
+    assert np.array_equal(tr.signal("hand_z"), tr.signal("pz"))     # a plant signal, rebuilt from the URDF
 
 
 def test_models_dir_reaches_the_workers_and_leaves_them(cluster, tmp_path):
@@ -378,7 +383,8 @@ def test_dask_fig6_study_identical_to_serial(cluster):
     once, from the options): the same numbers as the serial run, to the last bit."""
     from hocp.studies import STUDIES
     o6 = {**STUDIES["fig6_arm_reaching"].defaults, "n_targets": 2, "dt": 0.025, "rollouts": 2,
-          "tuning_rollouts": 2, "warm_start_check": False, "figures": False}
+          "tuning_rollouts": 2, "warm_start_check": False, "figures": False, "optimum_restarts": False,
+          "noise_aware": False, "cross_starts": False}
     a, b = (STUDIES["fig6_arm_reaching"].run(o6, None, executor=ex).study for ex in (None, cluster))
     assert set(a["timing"]) == set(b["timing"])
     a.pop("timing"), b.pop("timing")

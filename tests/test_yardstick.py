@@ -272,16 +272,24 @@ def test_compiled_monte_carlo_equals_simulate_for_both_gain_variants():
 def test_basin_hops_find_the_better_optimum_of_a_4_link_reach():
     """A planar 4-link reach (315 degrees, the style of problems/planar_arm_reach.yaml) whose
     zero start, continuation and rest stop at 2.5x the best optimum an outside search of 101
-    starts found (3.2180e-07); the search's random starts and hops reach it, and seeded they
-    reach it again to the bit."""
+    starts found (3.2180e-07); the search's random starts and hops reach it."""
     pr = _arm(4, np.radians(315), R=2e-4)
-    ocp = OptimalControl(pr)
-    plain = search_optimum(ocp)
-    assert plain.result.cost.total > 2.0 * 3.2180e-07
-    a, b = (search_optimum(ocp, random=6, hops=12, seed=3) for _ in range(2))
+    a = search_optimum(OptimalControl(pr), random=2, hops=4, seed=3)
+    builtin = {s.name: s.cost for s in a.starts if s.name in ("zero", "rest", "continuation")}
+    assert {"zero", "continuation"} <= set(builtin) and min(builtin.values()) > 2.0 * 3.2180e-07
     assert a.result.cost.total <= 1.01 * 3.2180e-07 and a.result.success
-    assert a.result.cost.total == b.result.cost.total and a.start == b.start
     assert a.start.startswith(("random_", "hop_"))
+
+
+def test_a_seeded_search_repeats_to_the_bit():
+    """The random starts and hops are seeded: the same search twice gives the same starts,
+    costs and controls to the last bit; another seed draws other starts."""
+    ocp = OptimalControl(_arm())
+    a, b, c = (search_optimum(ocp, random=2, hops=2, seed=s) for s in (3, 3, 4))
+    assert [(s.name, s.cost) for s in a.starts] == [(s.name, s.cost) for s in b.starts]
+    assert np.array_equal(a.result.u, b.result.u) and a.start == b.start
+    assert [s.cost for s in a.starts if s.name.startswith("random_")] != \
+        [s.cost for s in c.starts if s.name.startswith("random_")]
 
 
 def test_cross_targets_hands_one_target_the_basin_another_found():

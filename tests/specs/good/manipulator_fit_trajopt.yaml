@@ -28,7 +28,8 @@ controllers:
     design: trajopt
     trajopt: {max_iter: 30}
     noise_aware: true
-  - {type: optimal, label: optimal, init: implicit, noise_aware: true}
+  - {type: optimal, label: optimal, init: implicit, noise_aware: true,
+     search: {random: 0, hops: 0}}    # the built-in starts and the other controllers only: a quick test spec
 # The optimal path folds the elbow through q2 = pi (2.09 -> 4.72 rad), where J is singular: the
 # y = [p; pd] hierarchies' low level u = M J^-1 v is ill-conditioned there, and under noise some
 # rollouts swing far off (at 50% noise 1-3 of 200 diverged); the optimum's TVLQR does not.

@@ -362,6 +362,39 @@ def _cases():
     add("cost-names", "unknown-name-outputs", _set(MF, ["cost", "terminal"], "(pz - tx)**2"))
     add("cost-names", "t-in-terminal", _set(MF, ["cost", "terminal"], "t * (px - tx)**2"))
     add("cost-names", "control-in-cost", _set(MF, ["cost", "q"], "tau1**2"))
+
+    # ---------------------------------------------------------------- 6. issue 19's classes, each whole
+    # a free-text name given as another kind (a list, a mapping, a number, empty)
+    for bad in (["a", "b"], {"a": 1}, 3, 2.5, True, "", "   "):
+        add("edge", f"plant-name-{type(bad).__name__}-{bad!r}"[:60], _set(PMC, ["plant", "name"], bad))
+    for bad in (["a"], {"a": 1}, 7):
+        add("edge", f"spec-name-{bad!r}", _set(PMC, ["name"], bad))
+    # bounds no value can meet: a lower bound of +inf, an upper bound of -inf (as numbers, in
+    # lists, or as the strings summary.json keeps), equal infinite bounds, lower above upper
+    pinf, minf = math.inf, -math.inf
+    for lb, ub in [(minf, minf), (pinf, pinf), ("+inf", "+inf"), ("-inf", "-inf"), ("inf", "inf"),
+                   (pinf, None), (None, minf), ("+inf", None), (None, "-.inf"), ([pinf], [pinf]),
+                   ([minf], [minf]), (1.0, -1.0), ("-inf", "-inf")]:
+        kw = {k: v for k, v in (("u_lb", lb), ("u_ub", ub)) if v is not None}
+        add("edge", f"control-bounds-{lb!r}-{ub!r}", _mut(CP, lambda d, kw=kw: d["plant"].update(kw)))
+    for lb, ub in [(minf, minf), (pinf, pinf), ("+inf", None), (None, "-inf"), ([pinf, 0.0], None),
+                   (None, [0.0, minf]), ([0.0, 1.0], [0.0, 0.5])]:
+        kw = {k: v for k, v in (("x_lb", lb), ("x_ub", ub)) if v is not None}
+        add("edge", f"state-bounds-{lb!r}-{ub!r}", _ctrl(PM, 2, **kw))
+    # expressions whose constant parts fold to infinity or NaN, wherever they sit
+    for expr in ("10**400", "0 * 10**400 + (pos - target)**2", "fmin(10**400, pos)", "atan(10**400) * pos",
+                 "if_else(pos > 10**400, 1, 0) * pos", "pos**2 + 1e200 * 1e200", "1e299 * 100 * pos",
+                 "(1 / 0) * 0 + pos", "exp(1000) * pos", "log(0) * 0 + pos", "sqrt(-1) * 0 + pos"):
+        add("edge", f"folds-to-inf-{expr}"[:60], _set(PMC, ["cost", "terminal"], expr))
+    add("edge", "folds-to-inf-in-plant", _set(PMC, ["plant", "a"], ["v", "0 * 10**400"]))
+    add("edge", "folds-to-inf-in-task", _set(PMC, ["task", "h"], {"pos": "p + 0 * exp(800)"}))
+    # a paper study's option beyond what its model means: the noise, the weights, the step
+    for study, key in [("fig4_manipulators", "noise_sigma"), ("fig6_arm_reaching", "noise_sigma"),
+                       ("fig7_synergies", "noise_sigma"), ("fig7_synergies", "R"), ("fig6_arm_reaching", "r"),
+                       ("fig5_adaptation", "w"), ("fig4_manipulators", "delta"),
+                       ("fig7_synergies", "target_sigma"), ("fig7_synergies", "target_smoothing")]:
+        for bad in (1e300, 1e6):
+            add("edge", f"{study}-{key}-{bad:g}", _set(study, ["study", key], bad))
     return C
 
 
@@ -393,7 +426,7 @@ def test_corpus_covers_every_category():
     print(dict(counts), sum(counts.values()))
     assert sum(counts.values()) >= 200
     assert counts["security"] >= 40 and counts["resource"] >= 40 and counts["run-crash"] >= 60
-    assert counts["malformed"] >= 60 and counts["cost-names"] >= 4
+    assert counts["malformed"] >= 60 and counts["cost-names"] >= 4 and counts["edge"] >= 60
 
 
 @pytest.mark.parametrize("spec", PROBLEMS + GOOD, ids=[p.stem for p in PROBLEMS + GOOD])

@@ -54,6 +54,17 @@ class _Translator:
         return SpecError(self.path, msg)
 
     def visit(self, node: ast.AST, depth: int = 0, allow_compare: bool = False) -> ca.SX:
+        out = self._visit(node, depth, allow_compare)
+        if not isinstance(node, (ast.Constant, ast.Name, ast.Subscript)) and out.is_constant():
+            v = float(ca.evalf(out))       # a constant part, folded: finite and in range wherever it sits
+            if not math.isfinite(v):
+                raise self.fail(f"the constant part {_token(node)!r} evaluates to a non-finite number ({v:g})")
+            if abs(v) > MAX_ABS_CONSTANT:
+                raise self.fail(f"the constant part {_token(node)!r} evaluates to {v:g}, too large "
+                                f"(limit {MAX_ABS_CONSTANT:g})")
+        return out
+
+    def _visit(self, node: ast.AST, depth: int, allow_compare: bool) -> ca.SX:
         if depth > MAX_DEPTH:
             raise self.fail(f"expression nested deeper than {MAX_DEPTH} levels")
         if isinstance(node, ast.Constant):

@@ -21,11 +21,11 @@ from ..optimal.solvers import DEFAULT_SOLVER, SOLVERS
 from ..model import INTEGRATORS, Plant, Problem, Task
 from .models import apply_state_bounds, build_file_plant, is_file_plant
 from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
-from .options import (CLARABEL_OPTIONS, IPOPT_OPTIONS, check_matrix, check_solver_options, check_vector,
+from .options import (CLARABEL_OPTIONS, IPOPT_OPTIONS, check_bounds, check_matrix, check_solver_options, check_vector,
                       number_or_inf)
 from .safeyaml import brief, parse_yaml, read_yaml_file
 from .validate import (MAX_CONTROLLERS, MAX_DT, MAX_ROLLOUTS, MAX_SIGMA, MAX_SIM_STEPS, MAX_STEPS, MAX_TARGETS,
-                       MAX_TRAJECTORY_VALUES, _keys, _need, _number, _number_map, check_document)
+                       MAX_TRAJECTORY_VALUES, _keys, _need, _number, _number_map, check_document, check_text)
 
 __all__ = ["Study", "ControllerSpec", "load_spec", "load_study", "build_study", "apply_overrides",
            "CONTROLLER_TYPES"]
@@ -313,23 +313,11 @@ def _check_optimal(c: dict, path: str, plant: Plant | None) -> dict:
                         f"controller's rollout) or none (init alone), found {brief(c.get('starts'))}")
     _check_noise_aware(c, path)
     n_x = plant.n_x if plant is not None else None
-    bounds = {}
-    for k in ("x_lb", "x_ub"):
-        if c.get(k) is not None:
-            v = c[k]
-            if isinstance(v, list):
-                if n_x is not None and len(v) != n_x:
-                    raise SpecError(f"{path}.{k}", f"expected a number or {n_x} numbers (one per state), found {len(v)}")
-                bounds[k] = [number_or_inf(e, f"{path}.{k}[{i}]", inf_ok=True) for i, e in enumerate(v)]
-            else:
-                bounds[k] = [number_or_inf(v, f"{path}.{k}", inf_ok=True)] * (n_x or 1)
-            c[k] = bounds[k] if n_x is not None else (bounds[k] if isinstance(v, list) else bounds[k][0])
-    if "x_lb" in bounds and "x_ub" in bounds:
-        lb, ub = bounds["x_lb"], bounds["x_ub"]
-        for i in range(min(len(lb), len(ub))):
-            if lb[i] > ub[i]:
-                name = plant.sym.states[i] if plant is not None else str(i)
-                raise SpecError(f"{path}.x_lb[{i}]", f"lower bound {lb[i]:g} > upper bound {ub[i]:g} for state {name!r}")
+    lb, ub = check_bounds(c.get("x_lb"), c.get("x_ub"), n_x, f"{path}.x_lb", f"{path}.x_ub", "state",
+                          plant.sym.states if plant is not None else None)
+    for k, v in (("x_lb", lb), ("x_ub", ub)):
+        if v is not None:
+            c[k] = v if isinstance(v, list) or n_x is None else [v] * n_x
     return c
 
 
@@ -502,16 +490,11 @@ def _build_paper_study(doc: dict) -> Study:
                  analysis={"ucm": False}, paper_study=(typ, opts))
 
 
-MAX_NAME_CHARS = 200
 MAX_DESCRIPTION_CHARS = 20_000
 
 
 def _name_description(doc: dict, default: str) -> tuple[str, str]:
-    name = doc.get("name", default)
-    if not isinstance(name, str) or not name.strip():
-        raise SpecError("name", f"expected a non-empty string, found {type(name).__name__} {brief(name)}")
-    if len(name) > MAX_NAME_CHARS:
-        raise SpecError("name", f"longer than {MAX_NAME_CHARS} characters ({len(name):,})")
+    name = check_text(doc.get("name", default), "name")
     desc = doc.get("description", "")
     if desc is None:
         desc = ""

@@ -16,7 +16,7 @@ from pathlib import Path
 from ..errors import DimensionError, SpecError
 from ..plants.modelfile import MissingDependencyError, ModelFileError, ModelPlant
 from .modelpaths import model_label, resolve_model_path
-from .options import number_or_inf
+from .options import check_bounds, number_or_inf
 from .safeyaml import brief
 from .validate import _keys, _need, _number, check_name
 
@@ -84,9 +84,8 @@ def _urdf_kwargs(d: dict) -> dict:
             kw[k] = _numbers(d[k], f"plant.{k}", len(joints))
     if d.get("actuators") is not None:
         kw["actuators"] = _actuators(d["actuators"], "plant.actuators")
-    for k in ("u_lb", "u_ub"):
-        if d.get(k) is not None:
-            kw[k] = _numbers(d[k], f"plant.{k}", inf_ok=True)
+    lb, ub = check_bounds(d.get("u_lb"), d.get("u_ub"), None, "plant.u_lb", "plant.u_ub", "control")
+    kw.update({k: v for k, v in (("u_lb", lb), ("u_ub", ub)) if v is not None})
     return kw
 
 

@@ -170,6 +170,42 @@ def number_or_inf(e, path: str, *, inf_ok: bool = False) -> float:
     return f
 
 
+def check_bounds(lb, ub, n: int | None, lb_path: str, ub_path: str, what: str = "entry",
+                 names: list[str] | None = None) -> tuple:
+    """Lower and upper bounds (either may be absent: None): each a number for every entry or
+    a list of ``n`` (any length where ``n`` is None), finite or +-inf (``.inf``, ``inf``,
+    ``'+inf'``, ``-inf``). A bound no value can meet is refused: a lower bound of +inf, an
+    upper bound of -inf, a lower bound above its upper one (``lb = ub = -inf`` among them).
+    Returns the two as the values given (a float for a number, a list for a list)."""
+    def values(v, path):
+        if v is None:
+            return None
+        if not isinstance(v, list):
+            return number_or_inf(v, path, inf_ok=True)
+        if n is not None and len(v) != n:
+            raise SpecError(path, f"expected a number or {n} numbers (one per {what}), found {len(v)}")
+        return [number_or_inf(e, f"{path}[{i}]", inf_ok=True) for i, e in enumerate(v)]
+
+    def at(v, path, i):
+        if isinstance(v, list):
+            return (v[i], f"{path}[{i}]") if i < len(v) else (None, path)
+        return v, path
+
+    lo, hi = values(lb, lb_path), values(ub, ub_path)
+    m = max([len(v) for v in (lo, hi) if isinstance(v, list)] or [n or 1])
+    for i in range(m):
+        label = f" for {what} {names[i]!r}" if names is not None and i < len(names) else ""
+        a, pa = at(lo, lb_path, i) if lo is not None else (None, lb_path)
+        b, pb = at(hi, ub_path, i) if hi is not None else (None, ub_path)
+        if a is not None and a == math.inf:
+            raise SpecError(pa, f"a lower bound of +inf{label}: no value is above it")
+        if b is not None and b == -math.inf:
+            raise SpecError(pb, f"an upper bound of -inf{label}: no value is below it")
+        if a is not None and b is not None and a > b:
+            raise SpecError(pa, f"lower bound {a:g} > upper bound {b:g}{label}")
+    return lo, hi
+
+
 def check_matrix(v, n: int, path: str, what: str, *, definite: str | None = None,
                  allow_scalar: bool = True) -> np.ndarray:
     """An n x n matrix given as a full matrix (list of rows), a diagonal list of n, or (if

@@ -9,10 +9,10 @@ from ..highlevel import HighLevelModel
 from ..model import Cost, Plant, Task, symbols
 from ..plants import PLANTS, make_plant
 from .expr import parse_expr
-from .options import number_or_inf
+from .options import check_bounds, number_or_inf
 from .safeyaml import brief
 from .validate import (MAX_CONTROLS, MAX_OUTPUTS, MAX_STATES, _keys, _need, _number, _number_map,
-                       check_names)
+                       check_names, check_text)
 
 __all__ = ["_build_plant", "_build_task", "_build_model", "_build_cost", "_x0", "_vector_of_exprs",
            "_matrix_of_exprs"]
@@ -79,23 +79,9 @@ def _build_plant(d: dict, extra: dict) -> Plant:
     names = {n: S[n] for n in S.states + S.params}
     a = ca.vertcat(*_vector_of_exprs(d["a"], S.n_x, names, "plant.a"))
     B = _matrix_of_exprs(d["B"], (S.n_x, S.n_u), names, "plant.B")
-    lb = _bound(d.get("u_lb"), S.n_u, "plant.u_lb")
-    ub = _bound(d.get("u_ub"), S.n_u, "plant.u_ub")
-    for i in range(S.n_u):
-        if lb is not None and ub is not None and lb[i] > ub[i]:
-            raise SpecError(f"plant.u_lb[{i}]", f"lower bound {lb[i]} > upper bound {ub[i]} for control {controls[i]!r}")
-    return Plant(S, a, B, u_lb=lb, u_ub=ub, name=str(d.get("name", "custom")))
-
-
-def _bound(v, n: int, path: str):
-    """A number (every control) or one per control; +-inf (or "inf" / "-inf") is unbounded."""
-    if v is None:
-        return None
-    if not isinstance(v, list):
-        return [number_or_inf(v, path, inf_ok=True)] * n
-    if len(v) != n:
-        raise SpecError(path, f"expected {n} entries (one per control), found {len(v)}")
-    return [number_or_inf(e, f"{path}[{i}]", inf_ok=True) for i, e in enumerate(v)]
+    lb, ub = check_bounds(d.get("u_lb"), d.get("u_ub"), S.n_u, "plant.u_lb", "plant.u_ub", "control", controls)
+    lb, ub = (None if v is None else v if isinstance(v, list) else [v] * S.n_u for v in (lb, ub))
+    return Plant(S, a, B, u_lb=lb, u_ub=ub, name=check_text(d.get("name", "custom"), "plant.name"))
 
 
 def _x_names(plant: Plant) -> dict[str, ca.SX]:

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import SpecError
+from ..noise import MAX_SIGMA    # noise.sigma, a noise_aware sigma, a study's noise_sigma: the noise model's limit
 from .safeyaml import MAX_COLLECTION, MAX_NESTING, MAX_NODES, brief
 
 __all__ = ["_need", "_keys", "_number", "_number_map", "check_name", "check_names", "check_document",
@@ -38,8 +39,6 @@ MAX_ROLLOUTS = 100_000
 MAX_SIM_STEPS = 2_000_000_000
 #: ``horizon.dt`` (s); beyond it every integrator step overflows
 MAX_DT = 1e4
-#: ``noise.sigma`` and a controller's ``noise_aware`` sigma (u (1 + sigma eps))
-MAX_SIGMA = 1e3
 #: values held for one controller's Monte Carlo rollouts: rollouts x (steps + 1) x (n_x + n_u + n_y)
 #: (8 bytes each: 2.5e8 values are 2 GB)
 MAX_TRAJECTORY_VALUES = 250_000_000
@@ -89,6 +88,19 @@ def check_names(names, path: str, what: str, limit: int, taken: dict | None = No
             raise SpecError(f"{path}[{i}]", f"{what} name {n!r} is already declared as a{'n' * (kind[0] in 'aeiou')} {kind}")
         taken[n] = what
     return list(names)
+
+
+MAX_NAME_CHARS = 200
+
+
+def check_text(v, path: str, *, limit: int = MAX_NAME_CHARS) -> str:
+    """A free-text name (a spec's or a plant's ``name``): a non-empty string of at most
+    ``limit`` characters; a list, mapping or number is refused, not turned into text."""
+    if not isinstance(v, str) or not v.strip():
+        raise SpecError(path, f"expected a non-empty string, found {type(v).__name__} {brief(v)}")
+    if len(v) > limit:
+        raise SpecError(path, f"longer than {limit} characters ({len(v):,})")
+    return v
 
 
 def _need(d: Any, kind: type | tuple, path: str, what: str):

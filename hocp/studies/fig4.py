@@ -28,6 +28,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ..noise import MAX_SIGMA
 from ..errors import SpecError
 from . import StudyOutput, StudyType, register_study
 
@@ -97,10 +98,10 @@ def _validate(o: dict) -> None:
         raise SpecError("study.ns", f"link counts must be distinct, found {o['ns']}")
     if o["samples"] < 4 or o["samples"] > 1_000_000:
         raise SpecError("study.samples", f"must be between 4 and 1e6, found {o['samples']}")
-    if o["noise_sigma"] < 0:
-        raise SpecError("study.noise_sigma", "must be >= 0")
-    if not o["delta"] > 0:
-        raise SpecError("study.delta", "must be > 0")
+    if not 0 <= o["noise_sigma"] <= MAX_SIGMA:
+        raise SpecError("study.noise_sigma", f"must lie in [0, {MAX_SIGMA:g}] (a multiple of the control), found {o['noise_sigma']}")
+    if not 0 < o["delta"] <= 1:
+        raise SpecError("study.delta", f"must lie in (0, 1] s, found {o['delta']}")
     if o["jdot"] not in ("compensate", "paper"):
         raise SpecError("study.jdot", f"expected compensate or paper, found {o['jdot']!r}")
     if o["seed"] < 0:

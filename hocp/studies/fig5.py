@@ -102,6 +102,7 @@ import time
 import numpy as np
 
 from .. import _interrupt
+from .weights import MAX_WEIGHT
 from ..errors import SolverError, SpecError
 from . import StudyOutput, StudyType, register_study
 
@@ -299,9 +300,11 @@ def _starts_summary(record: list) -> dict:
 def _validate(o: dict) -> None:
     if not 2 <= o["steps"] <= 100_000:
         raise SpecError("study.steps", f"must be between 2 and 100000, found {o['steps']}")
-    for key in ("dt", "w", "target_distance"):
+    for key in ("dt", "target_distance"):
         if not o[key] > 0:
             raise SpecError(f"study.{key}", f"must be > 0, found {o[key]}")
+    if not 0 < o["w"] <= MAX_WEIGHT:
+        raise SpecError("study.w", f"must lie in (0, {MAX_WEIGHT:g}], found {o['w']}")
     if not 1 <= o["targets"] <= 64:
         raise SpecError("study.targets", f"must be between 1 and 64, found {o['targets']}")
     if not 1 <= o["iterations"] <= 20:

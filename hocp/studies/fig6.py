@@ -90,6 +90,8 @@ import casadi as ca
 import numpy as np
 
 from .. import _interrupt
+from ..noise import MAX_SIGMA
+from .weights import MAX_WEIGHT
 from ..errors import HocpError, SpecError
 from ..optimal.nlp import OK_STATUSES
 from . import StudyOutput, StudyType, register_study
@@ -538,9 +540,9 @@ def _validate(o: dict) -> None:
               ("duration", o["duration"] > 0, "must be > 0"),
               ("dt", 0 < o["dt"] <= 0.025, "must lie in (0, 0.025] s (Euler with tau_act = 0.05 s)"),
               ("s_start", 0 <= o["s_start"] < o["duration"], "must lie in [0, duration)"),
-              ("r", o["r"] > 0, "must be > 0"),
+              ("r", 0 < o["r"] <= MAX_WEIGHT, f"must lie in (0, {MAX_WEIGHT:g}]"),
               ("rest_activation", 0 < o["rest_activation"] < 1, "must lie in (0, 1)"),
-              ("noise_sigma", o["noise_sigma"] >= 0, "must be >= 0"),
+              ("noise_sigma", 0 <= o["noise_sigma"] <= MAX_SIGMA, f"must lie in [0, {MAX_SIGMA:g}]"),
               ("rollouts", 1 <= o["rollouts"] <= 10_000, "must be between 1 and 10000"),
               ("tuning_rollouts", 1 <= o["tuning_rollouts"] <= 10_000, "must be between 1 and 10000"),
               ("lowlevel_p", o["lowlevel_p"] in ("qp", "penalty"), "expected qp or penalty"),

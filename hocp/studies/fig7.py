@@ -72,6 +72,8 @@ import time
 import numpy as np
 
 from .. import _interrupt
+from ..noise import MAX_SIGMA
+from .weights import MAX_WEIGHT
 from ..errors import SpecError
 from . import StudyOutput, StudyType, executor_or_serial, register_study
 
@@ -263,16 +265,16 @@ def _validate(o: dict) -> None:
     for i, d in enumerate(o["dt_sweep"]):
         if not 0 < d <= 0.04:
             raise SpecError(f"study.dt_sweep[{i}]", f"must lie in (0, 0.04] s, found {d}")
-    if not o["R"] > 0:
-        raise SpecError("study.R", f"must be > 0, found {o['R']}")
+    if not 0 < o["R"] <= MAX_WEIGHT:
+        raise SpecError("study.R", f"must lie in (0, {MAX_WEIGHT:g}], found {o['R']}")
     steps = o["horizon"] / o["dt"]
     if not 1 <= steps <= 1_000_000:
         raise SpecError("study.horizon", f"horizon / dt must give 1..1e6 steps, found {steps:g}")
     if not 1 <= o["rollouts"] <= 10_000:
         raise SpecError("study.rollouts", f"must be between 1 and 10000, found {o['rollouts']}")
-    for key in ("noise_sigma", "target_sigma", "target_smoothing"):
-        if not o[key] >= 0:
-            raise SpecError(f"study.{key}", f"must be >= 0, found {o[key]}")
+    for key, top in (("noise_sigma", MAX_SIGMA), ("target_sigma", 10.0), ("target_smoothing", o["horizon"])):
+        if not 0 <= o[key] <= top:
+            raise SpecError(f"study.{key}", f"must lie in [0, {top:g}], found {o[key]}")
     if o["gain_method"] not in ("scalar_lq", "min_cost"):
         raise SpecError("study.gain_method", f"expected scalar_lq or min_cost, found {o['gain_method']!r}")
     if not 0 < o["riccati_tol"] < 1e-3:

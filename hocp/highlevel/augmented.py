@@ -390,9 +390,6 @@ class AugmentedPlant:
                 return None
         return Trajectory(xs, us, vs, lo, up, mode, self.cost(xs, us, s), compiled=False)
 
-    def _terminal_value(self, xN) -> float:
-        return float(self.problem.cost.terminal(xN, self.p))
-
     def _rollout_stepwise(self, v_bar, x_bar, k_ff, K, alpha, s) -> Trajectory | None:
         def command(k, x):
             v = v_bar[k].copy()

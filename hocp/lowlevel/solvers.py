@@ -226,20 +226,6 @@ class _ClarabelQP:
         lo[lo_idx] = zb[n_up:] > u[lo_idx] - lb_b
         return lo, up & ~lo
 
-    def snap_active(self, u: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """Clip to the box and put controls whose bound is active (dual > slack: an interior
-        point stops ~1e-7 inside an active bound) exactly on that bound."""
-        u = u.copy()
-        zb = z[self.n_y:self.n_y + self.n_b]
-        n_up = int(self.iu.sum())
-        up_idx, lo_idx = np.nonzero(self.iu)[0], np.nonzero(self.il)[0]
-        ub_b, lb_b = self.b_bounds[:n_up], -self.b_bounds[n_up:]
-        act_up = zb[:n_up] > ub_b - u[up_idx]
-        act_lo = zb[n_up:] > u[lo_idx] - lb_b
-        u[up_idx[act_up]] = ub_b[act_up]
-        u[lo_idx[act_lo]] = lb_b[act_lo]
-        return u
-
     def row_guess(self, E: np.ndarray, l: np.ndarray, h: np.ndarray, u: np.ndarray,
                   z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) limit rows an interior-point solution holds active (dual > slack)."""

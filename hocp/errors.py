@@ -3,10 +3,8 @@ from __future__ import annotations
 
 __all__ = ["HocpError", "SpecError", "DimensionError", "SolverError", "ModelError"]
 
-#: the exit codes of the ``hocp`` command (docs/cli.md)
-EXIT_OK, EXIT_INTERNAL, EXIT_SPEC, EXIT_SOLVER, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
-#: what an interrupted command says (``hocp/__main__.py`` spells it out: it runs before imports)
-INTERRUPTED = "interrupted; no output written"
+# the exit codes and the interrupt message live with the statuses (hocp.status); kept importable here
+from .status import EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_OK, EXIT_SOLVER, EXIT_SPEC, INTERRUPTED  # noqa: E402,F401
 
 
 class HocpError(Exception):

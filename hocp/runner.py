@@ -18,7 +18,7 @@ from .highlevel.lq import design_reduced_lq
 from .highlevel.trajopt import TRAINING_ROLLOUTS
 from .lowlevel import LowLevelController
 from .model import Problem
-from .optimal.nlp import OK_STATUSES
+from .status import FAILED_STATUSES, OK_STATUSES, worst
 from .parallel import SerialExecutor
 from .progress import as_progress
 from .simulate import Rollouts, describe_state, simulate
@@ -26,10 +26,6 @@ from .spec.loader import ControllerSpec, Study, design_of, noise_aware_sigma, op
 
 __all__ = ["run_study", "StudyResult", "FAILED_STATUSES", "OK_STATUSES"]
 
-#: statuses that mark the run failed (exit code 3); the last six come from the checks every
-#: entry passes (:func:`_verdict`), whatever the solver said
-FAILED_STATUSES = ("infeasible", "max-iterations", "error", "diverged", "non_finite",
-                   "indefinite_cost", "unreached", "limits_exceeded")
 
 
 @dataclass
@@ -671,17 +667,13 @@ def _map_targets(ex, doc, ci, spec, study, done_all, fitted, progress, save=Fals
     return ex.map(_controller_unit, items, context=doc, names=names, progress=progress)
 
 
-_SEVERITY = ("optimal", "optimal_inaccurate", "inaccurate", "max-iterations", "infeasible", "limits_exceeded",
-             "unreached", "indefinite_cost", "non_finite", "diverged", "error")
-
-
 def _mean_entries(per_target: list[dict]) -> dict:
     """Mean over targets of every numeric field, per controller; the worst status; a cost
     is null when any target's is (no mean over a partial set)."""
     out = {label: _mean_of([t[label] for t in per_target]) for label in per_target[0]}
     for label, e in out.items():
         sts = [t[label]["status"] for t in per_target]
-        e["status"] = max(sts, key=lambda st: _SEVERITY.index(st) if st in _SEVERITY else len(_SEVERITY))
+        e["status"] = worst(sts)
         e["message"] = "; ".join(sorted({t[label]["message"] for t in per_target if t[label]["message"]}))
         e["failed"] = any(t[label].get("failed", False) for t in per_target)
         warns = [f"target {ti}: {w}" for ti, t in enumerate(per_target) for w in t[label].get("warnings", [])]

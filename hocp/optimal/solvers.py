@@ -38,6 +38,7 @@ import numpy as np
 
 from .._codegen import compiled_nlpsol
 from ..errors import SolverError
+from ..status import OK_STATUSES
 from ..model import Problem
 
 __all__ = ["SOLVERS", "DEFAULT_SOLVER", "IPOPT_STATUS", "FATROP_STATUS", "OK_STATUSES", "INACCURATE_FEASIBLE",
@@ -89,8 +90,6 @@ FATROP_MESSAGE: dict[int, str] = {0: "Fatrop_Converged", 1: "Fatrop_Not_Converge
 INACCURATE_FEASIBLE = ("Search_Direction_Becomes_Too_Small", "Feasible_Point_Found", "Error_In_Step_Computation")
 #: the relative constraint violation up to which such a point counts as feasible
 FEASIBLE_TOL = 1e-6
-#: statuses of a usable solve (``OptimalResult.success``; best-of selections keep them)
-OK_STATUSES = ("optimal", "inaccurate", "optimal_inaccurate")
 
 #: hocp's IPOPT defaults; each is overridden by the same key in ``ipopt=``. A reference
 #: optimum should be tighter than the controllers it judges: ``tol`` 1e-10 (IPOPT: 1e-8).

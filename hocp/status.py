@@ -1,0 +1,34 @@
+"""Every status hocp reports, and the exit codes of the ``hocp`` command, in one place.
+
+A controller's entry in summary.json has one ``status``: the solver's verdict (``optimal``,
+``inaccurate``, ``optimal_inaccurate``, ``max-iterations``, ``infeasible``, ``error``) or,
+whatever the solver said, the verdict of the checks every entry passes afterwards
+(``diverged``, ``non_finite``, ``indefinite_cost``, ``unreached``, ``limits_exceeded``;
+hocp.runner). docs/cli.md lists what each means.
+"""
+from __future__ import annotations
+
+__all__ = ["OK_STATUSES", "CHECK_STATUSES", "FAILED_STATUSES", "SEVERITY", "worst",
+           "EXIT_OK", "EXIT_INTERNAL", "EXIT_SPEC", "EXIT_SOLVER", "EXIT_INTERRUPTED", "INTERRUPTED"]
+
+#: statuses of a usable solve (``OptimalResult.success``; best-of selections keep them)
+OK_STATUSES = ("optimal", "inaccurate", "optimal_inaccurate")
+#: the verdicts of the checks every entry passes after its solve (they mark it failed)
+CHECK_STATUSES = ("diverged", "non_finite", "indefinite_cost", "unreached", "limits_exceeded")
+#: statuses that mark a run failed (exit code 3): a solver's failure or a check's verdict
+FAILED_STATUSES = ("infeasible", "max-iterations", "error", "diverged", "non_finite",
+                   "indefinite_cost", "unreached", "limits_exceeded")
+#: every status from best to worst (the mean entry over targets keeps the worst)
+SEVERITY = ("optimal", "optimal_inaccurate", "inaccurate", "max-iterations", "infeasible", "limits_exceeded",
+            "unreached", "indefinite_cost", "non_finite", "diverged", "error")
+
+
+def worst(statuses) -> str:
+    """The worst of ``statuses`` by :data:`SEVERITY` (an unknown status counts as worst)."""
+    return max(statuses, key=lambda st: SEVERITY.index(st) if st in SEVERITY else len(SEVERITY))
+
+
+#: the exit codes of the ``hocp`` command (docs/cli.md)
+EXIT_OK, EXIT_INTERNAL, EXIT_SPEC, EXIT_SOLVER, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+#: what an interrupted command says (``hocp/__main__.py`` spells it out: it runs before imports)
+INTERRUPTED = "interrupted; no output written"

@@ -45,7 +45,7 @@ import casadi as ca
 import numpy as np
 
 from .active_set import (_EPS, _TOL, INFEASIBLE_MISS, PENALTY_WEIGHT, ActiveSetResult, QPScaling,
-                         _check, _chol_solve_sx, _masked_np)
+                         _check, _chol_apply_sx, _chol_factor_sx, _chol_solve_sx, _masked_np)
 
 __all__ = ["LIMIT_PENALTY_WEIGHT", "scaled_rows", "qp_solve_rows", "masked_rows_sx", "qp_solve_rows_sx",
            "row_violation"]
@@ -254,31 +254,6 @@ def masked_rows_sx(X, c, W, d, lb, ub, lo, up, mode, rows, rlo, rup):
     g = ca.mtimes(H, u) + h + ca.mtimes(Eall.T, nu)
     rho = -act * nu[m:]
     return u, xh * nu[:m] * rs * w, rho * re * w, (g, H, Es, ls, hs, rho)
-
-
-def _chol_factor_sx(A):
-    """The Cholesky factor of a symmetric positive definite SX matrix (rows of SX lists), as
-    in :func:`.active_set._chol_solve_sx`."""
-    n = A.shape[0]
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        s = A[j, j] - sum((L[j][k] * L[j][k] for k in range(j)), ca.SX(0))
-        L[j][j] = ca.sqrt(ca.fmax(s, 1e-300))
-        for i in range(j + 1, n):
-            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
-    return L
-
-
-def _chol_apply_sx(L, b):
-    """A^-1 b from the factor of :func:`_chol_factor_sx` (b one column)."""
-    n = len(L)
-    y = [None] * n
-    for i in range(n):
-        y[i] = (b[i] - sum((L[i][k] * y[k] for k in range(i)), ca.SX(0))) / L[i][i]
-    x = [None] * n
-    for i in range(n - 1, -1, -1):
-        x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), ca.SX(0))) / L[i][i]
-    return ca.vertcat(*x)
 
 
 def _first(mask):

@@ -92,8 +92,9 @@ class QPScaling:
         return w, 1.0 / ca.fmax(rn, 1e-300 + 1e-12 * rmax)
 
 
-def _chol_solve_sx(A: ca.SX, B: ca.SX) -> ca.SX:
-    """A^-1 B for a symmetric positive definite SX matrix A (Cholesky, no pivoting)."""
+def _chol_factor_sx(A):
+    """The Cholesky factor (no pivoting) of a symmetric positive definite SX matrix, as rows of
+    SX lists."""
     n = A.shape[0]
     L = [[None] * n for _ in range(n)]
     for j in range(n):
@@ -101,16 +102,26 @@ def _chol_solve_sx(A: ca.SX, B: ca.SX) -> ca.SX:
         L[j][j] = ca.sqrt(ca.fmax(s, 1e-300))
         for i in range(j + 1, n):
             L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
-    cols = []
-    for c in range(B.shape[1]):
-        y = [None] * n
-        for i in range(n):
-            y[i] = (B[i, c] - sum((L[i][k] * y[k] for k in range(i)), ca.SX(0))) / L[i][i]
-        x = [None] * n
-        for i in range(n - 1, -1, -1):
-            x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), ca.SX(0))) / L[i][i]
-        cols.append(ca.vertcat(*x))
-    return ca.horzcat(*cols) if cols else ca.SX(n, 0)
+    return L
+
+
+def _chol_apply_sx(L, b):
+    """A^-1 b from the factor of :func:`_chol_factor_sx` (b one column)."""
+    n = len(L)
+    y = [None] * n
+    for i in range(n):
+        y[i] = (b[i] - sum((L[i][k] * y[k] for k in range(i)), ca.SX(0))) / L[i][i]
+    x = [None] * n
+    for i in range(n - 1, -1, -1):
+        x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), ca.SX(0))) / L[i][i]
+    return ca.vertcat(*x)
+
+
+def _chol_solve_sx(A: ca.SX, B: ca.SX) -> ca.SX:
+    """A^-1 B for a symmetric positive definite SX matrix A (Cholesky, no pivoting)."""
+    L = _chol_factor_sx(A)
+    cols = [_chol_apply_sx(L, B[:, c]) for c in range(B.shape[1])]
+    return ca.horzcat(*cols) if cols else ca.SX(A.shape[0], 0)
 
 
 def _problem_data(X, c, W, d, mode, lam, lib):

@@ -18,7 +18,7 @@ from .highlevel.lq import design_reduced_lq
 from .highlevel.trajopt import TRAINING_ROLLOUTS
 from .lowlevel import LowLevelController
 from .model import Problem
-from .status import FAILED_STATUSES, OK_STATUSES, worst
+from .status import FAILED_STATUSES, OK_STATUSES, UNREACHED_RTOL, worst
 from .parallel import SerialExecutor
 from .progress import as_progress
 from .simulate import Rollouts, describe_state, simulate
@@ -269,7 +269,7 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
             entry["noisy"]["predicted_cost"] = ref["predicted_cost"].get(ref["chosen"])
     else:
         all_bad = None
-    _verdict(entry, det, problem, main_problem, study.y_target[ti], spec.label, warnings)
+    _verdict(entry, det, problem, main_problem, study.y_target[ti], spec.label, warnings, study.y_tolerance)
     if all_bad:                # no noisy number at all: the entry cannot stay ok
         _apply_verdict(entry, ("diverged", f"{spec.label!r}: {all_bad}"))
     if warnings:
@@ -335,7 +335,7 @@ _COSTS = ("cost_total", "cost_state", "cost_control", "cost_terminal")
 
 
 def _verdict(entry: dict, det: Rollouts, problem: Problem, main_problem: Problem, y_target,
-             label: str, warnings: list) -> None:
+             label: str, warnings: list, tolerance: float = UNREACHED_RTOL) -> None:
     """The checks every entry passes, whatever its solver said (docs/outputs.md, "status"):
     a diverged or non-finite deterministic rollout (states, controls, outputs, costs; by
     :data:`~hocp.simulate.BLOWUP`), R(x) not positive definite along it (a negative control
@@ -356,7 +356,7 @@ def _verdict(entry: dict, det: Rollouts, problem: Problem, main_problem: Problem
         if bad:
             verdict = ("non_finite", f"{label!r}: {', '.join(bad)} not finite")
     if verdict is None:
-        verdict = _unreached(entry, det, main_problem, y_target, label)
+        verdict = _unreached(entry, det, main_problem, y_target, label, tolerance)
     if verdict is None:
         verdict = _limits_exceeded(det, problem, label)
     if entry["cost_total"] is not None and np.isfinite(entry["cost_total"]) and entry["cost_total"] < 0:
@@ -407,16 +407,16 @@ def _indefinite_R(det: Rollouts, problem: Problem, label: str):
 
 #: ``unreached``: an output ends farther from its target than this share of the task's scale
 #: (the largest distance of any output from its target along the deterministic rollout, the
-#: start included) ...
-UNREACHED_RTOL = 0.05
+#: start included; a spec's ``task.tolerance``, by default :data:`hocp.status.UNREACHED_RTOL`) ...
 #: ... and than this absolute floor (relative to 1 + |target|): an output that never moves off
 #: its target is reached
 UNREACHED_ATOL = 1e-6
 
 
-def _unreached(entry: dict, det: Rollouts, main_problem: Problem, y_target, label: str):
+def _unreached(entry: dict, det: Rollouts, main_problem: Problem, y_target, label: str,
+               rtol: float = UNREACHED_RTOL):
     """Outputs that miss their target at the end, judged on the final error whatever the start:
-    |y_i(T) - y*_i| > UNREACHED_RTOL S (and > UNREACHED_ATOL (1 + |y*_i|)), S = max_{t, j}
+    |y_i(T) - y*_i| > rtol S (and > UNREACHED_ATOL (1 + |y*_i|)), S = max_{t, j}
     |y_j(t) - y*_j| along the deterministic rollout: the task's scale (the reach, or how far the
     motion went), so that an output that starts on its target and is driven off it counts and
     one that stays near it while another moves does not."""
@@ -431,14 +431,14 @@ def _unreached(entry: dict, det: Rollouts, main_problem: Problem, y_target, labe
         return None
     dev = np.where(has, np.abs(Y - np.where(has, yt, 0.0)), 0.0)
     scale, eN = float(dev.max()), dev[-1]
-    bad = has & (eN > UNREACHED_RTOL * scale) & (eN > UNREACHED_ATOL * (1.0 + np.abs(np.where(has, yt, 0.0))))
+    bad = has & (eN > rtol * scale) & (eN > UNREACHED_ATOL * (1.0 + np.abs(np.where(has, yt, 0.0))))
     if not bad.any():
         return None
     names = main_problem.task.outputs
     which = ", ".join(f"{names[i]}: final error {eN[i]:.4g} (target {yt[i]:.4g})" for i in np.nonzero(bad)[0])
     moved = (eN < 0.999 * dev[0]) | (dev[0] <= UNREACHED_ATOL * (1.0 + np.abs(np.where(has, yt, 0.0))))
     hint = ("it did not move toward its target: can the controls reach the output?" if not moved[bad].all()
-            else f"more than {UNREACHED_RTOL:.0%} of the task's scale ({scale:.4g}, the largest error along "
+            else f"more than {rtol:.0%} of the task's scale ({scale:.4g}, the largest error along "
                  "the rollout) is left at the end")
     return ("unreached", f"{label!r}: the output misses its target ({which}); {hint}")
 

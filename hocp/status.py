@@ -8,7 +8,7 @@ hocp.runner). docs/cli.md lists what each means.
 """
 from __future__ import annotations
 
-__all__ = ["OK_STATUSES", "CHECK_STATUSES", "FAILED_STATUSES", "SEVERITY", "worst",
+__all__ = ["OK_STATUSES", "CHECK_STATUSES", "FAILED_STATUSES", "SEVERITY", "UNREACHED_RTOL", "worst",
            "EXIT_OK", "EXIT_INTERNAL", "EXIT_SPEC", "EXIT_SOLVER", "EXIT_INTERRUPTED", "INTERRUPTED"]
 
 #: statuses of a usable solve (``OptimalResult.success``; best-of selections keep them)
@@ -21,6 +21,11 @@ FAILED_STATUSES = ("infeasible", "max-iterations", "error", "diverged", "non_fin
 #: every status from best to worst (the mean entry over targets keeps the worst)
 SEVERITY = ("optimal", "optimal_inaccurate", "inaccurate", "max-iterations", "infeasible", "limits_exceeded",
             "unreached", "indefinite_cost", "non_finite", "diverged", "error")
+
+
+#: ``unreached``: by default an output may end this share of the task's scale from its target
+#: (a spec's ``task.tolerance``; hocp.runner's check)
+UNREACHED_RTOL = 0.05
 
 
 def worst(statuses) -> str:

@@ -17,7 +17,7 @@ targets:                          # 0.2 m from the start hand position (0.577, 0
   - {tx: 0.377, ty: 0.0, tz: 0.404}
 task:
   h: {px: ee_x, py: ee_y, pz: ee_z, vx: ee_vx, vy: ee_vy, vz: ee_vz}   # 6 outputs, 14 states: 4 redundant joints
-  target: [tx, ty, tz, 0, 0, 0]
+  target: [tx, ty, tz, null, null, null]   # the velocities are outputs (fed back) the cost leaves free at the end
   model: point_mass               # v = hand acceleration (eq. 51)
   lowlevel: {form: qp, predictive: never}   # the bounded QP (eq. 7) with the URDF's torque limits and (state_bounds:
                                   # auto, the default) its joint ranges and velocity limits as one-step-ahead rows

@@ -14,6 +14,8 @@ targets:                          # 15 cm from the start hand position (-0.0212,
 task:
   h: {px: hand_x, py: hand_y, vx: hand_vx, vy: hand_vy}
   target: [tx, ty, null, null]   # eq. 60 asks for the position only: the velocities have no target
+  tolerance: 0.1                  # the unreached check: with r = 1e-3 the optimum of eq. 60 itself ends 9 mm
+                                  # (6% of the 15 cm reach) from the 180 deg target; 10% (15 mm) is a reach
   model: {implicit: {G: [[0, 0], [0, 0], [1, 0], [0, 1]]}}   # eq. 37, v = hand acceleration (as fig6_arm_reaching)
   lowlevel: {form: qp}            # bounded QP (eq. 7) on the velocity rows (the implied p' = pd rows are left
                                   # out, eq. 52), with the recruitment potential (eq. 12) of activation plants

@@ -21,6 +21,7 @@ import hocp
 from hocp.cli import main
 from hocp.runner import FAILED_STATUSES, run_study
 from hocp.simulate import BLOWUP, simulate
+from hocp.errors import SpecError
 from hocp.spec.loader import build_study
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -517,6 +518,27 @@ def test_a_reach_that_stops_halfway_is_unreached_and_an_accurate_one_is_not():
     assert "of the task's scale" in half["optimal"]["message"]
     full = run(spec(controllers=[{"type": "optimal", "label": "optimal"}])).summary["controllers"]
     assert full["optimal"]["status"] == "optimal" and full["optimal"]["final_error"] < 0.05
+
+
+def test_the_unreached_tolerance_is_the_specs_share_of_the_task_scale():
+    """task.tolerance (default 0.05): the halfway reach is unreached under the default and any
+    share below its own (final error / task scale), reached at any share above it; a
+    controller's own task may not set it (it is the study's)."""
+    doc = spec(cost_R=50.0, controllers=[{"type": "optimal", "label": "optimal"}])
+    e = run(doc).summary["controllers"]["optimal"]
+    assert e["status"] == "unreached" and "5% of the task's scale" in e["message"]
+    share = e["final_error"] / abs(BASE["parameters"]["target"] - BASE["x0"][0])   # the reach, from rest
+    assert 0.05 < share < 1
+    for tol, status in ((0.98 * share, "unreached"), (1.02 * share, "optimal"), (1.0, "optimal")):
+        d = copy.deepcopy(doc)
+        d["task"]["tolerance"] = tol
+        got = run(d).summary["controllers"]["optimal"]
+        assert got["status"] == status, (tol, share, got["message"])
+        assert got["cost_total"] == e["cost_total"]                   # a verdict, not a design change
+    bad = copy.deepcopy(doc)
+    bad["controllers"] = [{"type": "hierarchical", "label": "h", "task": {**doc["task"], "tolerance": 0.5}}]
+    with pytest.raises(SpecError, match="tolerance"):
+        build_study(bad, None)
 
 
 TWO_LINK = """<?xml version="1.0"?>

@@ -24,6 +24,7 @@ from .sections import _build_cost, _build_model, _build_plant, _build_task, _vec
 from .options import (CLARABEL_OPTIONS, IPOPT_OPTIONS, check_bounds, check_matrix, check_solver_options, check_vector,
                       number_or_inf)
 from .safeyaml import brief, parse_yaml, read_yaml_file
+from ..status import UNREACHED_RTOL
 from .validate import (MAX_CONTROLLERS, MAX_DT, MAX_ROLLOUTS, MAX_SIGMA, MAX_SIM_STEPS, MAX_STEPS, MAX_TARGETS,
                        MAX_TRAJECTORY_VALUES, _keys, _need, _number, _number_map, check_document, check_text)
 
@@ -84,6 +85,9 @@ class Study:
     outputs: dict
     analysis: dict
     y_target: list[np.ndarray | None] = field(default_factory=list)
+    #: ``task.tolerance``: the share of the task's scale an output may miss its target by at the
+    #: end before its entry is ``unreached``
+    y_tolerance: float = UNREACHED_RTOL
     paper_study: tuple[str, dict] | None = None     # (study type, validated options)
 
 
@@ -525,6 +529,7 @@ def build_study(doc: dict, base_dir: str | Path | None = None, *, models_dir: st
     plant = (build_file_plant(doc["plant"], params, base_dir, models_dir) if is_file_plant(doc["plant"])
              else _build_plant(doc["plant"], params))
     task, target = _build_task(_need(doc["task"], dict, "task", "task"), plant)
+    tolerance = _tolerance(doc["task"].get("tolerance", UNREACHED_RTOL))
     model_spec = doc["task"].get("model")
     lowlevel = _lowlevel(doc["task"].get("lowlevel"))
     cost = _build_cost(doc.get("cost"), task)
@@ -570,7 +575,16 @@ def build_study(doc: dict, base_dir: str | Path | None = None, *, models_dir: st
                  controllers=controllers, noise=noise,
                  outputs=_flags(doc.get("outputs"), "outputs", {"figures": True, "trajectories": True}),
                  analysis=_flags(doc.get("analysis"), "analysis", {"ucm": False}),
-                 y_target=y_targets)
+                 y_target=y_targets, y_tolerance=tolerance)
+
+
+def _tolerance(v) -> float:
+    """``task.tolerance``: a number in (0, 1], the share of the task's scale (the largest error
+    of any output along the rollout) an output may miss its target by at the end."""
+    f = _number(v, "task.tolerance")
+    if not 0 < f <= 1:
+        raise SpecError("task.tolerance", f"expected a share of the task's scale in (0, 1], found {brief(v)}")
+    return float(f)
 
 
 def _check_work(doc: dict, plant: Plant, task: Task, steps: int, controllers: list, noise: dict) -> None:
@@ -668,6 +682,9 @@ def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task
     own = o.get("task")
     if own is not None:
         _need(own, dict, f"{c.path}.task", "task")
+        if "tolerance" in own:
+            raise SpecError(f"{c.path}.task.tolerance", "the unreached check's tolerance is the study's: "
+                            "set it once, in the top-level task")
         vtask, _ = _build_task(own, plant, f"{c.path}.task")
         try:
             vcost = _build_cost(doc.get("cost"), vtask)

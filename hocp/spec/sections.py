@@ -90,7 +90,7 @@ def _x_names(plant: Plant) -> dict[str, ca.SX]:
 
 
 def _build_task(d: dict, plant: Plant, path: str = "task") -> tuple[Task, list | None]:
-    _keys(d, {"h", "outputs", "model", "lowlevel", "g", "target"}, path, {"h"})
+    _keys(d, {"h", "outputs", "model", "lowlevel", "g", "target", "tolerance"}, path, {"h"})
     names = _x_names(plant)
     h = d["h"]
     S = plant.sym

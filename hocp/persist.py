@@ -181,9 +181,9 @@ def load_controller(path, problem):
         except TypeError as exc:
             raise SpecError(str(path), f"the saved low-level settings do not fit this hocp: {exc}") from None
         policy = AffinePolicy(v_bar=a["policy/v_bar"], K=a["policy/K"], y_bar=a["policy/y_bar"])
-        if policy.K.shape[1:] != (model.n_v, problem.task.n_y):
+        if policy.K.shape[1:] != (ll.n_v, problem.task.n_y):     # v and any null-space w
             raise SpecError(str(path), f"saved policy gains have shape {policy.K.shape}; this task needs "
-                            f"(N, {model.n_v}, {problem.task.n_y})")
+                            f"(N, {ll.n_v}, {problem.task.n_y})")
         return HierarchicalController(ll, policy, label=meta["label"])
     raise SpecError(str(path), f"unknown saved controller kind {meta.get('kind')!r}")
 

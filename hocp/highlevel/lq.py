@@ -83,7 +83,7 @@ def lq_start(lowlevel: LowLevelController) -> AffinePolicy | None:
         F = np.zeros((n_y, n_y))
         for i, j in lowlevel.derivation.implied_outputs(problem.x0, problem.p).items():
             F[i, j] = 1.0
-        Ha = lowlevel.evaluate(np.zeros(model.n_v), problem.x0)[5]
+        Ha = lowlevel.evaluate(np.zeros(lowlevel.n_v), problem.x0)[5]
         f0 = Ha - F @ y0
         G = np.array(model.fG(y0, problem.p)[1], float)
     try:       # HocpError: the costs are not written on the outputs (quadratic_cost_on_y)
@@ -93,7 +93,9 @@ def lq_start(lowlevel: LowLevelController) -> AffinePolicy | None:
 
 
 def _lq_policy(lowlevel: LowLevelController, F, f0, G, R_v, y0) -> AffinePolicy:
-    """The finite-horizon LQ policy on y_{k+1} = y_k + dt (F y_k + f0 + G v_k) (eq. 59)."""
+    """The finite-horizon LQ policy on y_{k+1} = y_k + dt (F y_k + f0 + G v_k) (eq. 59); on a
+    low level with null-space commands (``nullspace=True``) their entries are 0 (w = 0: the
+    minimum-effort allocation of eq. 11)."""
     problem, model = lowlevel.problem, lowlevel.model
     N, dt = problem.steps, problem.dt
     n_y = y0.size
@@ -101,7 +103,7 @@ def _lq_policy(lowlevel: LowLevelController, F, f0, G, R_v, y0) -> AffinePolicy:
     B_d = dt * G
     c_d = dt * f0
     if R_v is None:
-        X, _, W, _, _, _ = lowlevel.evaluate(np.zeros(model.n_v), problem.x0)
+        X, _, W, _, _, _ = lowlevel.evaluate(np.zeros(lowlevel.n_v), problem.x0)
         S = X @ np.linalg.solve(W, X.T)
         Gr = G[list(lowlevel.rows)]                  # the constraint's rows (implied ones left out)
         R_v = Gr.T @ np.linalg.pinv(S, rcond=1e-10, hermitian=True) @ Gr   # rows of S that vanish: eq. 52
@@ -113,4 +115,7 @@ def _lq_policy(lowlevel: LowLevelController, F, f0, G, R_v, y0) -> AffinePolicy:
         raise DimensionError(f"R_v: expected shape ({model.n_v}, {model.n_v}), got {R_v.shape}")
     Q, q, QN, qN = quadratic_cost_on_y(problem, problem.times[:-1], y0)
     sol = tvlqr(A_d, B_d, Q, dt * R_v, QN, c=c_d, q=q, qN=qN, N=N)
-    return AffinePolicy(v_bar=sol.k.copy(), K=-sol.K, y_bar=np.zeros((N, n_y)))
+    n_w = lowlevel.n_v - model.n_v
+    v_bar = np.concatenate([sol.k, np.zeros((N, n_w))], axis=1)
+    K = np.concatenate([-sol.K, np.zeros((N, n_w, n_y))], axis=1)
+    return AffinePolicy(v_bar=v_bar, K=K, y_bar=np.zeros((N, n_y)))

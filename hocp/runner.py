@@ -269,7 +269,9 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
             entry["noisy"]["predicted_cost"] = ref["predicted_cost"].get(ref["chosen"])
     else:
         all_bad = None
-    _verdict(entry, det, problem, main_problem, study.y_target[ti], spec.label, warnings, study.y_tolerance)
+    own = (spec.options.get("x_lb"), spec.options.get("x_ub")) if spec.type == "optimal" else None
+    _verdict(entry, det, problem, main_problem, study.y_target[ti], spec.label, warnings, study.y_tolerance,
+             x_bounds=own)
     if all_bad:                # no noisy number at all: the entry cannot stay ok
         _apply_verdict(entry, ("diverged", f"{spec.label!r}: {all_bad}"))
     if warnings:
@@ -335,14 +337,16 @@ _COSTS = ("cost_total", "cost_state", "cost_control", "cost_terminal")
 
 
 def _verdict(entry: dict, det: Rollouts, problem: Problem, main_problem: Problem, y_target,
-             label: str, warnings: list, tolerance: float = UNREACHED_RTOL) -> None:
+             label: str, warnings: list, tolerance: float = UNREACHED_RTOL, x_bounds=None) -> None:
     """The checks every entry passes, whatever its solver said (docs/outputs.md, "status"):
     a diverged or non-finite deterministic rollout (states, controls, outputs, costs; by
     :data:`~hocp.simulate.BLOWUP`), R(x) not positive definite along it (a negative control
     cost), an output that misses its target at the end (:func:`_unreached`), a state or
-    control beyond the plant's limits (:func:`_limits_exceeded`). The first that applies sets
-    ``status`` and prefixes ``message``; a non-finite number in the entry never keeps an
-    ok status."""
+    control beyond the plant's limits (:func:`_limits_exceeded`; an optimum's states against
+    its own ``x_bounds``, the spec's ``x_lb`` / ``x_ub``, which default to the plant's: where
+    a spec relaxes them on purpose, passing the plant's is a warning naming where). The first
+    that applies sets ``status`` and prefixes ``message``; a non-finite number in the entry
+    never keeps an ok status."""
     verdict = None
     if det.divergence:
         d = det.divergence[0]
@@ -358,7 +362,12 @@ def _verdict(entry: dict, det: Rollouts, problem: Problem, main_problem: Problem
     if verdict is None:
         verdict = _unreached(entry, det, main_problem, y_target, label, tolerance)
     if verdict is None:
-        verdict = _limits_exceeded(det, problem, label)
+        verdict = _limits_exceeded(det, problem, label, x_bounds)
+        if verdict is None and x_bounds is not None:
+            relaxed = _limits_exceeded(det, problem, label)
+            if relaxed is not None:
+                warnings.append(relaxed[1].replace("beyond the plant's limits", "beyond the plant's limits "
+                                                   "(which its own x_lb / x_ub relax)", 1))
     if entry["cost_total"] is not None and np.isfinite(entry["cost_total"]) and entry["cost_total"] < 0:
         warnings.append(f"the total cost {entry['cost_total']:.6g} is negative (q or the terminal cost take "
                         "negative values); gaps to the optimum are not meaningful ratios")
@@ -457,11 +466,18 @@ def plant_limits(plant) -> dict:
     return out
 
 
-def _limits_exceeded(det: Rollouts, problem: Problem, label: str):
+def _limits_exceeded(det: Rollouts, problem: Problem, label: str, x_bounds=None):
     """States (joint ranges, velocity limits) and commanded or applied controls (effort)
     beyond the plant's limits by more than LIMIT_RTOL of the limit along the deterministic
-    rollout: the worst of each signal named, with the step and the limit."""
+    rollout: the worst of each signal named, with the step and the limit. ``x_bounds``
+    (lb, ub), either None or a number or one per state: the states' limits instead of the
+    plant's (an unset side keeps the plant's)."""
     lim = plant_limits(problem.plant)
+    if x_bounds is not None:
+        n_x = problem.plant.n_x
+        base = lim.get("x", (np.full(n_x, -np.inf), np.full(n_x, np.inf)))
+        lim["x"] = tuple(b if v is None else np.broadcast_to(np.asarray(v, float), (n_x,))
+                         for v, b in zip(x_bounds, base))
     found = []
     for kind, arrs, names in (("x", (det.x[0],), det.state_names), ("u", (det.u[0], det.u_applied[0]), det.control_names)):
         if kind not in lim:

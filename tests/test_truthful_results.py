@@ -562,7 +562,8 @@ def test_a_controller_beyond_the_urdf_velocity_limits_is_limits_exceeded(tmp_pat
     """A fast reach (0.3 m in 0.3 s) with 1 rad/s joint velocity limits: the hierarchy whose low
     level is told to ignore them (state_bounds: none, torque bounds only) exceeds them, and the
     entry says which joint and by how much; with the default low level (the limits one step
-    ahead) and for the optimum (the URDF's limits as NLP bounds) they hold."""
+    ahead) and for the optimum (the URDF's limits as NLP bounds) they hold; an optimum given
+    wider bounds of its own passes them with a warning, not a failed status."""
     (tmp_path / "two.urdf").write_text(TWO_LINK)
     doc = {"name": "fast", "plant": {"urdf": "two.urdf", "joints": ["j1", "j2"], "frame": "hand", "gravity": [0, 0, 0]},
            "parameters": {"tx": 0.6, "ty": 0.55},
@@ -572,14 +573,21 @@ def test_a_controller_beyond_the_urdf_velocity_limits_is_limits_exceeded(tmp_pat
            "horizon": {"steps": 30, "dt": 0.01}, "x0": [0.4, 1.2, 0, 0],
            "controllers": [{"type": "hierarchical", "label": "hier", "lowlevel": {"state_bounds": "none"}},
                            {"type": "hierarchical", "label": "limited"},
-                           {"type": "optimal", "label": "optimal"}],
+                           {"type": "optimal", "label": "optimal"},
+                           {"type": "optimal", "label": "free", "x_lb": -1e6, "x_ub": 1e6}],
            "outputs": {"figures": False}}
     res = run_study(build_study(doc, tmp_path))
     e = res.summary["controllers"]
+    # an optimum whose spec relaxes the state limits on purpose (what the limits cost): judged
+    # against its own bounds, and a warning says where it passes the plant's
+    assert e["free"]["status"] == "optimal", e["free"]["message"]
+    assert np.abs(res.rollouts[0]["free"].x[0][:, 2:]).max() > 1.0 + 1e-3
+    assert any("which its own x_lb / x_ub relax" in w and "dq_j" in w for w in e["free"]["warnings"]), e["free"]
     assert e["hier"]["status"] == "limits_exceeded" and e["hier"]["failed"], e["hier"]
     assert "beyond the plant's limits: dq_j" in e["hier"]["message"] and "limit -1" in e["hier"]["message"]
     for label in ("limited", "optimal"):
         assert e[label]["status"] != "limits_exceeded", e[label]
+        assert not any("relax" in w for w in e[label].get("warnings", []))
         assert np.abs(res.rollouts[0][label].x[0][:, 2:]).max() <= 1.0 + 1e-6
 
 

@@ -1,12 +1,21 @@
 """Shared builders for tests: small plants declared through the public API."""
 from __future__ import annotations
 
+import os
+import signal
+
 import casadi as ca
 import numpy as np
 import pytest
 
 import hocp
 from hocp.plants import make_plant
+
+# pytest-xdist's worker processes ignore SIGINT (execnet), and an ignored signal stays ignored in
+# every process they start: the interrupt tests would then test a shell no user has. A worker
+# takes Python's default, as a pytest run in a terminal has it (its children start with SIG_DFL).
+if os.environ.get("PYTEST_XDIST_WORKER") and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def point_mass_problem(target=1.0, steps=100, dt=0.01, R=0.01, w=100.0):

@@ -47,8 +47,7 @@ import numpy as np
 from .active_set import (_EPS, _TOL, INFEASIBLE_MISS, PENALTY_WEIGHT, ActiveSetResult, QPScaling,
                          _check, _chol_apply_sx, _chol_factor_sx, _chol_solve_sx, _masked_np)
 
-__all__ = ["LIMIT_PENALTY_WEIGHT", "scaled_rows", "qp_solve_rows", "masked_rows_sx", "qp_solve_rows_sx",
-           "row_violation"]
+__all__ = ["LIMIT_PENALTY_WEIGHT", "scaled_rows", "qp_solve_rows", "masked_rows_sx", "qp_solve_rows_sx"]
 
 #: the weight of the squared row violations in the mode -1 fallback, relative to the scaled
 #: problem: 100 x the task's PENALTY_WEIGHT, so the limits come before the task
@@ -74,13 +73,7 @@ def scaled_rows(E, l, h):
     return E * re[:, None], l * re, h * re, re
 
 
-def row_violation(Es, ls, hs, u) -> float:
-    """The largest violation of l <= E u <= h (scaled rows), 0 when inside."""
-    Eu = Es @ u
-    return float(max(0.0, np.max(ls - Eu, initial=0.0), np.max(Eu - hs, initial=0.0)))
-
-
-def _regs(mode: int, m: int, kappa, act):
+def _regs(mode: int, m: int, act):
     """The dual block's regularisation (numpy): X rows _EPS (mode 1) or 1 / (2 PENALTY_WEIGHT)
     (their penalty, modes 0 and -1); active limit rows _EPS_ROW (hard) or
     1 / (2 LIMIT_PENALTY_WEIGHT) (mode -1: the penalty of the violated rows)."""
@@ -89,7 +82,7 @@ def _regs(mode: int, m: int, kappa, act):
     return np.concatenate([np.full(m, xr), rr])
 
 
-def _masked_rows_np(H, h, Xs, cs, Es, ls, hs, lb, ub, lo, up, rlo, rup, mode: int, kappa=None):
+def _masked_rows_np(H, h, Xs, cs, Es, ls, hs, lb, ub, lo, up, rlo, rup, mode: int):
     """u, nu (of X), g and rho for one active set (numpy): one KKT solve with the equality
     block [X; E_active] (module doc: a penalty is an equality row whose dual block is
     1 / (2 weight), so every mode solves with H = W, well conditioned)."""
@@ -99,7 +92,7 @@ def _masked_rows_np(H, h, Xs, cs, Es, ls, hs, lb, ub, lo, up, rlo, rup, mode: in
     m = Xs.shape[0]
     Eall = np.vstack([Xs, Es[act]])
     eall = np.concatenate([cs, t[act]])
-    reg = _regs(mode, m, kappa, act)
+    reg = _regs(mode, m, act)
     hard = np.r_[np.full(m, mode == 1), np.full(int(act.sum()), mode >= 0)]
     shift = np.zeros_like(eall)
     if not (~(lo | up)).any():       # every control at a bound: E u - reg nu = e alone, as in SX
@@ -188,7 +181,7 @@ def qp_solve_rows(scaled, rows_scaled, lb, ub, lo=None, up=None, rlo=None, rup=N
     kappa = (Es * Es / Hd).sum(axis=1)
     hard = mode >= 0
     for it in range(1, max_iter + 1):
-        u, nu, g, rho = _masked_rows_np(Ws, ds, Xs, cs, Es, ls, hs, lb, ub, lo, up, rlo, rup, mode, kappa)
+        u, nu, g, rho = _masked_rows_np(Ws, ds, Xs, cs, Es, ls, hs, lb, ub, lo, up, rlo, rup, mode)
         lo_n, up_n, rlo_n, rup_n = _one_change_np(u, g, rho, Hd, kappa, Es, ls, hs, lb, ub, lo, up, rlo, rup)
         if (np.array_equal(lo_n, lo) and np.array_equal(up_n, up) and np.array_equal(rlo_n, rlo)
                 and np.array_equal(rup_n, rup)):
@@ -228,7 +221,6 @@ def masked_rows_sx(X, c, W, d, lb, ub, lo, up, mode, rows, rlo, rup):
     m = X.shape[0]
     act = rlo + rup
     t = rlo * ls + rup * hs
-    kappa = ca.mtimes(Es * Es, 1 / ca.diag(H))
     Eall = ca.vertcat(Xs, ca.mtimes(ca.diag(act), Es))
     eall = ca.vertcat(cs, act * t)
     reg = ca.vertcat((xh * _EPS + (1 - xh) * (0.5 / PENALTY_WEIGHT)) * ca.DM.ones(m, 1),

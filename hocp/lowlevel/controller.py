@@ -45,7 +45,7 @@ from ..derive import Derivation, activation_states, numeric_rank
 from ..errors import DimensionError, SolverError
 from ..model import Cost, Problem
 from .active_rows import LIMIT_PENALTY_WEIGHT, qp_solve_rows, scaled_rows
-from .active_set import PENALTY_WEIGHT, ActiveSetResult, _scaled_np, bound_duals, qp_solve
+from .active_set import PENALTY_WEIGHT, ActiveSetResult, _problem_data, _scaled_np, bound_duals, qp_solve
 from .limits import StateLimits, resolve_state_bounds, state_limits
 from .solvers import (_RANK_RTOL, _ClarabelQP, _chol_rank_ok, _explicit, penalty_solve,
                       potential_solve)
@@ -326,7 +326,7 @@ class LowLevelController:
                 duals = bound_duals(X, W, d, r.u, r.nu, r.lo, r.up, self.lb, self.ub)
                 return r.u, r.lo, r.up, "optimal", None, duals, 1
             status = "inaccurate"
-        H, h = Ws + 2 * PENALTY_WEIGHT * Xs.T @ Xs, ds - 2 * PENALTY_WEIGHT * Xs.T @ cs
+        H, h = _problem_data(Xs, cs, Ws, ds, 0, PENALTY_WEIGHT, np)[:2]      # eq. 15
         u0, z0, st0 = self._qp_fallback.solve(np.zeros((0, len(d))), np.zeros(0), H, h)
         lo, up = (self._qp_fallback.active_guess(u0, z0) if np.isfinite(u0).all()
                   else (np.zeros(len(d), bool),) * 2)
@@ -398,7 +398,7 @@ class LowLevelController:
             if r is None:
                 status = "inaccurate"
         if r is None:
-            H, hv = Ws + 2 * PENALTY_WEIGHT * Xs.T @ Xs, ds - 2 * PENALTY_WEIGHT * Xs.T @ cs
+            H, hv = _problem_data(Xs, cs, Ws, ds, 0, PENALTY_WEIGHT, np)[:2]
             u0, z0, st0 = self._qp_fallback.solve(np.zeros((0, len(d))), np.zeros(0), H, hv, (Es, ls, hs))
             if st0 in ("optimal", "inaccurate") and np.isfinite(u0).all():
                 r = self._polish(scaled, rsc, self._qp_fallback, u0, z0, 0)

@@ -37,6 +37,8 @@ where the side is infinite), evaluated beside the low level's terms at every ste
 """
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 
 import casadi as ca
@@ -74,9 +76,6 @@ class StateLimits:
         """E, l, h as numpy arrays, with -inf / +inf on the sides without a bound."""
         E, lo, hi = (np.array(v, float) for v in self.function(x, p))
         return E, np.where(self.fin_lo, lo.ravel(), -np.inf), np.where(self.fin_hi, hi.ravel(), np.inf)
-
-    def describe(self, names) -> list[str]:
-        return [f"{'/'.join(names[i] for i in r)} ({k})" for r, k in zip(self.rows, self.kinds)]
 
 
 def resolve_state_bounds(plant, state_bounds) -> tuple[np.ndarray, np.ndarray] | None:
@@ -188,8 +187,8 @@ def state_limits(plant, dt: float, bounds, x_ref, p) -> StateLimits | None:
         lows = [lo for _, lo, _ in parts if lo is not None]
         highs = [hi for _, _, hi in parts if hi is not None]
         E.append(B[k, :])
-        L.append(_fold(ca.fmax, lows))
-        U.append(_fold(ca.fmin, highs))
+        L.append(functools.reduce(ca.fmax, lows) if lows else ca.SX(0))
+        U.append(functools.reduce(ca.fmin, highs) if highs else ca.SX(0))
         rows.append(tuple(sorted(s for s, _, _ in parts)))
         own, other = any(s == k for s, _, _ in parts), any(s != k for s, _, _ in parts)
         kinds.append("one- and two-step" if own and other else "one-step" if own else "two-step")
@@ -208,12 +207,3 @@ def state_limits(plant, dt: float, bounds, x_ref, p) -> StateLimits | None:
     return StateLimits(x_lb=np.asarray(lb, float), x_ub=np.asarray(ub, float), rows=tuple(rows),
                        kinds=tuple(kinds), fin_lo=np.array(fin_lo), fin_hi=np.array(fin_hi), function=fn,
                        skipped=tuple(skipped), dt=float(dt))
-
-
-def _fold(op, terms):
-    if not terms:
-        return ca.SX(0)
-    out = terms[0]
-    for t in terms[1:]:
-        out = op(out, t)
-    return out

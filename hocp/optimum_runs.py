@@ -19,7 +19,7 @@ import numpy as np
 from .errors import SpecError
 from .model import Problem
 from .optimal.nlp import OK_STATUSES, OptimalControl
-from .optimal.search import DEFAULT_STARTS, HOPS, RANDOM_STARTS, GlobalOptimum, StartRecord, search_optimum
+from .optimal.search import DEFAULT_STARTS, HOPS, RANDOM_STARTS, GlobalOptimum, StartRecord, lower, search_optimum
 from .spec.loader import ControllerSpec, Study
 
 __all__ = ["optimal_control", "optimum_starts", "search_target", "cross_targets", "SEARCH_STREAM", "CROSS_ROUNDS"]
@@ -96,7 +96,7 @@ def cross_targets(spec: ControllerSpec, problems: list[Problem], optima: list) -
                                   float(time.perf_counter() - t0), r.message)
                 best = optima[i]
                 better = (r.status in OK_STATUSES and np.isfinite(r.cost.total)
-                          and r.cost.total < best.result.cost.total * (1 - 1e-8))
+                          and lower(r.cost.total, best.result.cost.total, 1e-8))
                 optima[i] = dataclasses.replace(best, result=r if better else best.result,
                                                 start=rec.name if better else best.start,
                                                 starts=best.starts + (rec,),

@@ -327,3 +327,14 @@ def test_the_automatic_model_cancels_what_the_low_level_can():
     arm = fig6._problem(setup, "y_p_pd", setup["targets"][0])
     mi = hocp.HighLevelModel.automatic(arm.task, arm.dt, arm.x0, arm.p)
     assert mi.implicit and mi.n_v == 2 and "implicit" in mi.name
+
+
+def test_an_improvement_is_judged_the_same_way_for_negative_costs():
+    """hocp.optimal.search.lower: a cost counts as lower than the best only when it is below it
+    by the tolerance of the best's magnitude, whatever its sign (``best (1 - rtol)`` let a
+    slightly worse solve replace a negative optimum)."""
+    from hocp.optimal.search import lower
+    assert lower(-1.1, -1.0, 1e-9) and lower(0.9, 1.0, 1e-9)
+    assert not lower(-1.0 + 5e-10, -1.0, 1e-9)          # worse: was an "improvement" under best (1 - rtol)
+    assert (-1.0 + 5e-10) < -1.0 * (1 - 1e-9)            # the old rule's mistake, for the record
+    assert not lower(-1.0 - 5e-10, -1.0, 1e-9) and not lower(1.0 - 5e-10, 1.0, 1e-9)   # within the tolerance

@@ -220,8 +220,9 @@ def search_optimum(ocp: OptimalControl, starts: dict | None = None, *,
     ok = {n: r for n, r in sols.items() if r.status in OK_STATUSES and np.isfinite(r.cost.total)}
     pool = ok or {n: r for n, r in sols.items() if np.isfinite(r.cost.total)} or sols
     low = min((r.cost.total for r in pool.values() if np.isfinite(r.cost.total)), default=np.inf)
-    # the first start (in the order tried) at the lowest cost, to round-off: the same optimum
-    # found again by a later start does not rename the winner
+    # the first start (in the order tried) at the lowest cost, to round-off (SAME_RTOL, far
+    # inside the 1e-6 below which hocp calls a controller cheaper than the optimum): the same
+    # optimum found again by a later start does not rename the winner
     name = next((n for n, r in pool.items() if np.isfinite(low) and r.cost.total <= low + SAME_RTOL * abs(low)),
                 next(iter(pool)))
     best = pool[name]
@@ -241,11 +242,17 @@ PROBES = 2
 SAME_RTOL = 1e-8
 
 
+def lower(c: float, ref: float, rtol: float) -> bool:
+    """Whether cost ``c`` is below ``ref`` by more than ``rtol`` of its magnitude (a tolerance
+    that widens the gap for negative costs too, unlike ``c < ref (1 - rtol)``)."""
+    return c < ref - rtol * abs(ref)
+
+
 def _multimodal(sols: dict) -> bool:
     """Whether the starts so far reached more than one local optimum (else the globalisation
     is skipped: every start led to the same solution)."""
     costs = sorted(r.cost.total for r in sols.values() if r.status in OK_STATUSES and np.isfinite(r.cost.total))
-    return len(costs) >= 2 and costs[-1] > costs[0] * (1 + DISTINCT_RTOL) + 1e-300
+    return len(costs) >= 2 and costs[-1] > costs[0] + DISTINCT_RTOL * abs(costs[0]) + 1e-300
 
 
 def _best_ok(sols: dict) -> OptimalResult | None:
@@ -298,7 +305,7 @@ def _globalise(ocp, sols, records, u_rest, random: int, hops: int, patience: int
             continue
         sols[f"hop_{i}"] = r = ocp.solve(start)
         records.append(_record(f"hop_{i}", r))
-        if r.status in OK_STATUSES and r.cost.total < best.cost.total * (1 - 1e-9):
+        if r.status in OK_STATUSES and lower(r.cost.total, best.cost.total, 1e-9):
             best, misses = r, 0
         else:
             misses += 1

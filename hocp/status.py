@@ -16,8 +16,7 @@ OK_STATUSES = ("optimal", "inaccurate", "optimal_inaccurate")
 #: the verdicts of the checks every entry passes after its solve (they mark it failed)
 CHECK_STATUSES = ("diverged", "non_finite", "indefinite_cost", "unreached", "limits_exceeded")
 #: statuses that mark a run failed (exit code 3): a solver's failure or a check's verdict
-FAILED_STATUSES = ("infeasible", "max-iterations", "error", "diverged", "non_finite",
-                   "indefinite_cost", "unreached", "limits_exceeded")
+FAILED_STATUSES = ("infeasible", "max-iterations", "error") + CHECK_STATUSES
 #: every status from best to worst (the mean entry over targets keeps the worst)
 SEVERITY = ("optimal", "optimal_inaccurate", "inaccurate", "max-iterations", "infeasible", "limits_exceeded",
             "unreached", "indefinite_cost", "non_finite", "diverged", "error")

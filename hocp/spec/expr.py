@@ -176,6 +176,4 @@ def parse_expr(value, names: Mapping[str, ca.SX], path: str) -> ca.SX:
         out = _Translator(names, path).visit(tree.body)
     except RecursionError:
         raise SpecError(path, "expression too deeply nested") from None
-    if out.is_constant() and not math.isfinite(float(ca.evalf(out))):
-        raise SpecError(path, f"expression {value[:200]!r} evaluates to a non-finite number")
-    return out
+    return out      # every constant part was checked where it folded (_Translator.visit)

@@ -19,7 +19,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-__all__ = ["StudyType", "StudyOutput", "STUDIES", "register_study", "call_run", "executor_or_serial"]
+__all__ = ["StudyType", "StudyOutput", "STUDIES", "register_study", "call_run", "executor_or_serial", "MAX_WEIGHT"]
+
+#: the largest control-cost weight a paper study accepts (R, r, w): far above any study's
+#: (1e-5 to 1e-4), below where the weighted control cost swamps every other term to round-off
+MAX_WEIGHT = 1e3
 
 
 @dataclass

@@ -102,7 +102,7 @@ import time
 import numpy as np
 
 from .. import _interrupt
-from .weights import MAX_WEIGHT
+from . import MAX_WEIGHT
 from ..errors import SolverError, SpecError
 from . import StudyOutput, StudyType, register_study
 

@@ -91,7 +91,7 @@ import numpy as np
 
 from .. import _interrupt
 from ..noise import MAX_SIGMA
-from .weights import MAX_WEIGHT
+from . import MAX_WEIGHT
 from ..errors import HocpError, SpecError
 from ..optimal.nlp import OK_STATUSES
 from . import StudyOutput, StudyType, register_study

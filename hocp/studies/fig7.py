@@ -73,7 +73,7 @@ import numpy as np
 
 from .. import _interrupt
 from ..noise import MAX_SIGMA
-from .weights import MAX_WEIGHT
+from . import MAX_WEIGHT
 from ..errors import SpecError
 from . import StudyOutput, StudyType, executor_or_serial, register_study
 

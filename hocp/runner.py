@@ -659,7 +659,7 @@ def _search_unit(recipe: dict, item: tuple, progress=None):
         return None, f"{type(exc).__name__}: {exc}"
 
 
-def _searched_optima(ex, doc, ci, spec, study, done_all, progress) -> list:
+def _searched_optima(ex, doc, ci, spec, study, done_all) -> list:
     """An optimum's targets searched one unit each, then improved across targets
     (:func:`hocp.optimum_runs.cross_targets`); None where a search failed."""
     from .optimum_runs import cross_targets
@@ -677,7 +677,7 @@ def _map_targets(ex, doc, ci, spec, study, done_all, fitted, progress, save=Fals
     shipped = None if fitted is None else (model_to_data(fitted[0]), fitted[1])
     n_t = len(study.problems)
     optima = ([None] * n_t if spec.type != "optimal" or n_t < 2 or spec.options.get("starts", "auto") != "auto"
-              else _searched_optima(ex, doc, ci, spec, study, done_all, progress))
+              else _searched_optima(ex, doc, ci, spec, study, done_all))
     items = [(ci, ti, _done_for(spec, done_all, ti), shipped, save, optima[ti]) for ti in range(n_t)]
     names = [f"controller {spec.label!r}" + (f", target {ti}" if n_t > 1 else "") for ti in range(n_t)]
     return ex.map(_controller_unit, items, context=doc, names=names, progress=progress)

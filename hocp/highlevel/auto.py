@@ -76,11 +76,11 @@ def design_auto(problem, model, lowlevel_options: dict | None = None, *, label: 
     t0 = time.perf_counter()
     opts = dict(lowlevel_options or {})
     ll = LowLevelController(problem, model, **opts)
-    costs, notes, best = {}, {}, None          # best: (name, cost, controller, opt, result)
+    costs, notes, dets, best = {}, {}, {}, None   # best: (name, cost, controller, opt, result, rollout)
 
     def consider(name, ctrl, opt=None, res=None):
         nonlocal best
-        det = simulate(problem, ctrl, label=label, on_diverge="record")
+        det = dets[name] = simulate(problem, ctrl, label=label, on_diverge="record")
         c = float(det.cost_total[0]) if not det.divergence else np.inf
         costs[name] = c
         margin = TIE_RTOL * abs(best[1]) if best is not None and np.isfinite(best[1]) else 0.0
@@ -113,7 +113,6 @@ def design_auto(problem, model, lowlevel_options: dict | None = None, *, label: 
     if best is None:
         raise HocpError(f"design auto: no candidate could be designed ({'; '.join(f'{k}: {v}' for k, v in notes.items())})")
     plain_name = "trajopt" if plain is not None else best[0]
-    plain_det = best[5] if best[0] == plain_name else None
     if _redundant(ll):
         v0 = best[4].v if best[4] is not None else _commands(best[2], best[5])
         try:
@@ -126,12 +125,13 @@ def design_auto(problem, model, lowlevel_options: dict | None = None, *, label: 
         except HocpError as exc:
             notes["nullspace"] = str(exc)
     name, cost, ctrl, o, res, det = best
-    if plain_det is None:
-        plain_det = simulate(problem, opt.controller(plain, label) if plain is not None else lq_ctrl, label=label)
+    plain_det = dets[plain_name]
+    share = nullspace_share(ll, det.x[0], det.u[0])
     record = {"design": name, "candidates": costs,
               "plain": {"design": plain_name, "cost_total": costs.get(plain_name),
-                        "nullspace_share": nullspace_share(ll, plain_det.x[0], plain_det.u[0])},
-              "nullspace_share": nullspace_share(ll, det.x[0], det.u[0]),
+                        "nullspace_share": share if name == plain_name else
+                        nullspace_share(ll, plain_det.x[0], plain_det.u[0])},
+              "nullspace_share": share,
               **({"notes": notes} if notes else {})}
     if res is not None:
         ctrl.trajopt = res

@@ -176,8 +176,9 @@ def test_solver_failure_exits_3_and_writes_marked_results(tmp_path, capsys):
     s = json.loads((out / "summary.json").read_text())
     assert s["failed"] is True and s["controllers"]["optimal"]["status"] == "max-iterations"
     assert "Maximum_Iterations_Exceeded" in s["controllers"]["optimal"]["message"]
-    h = s["controllers"]["h"]                                # the others are still reported (this
-    assert h["cost_total"] is not None and h["status"] != "error"   # hierarchy misses the target: unreached)
+    h = s["controllers"]["h"]                                # the others are still reported: this
+    assert h["cost_total"] is not None and h["status"] != "error"   # hierarchy misses the target
+    assert h["status"] == "unreached" and "misses its target" in h["message"], h["message"]
 
 
 @pytest.mark.parametrize("spec", sorted(PROBLEMS.glob("*.yaml")) + sorted((ROOT / "tests" / "specs" / "good").glob("*.yaml")),

@@ -1,6 +1,7 @@
 """Shared builders for tests: small plants declared through the public API."""
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 
@@ -67,3 +68,35 @@ def nonlinear_plant(n_x=10, n_u=6, n_y=2, seed=1, bounded=False):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def enumerate_qp(X, c, W, d, lb, ub, E=None, l=None, h=None):
+    """The minimiser of 1/2 u'Wu + d'u s.t. X u = c, lb <= u <= ub and (optionally) l <= E u <= h,
+    by trying every active set of the controls and the rows (KKT solves): the independent
+    reference of the low level's QP; None when no set is feasible."""
+    if E is None:
+        E, l, h = np.zeros((0, len(d))), np.zeros(0), np.zeros(0)
+    n, n_l = len(d), len(l)
+    best = None
+    for combo in itertools.product((0, 1, 2), repeat=n + n_l):
+        cb, cr = np.array(combo[:n]), np.array(combo[n:])
+        b = np.where(cb == 1, lb, 0.0) + np.where(cb == 2, ub, 0.0)
+        f = np.nonzero(cb == 0)[0]
+        A = np.vstack([X, E[cr > 0]])
+        t = np.r_[c, np.where(cr == 1, l, h)[cr > 0]]
+        if A.shape[0] > f.size:
+            continue
+        K = np.block([[W[np.ix_(f, f)], A[:, f].T], [A[:, f], np.zeros((A.shape[0],) * 2)]])
+        try:
+            s = np.linalg.solve(K, np.concatenate([-(d + W @ b)[f], t - A @ b]))
+        except np.linalg.LinAlgError:
+            continue
+        u = b.copy()
+        u[f] = s[:f.size]
+        tol = 1e-10 * (1 + np.abs(E @ u))
+        if ((u >= lb - 1e-12).all() and (u <= ub + 1e-12).all() and (E @ u >= l - tol).all()
+                and (E @ u <= h + tol).all() and np.abs(X @ u - c).max() <= 1e-9 * (1 + np.abs(c).max())):
+            J = 0.5 * u @ W @ u + d @ u
+            if best is None or J < best[0]:
+                best = (J, u)
+    return None if best is None else best[1]

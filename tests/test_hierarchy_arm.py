@@ -4,7 +4,6 @@ the implied rows of y = [p; pd], the compiled backward pass and C code generatio
 
 Independent references: an enumeration of every active set of the 6-control QP (exact KKT
 solves), the QP's KKT conditions, the numpy backward pass, the CasADi VM."""
-import itertools
 
 import casadi as ca
 import numpy as np
@@ -18,6 +17,8 @@ from hocp.lowlevel import kkt_residuals
 from hocp.lowlevel.active_set import qp_solve
 from hocp.optimal import OptimalControl
 from hocp.studies import STUDIES, fig6
+
+from conftest import enumerate_qp
 
 SMALL = {"n_targets": 2, "dt": 0.02, "rollouts": 8}
 
@@ -33,30 +34,6 @@ def arm():
         lls[key] = hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(pr.task, fig6._G(key, o)),
                                            form="qp", predictive="always")
     return o, setup, lls
-
-
-def _enumerate(X, c, W, d, lb, ub):
-    """The QP's minimiser by trying every active set (3^6 KKT solves): independent of any
-    QP algorithm."""
-    n, best = len(d), None
-    for combo in itertools.product((0, 1, 2), repeat=n):
-        lo, up = np.array([k == 1 for k in combo]), np.array([k == 2 for k in combo])
-        b = np.where(lo, lb, 0.0) + np.where(up, ub, 0.0)
-        f = np.nonzero(~(lo | up))[0]
-        if X.shape[0] > f.size:
-            continue
-        K = np.block([[W[np.ix_(f, f)], X[:, f].T], [X[:, f], np.zeros((X.shape[0],) * 2)]])
-        try:
-            s = np.linalg.solve(K, np.concatenate([-(d + W @ b)[f], c - X @ b]))
-        except np.linalg.LinAlgError:
-            continue
-        u = b.copy()
-        u[f] = s[:f.size]
-        if (u >= lb - 1e-12).all() and (u <= ub + 1e-12).all() and np.abs(X @ u - c).max() <= 1e-9 * (1 + np.abs(c).max()):
-            J = 0.5 * u @ W @ u + d @ u
-            if best is None or J < best[0]:
-                best = (J, u)
-    return None if best is None else best[1]
 
 
 def _arm_points(ll, n=40, seed=0):
@@ -80,7 +57,7 @@ def test_every_arm_qp_is_exact_against_an_enumeration_of_active_sets(arm):
         for x, v in _arm_points(ll):
             X, c, W, d, _, _ = ll.evaluate(v, x)
             s = ll.solve(X, c, W, d)
-            ref = _enumerate(X, c, W, d, ll.lb, ll.ub)
+            ref = enumerate_qp(X, c, W, d, ll.lb, ll.ub)
             if ref is None:          # infeasible: the documented eq. 15 fallback
                 assert s.fallback is not None and s.form == "penalty"
                 continue
@@ -106,7 +83,7 @@ def test_active_set_method_from_the_right_set_is_one_solve():
         W = np.diag(10 ** rng.uniform(-6, -4, 6))
         d = -W @ rng.uniform(0, 0.3, 6)
         c = X @ rng.uniform(-0.3, 1.2, 6)
-        ref = _enumerate(X, c, W, d, lb, ub)
+        ref = enumerate_qp(X, c, W, d, lb, ub)
         if ref is None:
             continue
         r = qp_solve(X, c, W, d, lb, ub, ref <= 1e-12, ref >= 1 - 1e-12)

@@ -4,7 +4,6 @@ conditions (house style 9), an enumeration of every active set and Clarabel, the
 CasADi SX active-set solves against each other, the sensitivities against finite
 differences, the compiled closed loop against the stepwise one, and a 7-joint URDF arm that
 exceeds its velocity limits without the rows and keeps them with them."""
-import itertools
 
 import casadi as ca
 import numpy as np
@@ -19,7 +18,7 @@ from hocp.lowlevel.active_set import PENALTY_WEIGHT, _scaled_np, bound_duals
 from hocp.lowlevel.limits import state_limits
 from hocp.lowlevel.sensitivity import LowLevelSensitivity
 from hocp.lowlevel.solvers import _ClarabelQP
-from conftest import nonlinear_plant
+from conftest import enumerate_qp, nonlinear_plant
 
 TIGHT_QP = {"tol_gap_abs": 1e-13, "tol_gap_rel": 1e-13, "tol_feas": 1e-13, "tol_ktratio": 1e-10}
 ARM7 = "problems/arm7_reach.yaml"
@@ -182,34 +181,6 @@ def test_qp_with_limit_rows_numpy_sx_and_clarabel_agree(rng):
     assert done[1] >= 90 and done[0] >= 10 and done["sx"] >= 0.9 * done[1] and done["rows_active"] >= 0.8 * done[1]
 
 
-def _enumerate_rows(X, c, W, d, lb, ub, E, l, h):
-    """The minimiser by trying every active set of the controls and the rows (KKT solves)."""
-    n, n_l = len(d), len(l)
-    best = None
-    for combo in itertools.product((0, 1, 2), repeat=n + n_l):
-        cb, cr = np.array(combo[:n]), np.array(combo[n:])
-        b = np.where(cb == 1, lb, 0.0) + np.where(cb == 2, ub, 0.0)
-        f = np.nonzero(cb == 0)[0]
-        A = np.vstack([X, E[cr > 0]])
-        t = np.r_[c, np.where(cr == 1, l, h)[cr > 0]]
-        if A.shape[0] > f.size:
-            continue
-        K = np.block([[W[np.ix_(f, f)], A[:, f].T], [A[:, f], np.zeros((A.shape[0],) * 2)]])
-        try:
-            s = np.linalg.solve(K, np.concatenate([-(d + W @ b)[f], t - A @ b]))
-        except np.linalg.LinAlgError:
-            continue
-        u = b.copy()
-        u[f] = s[:f.size]
-        tol = 1e-10 * (1 + np.abs(E @ u))
-        if ((u >= lb - 1e-12).all() and (u <= ub + 1e-12).all() and (E @ u >= l - tol).all()
-                and (E @ u <= h + tol).all() and np.abs(X @ u - c).max() <= 1e-9 * (1 + np.abs(c).max())):
-            J = 0.5 * u @ W @ u + d @ u
-            if best is None or J < best[0]:
-                best = (J, u)
-    return None if best is None else best[1]
-
-
 def test_qp_with_limit_rows_equals_an_enumeration_of_active_sets(rng):
     """Small QPs (4 controls, 1 task row, 3 limit rows: 3^7 active sets): the controller's
     solve (Clarabel, then the exact active-set solve) is the enumerated minimiser to 1e-9."""
@@ -217,7 +188,7 @@ def test_qp_with_limit_rows_equals_an_enumeration_of_active_sets(rng):
     for _ in range(25):
         X, c, W, d, E, l, h = _random_qp(rng, n=4, m=1, n_l=3)
         lb, ub = -np.ones(4), np.ones(4)
-        ref = _enumerate_rows(X, c, W, d, lb, ub, E, l, h)
+        ref = enumerate_qp(X, c, W, d, lb, ub, E, l, h)
         r = qp_solve_rows(_scaled_np(X, c, W, d), scaled_rows(E, l, h), lb, ub, mode=1)
         if ref is None:
             assert not r.converged

@@ -133,7 +133,7 @@ class NoiseAwareILQG:
         k_ff, K, c_all = np.zeros((N, n_u)), np.zeros((N, n_u, n_x)), np.zeros((N, n_u))
         K_full = np.zeros((N, n_u, n_x))
         d1 = d2 = 0.0
-        md = self.noise.moments(u_bar).mean if self.second_order else None
+        md = mom.mean if self.second_order else None      # the moments at u_bar, from _linearise
         for t in range(N - 1, -1, -1):
             _interrupt.check()
             A, B = lq.A[t], lq.B[t]

@@ -40,6 +40,7 @@ from .._codegen import compiled_function
 from .._fast import FastFunction
 from ..errors import DimensionError
 from ..lowlevel import LowLevelController
+from ..lowlevel.active_rows import qp_solve_rows_sx
 from ..lowlevel.active_set import qp_solve_sx
 from ..lowlevel.sensitivity import sensitivity_expressions
 from ..simulate import first_bad
@@ -223,7 +224,7 @@ class AugmentedPlant:
         v = vb + alpha * kf + ca.mtimes(K, x - xb)
         X, c, W, d = ll.terms(x, v, p)[:4]
         if ll.form == "qp":
-            u, lo, up, mode, ok = qp_solve_sx(X, c, W, d, ll.lb, ll.ub, lo0, up0, rows=_limit_rows(ll, x, p))
+            u, lo, up, mode, ok = _qp_sx(X, c, W, d, ll, lo0, up0, _limit_rows(ll, x, p))
         else:
             zero = ca.SX.zeros(n_u, 1)
             u, _ = sensitivity_expressions(ll, x, v, p, zero, zero, ca.SX(1))
@@ -252,7 +253,7 @@ class AugmentedPlant:
         X, c, W, d = ll.terms(x, v, p)[:4]
         zero = ca.SX.zeros(n_u, 1)
         if ll.form == "qp":
-            u, lo, up, _, ok = qp_solve_sx(X, c, W, d, ll.lb, ll.ub, lo0, up0, rows=_limit_rows(ll, x, p))
+            u, lo, up, _, ok = _qp_sx(X, c, W, d, ll, lo0, up0, _limit_rows(ll, x, p))
         else:
             u, _ = sensitivity_expressions(ll, x, v, p, zero, zero, ca.SX(1))
             lo, up, ok = zero, zero, ca.SX(1)
@@ -477,6 +478,14 @@ def _limit_rows(ll: LowLevelController, x, p):
         return None
     E, lo, hi = ll.limits.expressions(x, p)
     return E, lo, hi, ca.DM(ll.limits.fin_lo.astype(float)), ca.DM(ll.limits.fin_hi.astype(float))
+
+
+def _qp_sx(X, c, W, d, ll: LowLevelController, lo0, up0, rows):
+    """The low level's compiled QP solve (u, lo, up, mode, ok): with its state-limit rows
+    (:func:`hocp.lowlevel.active_rows.qp_solve_rows_sx`) or without them."""
+    if rows is None:
+        return qp_solve_sx(X, c, W, d, ll.lb, ll.ub, lo0, up0)
+    return qp_solve_rows_sx(X, c, W, d, ll.lb, ll.ub, lo0, up0, rows)
 
 
 def _flags(st) -> tuple[np.ndarray, np.ndarray]:

@@ -281,17 +281,13 @@ def _pdas_sx(X, c, W, d, lbv, ubv, fin_lb, fin_ub, lo, up, mode: int, iterations
     return u, lo, up, ok
 
 
-def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERATIONS, rows=None):
+def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERATIONS):
     """The compiled solve: active-set steps on eq. 7 from the warm start (lo0, up0), then, if
     they do not converge to a checked solution, from no active bound (a warm start from a
     quite different step can cycle where a cold one settles in 2-3 steps), then the eq. 15
     fallback. Returns (u, lo, up, mode, ok) as SX; ``ok`` 0 means nothing checked out (the
-    caller falls back to the stepwise reference). ``rows`` (E, l, h, fin_l, fin_h): limit
-    rows l <= E u <= h, solved by :func:`.active_rows.qp_solve_rows_sx` (lo0, up0, lo, up
-    then hold the controls' flags followed by the rows')."""
-    if rows is not None:
-        from .active_rows import qp_solve_rows_sx
-        return qp_solve_rows_sx(X, c, W, d, lb, ub, lo0, up0, rows)
+    caller falls back to the stepwise reference). With limit rows l <= E u <= h the solve is
+    :func:`.active_rows.qp_solve_rows_sx`."""
     n = W.shape[0]
     fin_lb = ca.DM([1.0 if np.isfinite(v) else 0.0 for v in np.asarray(lb, float).ravel()])
     fin_ub = ca.DM([1.0 if np.isfinite(v) else 0.0 for v in np.asarray(ub, float).ravel()])

@@ -1,4 +1,7 @@
-"""High-level dynamics models y' = f(y) + G(y) v (eq. 6) and high-level policies.
+"""The interface between the two levels (Figure 1): the high level's model of the task
+dynamics y' = f(y) + G(y) v (eq. 6) that the low level realises, and the high level's affine
+policy v = v_bar - K (y - y_bar). Both levels build on it: the low level reads the model's G
+(what v means), the high level designs on it; it sits below both.
 
 Models: ``integrator`` (y = p: f = 0, G = I), ``point_mass`` (y = [p; pd]: eq. 51),
 ``prescribed`` (user-given f, G) and ``implicit`` (eq. 37: f is not modelled, the high level
@@ -11,8 +14,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..errors import DimensionError
-from ..model import Task, _as_sx, _check_free, _check_shape
+from .errors import DimensionError
+from .model import Task, _as_sx, _check_free, _check_shape
 
 __all__ = ["HighLevelModel", "AffinePolicy"]
 
@@ -77,7 +80,7 @@ class HighLevelModel:
         (+0.0%) with the first and stalls at 170x with the implicit model (gravity uncancelled);
         on the six-muscle bioMod arm the implicit model is better (+8% against +20%).
         ``name`` says which model and outputs."""
-        from ..derive import Derivation, numeric_rank
+        from .derive import Derivation, numeric_rank
         x_ref = np.asarray(x_ref, float)
         d = Derivation(task, dt, x_ref=x_ref, p_ref=p)
         implied = d.implied_outputs(x_ref, p)

@@ -48,7 +48,7 @@ def model_to_data(model) -> dict:
 
 def model_from_data(data: dict, task):
     """Rebuild a HighLevelModel on ``task`` from :func:`model_to_data`'s output."""
-    from .highlevel import HighLevelModel
+    from .interface import HighLevelModel
     n_y, n_p = task.y.numel(), task.plant.sym.p.numel()
     if (data["n_y"], data["n_p"]) != (n_y, n_p):
         raise SpecError("model", f"the saved high-level model takes n_y = {data['n_y']} outputs and "
@@ -90,7 +90,7 @@ def _json_info(info: dict) -> tuple[dict, dict]:
 def controller_payload(ctrl, problem=None) -> tuple[dict, dict]:
     """(metadata, arrays) of a controller: its saved form, as data (what a worker sends back)."""
     from .controllers import HierarchicalController, StateFeedback
-    from .highlevel import AffinePolicy
+    from .interface import AffinePolicy
     meta = {"format": FORMAT, "version": VERSION, "label": ctrl.label, **_version()}
     if problem is not None:
         meta.update(_structure(problem))
@@ -162,7 +162,7 @@ def _read(path) -> tuple[dict, dict]:
 def load_controller(path, problem):
     """The controller saved at ``path``, ready to run on ``problem`` (no redesign)."""
     from .controllers import HierarchicalController, StateFeedback
-    from .highlevel import AffinePolicy
+    from .interface import AffinePolicy
     from .lowlevel import LowLevelController
     meta, a = _read(path)
     _check_structure(meta, problem, path)

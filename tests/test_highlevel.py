@@ -732,7 +732,7 @@ def test_runner_chooses_hierarchy_gains_that_do_not_diverge_under_noise(tmp_path
     import yaml
     from hocp.runner import TRAINING_ROLLOUTS, run_study
     from hocp.spec import load_study
-    from hocp.highlevel.models import AffinePolicy
+    from hocp.interface import AffinePolicy
     spec = yaml.safe_load((ROOT / "problems" / "planar_arm_reach.yaml").read_text())
     spec["targets"] = spec["targets"][:1]
     spec["controllers"] = spec["controllers"][:1]

@@ -37,7 +37,7 @@ from .. import _interrupt
 from ..errors import DimensionError, HocpError
 from ..model import Problem, _check_free
 from ..simulate import Rollouts
-from .models import HighLevelModel
+from ..interface import HighLevelModel
 
 __all__ = ["FitReport", "FitHistory", "fit_highlevel", "fit_rollouts", "iterate_fit",
            "passive_compatibility", "variance_explained"]

@@ -11,7 +11,7 @@ from ..errors import DimensionError, HocpError
 from ..lowlevel import LowLevelController
 from ..lqr import tvlqr
 from ..model import Problem
-from .models import AffinePolicy
+from ..interface import AffinePolicy
 
 __all__ = ["design_reduced_lq", "quadratic_cost_on_y", "lq_start"]
 

@@ -30,7 +30,7 @@ from ..errors import DimensionError, HocpError
 from ..noise import ControlNoise
 from .augmented import AugmentedPlant, Trajectory
 from .ilqr import ALPHAS, backward_pass
-from .models import AffinePolicy
+from ..interface import AffinePolicy
 
 __all__ = ["NoisyDesign", "NoiseAwareHighLevel"]
 

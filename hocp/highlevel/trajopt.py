@@ -87,7 +87,7 @@ from ..simulate import first_bad, describe_state
 from .augmented import AugmentedPlant, Trajectory
 from .ilqr import ALPHAS, backward_pass
 from .lq import lq_start
-from .models import AffinePolicy
+from ..interface import AffinePolicy
 
 #: training rollouts of :meth:`HighLevelTrajOpt.tuned_policy`, and its candidate gains
 TRAINING_ROLLOUTS, GAIN_CANDIDATES = 20, ("trajopt", "lq", "none")

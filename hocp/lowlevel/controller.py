@@ -51,7 +51,7 @@ from .solvers import (_RANK_RTOL, _ClarabelQP, _chol_rank_ok, _explicit, penalty
                       potential_solve)
 
 if TYPE_CHECKING:
-    from ..highlevel.models import HighLevelModel
+    from ..interface import HighLevelModel
 
 __all__ = ["LowLevelController", "LowLevelStep", "FORMS"]
 

@@ -5,7 +5,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import DimensionError, SpecError
-from ..highlevel import HighLevelModel
+from ..interface import HighLevelModel
 from ..model import Cost, Plant, Task, symbols
 from ..plants import PLANTS, make_plant
 from .expr import parse_expr

@@ -204,7 +204,7 @@ def _hand(setup: dict, x: np.ndarray) -> np.ndarray:
 def _adapt(o: dict, setup: dict):
     """Trivial design, then ``iterations`` rounds of fit -> redesign -> rerun (Section 3.4)."""
     from ..highlevel.fitting import iterate_fit
-    from ..highlevel import HighLevelModel
+    from ..interface import HighLevelModel
     task, problems = setup["task"], setup["problems"]
     runs = []
 

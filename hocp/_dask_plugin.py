@@ -8,15 +8,14 @@ __all__ = ["ModelsDir"]
 
 
 class ModelsDir(WorkerPlugin):
-    """Set :func:`hocp.parallel.set_worker_models_dir` on each worker."""
+    """Call ``setter(models_dir)`` on each worker at set-up and ``setter(None)`` at teardown
+    (the setter is :func:`hocp.parallel.set_worker_models_dir`, pickled by reference)."""
 
-    def __init__(self, models_dir: str):
-        self.models_dir = models_dir
+    def __init__(self, models_dir: str, setter):
+        self.models_dir, self.setter = models_dir, setter
 
     def setup(self, worker) -> None:
-        from .parallel import set_worker_models_dir
-        set_worker_models_dir(self.models_dir)
+        self.setter(self.models_dir)
 
     def teardown(self, worker) -> None:
-        from .parallel import set_worker_models_dir
-        set_worker_models_dir(None)
+        self.setter(None)

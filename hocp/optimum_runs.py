@@ -19,13 +19,12 @@ import numpy as np
 from .errors import SpecError
 from .model import Problem
 from .optimal.nlp import OK_STATUSES, OptimalControl
-from .optimal.search import DEFAULT_STARTS, HOPS, RANDOM_STARTS, GlobalOptimum, StartRecord, lower, search_optimum
+from .optimal.search import (DEFAULT_STARTS, HOPS, RANDOM_STARTS, SEARCH_STREAM, GlobalOptimum, StartRecord, lower,
+                             search_optimum)
 from .spec.loader import ControllerSpec, Study
 
-__all__ = ["optimal_control", "optimum_starts", "search_target", "cross_targets", "SEARCH_STREAM", "CROSS_ROUNDS"]
+__all__ = ["optimal_control", "optimum_starts", "search_target", "cross_targets", "CROSS_ROUNDS"]
 
-#: the seed stream of the optimum's globalisation (random starts and basin hops)
-SEARCH_STREAM = 6007
 #: rounds of the pass across targets
 CROSS_ROUNDS = 3
 _CACHE: dict = {}

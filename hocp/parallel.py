@@ -9,7 +9,7 @@ bar from inside the unit (in process only; ``None`` on a Dask worker, where the 
 advances by the unit's ``weight`` when it finishes).
 
 Workers receive data, never CasADi objects: a unit rebuilds what it needs from the spec
-(:func:`cached_study`, :func:`cached`), once per worker process. Every unit runs even when
+(:func:`hocp.spec.cached_study`, :func:`cached`), once per worker process. Every unit runs even when
 another fails; failures are then raised together, each named (``controller 'optimal',
 target 3: SolverError: ...``), as :class:`UnitError` (or :class:`~hocp.errors.SpecError`
 when the first failure was one).
@@ -24,7 +24,6 @@ when the first failure was one).
 """
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import time
@@ -38,7 +37,7 @@ from . import _interrupt
 from .errors import HocpError, SpecError
 
 __all__ = ["Executor", "SerialExecutor", "DaskExecutor", "UnitError", "open_executor", "cached",
-           "cached_study", "set_worker_models_dir", "spec_key", "INSTALL_HINT"]
+           "set_worker_models_dir", "worker_models_dir", "spec_key", "INSTALL_HINT", "remember"]
 
 INSTALL_HINT = 'pip install "hocp[dask]"'
 #: objects a worker keeps built (studies, setups), least recently used dropped first
@@ -82,24 +81,19 @@ def remember(key: str, obj: Any) -> None:
 
 
 #: the ``--models-dir`` opt-in of this worker process (set on Dask workers by
-#: :class:`hocp._dask_plugin.ModelsDir`; None elsewhere): :func:`cached_study`'s default
+#: :class:`hocp._dask_plugin.ModelsDir`; None elsewhere): :func:`hocp.spec.cached_study`'s default
 _WORKER_MODELS_DIR: str | None = None
 
 
 def set_worker_models_dir(models_dir: str | None) -> None:
-    """Set this process's default ``models_dir`` of :func:`cached_study` (a Dask worker's)."""
+    """Set this process's default ``models_dir`` of :func:`hocp.spec.cached_study` (a Dask worker's)."""
     global _WORKER_MODELS_DIR
     _WORKER_MODELS_DIR = models_dir
 
 
-def cached_study(doc: dict, base_dir: str | None = None, models_dir: str | None = None):
-    """The :class:`~hocp.spec.Study` of a spec document, built once per process (``base_dir``:
-    where its model files are resolved, the spec file's directory; ``models_dir``: the
-    user's opt-in directory for model files outside it, default this worker's)."""
-    from .spec.loader import build_study
-    models_dir = _WORKER_MODELS_DIR if models_dir is None else models_dir
-    key = [doc, base_dir] if models_dir is None else [doc, base_dir, models_dir]
-    return cached("study:" + spec_key(key), lambda: build_study(copy.deepcopy(doc), base_dir, models_dir=models_dir))
+def worker_models_dir() -> str | None:
+    """This process's ``--models-dir`` opt-in (a Dask worker's; None elsewhere)."""
+    return _WORKER_MODELS_DIR
 
 
 def _failure(exc: BaseException) -> dict:
@@ -244,7 +238,7 @@ class DaskExecutor(Executor):
         the study from the spec."""
         if models_dir is not None:
             from ._dask_plugin import ModelsDir
-            self.client.register_plugin(ModelsDir(str(models_dir)), name=self._PLUGIN)
+            self.client.register_plugin(ModelsDir(str(models_dir), set_worker_models_dir), name=self._PLUGIN)
             self._plugin = True
 
     def map(self, fn, items, *, context=None, names=None, progress=None, weights=None,

@@ -602,7 +602,7 @@ def _recipe(study: Study, base_dir=None) -> dict:
 
 def _controller_unit(recipe: dict, item: tuple, progress=None):
     """One (controller, target) unit, in process or on a worker: (entry, det, noisy, saved)."""
-    from .parallel import cached_study
+    from .spec import cached_study
     from .persist import controller_payload, model_from_data
     ci, ti, done, fitted_data, save, optimum = item
     study = cached_study(recipe["doc"], recipe["base_dir"])
@@ -644,7 +644,7 @@ def _search_unit(recipe: dict, item: tuple, progress=None):
     """The searched optimum of one (optimal controller, target), in process or on a worker:
     (GlobalOptimum, None) or (None, the error's text)."""
     from .optimum_runs import search_target
-    from .parallel import cached_study
+    from .spec import cached_study
     ci, ti, done = item
     study = cached_study(recipe["doc"], recipe["base_dir"])
     spec = study.controllers[ci]

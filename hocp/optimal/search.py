@@ -54,7 +54,7 @@ from ..simulate import Rollouts
 from .nlp import OK_STATUSES, OptimalControl, OptimalResult
 
 __all__ = ["CONTINUATION", "GlobalOptimum", "StartRecord", "rest_controls", "search_optimum", "DEFAULT_STARTS",
-           "RANDOM_STARTS", "HOPS", "PATIENCE"]
+           "RANDOM_STARTS", "HOPS", "PATIENCE", "SEARCH_STREAM"]
 
 #: the control-cost weights of the continuation start, the last the problem's own
 CONTINUATION = (1000.0, 100.0, 10.0, 1.0)
@@ -62,6 +62,8 @@ CONTINUATION = (1000.0, 100.0, 10.0, 1.0)
 DEFAULT_STARTS = ("zero", "rest", "continuation")
 #: the globalisation's defaults: random starts, basin hops, hops without improvement to stop
 RANDOM_STARTS, HOPS, PATIENCE = 6, 12, 6
+#: the seed stream of the globalisation in a run (seed [noise.seed, SEARCH_STREAM, target])
+SEARCH_STREAM = 6007
 
 
 @dataclass(frozen=True)

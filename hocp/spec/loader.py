@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import DimensionError, HocpError, ModelError, SpecError
-from ..highlevel import HighLevelModel
+from ..interface import HighLevelModel
 from ..highlevel.trajopt import GAIN_CANDIDATES, TRAINING_ROLLOUTS
 from ..optimal.noise import TRAINING_ROLLOUTS as REFERENCE_ROLLOUTS
 from ..optimal.solvers import DEFAULT_SOLVER, SOLVERS
@@ -507,6 +507,17 @@ def _name_description(doc: dict, default: str) -> tuple[str, str]:
     if len(desc) > MAX_DESCRIPTION_CHARS:
         raise SpecError("description", f"longer than {MAX_DESCRIPTION_CHARS:,} characters ({len(desc):,})")
     return name, desc
+
+
+def cached_study(doc: dict, base_dir: str | None = None, models_dir: str | None = None) -> "Study":
+    """The :class:`Study` of a spec document, built once per process
+    (:func:`hocp.parallel.cached`; ``base_dir``: where its model files are resolved, the spec
+    file's directory; ``models_dir``: the user's opt-in directory for model files outside it,
+    default this worker's, :func:`hocp.parallel.worker_models_dir`)."""
+    from ..parallel import cached, spec_key, worker_models_dir
+    models_dir = worker_models_dir() if models_dir is None else models_dir
+    key = [doc, base_dir] if models_dir is None else [doc, base_dir, models_dir]
+    return cached("study:" + spec_key(key), lambda: build_study(copy.deepcopy(doc), base_dir, models_dir=models_dir))
 
 
 def build_study(doc: dict, base_dir: str | Path | None = None, *, models_dir: str | Path | None = None) -> Study:

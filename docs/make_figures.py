@@ -18,7 +18,7 @@ import matplotlib
 matplotlib.use("Agg")
 
 import hocp  # noqa: E402
-from hocp.plotting import run_figures  # noqa: E402
+from hocp.run_plots import run_figures  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 IMG = ROOT / "docs" / "img"

@@ -14,7 +14,7 @@ import types
 
 __version__ = "0.1.0"
 
-#: signals that arrived while the ``hocp`` command was starting (hocp/__main__.py)
+#: signals that arrived while the ``hocp`` command was starting (hocp/cli/entry.py)
 _EARLY: list = []
 
 
@@ -48,6 +48,7 @@ _EXPORTS = {
     "persist": ("load_controller", "load_model", "save_controller", "save_model"),
     "results": ("Run", "Trajectory", "load_run"),
     "sweep": ("run_sweep",),
+    "plotting": ("plot_rollouts",),
 }
 _WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
 
@@ -62,7 +63,7 @@ __all__ = [
     "HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
     "LowLevelSensitivity", "Sensitivity", "lowlevel_sensitivity", "from_urdf", "from_biomod",
     "load_run", "Run", "Trajectory", "load_controller", "save_controller", "load_model", "save_model",
-    "run_sweep", "open_executor", "SerialExecutor", "DaskExecutor", "UnitError",
+    "run_sweep", "open_executor", "SerialExecutor", "DaskExecutor", "UnitError", "plot_rollouts",
 ]
 
 

@@ -1,11 +1,11 @@
-"""Matplotlib figures: the results' ``.plot()`` and the figures ``hocp run`` writes.
+"""Matplotlib figures: rollouts' signals and the figures ``hocp run`` writes.
 
 Two kinds of figure:
 
-- ``Rollouts.plot()`` (:func:`plot_rollouts`) draws with pyplot, for interactive use
-  (``plt.show()`` shows it).
-- The figures of a run (:func:`run_figures`: ``comparison``, ``states``, ``ucm`` per
-  target, ``paths``; :mod:`hocp.run_plots`) and of the paper
+- :func:`plot_rollouts` (``hocp.plot_rollouts(rollouts)``) draws with pyplot, for
+  interactive use (``plt.show()`` shows it).
+- The figures of a run (:func:`hocp.run_plots.run_figures`: ``comparison``, ``states``,
+  ``ucm`` per target, ``paths``) and of the paper
   studies are built on :func:`new_figure`, a bare ``matplotlib.figure.Figure`` that pyplot
   does not track: nothing global, no second copy shown by a notebook's inline backend. Show
   one in a notebook by making it the cell's value; save it with :func:`save_figure` (PNG for
@@ -28,7 +28,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 __all__ = ["plot_rollouts", "plot_comparison", "plot_ucm", "ucm_setup", "coincidences", "failed_figure",
-           "signal_units", "axis_label", "new_figure", "save_figure", "set_scale", "run_figures",
+           "signal_units", "axis_label", "new_figure", "save_figure", "set_scale",
            "grid_axes", "grid_columns", "HocpFigure", "STYLES", "UNKNOWN_UNIT"]
 
 UNKNOWN_UNIT = "spec units"
@@ -495,11 +495,3 @@ def _manifold(ax, problem, info: dict, level: float, lo, hi, x_ref) -> None:
     cs = ax.contour(g1, g2, vals, levels=[level], colors="k", linestyles="--", linewidths=1.0)
     if cs.allsegs and any(len(s) for s in cs.allsegs[0]):
         ax.plot([], [], "k--", lw=1.0, label=f"task manifold {info['outputs'][0]} = {level:g}")
-
-
-def run_figures(study, result) -> dict:
-    """The figures of a controller study (``hocp run`` without ``study:``), by file name:
-    :func:`hocp.run_plots.iter_run_figures` (per target: ``comparison``, ``states``,
-    ``ucm``; with several targets ``comparison_target0`` ... and ``paths``)."""
-    from .run_plots import iter_run_figures
-    return dict(iter_run_figures(study, result))

@@ -25,7 +25,7 @@ import numpy as np
 
 from .plotting import (STYLES, _wrap, failed_figure, new_figure, plot_comparison, plot_ucm, signal_units)
 
-__all__ = ["iter_run_figures", "target_text", "figure_name"]
+__all__ = ["run_figures", "iter_run_figures", "target_text", "figure_name"]
 
 #: at most this many characters of the spec's description go into a title
 DESCRIPTION_CHARS = 240
@@ -44,6 +44,13 @@ def target_text(study, ti: int) -> str:
     params = study.target_params[ti] if ti < len(study.target_params) else {}
     vals = ", ".join(f"{k} = {v:.5g}" if isinstance(v, (int, float)) else f"{k} = {v}" for k, v in params.items())
     return f"target {ti} of targets 0-{n - 1}" + (f" ({vals})" if vals else "")
+
+
+def run_figures(study, result) -> dict:
+    """The figures of a controller study (``hocp run`` without ``study:``), by file name:
+    :func:`iter_run_figures` (per target: ``comparison``, ``states``, ``ucm``; with several
+    targets ``comparison_target0`` ... and ``paths``)."""
+    return dict(iter_run_figures(study, result))
 
 
 def iter_run_figures(study, result) -> Iterator[tuple[str, object]]:

@@ -123,11 +123,6 @@ class Rollouts:
             out["diverged_rollouts"] = int((~ok).sum())
         return out
 
-    def plot(self, signals=None, ax=None):
-        """Mean and +-1 sd band of named signals over time; returns the figure."""
-        from .plotting import plot_rollouts
-        return plot_rollouts(self, signals=signals, ax=ax)
-
 
 def _min_singular_ratio(matrices: list) -> float | None:
     """Smallest sigma_min / sigma_max of the low-level constraint matrices X (H B or H B~)

@@ -16,7 +16,8 @@ from matplotlib.image import AxesImage  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 import hocp  # noqa: E402
-from hocp.plotting import (coincidences, plot_comparison, plot_ucm, run_figures, save_figure,  # noqa: E402
+from hocp.run_plots import run_figures  # noqa: E402
+from hocp.plotting import (coincidences, plot_comparison, plot_ucm, save_figure,  # noqa: E402
                            set_scale, signal_units, ucm_setup)
 from hocp.plants import make_plant  # noqa: E402
 from hocp.studies import STUDIES, fig4, fig5, fig6_figures, fig7  # noqa: E402

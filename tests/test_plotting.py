@@ -15,10 +15,10 @@ def test_rollouts_plot_and_named_signals():
     np.testing.assert_array_equal(ro.signal("x1"), ro.x[:, :, 0])
     np.testing.assert_array_equal(ro.signal("u2"), ro.u[:, :, 1])
     np.testing.assert_allclose(ro.signal("s"), ro.x[:, :, 0] + ro.x[:, :, 1], atol=1e-12)
-    fig = ro.plot()
+    fig = hocp.plot_rollouts(ro)
     assert [a.get_ylabel() for a in fig.axes] == ["s (spec units)", "u1 (spec units)", "u2 (spec units)"]
     assert fig.axes[-1].get_xlabel() == "time (s)"
-    fig = ro.plot(signals=["x1"])
+    fig = hocp.plot_rollouts(ro, signals=["x1"])
     assert len(fig.axes) == 1 and len(fig.axes[0].lines) == 1
     np.testing.assert_allclose(fig.axes[0].lines[0].get_ydata(), ro.x[:, :, 0].mean(axis=0))
     res = hocp.OptimalControl(prob).solve()

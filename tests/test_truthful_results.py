@@ -321,7 +321,7 @@ def test_simulate_default_still_raises_and_record_mode_records():
 def test_figures_with_a_controller_lacking_signals_and_diverged_rollouts():
     """A controller with its own task of fewer outputs, one with diverged noisy rollouts: the
     figures are drawn (the missing signal noted), never an exception."""
-    from hocp.plotting import run_figures
+    from hocp.run_plots import run_figures
     doc = spec(task={"h": {"pos": "p", "vel": "v"}, "target": ["target", 0], "model": "point_mass"},
                cost={"terminal": "100 * (p - target)**2 + v**2", "R": 0.01},
                plant_a=["v", "if_else(p > 1.01, 1e4 * v**3, 0)"], noise={"sigma": 0.5, "rollouts": 20, "seed": 0},
@@ -339,7 +339,8 @@ def test_figures_with_a_controller_lacking_signals_and_diverged_rollouts():
 
 
 def test_a_failing_figure_becomes_a_note(tmp_path, capsys):
-    from hocp.plotting import run_figures, save_figure
+    from hocp.plotting import save_figure
+    from hocp.run_plots import run_figures
     st = build_study(copy.deepcopy(BASE), None)
     res = run_study(st)
     res.rollouts[0]["hier"] = object()           # not a Rollouts: the comparison cannot be drawn

@@ -141,7 +141,7 @@ def run(o: dict, progress=None, executor=None) -> StudyOutput:
             for m, v in st[q][s].items():
                 arrays[f"{m}/{q}_{s}"] = v
     from .fig4_figures import figure
-    return StudyOutput(study=study, arrays=arrays, figures={"fig4": figure(study)})
+    return StudyOutput(study=study, arrays=arrays, figures={"fig4": figure(study, LABELS)})
 
 
 register_study(StudyType(

@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..plotting import new_figure, set_scale
-from .fig4 import LABELS
 
 __all__ = ["figure"]
 
@@ -30,7 +29,7 @@ def _family(ax, ns) -> None:
         ax.spines[side].set_visible(False)
 
 
-def _panel(ax, study: dict, key: str, ylabel: str, title: str) -> None:
+def _panel(ax, study: dict, key: str, ylabel: str, title: str, labels: dict) -> None:
     ns = study["ns"]
     med, iqr, mean = study[f"{key}_median"], study[f"{key}_iqr"], study[f"{key}_mean"]
     values = []
@@ -40,7 +39,7 @@ def _panel(ax, study: dict, key: str, ylabel: str, title: str) -> None:
         lo, hi = (np.array([iqr[m][str(n)][j] for n in ns]) for j in (0, 1))
         mu = np.array([mean[m][str(n)] for n in ns])
         ax.fill_between(ns, lo, hi, color=c, alpha=0.13, lw=0)
-        ax.plot(ns, y, ls=ls, marker=mk, color=c, lw=1.8, ms=5, label=f"{LABELS.get(m, m)}: median, IQR band")
+        ax.plot(ns, y, ls=ls, marker=mk, color=c, lw=1.8, ms=5, label=f"{labels.get(m, m)}: median, IQR band")
         ax.plot(ns, mu, ls="none", marker=mk, mfc="none", mec=c, ms=7, mew=0.9)
         values += [y, lo, hi, mu]
     set_scale(ax, values, decades=1.0)
@@ -53,15 +52,16 @@ def _panel(ax, study: dict, key: str, ylabel: str, title: str) -> None:
     ax.grid(alpha=0.3, which="both" if ax.get_yscale() == "linear" else "major")
 
 
-def figure(study: dict):
-    """The three panels of Figure 4 from ``study`` (the summary's ``study`` dict)."""
+def figure(study: dict, labels: dict):
+    """The three panels of Figure 4 from ``study`` (the summary's ``study`` dict); ``labels``
+    the methods' legend names ({method: label})."""
     fig = new_figure((14.5, 4.9))
     axes = fig.subplots(1, 3, gridspec_kw={"width_ratios": [0.7, 1, 1]})
     _family(axes[0], study["ns"])
     _panel(axes[1], study, "energy", r"control energy $\|\tau\|^2$ (N$^2$ m$^2$)",
-           "(b) control energy")
+           "(b) control energy", labels)
     _panel(axes[2], study, "accel_error", r"acceleration error $\|\ddot p - \ddot p^*\|$ (m/s$^2$)",
-           f"(c) error under {100 * study['noise_sigma']:g}% control-multiplicative noise")
+           f"(c) error under {100 * study['noise_sigma']:g}% control-multiplicative noise", labels)
     handles, labels = axes[1].get_legend_handles_labels()
     handles.append(axes[1].plot([], [], "ko", mfc="none", ls="none")[0])
     labels.append("mean over the database (secondary: heavy-tailed)")

@@ -308,6 +308,38 @@ def write_run_extras(folder, result) -> None:
         write_payload(payload, folder / "controllers" / f"{name}.npz")
 
 
+def versions() -> dict:
+    """The versions of hocp and of the libraries that decide its numbers (summary.json ``versions``)."""
+    import casadi
+    import clarabel
+    from . import __version__
+    return {"hocp": __version__, "casadi": casadi.__version__, "clarabel": clarabel.__version__,
+            "numpy": np.__version__}
+
+
+def write_run(folder, study, result) -> None:
+    """A run directory's files into ``folder`` (the temporary directory :mod:`hocp.outdir`
+    moves into place whole): summary.json, results.csv and saved controllers
+    (:func:`write_run_extras`), trajectories.npz and the figures (PNG and PDF, the study's and
+    :func:`hocp.run_plots.iter_run_figures`), as the study's ``outputs`` ask."""
+    from . import _interrupt
+    folder = Path(folder)
+    with open(folder / "summary.json", "w", encoding="utf-8") as fh:
+        json.dump(result.summary, fh, indent=2, allow_nan=False)
+    write_run_extras(folder, result)
+    if study.outputs["trajectories"]:
+        np.savez_compressed(folder / "trajectories.npz", **result.arrays)
+    if study.outputs["figures"]:
+        import itertools
+        import matplotlib.pyplot as plt
+        from .plotting import save_figure
+        from .run_plots import iter_run_figures
+        for name, fig in itertools.chain(result.figures.items(), iter_run_figures(study, result)):
+            _interrupt.check()
+            save_figure(fig, folder / name)     # NAME.png and NAME.pdf, one figure at a time
+            plt.close(fig)
+
+
 def load_run(path) -> Run:
     """Read a directory written by ``hocp run`` (summary.json, trajectories.npz)."""
     p = Path(path)

@@ -1,4 +1,4 @@
-"""``hocp sweep``: a spec run over the Cartesian product of ``--grid`` values.
+"""A spec run over the Cartesian product of ``--grid`` values (``hocp sweep``: :mod:`hocp.cli.sweep`).
 
     hocp sweep SPEC --out DIR --grid key.path=v1,v2,... [--grid ...] [--set ...]
                [--workers N | --scheduler ADDRESS] [--models-dir DIR] [--resume] [--force] [--quiet]
@@ -19,7 +19,6 @@ point's spec) and runs the others; a point that fails is reported and left unfin
 """
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import os
@@ -33,21 +32,7 @@ from pathlib import Path
 from . import _interrupt
 from .errors import INTERRUPTED, SpecError
 
-__all__ = ["parse_grid", "sweep_points", "run_sweep", "sweep_command", "add_sweep_parser"]
-
-
-def add_sweep_parser(sub) -> argparse.ArgumentParser:
-    p = sub.add_parser("sweep", help="run a spec over a grid of --grid values; DIR/sweep.csv")
-    p.add_argument("spec")
-    p.add_argument("--out", required=True, help="sweep directory: one run directory per point, sweep.csv")
-    p.add_argument("--grid", action="append", default=[], metavar="KEY.PATH=V1,V2,...",
-                   help="values of one spec field (YAML, as --set); repeat for a Cartesian product")
-    p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
-                   help="override a spec field for every point; repeatable")
-    p.add_argument("--resume", action="store_true", help="keep finished points, run the others")
-    p.add_argument("--force", action="store_true", help="delete an existing sweep directory first")
-    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
-    return p
+__all__ = ["parse_grid", "sweep_points", "run_sweep", "after_interrupt"]
 
 
 def _split_values(text: str) -> list[str]:
@@ -100,7 +85,7 @@ def sweep_points(base: dict, sets: list[str], grid, base_dir: str | None = None,
                  models_dir: str | None = None) -> list[dict]:
     """Every point: name, swept values (parsed), and its spec (validated by building it;
     ``models_dir``: the ``--models-dir`` opt-in for its model files)."""
-    from .parallel import cached_study
+    from .spec import cached_study
     from .spec.loader import _yaml, apply_overrides
     points = []
     for i, combo in enumerate(itertools.product(*[vals for _, vals in grid])):
@@ -121,7 +106,7 @@ def _point_unit(_context, point: dict, progress=None) -> dict:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .parallel import cached_study
+    from .spec import cached_study
     from .runner import run_study
     t0 = time.perf_counter()
     try:
@@ -154,18 +139,18 @@ def _finished(folder: Path, point: dict) -> bool:
 def _write_point(root: Path, point: dict, out: dict) -> None:
     """The point's run directory, written whole or not at all (:mod:`hocp.outdir`); a
     point directory of an earlier sweep is replaced."""
-    from .cli_run import _versions, _write_outputs
+    from .results import versions, write_run
     from .outdir import OutputDir
-    from .parallel import cached_study
+    from .spec import cached_study
     result = out["result"]
     study = cached_study(point["spec"], point["base_dir"], point.get("models_dir"))
-    result.summary.update({"versions": _versions(), "seed": study.noise["seed"], "spec": point["spec"],
+    result.summary.update({"versions": versions(), "seed": study.noise["seed"], "spec": point["spec"],
                            "spec_dir": point["base_dir"]})
     if point.get("models_dir") is not None:
         result.summary["models_dir"] = point["models_dir"]
 
     def fill(tmp: Path) -> None:
-        _write_outputs(tmp, study, result)
+        write_run(tmp, study, result)
         for name, data in out["files"].items():
             (tmp / name).write_bytes(data)
         (tmp / "point.json").write_text(json.dumps({"values": point["values"], "run_seconds": out["seconds"]},
@@ -280,7 +265,7 @@ def _failed(folder: Path) -> bool:
         return False
 
 
-def _after_interrupt(state: dict) -> str:
+def after_interrupt(state: dict) -> str:
     """Tidy the sweep root after an interrupt; the (true) message of what is left."""
     root, written = state.get("root"), state.get("written", [])
     if root is None:
@@ -295,36 +280,3 @@ def _after_interrupt(state: dict) -> str:
     kept = [p.name for p in root.iterdir() if (p / "point.json").is_file()] if root.is_dir() else []
     return (f"interrupted; {len(written)} point(s) finished in this run, {len(kept)} complete point(s) "
             f"in {root} (no partial point written; --resume runs the others)")
-
-
-def sweep_command(args) -> int:
-    """The ``hocp sweep`` handler (exit 0, 2 bad input, 3 some point failed, 130 interrupted)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    from .parallel import open_executor
-    from .progress import terminal_progress
-    from .spec.loader import load_spec
-    state: dict = {}
-    sweep_dir(args.out, resume=args.resume, force=args.force, spec=args.spec)   # exit 2 at once
-    points = sweep_points(load_spec(args.spec), list(args.set), parse_grid(args.grid),
-                          str(Path(args.spec).resolve().parent), args.models_dir)
-    bar = terminal_progress("sweep", None, "point", quiet=args.quiet)
-    try:
-        with open_executor(args.workers, args.scheduler) as ex:
-            res = run_sweep(args.spec, args.out, args.grid, sets=args.set, executor=ex, resume=args.resume,
-                            force=args.force, progress=bar, state=state, points=points, models_dir=args.models_dir)
-        _interrupt.check()
-    except BaseException as exc:
-        if _interrupt.is_interrupt(exc):
-            args.interrupt_note = _after_interrupt(state)
-        raise
-    finally:
-        bar.close()
-    if not args.quiet:
-        print(f"sweep: {res['points']} point(s): {res['ran']} run, {res['kept']} kept, "
-              f"{len(res['failed'])} failed; {Path(args.out) / 'sweep.csv'}")
-    for name, msg in res["failed"].items():
-        print(f"hocp: sweep point {name} failed: {msg}", file=sys.stderr)
-    for name in res["solver_failed"]:
-        print(f"hocp: sweep point {name}: a solver failed; results written marked failed", file=sys.stderr)
-    return 3 if res["failed"] or res["solver_failed"] else 0

@@ -122,7 +122,7 @@ def test_show_prints_plain_aligned_numbers(capsys):
 
 def test_plain_turns_numpy_and_casadi_values_into_python_numbers():
     import casadi as ca
-    from hocp.cli_show import format_number, plain, show_json
+    from hocp.cli.show import format_number, plain, show_json
     v = {"dm": ca.DM([[1, 2], [3, -0.0]]), "f": np.float64(2.5), "b": np.bool_(True), "i": np.int64(3),
          "a": np.array([1.0, np.nan, np.inf]), (1, 2): ("x", None)}
     assert plain(v, finite_only=True) == {"dm": [[1.0, 2.0], [3.0, 0.0]], "f": 2.5, "b": True, "i": 3,
@@ -214,7 +214,7 @@ def test_fitted_model_and_trajopt_from_yaml(tmp_path, capsys):
     assert c["implicit_ilqg"]["cost_total"] == pytest.approx(c["implicit"]["cost_total"], rel=1e-12)
     assert c["implicit_ilqg"]["noisy"]["cost_total"] != c["implicit"]["noisy"]["cost_total"]
     # the path folds the elbow through q2 = pi: the implicit hierarchies' X nears singular
-    from hocp.cli_run import _print_table
+    from hocp.cli.run import print_table as _print_table
     assert c["implicit"]["lowlevel"]["min_singular_ratio"] < 1e-2 < c["trivial"]["lowlevel"]["min_singular_ratio"]
     capsys.readouterr()
     _print_table(json.loads((out / "summary.json").read_text()))

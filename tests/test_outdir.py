@@ -24,14 +24,14 @@ SLOW = ["--quiet"]
 def no_computing_after_a_refusal(request, monkeypatch):
     """In the refusal tests nothing may be loaded or computed: --out is checked first."""
     if "refus" in request.node.name or "exit_2" in request.node.name:
-        import hocp.cli
+        import hocp.cli.common
         import hocp.runner
 
         def boom(*a, **k):
             raise AssertionError("computed before --out was checked")
         monkeypatch.setattr(hocp.runner, "run_study", boom)
         if "bad_out" in request.node.name or "refus" in request.node.name:
-            monkeypatch.setattr(hocp.cli, "load", boom)
+            monkeypatch.setattr(hocp.cli.common, "load", boom)
 
 
 def cli(args, capsys):
@@ -286,7 +286,7 @@ def test_show_prints_a_paper_studys_settings(name, capsys):
 
 
 def test_list_is_robust_to_odd_descriptions(tmp_path, monkeypatch, capsys):
-    import hocp.cli as cli_mod
+    import hocp.cli.common as cli_mod
     for stem, text in {"ok_one": "description: fine\nx: 1\n", "num": "description: 5\n", "lst": "description: [a, b]\n",
                        "mapping": "description: {a: 1}\n", "none": "x: 1\n", "broken": "description: [\n",
                        "toplist": "- 1\n- 2\n", "multi": "description: |\n  first line\n  second\n",
@@ -305,7 +305,7 @@ def test_list_is_robust_to_odd_descriptions(tmp_path, monkeypatch, capsys):
 # --- --codegen ----------------------------------------------------------------------------------
 def test_codegen_options_reach_the_solvers(monkeypatch):
     from hocp import _codegen
-    from hocp.cli_run import apply_codegen
+    from hocp.cli.run import apply_codegen
     from hocp.spec import load_study
     monkeypatch.setattr(_codegen, "compiler", lambda: "cc")
     s6 = load_study(ROOT / "problems" / "fig6_arm_reaching.yaml")

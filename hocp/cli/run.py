@@ -1,43 +1,18 @@
-"""``hocp run``: check --out, compute, write the run directory whole or not at all."""
+"""``hocp run``: check --out, compute, write the run directory whole or not at all
+(:func:`hocp.results.write_run`)."""
 from __future__ import annotations
 
 import json
 import sys
 from pathlib import Path
 
-from . import _interrupt
-from .errors import EXIT_OK, EXIT_SOLVER, EXIT_SPEC
-from .outdir import OutputDir, OutputMoved
+from .. import _interrupt
+from ..errors import EXIT_OK, EXIT_SOLVER, EXIT_SPEC, SpecError
+from ..outdir import OutputDir, OutputMoved
+from ..results import versions, write_run
+from . import common
 
-__all__ = ["_run", "_write_outputs", "_versions", "_print_table", "apply_codegen"]
-
-
-def _versions() -> dict:
-    import casadi
-    import clarabel
-    import numpy as np
-    from . import __version__
-    return {"hocp": __version__, "casadi": casadi.__version__, "clarabel": clarabel.__version__,
-            "numpy": np.__version__}
-
-
-def _write_outputs(tmp: Path, study, result) -> None:
-    import numpy as np
-    from .results import write_run_extras
-    with open(tmp / "summary.json", "w", encoding="utf-8") as fh:
-        json.dump(result.summary, fh, indent=2, allow_nan=False)
-    write_run_extras(tmp, result)          # results.csv, controllers/*.npz
-    if study.outputs["trajectories"]:
-        np.savez_compressed(tmp / "trajectories.npz", **result.arrays)
-    if study.outputs["figures"]:
-        import itertools
-        import matplotlib.pyplot as plt
-        from .plotting import save_figure
-        from .run_plots import iter_run_figures
-        for name, fig in itertools.chain(result.figures.items(), iter_run_figures(study, result)):
-            _interrupt.check()
-            save_figure(fig, tmp / name)     # NAME.png and NAME.pdf, one figure at a time
-            plt.close(fig)
+__all__ = ["run_command", "print_table", "apply_codegen"]
 
 
 def apply_codegen(study, workers) -> str:
@@ -46,14 +21,14 @@ def apply_codegen(study, workers) -> str:
     trajectory optimisers read it, also on Dask workers); a spec's ``design: trajopt``
     controllers get ``trajopt.codegen`` (in this process: Dask workers rebuild the spec,
     which cannot ask for C code, and use the VM)."""
-    from ._codegen import compiler
+    from .._codegen import compiler
     if compiler() is None:
         return "--codegen: no C compiler found (cc, gcc or $CC); using the CasADi VM"
     if study.paper_study is not None:
         typ, opts = study.paper_study
         study.paper_study = (typ, {**opts, "_codegen": True})
         return "" if typ == "fig6_arm_reaching" else f"--codegen: study {typ} has no compiled path; using the CasADi VM"
-    from .spec.loader import optimises_v
+    from ..spec.loader import optimises_v
     hits = [c for c in study.controllers if c.type == "hierarchical" and optimises_v(c.options)]
     for c in hits:
         c.options["trajopt"] = {**(c.options.get("trajopt") or {}), "codegen": True}
@@ -64,21 +39,21 @@ def apply_codegen(study, workers) -> str:
     return ""
 
 
-def _run(args) -> int:
+def run_command(args) -> int:
+    """The ``hocp run`` handler (exit 0, 2 bad spec or --out, 3 a solver or a check failed)."""
     import matplotlib
     matplotlib.use("Agg")      # figures go to files; no screen needed
-    from .cli import _err, load
-    from .parallel import open_executor
-    from .progress import run_progress
-    from .runner import run_study
+    from ..parallel import open_executor
+    from ..progress import run_progress
+    from ..runner import run_study
     spec_dir = Path(args.spec).resolve().parent
     dest = OutputDir(args.out, force=args.force, spec=args.spec, marker="summary.json", what="run")
     dest.check()                           # before the spec is even built: exit 2 at once
-    study = load(args)
+    study = common.load(args)
     if args.codegen:
         note = apply_codegen(study, args.workers)
         if note:
-            _err(note)
+            common.err(note)
     bar = run_progress(study, quiet=args.quiet)
     try:
         with open_executor(args.workers, args.scheduler, models_dir=args.models_dir) as ex:
@@ -87,27 +62,26 @@ def _run(args) -> int:
         _interrupt.check()     # an interrupt a solver swallowed still stops the run
     finally:
         bar.close()
-    result.summary.update({"versions": _versions(), "seed": study.noise["seed"],
+    result.summary.update({"versions": versions(), "seed": study.noise["seed"],
                            "spec": json.loads(json.dumps(study.spec, default=str)),
                            "spec_dir": str(spec_dir)})
     if args.models_dir is not None:
         result.summary["models_dir"] = args.models_dir     # the opt-in, for RunResult.built
     args.exit_code = EXIT_SOLVER if result.failed else EXIT_OK
     try:
-        written = dest.write(lambda tmp: _write_outputs(tmp, study, result), final=True)
+        written = dest.write(lambda tmp: write_run(tmp, study, result), final=True)
     except OutputMoved as exc:
-        _err(f"spec error: {exc}")
+        common.err(f"spec error: {exc}")
         return EXIT_SPEC
     except OSError as exc:
-        from .errors import SpecError
         raise SpecError("--out", f"cannot write {args.out}: {exc.strerror or exc}") from None
     if _interrupt.requested():
-        _err(f"an interrupt arrived while the results were moved into place; they were written "
+        common.err(f"an interrupt arrived while the results were moved into place; they were written "
              f"completely to {written}")
     if not args.quiet:
-        _print_table(result.summary)
+        print_table(result.summary)
     if result.failed:
-        _err(f"a solver failed; results written to {written} marked failed")
+        common.err(f"a solver failed; results written to {written} marked failed")
         return EXIT_SOLVER
     return EXIT_OK
 
@@ -116,8 +90,10 @@ def _run(args) -> int:
 SINGULAR_NOTE = 1e-2
 
 
-def _print_table(summary: dict) -> None:
-    from .results import PRINTED, format_rows, reference_label, summary_rows
+def print_table(summary: dict) -> None:
+    """The run's table on stdout (:func:`hocp.results.summary_rows`), with a note per
+    controller whose low level came near a task singularity."""
+    from ..results import PRINTED, format_rows, reference_label, summary_rows
     rows = summary_rows(summary)
     if not rows:
         study = summary.get("study", {})

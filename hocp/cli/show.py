@@ -12,7 +12,7 @@ import json
 import math
 from typing import Any, Mapping, Sequence
 
-__all__ = ["plain", "format_number", "show_text", "show_json", "_show"]
+__all__ = ["plain", "format_number", "show_text", "show_json", "show_command"]
 
 #: significant digits of the text output (the JSON output keeps full precision)
 DIGITS = 6
@@ -149,8 +149,8 @@ def show_json(out: Mapping) -> str:
 def _condition_35(prob) -> dict:
     """Condition 35/36 (does an exact f(y) = H a exist?) on states sampled around x0."""
     import numpy as np
-    from .errors import HocpError
-    from .highlevel.fitting import passive_compatibility
+    from ..errors import HocpError
+    from ..highlevel.fitting import passive_compatibility
     try:
         return passive_compatibility(prob, samples=50, rng=np.random.default_rng(0))
     except HocpError as exc:
@@ -158,7 +158,7 @@ def _condition_35(prob) -> dict:
 
 
 def _paper_study(args, study) -> str:
-    from .studies import STUDIES
+    from ..studies import STUDIES
     typ, opts = study.paper_study
     out = {"problem": study.name, "study_type": typ, "description": STUDIES[typ].description}
     if args.json:
@@ -166,14 +166,15 @@ def _paper_study(args, study) -> str:
     return show_text(out, width=12) + "\n    settings:\n" + show_text(opts, width=24)
 
 
-def _show(args) -> int:
+def show_command(args) -> int:
+    """The ``hocp show`` handler: derived quantities at x0, or a paper study's settings."""
     import numpy as np
-    from .cli import _print, load
-    from .derive import Derivation
-    from .errors import EXIT_OK
-    study = load(args)
+    from ..derive import Derivation
+    from ..errors import EXIT_OK
+    from . import common
+    study = common.load(args)
     if study.paper_study is not None:
-        _print(_paper_study(args, study))
+        common.say(_paper_study(args, study))
         return EXIT_OK
     prob = study.problems[0]
     der = Derivation(prob.task, prob.dt, x_ref=prob.x0, p_ref=prob.p)
@@ -190,9 +191,9 @@ def _show(args) -> int:
            "condition_35": _condition_35(prob),
            "highlevel_model": study.models[0].name, "T_squarings": der.squarings}
     if args.json:
-        _print(show_json(out))
+        common.say(show_json(out))
         return EXIT_OK
     x, u, y = ("states", list(sym.states)), ("controls", list(sym.controls)), ("outputs", list(prob.task.outputs))
     names = {"x0": (None, x), "H": (y, x), "HB": (y, u), "T": (x, x), "B_tilde": (x, u), "HB_tilde": (y, u)}
-    _print(show_text(out, names))
+    common.say(show_text(out, names))
     return EXIT_OK

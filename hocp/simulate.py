@@ -142,6 +142,88 @@ def _min_singular_ratio(matrices: list) -> float | None:
     return float(np.min(s[idx, rank_max[idx] - 1] / s[idx, 0]))
 
 
+class _Record:
+    """What the rollouts of one :func:`simulate` call fill in: the trajectories, the low
+    level's step statistics, the divergences."""
+
+    def __init__(self, rollouts: int, N: int, n_x: int, n_u: int):
+        self.X = np.zeros((rollouts, N + 1, n_x))
+        self.U = np.zeros((rollouts, N, n_u))
+        self.UA = np.zeros((rollouts, N, n_u))
+        self.statuses, self.fallbacks = Counter(), Counter()
+        self.max_residual, self.step_time = 0.0, 0.0
+        self.matrices: list = []           # X of every low-level step, for the conditioning
+        self.divergence: list[dict] = []
+        self.fb_steps = np.zeros(rollouts, int)
+
+    def step_info(self, info, r: int) -> None:
+        """One controller step's report (a LowLevelStep, or None for a plain controller)."""
+        if info is None:
+            return
+        self.statuses[info.status] += 1
+        if info.fallback:
+            self.fallbacks[info.fallback] += 1
+            self.fb_steps[r] += 1
+        self.max_residual = max(self.max_residual, info.residual)
+        self.step_time += info.time_s
+        if getattr(info, "X", None) is not None:
+            self.matrices.append(info.X)
+
+    def diagnostics(self, n_steps: int) -> dict:
+        n_run = sum(self.statuses.values())
+        return {"controller_steps": n_steps, "mean_step_time_s": (self.step_time / n_run) if n_run else None,
+                "statuses": dict(self.statuses), "fallbacks": dict(self.fallbacks),
+                "max_constraint_residual": self.max_residual if self.statuses else None,
+                "min_singular_ratio": _min_singular_ratio(self.matrices)}
+
+
+def _check_arguments(problem: Problem, sigma: float, rollouts: int, rng, eps, on_diverge: str) -> None:
+    if on_diverge not in ("raise", "record"):
+        raise ValueError(f"simulate: on_diverge must be 'raise' or 'record', got {on_diverge!r}")
+    if sigma < 0 or not np.isfinite(sigma):
+        raise DimensionError(f"sigma: must be a finite number >= 0, got {sigma}")
+    if rollouts < 1:
+        raise DimensionError(f"rollouts: must be >= 1, got {rollouts}")
+    if sigma > 0 and rng is None and eps is None:
+        raise ValueError("simulate: pass a numpy Generator (rng=np.random.default_rng(seed)) when sigma > 0")
+
+
+def _rollout(rec: _Record, r: int, problem: Problem, controller, x0, eps_r, noise: ControlNoise, F,
+             record: bool, name: str) -> None:
+    """Rollout ``r`` into ``rec``: ``controller`` from ``x0``, the plant driven by the
+    delivered control (draws ``eps_r``, None without noise); stopped at a recorded divergence."""
+    plant, n_u, p = problem.plant, problem.plant.n_u, problem.p
+    X, U, UA = rec.X, rec.U, rec.UA
+    controller.reset()
+    x = x0.copy()
+    X[r, 0] = x
+    for k in range(problem.steps):
+        _interrupt.check()
+        try:
+            u, info = controller.step(x, k)
+        except SolverError as exc:
+            if not record:
+                raise SolverError(f"simulation of {name!r}, rollout {r}, step {k} "
+                                  f"(t = {k * problem.dt:g}, max |x| = {np.abs(x).max():.3g}): {exc}") from None
+            state = describe_state(plant.sym.states, x)
+            _stop(X, U, UA, r, k, rec.divergence, problem, None, None,
+                  f"the controller failed at step {k} (t = {k * problem.dt:g}; {state}): "
+                  f"{type(exc).__name__}: {exc}")
+            return
+        u = np.asarray(u, float).reshape(n_u)
+        rec.step_info(info, r)
+        ua = noise.deliver(u, None if eps_r is None else eps_r[k])
+        x = F(x, ua, p)[0].ravel()
+        bad = _bad_signal(x, u, plant) if record else None
+        if not record and not np.isfinite(x).all():
+            raise SolverError(f"simulation of {name!r} diverged at step {k} "
+                              f"of rollout {r} (non-finite state)")
+        U[r, k], UA[r, k], X[r, k + 1] = u, ua, x
+        if bad is not None:
+            _stop(X, U, UA, r, k, rec.divergence, problem, *bad)
+            return
+
+
 def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int = 1,
              rng: np.random.Generator | None = None, clip: bool = True,
              label: str | None = None, x0=None, progress=None, on_diverge: str = "raise",
@@ -153,15 +235,8 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
     CLI passes a progress bar's ``update``). ``on_diverge``: ``"raise"`` (a SolverError) or
     ``"record"`` (the module docstring).
     """
-    if on_diverge not in ("raise", "record"):
-        raise ValueError(f"simulate: on_diverge must be 'raise' or 'record', got {on_diverge!r}")
+    _check_arguments(problem, sigma, rollouts, rng, eps, on_diverge)
     record = on_diverge == "record"
-    if sigma < 0 or not np.isfinite(sigma):
-        raise DimensionError(f"sigma: must be a finite number >= 0, got {sigma}")
-    if rollouts < 1:
-        raise DimensionError(f"rollouts: must be >= 1, got {rollouts}")
-    if sigma > 0 and rng is None and eps is None:
-        raise ValueError("simulate: pass a numpy Generator (rng=np.random.default_rng(seed)) when sigma > 0")
     plant, task = problem.plant, problem.task
     N, n_x, n_u, n_y = problem.steps, plant.n_x, plant.n_u, task.n_y
     noise = ControlNoise.for_plant(plant, sigma, clip)
@@ -171,59 +246,18 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
             raise DimensionError(f"simulate: eps must have shape {(rollouts, N, n_u)}, got {eps.shape}")
     x0 = problem.x0 if x0 is None else np.asarray(x0, float)
     p = problem.p
-    X = np.zeros((rollouts, N + 1, n_x))
-    U = np.zeros((rollouts, N, n_u))
-    UA = np.zeros((rollouts, N, n_u))
-    statuses, fallbacks = Counter(), Counter()
-    max_residual, step_time = 0.0, 0.0
-    constraint_matrices = []           # X of every low-level step, for the conditioning
+    rec = _Record(rollouts, N, n_x, n_u)
     F = FastFunction(problem.F)
     t_start = time.perf_counter()
-    divergence: list[dict] = []
-    fb_steps = np.zeros(rollouts, int)
     name = label or getattr(controller, "label", "controller")
     # a recorded divergence is reported once, in the result, not as numpy warnings on the way
     with np.errstate(over="ignore", invalid="ignore") if record else contextlib.nullcontext():
         for r in range(rollouts):
-            controller.reset()
-            x = x0.copy()
-            X[r, 0] = x
-            for k in range(N):
-                _interrupt.check()
-                try:
-                    u, info = controller.step(x, k)
-                except SolverError as exc:
-                    if not record:
-                        raise SolverError(f"simulation of {name!r}, rollout {r}, step {k} "
-                                          f"(t = {k * problem.dt:g}, max |x| = {np.abs(x).max():.3g}): {exc}") from None
-                    state = describe_state(plant.sym.states, x)
-                    _stop(X, U, UA, r, k, divergence, problem, None, None,
-                          f"the controller failed at step {k} (t = {k * problem.dt:g}; {state}): "
-                          f"{type(exc).__name__}: {exc}")
-                    break
-                u = np.asarray(u, float).reshape(n_u)
-                if info is not None:
-                    statuses[info.status] += 1
-                    if info.fallback:
-                        fallbacks[info.fallback] += 1
-                        fb_steps[r] += 1
-                    max_residual = max(max_residual, info.residual)
-                    step_time += info.time_s
-                    if getattr(info, "X", None) is not None:
-                        constraint_matrices.append(info.X)
-                ua = noise.deliver(u, eps[r, k] if sigma > 0 else None)
-                x = F(x, ua, p)[0].ravel()
-                bad = _bad_signal(x, u, plant) if record else None
-                if not record and not np.isfinite(x).all():
-                    raise SolverError(f"simulation of {name!r} diverged at step {k} "
-                                      f"of rollout {r} (non-finite state)")
-                U[r, k], UA[r, k], X[r, k + 1] = u, ua, x
-                if bad is not None:
-                    _stop(X, U, UA, r, k, divergence, problem, *bad)
-                    break
+            _rollout(rec, r, problem, controller, x0, eps[r] if sigma > 0 else None, noise, F, record, name)
             if progress is not None:
                 progress(1)
     wall = time.perf_counter() - t_start
+    X, U = rec.X, rec.U
     Y = np.array(task.h.map(rollouts * (N + 1))(X.reshape(-1, n_x).T, np.repeat(
         p.reshape(-1, 1), rollouts * (N + 1), axis=1)), float).T.reshape(rollouts, N + 1, n_y)
     costs = [problem.evaluate_cost(X[r], U[r]) for r in range(rollouts)]
@@ -232,19 +266,13 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
     ct = np.array([c.terminal for c in costs])
     if record:
         with np.errstate(all="ignore"):
-            _check_outputs_and_costs(problem, X, U, Y, (cs, cc, ct), divergence)
-    n_steps = rollouts * N
-    n_run = sum(statuses.values())
-    diag = {"controller_steps": n_steps, "mean_step_time_s": (step_time / n_run) if n_run else None,
-            "statuses": dict(statuses), "fallbacks": dict(fallbacks),
-            "max_constraint_residual": max_residual if statuses else None,
-            "min_singular_ratio": _min_singular_ratio(constraint_matrices)}
-    return Rollouts(label=label or getattr(controller, "label", "controller"), t=problem.times,
-                    x=X, u=U, u_applied=UA, y=Y, state_names=plant.sym.states,
+            _check_outputs_and_costs(problem, X, U, Y, (cs, cc, ct), rec.divergence)
+    return Rollouts(label=name, t=problem.times,
+                    x=X, u=U, u_applied=rec.UA, y=Y, state_names=plant.sym.states,
                     control_names=plant.sym.controls, output_names=task.outputs,
                     cost_state=cs, cost_control=cc, cost_terminal=ct, sigma=float(sigma),
-                    diagnostics=diag, wall_time_s=wall, divergence=tuple(divergence),
-                    fallback_steps=fb_steps)
+                    diagnostics=rec.diagnostics(rollouts * N), wall_time_s=wall, divergence=tuple(rec.divergence),
+                    fallback_steps=rec.fb_steps)
 
 
 def describe_state(names, x) -> str:

@@ -156,7 +156,8 @@ def test_reference_chooses_on_training_draws_and_reports_its_prediction():
     nz = ControlNoise.for_plant(plant, 0.8)
     eps = nz.draws(np.random.default_rng(11), 40, pr.steps)
     ctrl, rec = noise_aware_reference(pr, nz, opt, {"other": opt.u * 0.5}, training_eps=eps)
-    runs = ["ilqg_optimum", "ilqg_rest", "ilqg_other", "ilqg_so_optimum", "ilqg_so_rest", "ilqg_pe_optimum"]
+    runs = ["ilqg_optimum", "ilqg_rest", "ilqg_other", "ilqg_so_optimum", "ilqg_so_rest", "ilqg_pe_optimum",
+            "ilqg_pe_rest", "ilqg_sope_optimum", "ilqg_sope_rest"]
     assert set(rec.training_mean) == {"tvlqr"} | {f"{r}/{g}" for r in runs for g in ("clamped", "full")}
     assert rec.chosen == min(rec.training_mean, key=rec.training_mean.get)
     again = hocp.simulate(pr, ctrl, sigma=0.8, rollouts=40, eps=eps).cost_total.mean()

@@ -9,6 +9,7 @@ zeroing their gain rows.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -21,7 +22,7 @@ from ..lqr import tvlqr
 from ..model import Problem
 from .nlp import OptimalResult
 
-__all__ = ["TrajectoryLQ", "active_bounds", "optimal_feedback", "trajectory_lq"]
+__all__ = ["TrajectoryLQ", "active_bounds", "optimal_feedback", "trajectory_lq", "trajectory_lq_batch"]
 
 
 @dataclass(frozen=True)
@@ -44,9 +45,9 @@ class TrajectoryLQ:
     qN: np.ndarray = None  # (n_x,) gradient of phi
 
 
-def _stack(out, N: int, rows: int, cols: int) -> np.ndarray:
-    """casadi map output [M_0 M_1 ...] (rows, N*cols) -> (N, rows, cols)."""
-    return np.array(out, float).reshape(rows, N, cols).transpose(1, 0, 2)
+def _stack(out, N: int, rows: int, cols: int, batch: int = 1) -> np.ndarray:
+    """casadi map output [M_0 M_1 ...] (rows, batch*N*cols) -> (batch, N, rows, cols)."""
+    return np.array(out, float).reshape(rows, batch, N, cols).transpose(1, 2, 0, 3)
 
 
 @lru_cache(maxsize=32)
@@ -73,22 +74,36 @@ def trajectory_lq(problem: Problem, x: np.ndarray, u: np.ndarray, u_dynamics: np
     with ``u_dynamics`` the Jacobians of F are taken at those controls instead (the mean
     delivered control of a noisy plant, :mod:`hocp.optimal.ilqg`), the cost at u."""
     sym, N = problem.plant.sym, problem.steps
-    n_x, n_u = sym.n_x, sym.n_u
     x, u = np.asarray(x, float), np.asarray(u, float)
-    if x.shape != (N + 1, n_x) or u.shape != (N, n_u):
-        raise DimensionError(f"trajectory_lq: expected x {(N + 1, n_x)} and u {(N, n_u)}, "
+    if x.shape != (N + 1, sym.n_x) or u.shape != (N, sym.n_u):
+        raise DimensionError(f"trajectory_lq: expected x {(N + 1, sym.n_x)} and u {(N, sym.n_u)}, "
                              f"got {x.shape} and {u.shape}")
+    ud = None if u_dynamics is None else np.asarray(u_dynamics, float)[None]
+    lq = trajectory_lq_batch(problem, x[None], u[None], ud)
+    return TrajectoryLQ(**{f.name: getattr(lq, f.name)[0] for f in dataclasses.fields(TrajectoryLQ)})
+
+
+def trajectory_lq_batch(problem: Problem, x: np.ndarray, u: np.ndarray, u_dynamics: np.ndarray | None = None) -> TrajectoryLQ:
+    """:func:`trajectory_lq` of B trajectories at once, x (B, N+1, n_x), u (B, N, n_u): every
+    field with a leading batch axis (one mapped evaluation of the stage derivatives)."""
+    sym, N = problem.plant.sym, problem.steps
+    n_x, n_u, nb = sym.n_x, sym.n_u, x.shape[0]
     stage, term = _lq_functions(problem.plant, problem.task, problem.cost, problem.dt,
-                                problem.integrator, N)
-    P = np.repeat(problem.p.reshape(-1, 1), N, axis=1)
-    ud = u if u_dynamics is None else np.asarray(u_dynamics, float)
-    A, B, Q, S, R, qx, ru = stage(problem.times[:-1].reshape(1, -1), x[:-1].T, u.T, ud.T, P)
-    QN, qN = (np.array(v, float) for v in term(x[-1], problem.p))
-    sym2 = lambda M: 0.5 * (M + M.transpose(0, 2, 1))  # noqa: E731
-    return TrajectoryLQ(A=_stack(A, N, n_x, n_x), B=_stack(B, N, n_x, n_u),
-                        Q=sym2(_stack(Q, N, n_x, n_x)), S=_stack(S, N, n_u, n_x),
-                        R=sym2(_stack(R, N, n_u, n_u)), QN=0.5 * (QN + QN.T),
-                        q=np.array(qx, float).T, r=np.array(ru, float).T, qN=qN.reshape(-1))
+                                problem.integrator, N * nb)
+    P = np.repeat(problem.p.reshape(-1, 1), N * nb, axis=1)
+    ud = u if u_dynamics is None else u_dynamics
+    t = np.tile(problem.times[:-1], nb).reshape(1, -1)
+    flat = lambda a: a.reshape(nb * N, -1).T  # noqa: E731
+    A, B, Q, S, R, qx, ru = stage(t, flat(x[:, :-1]), flat(u), flat(ud), P)
+    terms = [term(x[b, -1], problem.p) for b in range(nb)]
+    QN = np.array([np.array(h, float) for h, _ in terms])
+    qN = np.array([np.array(g, float).reshape(-1) for _, g in terms])
+    sym2 = lambda M: 0.5 * (M + np.swapaxes(M, -1, -2))  # noqa: E731
+    return TrajectoryLQ(A=_stack(A, N, n_x, n_x, nb), B=_stack(B, N, n_x, n_u, nb),
+                        Q=sym2(_stack(Q, N, n_x, n_x, nb)), S=_stack(S, N, n_u, n_x, nb),
+                        R=sym2(_stack(R, N, n_u, n_u, nb)), QN=sym2(QN),
+                        q=np.array(qx, float).T.reshape(nb, N, n_x), r=np.array(ru, float).T.reshape(nb, N, n_u),
+                        qN=qN)
 
 
 def active_bounds(u: np.ndarray, lb: np.ndarray, ub: np.ndarray,

@@ -25,13 +25,22 @@ raised x10 on a failure, lowered x0.1 after a success.
 
 The result's ``expected_cost`` is the model's E[J] of the final policy: the cost of the mean
 trajectory plus 1/2 sum_k sum_i v_i(u_k) (F_u^T P_{k+1} F_u)_ii, with P the closed loop's value
-Hessians (policy evaluation: P_k = l_xx + K^T (l_uu + diag(1/2 c var''(u))) K + K^T l_ux + l_ux^T K
-+ A_cl^T P_{k+1} A_cl, A_cl = F_x + F_u M K, the noise term because the feedback spreads u and
-with it the noise's variance). With unclipped noise (m = u, v = sigma^2 u^2) every term is the
-classical iLQG's.
+Hessians (policy evaluation with k = 0: P_k = Q_xx + K^T Q_uu K + K^T Q_ux + Q_ux^T K, where Q_uu
+holds the convex part of the curvature 1/2 c v''(u) + (F_u^T V_x') m''(u) because the feedback
+spreads u, and with ``second_order`` Q_xx the PSD part of V_x' . F_xx, V_x the policy's own
+value gradient). With unclipped noise (m = u, v = sigma^2 u^2) every term is the classical
+iLQG's.
+
+With ``merit="predicted"`` the line search compares the trial policies' own E[J] (that policy
+evaluation) instead of the model cost: for each step length, largest first, the trial with
+the new gains and the one with the current gains, the better of the first pair that lowers the
+current policy's E[J] accepted; it stops after :data:`PATIENCE` accepted steps in a row that
+lower E[J] by at most ``tol`` (relative), or when no step does up to mu_max. Its result keeps the
+iteration's gains where they predict a lower E[J] than the final backward pass's.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -45,12 +54,15 @@ from .._fast import FastFunction
 from ..controllers import StateFeedback
 from ..errors import DimensionError
 from ..model import Problem
-from ..noise import ControlNoise
+from ..noise import ControlNoise, Moments
 from .boxqp import box_qp
-from .feedback import trajectory_lq
+from .feedback import TrajectoryLQ, trajectory_lq, trajectory_lq_batch
 from .meanmodel import ALPHAS, MeanModel
 
-__all__ = ["ILQGResult", "NoiseAwareILQG"]
+__all__ = ["ILQGResult", "NoiseAwareILQG", "PATIENCE"]
+
+#: the predicted merit's stop: this many accepted steps in a row that lower E[J] by at most tol
+PATIENCE = 3
 
 
 
@@ -78,19 +90,21 @@ class ILQGResult:
 
 
 def _psd(M: np.ndarray) -> np.ndarray:
-    """The positive semidefinite part of a symmetric matrix."""
-    w, V = np.linalg.eigh(0.5 * (M + M.T))
-    return (V * np.maximum(w, 0.0)) @ V.T
+    """The positive semidefinite part of a symmetric matrix (or of a stack of them)."""
+    w, V = np.linalg.eigh(0.5 * (M + np.swapaxes(M, -1, -2)))
+    return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)
 
 
 @lru_cache(maxsize=16)
-def _contracted_hessian(plant, dt: float, integrator: str) -> FastFunction:
-    """(x, w, p, lam) -> d^2 (lam . F(x, w, p)) / dx^2 (the second-order dynamics term of DDP)."""
+def _contracted_hessian(plant, dt: float, integrator: str, n_batch: int = 1) -> FastFunction:
+    """(x, w, p, lam) -> d^2 (lam . F(x, w, p)) / dx^2 (the second-order dynamics term of DDP),
+    over ``n_batch`` columns at once (the Hessians side by side)."""
     from ..model import discretize
     sym = plant.sym
     w, lam = ca.SX.sym("w", sym.n_u), ca.SX.sym("lam", sym.n_x)
     F = discretize(plant, dt, integrator)(sym.x, w, sym.p)
-    return FastFunction(ca.Function("Fxx_lam", [sym.x, w, sym.p, lam], [ca.hessian(ca.dot(lam, F), sym.x)[0]]))
+    f = ca.Function("Fxx_lam", [sym.x, w, sym.p, lam], [ca.hessian(ca.dot(lam, F), sym.x)[0]])
+    return FastFunction(f if n_batch == 1 else f.map(n_batch))
 
 
 class NoiseAwareILQG:
@@ -110,8 +124,6 @@ class NoiseAwareILQG:
         if merit not in ("model", "predicted"):
             raise ValueError(f"merit: expected 'model' or 'predicted', got {merit!r}")
         self.merit = merit
-        if self.second_order:
-            self._Fxx = _contracted_hessian(problem.plant, problem.dt, problem.integrator)
         pr = problem
         self.N, self.n_x, self.n_u = pr.steps, pr.plant.n_x, pr.plant.n_u
         self.lb, self.ub = pr.plant.u_lb, pr.plant.u_ub
@@ -133,7 +145,6 @@ class NoiseAwareILQG:
         k_ff, K, c_all = np.zeros((N, n_u)), np.zeros((N, n_u, n_x)), np.zeros((N, n_u))
         K_full = np.zeros((N, n_u, n_x))
         d1 = d2 = 0.0
-        md = mom.mean if self.second_order else None      # the moments at u_bar, from _linearise
         for t in range(N - 1, -1, -1):
             _interrupt.check()
             A, B = lq.A[t], lq.B[t]
@@ -145,7 +156,7 @@ class NoiseAwareILQG:
             Qu = lq.r[t] + mom.dmean[t] * BVx + 0.5 * c * mom.dvar[t]
             Qxx = lq.Q[t] + A.T @ VA
             if self.second_order:
-                Qxx = Qxx + _psd(self._Fxx(x[t], md[t], self.problem.p, Vx)[0])
+                Qxx = Qxx + self._second_order_terms(x[t][None], mom.mean[t][None], Vx[None])[0]
             Qux = lq.S[t] + Bm.T @ VA
             # the noise's and the mean map's curvature where they are convex (Gauss-Newton else)
             curv = np.maximum(0.5 * c * mom.d2var[t], 0.0) + np.maximum(BVx * mom.d2mean[t], 0.0)
@@ -174,21 +185,52 @@ class NoiseAwareILQG:
         return k_ff, K, c_all, (d1, d2), K_full
 
     def expected_cost(self, x: np.ndarray, u: np.ndarray, K: np.ndarray, lq=None, mom=None) -> float:
-        """The model's E[J] of the policy (x, u, K) (module docstring: policy evaluation)."""
+        """The model's E[J] of the policy (x, u, K) (module docstring: policy evaluation);
+        ``lq``, ``mom``: its linearisation when the caller has it."""
+        if lq is not None:
+            lq = TrajectoryLQ(**{f.name: getattr(lq, f.name)[None] for f in dataclasses.fields(TrajectoryLQ)})
+            mom = Moments(**{f.name: getattr(mom, f.name)[None] for f in dataclasses.fields(Moments)})
+        return float(self.expected_costs(x[None], u[None], K[None], lq, mom)[0])
+
+    def expected_costs(self, x: np.ndarray, u: np.ndarray, K: np.ndarray, lq=None, mom=None) -> np.ndarray:
+        """:meth:`expected_cost` of B policies at once: x (B, N+1, n_x), u (B, N, n_u), K
+        (B, N, n_u, n_x) (the line search's trials: one batched recursion)."""
         if lq is None:
-            lq, mom = self._linearise(x, u)
-        P = lq.QN.copy()
-        noise = 0.0
+            mom = self.noise.moments(u)
+            lq = trajectory_lq_batch(self.problem, x, u, mom.mean)
+        nb = x.shape[0]
+        P, Vx = lq.QN.copy(), lq.qN.copy()
+        noise = np.zeros(nb)
+        T = lambda M: np.swapaxes(M, -1, -2)  # noqa: E731
+        diag = np.arange(self.n_u)
         for t in range(self.N - 1, -1, -1):
-            B, Kt = lq.B[t], K[t]
-            c = np.einsum("ij,ik,kj->j", B, P, B)
-            noise += 0.5 * float(mom.var[t] @ c)
-            Acl = lq.A[t] + (B * mom.dmean[t][None, :]) @ Kt
-            # the noise's variance grows with the feedback's spread of u: 1/2 c var''(u) (K dx)^2
-            P = (lq.Q[t] + Kt.T @ (lq.R[t] + np.diag(0.5 * c * mom.d2var[t])) @ Kt + Kt.T @ lq.S[t]
-                 + lq.S[t].T @ Kt + Acl.T @ P @ Acl)
-            P = 0.5 * (P + P.T)
-        return self.model.cost(x, u) + noise
+            A, B, Kt = lq.A[:, t], lq.B[:, t], K[:, t]
+            c = np.einsum("bij,bik,bkj->bj", B, P, B)
+            noise += 0.5 * np.einsum("bj,bj->b", mom.var[:, t], c)
+            Bm = B * mom.dmean[:, t][:, None, :]
+            BVx = np.einsum("bij,bi->bj", B, Vx)
+            Qu = lq.r[:, t] + mom.dmean[:, t] * BVx + 0.5 * c * mom.dvar[:, t]
+            Qxx = lq.Q[:, t] + T(A) @ P @ A
+            if self.second_order:
+                Qxx = Qxx + self._second_order_terms(x[:, t], mom.mean[:, t], Vx)
+            Qux = lq.S[:, t] + T(Bm) @ P @ A
+            # the feedback spreads u: the curvature of the noise's variance and of the mean
+            # delivered control in (K dx)^2, where convex (as in the backward pass)
+            curv = np.maximum(0.5 * c * mom.d2var[:, t] + BVx * mom.d2mean[:, t], 0.0)
+            Quu = lq.R[:, t] + T(Bm) @ P @ Bm
+            Quu[:, diag, diag] += curv
+            Vx = lq.q[:, t] + np.einsum("bji,bj->bi", A, Vx) + np.einsum("bji,bj->bi", Kt, Qu)
+            KQux = T(Kt) @ Qux
+            P = Qxx + T(Kt) @ Quu @ Kt + KQux + T(KQux)
+            P = 0.5 * (P + T(P))
+        return self.model.costs(x, u) + noise
+
+    def _second_order_terms(self, x: np.ndarray, w: np.ndarray, Vx: np.ndarray) -> np.ndarray:
+        """The PSD part of V_x' . F_xx at B points x (B, n_x), w (B, n_u), V_x' (B, n_x)."""
+        nb = x.shape[0]
+        f = _contracted_hessian(self.problem.plant, self.problem.dt, self.problem.integrator, nb)
+        H = np.array(f(x.T, w.T, np.repeat(self.problem.p.reshape(-1, 1), nb, axis=1), Vx.T)[0], float)
+        return _psd(H.reshape(self.n_x, nb, self.n_x).transpose(1, 0, 2))
 
     # -- the iteration ---------------------------------------------------------------------
     def _mu_floor(self, lq) -> float:
@@ -210,6 +252,8 @@ class NoiseAwareILQG:
         status, message = "max-iterations", f"{self.max_iter} accepted steps without convergence"
         k_warm, small = None, 0
         lq, mom = self._linearise(x, u)
+        K_cur = np.zeros((self.N, self.n_u, self.n_x))     # the predicted merit's current policy
+        E_cur = self.expected_cost(x, u, K_cur, lq, mom) if self.merit == "predicted" else None
         while True:
             _interrupt.check()
             bw = self._backward(lq, mom, u, mu, k_warm, x)
@@ -222,25 +266,33 @@ class NoiseAwareILQG:
             k_ff, K, c, (d1, d2), _ = bw
             J0 = self.model.cost(x, u) + 0.5 * float(np.sum(mom.var * c))
             expected = -(d1 + d2)
-            if expected <= self.tol * abs(J0):
+            if self.merit == "model" and expected <= self.tol * abs(J0):
                 status, message = "optimal", "expected decrease below tolerance"
                 break
             if it >= self.max_iter:
                 break
+            if self.merit == "predicted":
+                step = self._predicted_step(x, u, k_ff, K, c, K_cur, E_cur)
+                if step is None:
+                    mu = max(10 * mu, self._mu_floor(lq))
+                    if mu > self.mu_max:
+                        status, message = "optimal", "no step lowered the predicted E[J] with mu up to mu_max (a local optimum)"
+                        break
+                    continue
+                E_new, x, u, K_cur = step
+                small = small + 1 if E_cur - E_new <= self.tol * abs(E_cur) else 0
+                E_cur, it = E_new, it + 1
+                history.append(E_new)
+                mu = 0.1 * mu if 0.1 * mu >= self._mu_floor(lq) else 0.0
+                lq, mom = self._linearise(x, u)
+                if small >= PATIENCE:
+                    status, message = "optimal", f"predicted E[J] decrease below tol {PATIENCE} times in a row"
+                    break
+                continue
             Js, xs, us = self.model.forward(x, u, k_ff, K, c)
             alphas = np.array(ALPHAS)
             exp_a = -(alphas * d1 + alphas ** 2 * d2)
-            if self.merit == "predicted":     # the policy's own E[J], the new gains on both sides
-                J0 = self.expected_cost(x, u, K, lq, mom)
-                good = np.zeros(len(ALPHAS), bool)
-                for j in range(len(ALPHAS)):
-                    if np.isfinite(Js[j]):
-                        Js[j] = self.expected_cost(xs[:, :, j], us[:, :, j], K)
-                        if Js[j] < J0:
-                            good[j] = True
-                            break
-            else:
-                good = (Js < J0) & ((J0 - Js) > 1e-4 * np.maximum(exp_a, 0))
+            good = (Js < J0) & ((J0 - Js) > 1e-4 * np.maximum(exp_a, 0))
             if not good.any():
                 mu = max(10 * mu, self._mu_floor(lq))
                 if mu > self.mu_max:
@@ -259,9 +311,44 @@ class NoiseAwareILQG:
                 break
         K, K_full = self._final_gains(lq, mom, u, x)
         E = self.expected_cost(x, u, K, lq, mom)
+        if self.merit == "predicted" and E > E_cur:     # the iteration's gains predict better
+            K, E = K_cur, E_cur
         return ILQGResult(x=x, u=u, K=K, K_full=K_full, expected_cost=E, mean_cost=self.model.cost(x, u), iterations=it,
                           status=status, message=message, sigma=self.noise.sigma,
                           solve_time_s=time.perf_counter() - t0, start=start, history=tuple(history))
+
+    def _predicted_step(self, x, u, k_ff, K, c, K_cur, E_cur):
+        """The line search on the policy's own E[J]: per step length, largest first, the trials
+        with the new gains K and with the current ones K_cur (the new gains belong to the
+        clamped set of the full step; for a short step the current ones can predict better);
+        the better of the first pair with one below ``E_cur``: (E, x, u, gains), or None."""
+        nA = len(ALPHAS)
+        rolled = []
+        for Kg in (K, K_cur):
+            _, xs, us = self.model.forward(x, u, k_ff, Kg, c)
+            xs, us = xs.transpose(2, 0, 1), us.transpose(2, 0, 1)
+            ok = np.isfinite(xs).all(axis=(1, 2)) & np.isfinite(us).all(axis=(1, 2))
+            rolled.append((xs, us, Kg, ok))
+        # the full step first, one policy at a time (it is often taken), then every shorter one at once
+        first = [(self.expected_cost(xs[0], us[0], Kg), xs[0], us[0], Kg) for xs, us, Kg, ok in rolled if ok[0]]
+        best = min(first, key=lambda e: e[0], default=None)
+        if best is not None and best[0] < E_cur - 1e-14 * abs(E_cur):
+            return best[0], best[1].copy(), best[2].copy(), best[3]
+        trials = []
+        for xs, us, Kg, ok in rolled:
+            E = np.full(nA, np.inf)
+            rest = np.flatnonzero(ok[1:]) + 1
+            if rest.size == nA - 1:
+                with np.errstate(all="ignore"):
+                    E[1:] = self.expected_costs(xs[1:], us[1:], np.broadcast_to(Kg, (nA - 1,) + Kg.shape))
+            elif rest.size:
+                E[rest] = [self.expected_cost(xs[j], us[j], Kg) for j in rest]
+            trials.append((E, xs, us, Kg))
+        for j in range(1, nA):
+            E, xs, us, Kg = min(trials, key=lambda tr: tr[0][j])
+            if np.isfinite(E[j]) and E[j] < E_cur - 1e-14 * abs(E_cur):
+                return float(E[j]), xs[j].copy(), us[j].copy(), Kg
+        return None
 
     def _final_gains(self, lq, mom, u, x) -> tuple[np.ndarray, np.ndarray]:
         """(K, K_full) of a backward pass at the final nominal with the least regularisation

@@ -104,6 +104,13 @@ class MeanModel:
     def cost(self, x: np.ndarray, u: np.ndarray) -> float:
         return float(self._costs(x[:, :, None], u[:, :, None], self._L1, self._phi1)[0])
 
+    def costs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """J of each of B trajectories, x (B, N+1, n_x), u (B, N, n_u) (one mapped evaluation)."""
+        xb, ub = x.transpose(1, 2, 0), u.transpose(1, 2, 0)
+        key = (self.problem.plant, self.problem.task, self.problem.cost, self.problem.dt, self.problem.integrator,
+               self.N)
+        return self._costs(xb, ub, *_batch_functions(*key, x.shape[0])[1:])
+
     def forward(self, x_bar, u_bar, k_ff, K, c):
         """The batched line search's rollouts, compiled: (model costs (n_alpha,), x (N+1, n_x,
         n_alpha), u (N, n_u, n_alpha)); :meth:`forward_stepwise` is its reference twin."""

@@ -13,8 +13,10 @@ applies, chosen on training draws kept apart from the evaluation's.
 - ``ilqg_so_<start>/<gains>``: the same with DDP's second-order dynamics term (its PSD part)
   from the optimum and rest (:data:`SECOND_ORDER_STARTS`): noise moves the mean through the
   plant's curvature too;
-- ``ilqg_pe_optimum/<gains>``: from the optimum with the trial policy's own predicted E[J]
-  as the line search's merit (:data:`PREDICTED_STARTS`);
+- ``ilqg_pe_<start>/<gains>`` and ``ilqg_sope_<start>/<gains>``: from the optimum and rest
+  (:data:`PREDICTED_STARTS`) with the trial policy's own predicted E[J] as the line search's
+  merit (``merit="predicted"``, tolerance :data:`PREDICTED_TOL`), without and with the
+  second-order term;
 
 simulates each on the training draws (:data:`TRAINING_ROLLOUTS`, compiled; common random
 numbers: all candidates meet the same eps) and keeps the one with the lowest Monte Carlo mean.
@@ -40,7 +42,8 @@ from .montecarlo import feedback_costs
 from .nlp import OptimalResult
 from .search import rest_controls
 
-__all__ = ["NoisyReference", "noise_aware_reference", "TRAINING_ROLLOUTS", "TRAINING_STREAM"]
+__all__ = ["NoisyReference", "noise_aware_reference", "TRAINING_ROLLOUTS", "TRAINING_STREAM", "PREDICTED_STARTS",
+           "PREDICTED_TOL"]
 
 #: training rollouts per candidate of the reference under noise (compiled: hocp.optimal.montecarlo)
 TRAINING_ROLLOUTS = 200
@@ -49,7 +52,10 @@ GAINS = ("clamped", "full")
 #: the starts from which the iLQG also runs with DDP's second-order dynamics term
 SECOND_ORDER_STARTS = ("optimum", "rest")
 #: the starts from which it also runs with the policy's own E[J] as the line search's merit
-PREDICTED_STARTS = ("optimum",)
+#: (with the gradient and with the second-order dynamics)
+PREDICTED_STARTS = ("optimum", "rest")
+#: the relative tolerance of those runs (PATIENCE accepted steps in a row below it stop them)
+PREDICTED_TOL = 1e-5
 #: the seed stream of the reference's training draws ([noise seed, TRAINING_STREAM, target])
 TRAINING_STREAM = 7727
 
@@ -116,7 +122,9 @@ def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: Optima
         runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, second_order=True), "_so", so))
     pe = {k: v for k, v in seeds.items() if k in PREDICTED_STARTS}
     if pe:
-        runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, merit="predicted"), "_pe", pe))
+        for so_, tag in ((False, "_pe"), (True, "_sope")):
+            runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, merit="predicted", tol=PREDICTED_TOL,
+                                        second_order=so_), tag, pe))
     for ilqg, tag, group in runs:
         for name, u0 in group.items():
             if u0 is None:

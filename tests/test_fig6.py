@@ -178,7 +178,7 @@ def test_activation_maps_and_figures(small):
 def test_cli_writes_outputs_and_rejects_bad_options(tmp_path, capsys):
     out = tmp_path / "f6"
     sets = ["study.n_targets=1", "study.dt=0.025", "study.rollouts=2", "study.warm_start_check=false",
-            "study.tuning_rollouts=2"]
+            "study.tuning_rollouts=2", "study.noise_aware=false"]     # the outputs, not the reference
     args = ["run", str(ROOT / "problems" / "fig6_arm_reaching.yaml"), "--out", str(out), "--quiet"]
     assert main(args + [a for kv in sets for a in ("--set", kv)]) == 0, capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())

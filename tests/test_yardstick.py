@@ -339,3 +339,64 @@ def test_an_improvement_is_judged_the_same_way_for_negative_costs():
     assert not lower(-1.0 + 5e-10, -1.0, 1e-9)          # worse: was an "improvement" under best (1 - rtol)
     assert (-1.0 + 5e-10) < -1.0 * (1 - 1e-9)            # the old rule's mistake, for the record
     assert not lower(-1.0 - 5e-10, -1.0, 1e-9) and not lower(1.0 - 5e-10, 1.0, 1e-9)   # within the tolerance
+
+
+def _clipped_double_integrator():
+    S = hocp.symbols(states=["p", "v"], controls=["f1", "f2"], params={})
+    plant = hocp.Plant(S, a=ca.vertcat(S["v"], -0.5 * S["v"]), B=ca.horzcat(ca.vertcat(0, 1), ca.vertcat(0, -0.6)),
+                       u_lb=[0, 0], u_ub=[1, 1])
+    task = hocp.Task(plant, h=S["p"])
+    cost = hocp.Cost(S, q=10 * (S["p"] - 0.3) ** 2, R=[0.05, 0.05], terminal=(S["p"] - 0.3) ** 2 + S["v"] ** 2)
+    return hocp.Problem(plant, task, cost, dt=0.05, steps=40, x0=[0.0, 0.0])
+
+
+@pytest.mark.parametrize("second_order", [False, True])
+def test_batched_policy_evaluation_equals_one_at_a_time(second_order):
+    """The line search's batched E[J] of B policies equals B single evaluations (the 6-muscle
+    arm's step: clipped activations, a plant with curvature for the second-order term)."""
+    from hocp.studies.fig6 import _problem, reaching_setup
+    from hocp.studies import STUDIES
+    o = dict(STUDIES["fig6_arm_reaching"].defaults, dt=0.05, duration=0.5)
+    setup = reaching_setup(o)
+    pr = _problem(setup, "y_p", setup["targets"][3])
+    il = NoiseAwareILQG(pr, ControlNoise.for_plant(pr.plant, 1.0), second_order=second_order)
+    rng = np.random.default_rng(4)
+    B = 3
+    u = np.clip(rng.uniform(0, 0.8, (B, pr.steps, 6)), 0, 1)
+    x = np.array([il.model.rollout(ub) for ub in u])
+    K = rng.normal(0, 0.3, (B, pr.steps, 6, pr.plant.n_x))
+    batch = il.expected_costs(x, u, K)
+    single = [il.expected_cost(x[b], u[b], K[b]) for b in range(B)]
+    np.testing.assert_allclose(batch, single, rtol=1e-12)
+    assert len(set(np.round(batch, 14))) == B
+
+
+def test_predicted_merit_lowers_its_prediction_and_matches_monte_carlo():
+    """merit="predicted": every accepted step lowers the policy's own E[J], the result predicts
+    below its start's (the start's open loop), and the prediction holds against 2000 Monte
+    Carlo rollouts of the clipped double integrator (as the model merit's does above)."""
+    pr = _clipped_double_integrator()
+    nz = ControlNoise.for_plant(pr.plant, 1.0)
+    opt = OptimalControl(pr).solve()
+    for so in (False, True):
+        il = NoiseAwareILQG(pr, nz, merit="predicted", tol=1e-6, second_order=so)
+        res = il.solve(opt.u)
+        h = np.array(res.history)
+        assert res.iterations > 2 and np.all(np.diff(h) < 0)
+        x0 = il.model.rollout(opt.u)
+        assert res.expected_cost < il.expected_cost(x0, opt.u, np.zeros((pr.steps, 2, 2)))
+        ro = hocp.simulate(pr, il.controller(res, gains="full"), sigma=1.0, rollouts=2000, rng=np.random.default_rng(3))
+        mc, se = ro.cost_total.mean(), ro.cost_total.std() / np.sqrt(2000)
+        assert abs(res.expected_cost - mc) < max(3 * se, 0.05 * mc), (so, res.expected_cost, mc, se)
+
+
+def test_predicted_merit_runs_only_where_clipping_acts():
+    """Unclipped noise (no finite bound): the reference's candidates have no predicted-merit runs."""
+    S = hocp.symbols(states=["p", "v"], controls=["f"], params={})
+    plant = hocp.Plant(S, a=ca.vertcat(S["v"], 0), B=ca.vertcat(0, 1))
+    pr = hocp.Problem(plant, hocp.Task(plant, h=S["p"]), hocp.Cost(S, q=(S["p"] - 0.5) ** 2, R=0.01),
+                      dt=0.05, steps=30, x0=[0, 0])
+    nz = ControlNoise.for_plant(plant, 0.5)
+    assert not nz.clipped
+    _, rec = noise_aware_reference(pr, nz, OptimalControl(pr).solve(), training_eps=nz.draws(np.random.default_rng(1), 10, 30))
+    assert rec.training_mean and not any("_pe_" in k or "_sope_" in k for k in rec.training_mean)

@@ -13,10 +13,12 @@ applies, chosen on training draws kept apart from the evaluation's.
 - ``ilqg_so_<start>/<gains>``: the same with DDP's second-order dynamics term (its PSD part)
   from the optimum and rest (:data:`SECOND_ORDER_STARTS`): noise moves the mean through the
   plant's curvature too;
-- ``ilqg_pe_<start>/<gains>`` and ``ilqg_sope_<start>/<gains>``: from the optimum and rest
-  (:data:`PREDICTED_STARTS`) with the trial policy's own predicted E[J] as the line search's
-  merit (``merit="predicted"``, tolerance :data:`PREDICTED_TOL`), without and with the
-  second-order term;
+- ``ilqg_pe_<start>/<gains>`` and ``ilqg_sope_<start>/<gains>``: where clipping acts, from the
+  optimum and rest (:data:`PREDICTED_STARTS`) with the trial policy's own predicted E[J] as the
+  line search's merit (``merit="predicted"``, tolerance :data:`PREDICTED_TOL`), without and
+  with the second-order term (the model merit's noise terms leave out how the feedback moves
+  the mean of a clipped control; on Figure 6 these runs won on 5 of 8 targets; with unclipped
+  noise the model merit is the classical iLQG's and they are not run);
 
 simulates each on the training draws (:data:`TRAINING_ROLLOUTS`, compiled; common random
 numbers: all candidates meet the same eps) and keeps the one with the lowest Monte Carlo mean.
@@ -121,7 +123,7 @@ def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: Optima
     if so:
         runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, second_order=True), "_so", so))
     pe = {k: v for k, v in seeds.items() if k in PREDICTED_STARTS}
-    if pe:
+    if pe and noise.clipped:
         for so_, tag in ((False, "_pe"), (True, "_sope")):
             runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, merit="predicted", tol=PREDICTED_TOL,
                                         second_order=so_), tag, pe))

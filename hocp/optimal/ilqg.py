@@ -59,10 +59,12 @@ from .boxqp import box_qp
 from .feedback import TrajectoryLQ, trajectory_lq, trajectory_lq_batch
 from .meanmodel import ALPHAS, MeanModel
 
-__all__ = ["ILQGResult", "NoiseAwareILQG", "PATIENCE"]
+__all__ = ["ILQGResult", "NoiseAwareILQG", "PolicyEvaluation", "PATIENCE"]
 
 #: the predicted merit's stop: this many accepted steps in a row that lower E[J] by at most tol
 PATIENCE = 3
+_LOWERED = {False: "decreased", True: "lowered"}
+_TIMES = {2: "twice", PATIENCE: f"{PATIENCE} times in a row"}
 
 
 
@@ -107,6 +109,56 @@ def _contracted_hessian(plant, dt: float, integrator: str, n_batch: int = 1) -> 
     return FastFunction(f if n_batch == 1 else f.map(n_batch))
 
 
+class PolicyEvaluation:
+    """The model's E[J] of fixed policies u = clip(u_bar + K (x - x_bar)) (the module
+    docstring's policy evaluation), B of them at once: the mean trajectory's cost plus the
+    noise terms of each policy's own value Hessians."""
+
+    def __init__(self, problem: Problem, noise: ControlNoise, model: MeanModel, second_order: bool):
+        self.problem, self.noise, self.model, self.second_order = problem, noise, model, second_order
+        self.N, self.n_x, self.n_u = problem.steps, problem.plant.n_x, problem.plant.n_u
+
+    def __call__(self, x: np.ndarray, u: np.ndarray, K: np.ndarray, lq=None, mom=None) -> np.ndarray:
+        """E[J] (B,) of x (B, N+1, n_x), u (B, N, n_u), K (B, N, n_u, n_x); ``lq``, ``mom``:
+        their linearisation (batched) when the caller has it."""
+        if lq is None:
+            mom = self.noise.moments(u)
+            lq = trajectory_lq_batch(self.problem, x, u, mom.mean)
+        nb = x.shape[0]
+        P, Vx = lq.QN.copy(), lq.qN.copy()
+        noise = np.zeros(nb)
+        T = lambda M: np.swapaxes(M, -1, -2)  # noqa: E731
+        diag = np.arange(self.n_u)
+        for t in range(self.N - 1, -1, -1):
+            A, B, Kt = lq.A[:, t], lq.B[:, t], K[:, t]
+            c = np.einsum("bij,bik,bkj->bj", B, P, B)
+            noise += 0.5 * np.einsum("bj,bj->b", mom.var[:, t], c)
+            Bm = B * mom.dmean[:, t][:, None, :]
+            BVx = np.einsum("bij,bi->bj", B, Vx)
+            Qu = lq.r[:, t] + mom.dmean[:, t] * BVx + 0.5 * c * mom.dvar[:, t]
+            Qxx = lq.Q[:, t] + T(A) @ P @ A
+            if self.second_order:
+                Qxx = Qxx + self.second_order_terms(x[:, t], mom.mean[:, t], Vx)
+            Qux = lq.S[:, t] + T(Bm) @ P @ A
+            # the feedback spreads u: the curvature of the noise's variance and of the mean
+            # delivered control in (K dx)^2, where convex (as in the backward pass)
+            curv = np.maximum(0.5 * c * mom.d2var[:, t] + BVx * mom.d2mean[:, t], 0.0)
+            Quu = lq.R[:, t] + T(Bm) @ P @ Bm
+            Quu[:, diag, diag] += curv
+            Vx = lq.q[:, t] + np.einsum("bji,bj->bi", A, Vx) + np.einsum("bji,bj->bi", Kt, Qu)
+            KQux = T(Kt) @ Qux
+            P = Qxx + T(Kt) @ Quu @ Kt + KQux + T(KQux)
+            P = 0.5 * (P + T(P))
+        return self.model.costs(x, u) + noise
+
+    def second_order_terms(self, x: np.ndarray, w: np.ndarray, Vx: np.ndarray) -> np.ndarray:
+        """The PSD part of V_x' . F_xx at B points x (B, n_x), w (B, n_u), V_x' (B, n_x)."""
+        nb = x.shape[0]
+        f = _contracted_hessian(self.problem.plant, self.problem.dt, self.problem.integrator, nb)
+        H = np.array(f(x.T, w.T, np.repeat(self.problem.p.reshape(-1, 1), nb, axis=1), Vx.T)[0], float)
+        return _psd(H.reshape(self.n_x, nb, self.n_x).transpose(1, 0, 2))
+
+
 class NoiseAwareILQG:
     """iLQG of ``problem`` under ``noise`` (module docstring): ``max_iter`` accepted steps,
     relative tolerance ``tol`` on the decrease of the model cost."""
@@ -129,6 +181,7 @@ class NoiseAwareILQG:
         self.lb, self.ub = pr.plant.u_lb, pr.plant.u_ub
         #: the mean model's rollouts and costs (hocp.optimal.meanmodel)
         self.model = MeanModel(problem, noise)
+        self.evaluation = PolicyEvaluation(problem, noise, self.model, self.second_order)
 
     # -- backward pass ---------------------------------------------------------------------
     def _linearise(self, x, u):
@@ -156,7 +209,7 @@ class NoiseAwareILQG:
             Qu = lq.r[t] + mom.dmean[t] * BVx + 0.5 * c * mom.dvar[t]
             Qxx = lq.Q[t] + A.T @ VA
             if self.second_order:
-                Qxx = Qxx + self._second_order_terms(x[t][None], mom.mean[t][None], Vx[None])[0]
+                Qxx = Qxx + self.evaluation.second_order_terms(x[t][None], mom.mean[t][None], Vx[None])[0]
             Qux = lq.S[t] + Bm.T @ VA
             # the noise's and the mean map's curvature where they are convex (Gauss-Newton else)
             curv = np.maximum(0.5 * c * mom.d2var[t], 0.0) + np.maximum(BVx * mom.d2mean[t], 0.0)
@@ -194,43 +247,8 @@ class NoiseAwareILQG:
 
     def expected_costs(self, x: np.ndarray, u: np.ndarray, K: np.ndarray, lq=None, mom=None) -> np.ndarray:
         """:meth:`expected_cost` of B policies at once: x (B, N+1, n_x), u (B, N, n_u), K
-        (B, N, n_u, n_x) (the line search's trials: one batched recursion)."""
-        if lq is None:
-            mom = self.noise.moments(u)
-            lq = trajectory_lq_batch(self.problem, x, u, mom.mean)
-        nb = x.shape[0]
-        P, Vx = lq.QN.copy(), lq.qN.copy()
-        noise = np.zeros(nb)
-        T = lambda M: np.swapaxes(M, -1, -2)  # noqa: E731
-        diag = np.arange(self.n_u)
-        for t in range(self.N - 1, -1, -1):
-            A, B, Kt = lq.A[:, t], lq.B[:, t], K[:, t]
-            c = np.einsum("bij,bik,bkj->bj", B, P, B)
-            noise += 0.5 * np.einsum("bj,bj->b", mom.var[:, t], c)
-            Bm = B * mom.dmean[:, t][:, None, :]
-            BVx = np.einsum("bij,bi->bj", B, Vx)
-            Qu = lq.r[:, t] + mom.dmean[:, t] * BVx + 0.5 * c * mom.dvar[:, t]
-            Qxx = lq.Q[:, t] + T(A) @ P @ A
-            if self.second_order:
-                Qxx = Qxx + self._second_order_terms(x[:, t], mom.mean[:, t], Vx)
-            Qux = lq.S[:, t] + T(Bm) @ P @ A
-            # the feedback spreads u: the curvature of the noise's variance and of the mean
-            # delivered control in (K dx)^2, where convex (as in the backward pass)
-            curv = np.maximum(0.5 * c * mom.d2var[:, t] + BVx * mom.d2mean[:, t], 0.0)
-            Quu = lq.R[:, t] + T(Bm) @ P @ Bm
-            Quu[:, diag, diag] += curv
-            Vx = lq.q[:, t] + np.einsum("bji,bj->bi", A, Vx) + np.einsum("bji,bj->bi", Kt, Qu)
-            KQux = T(Kt) @ Qux
-            P = Qxx + T(Kt) @ Quu @ Kt + KQux + T(KQux)
-            P = 0.5 * (P + T(P))
-        return self.model.costs(x, u) + noise
-
-    def _second_order_terms(self, x: np.ndarray, w: np.ndarray, Vx: np.ndarray) -> np.ndarray:
-        """The PSD part of V_x' . F_xx at B points x (B, n_x), w (B, n_u), V_x' (B, n_x)."""
-        nb = x.shape[0]
-        f = _contracted_hessian(self.problem.plant, self.problem.dt, self.problem.integrator, nb)
-        H = np.array(f(x.T, w.T, np.repeat(self.problem.p.reshape(-1, 1), nb, axis=1), Vx.T)[0], float)
-        return _psd(H.reshape(self.n_x, nb, self.n_x).transpose(1, 0, 2))
+        (B, N, n_u, n_x) (the line search's trials: one batched recursion, :class:`PolicyEvaluation`)."""
+        return self.evaluation(x, u, K, lq, mom)
 
     # -- the iteration ---------------------------------------------------------------------
     def _mu_floor(self, lq) -> float:
@@ -250,64 +268,46 @@ class NoiseAwareILQG:
             raise DimensionError("NoiseAwareILQG.solve: the start's mean trajectory is not finite")
         mu, it, history = 0.0, 0, []
         status, message = "max-iterations", f"{self.max_iter} accepted steps without convergence"
-        k_warm, small = None, 0
+        small, predicted = 0, self.merit == "predicted"
+        what, stop = ("predicted E[J]", PATIENCE) if predicted else ("model cost", 2)
         lq, mom = self._linearise(x, u)
         K_cur = np.zeros((self.N, self.n_u, self.n_x))     # the predicted merit's current policy
-        E_cur = self.expected_cost(x, u, K_cur, lq, mom) if self.merit == "predicted" else None
+        E_cur = self.expected_cost(x, u, K_cur, lq, mom) if predicted else None
         while True:
             _interrupt.check()
-            bw = self._backward(lq, mom, u, mu, k_warm, x)
+            bw = self._backward(lq, mom, u, mu, None, x)
             if bw is None:
-                mu = max(10 * mu, self._mu_floor(lq))
-                if mu > self.mu_max:
+                mu = self._raised(mu, lq)
+                if mu is None:
                     status, message = "inaccurate", "Q_uu not positive definite up to mu_max"
                     break
                 continue
             k_ff, K, c, (d1, d2), _ = bw
             J0 = self.model.cost(x, u) + 0.5 * float(np.sum(mom.var * c))
-            expected = -(d1 + d2)
-            if self.merit == "model" and expected <= self.tol * abs(J0):
+            if not predicted and -(d1 + d2) <= self.tol * abs(J0):
                 status, message = "optimal", "expected decrease below tolerance"
                 break
             if it >= self.max_iter:
                 break
-            if self.merit == "predicted":
-                step = self._predicted_step(x, u, k_ff, K, c, K_cur, E_cur)
-                if step is None:
-                    mu = max(10 * mu, self._mu_floor(lq))
-                    if mu > self.mu_max:
-                        status, message = "optimal", "no step lowered the predicted E[J] with mu up to mu_max (a local optimum)"
-                        break
-                    continue
-                E_new, x, u, K_cur = step
-                small = small + 1 if E_cur - E_new <= self.tol * abs(E_cur) else 0
-                E_cur, it = E_new, it + 1
-                history.append(E_new)
-                mu = 0.1 * mu if 0.1 * mu >= self._mu_floor(lq) else 0.0
-                lq, mom = self._linearise(x, u)
-                if small >= PATIENCE:
-                    status, message = "optimal", f"predicted E[J] decrease below tol {PATIENCE} times in a row"
+            ref = E_cur if predicted else J0
+            step = (self._predicted_step(x, u, k_ff, K, c, K_cur, E_cur) if predicted
+                    else self._model_step(x, u, k_ff, K, c, J0, d1, d2))
+            if step is None:
+                mu = self._raised(mu, lq)
+                if mu is None:
+                    status, message = "optimal", f"no step {_LOWERED[predicted]} the {what} with mu up to mu_max (a local optimum)"
                     break
                 continue
-            Js, xs, us = self.model.forward(x, u, k_ff, K, c)
-            alphas = np.array(ALPHAS)
-            exp_a = -(alphas * d1 + alphas ** 2 * d2)
-            good = (Js < J0) & ((J0 - Js) > 1e-4 * np.maximum(exp_a, 0))
-            if not good.any():
-                mu = max(10 * mu, self._mu_floor(lq))
-                if mu > self.mu_max:
-                    status, message = "optimal", "no step decreased the model cost with mu up to mu_max (a local optimum)"
-                    break
-                continue
-            j = int(np.argmax(good))
-            small = small + 1 if J0 - Js[j] <= self.tol * abs(J0) else 0
-            x, u = xs[:, :, j], us[:, :, j]
+            J_new, x, u, K_step = step
+            small = small + 1 if ref - J_new <= self.tol * abs(ref) else 0
             it += 1
-            history.append(float(Js[j]))
+            history.append(float(J_new))
+            if predicted:
+                E_cur, K_cur = J_new, K_step
             mu = 0.1 * mu if 0.1 * mu >= self._mu_floor(lq) else 0.0
             lq, mom = self._linearise(x, u)
-            if small >= 2:
-                status, message = "optimal", "model cost decrease below tol twice"
+            if small >= stop:
+                status, message = "optimal", f"{what} decrease below tol {_TIMES[stop]}"
                 break
         K, K_full = self._final_gains(lq, mom, u, x)
         E = self.expected_cost(x, u, K, lq, mom)
@@ -316,6 +316,23 @@ class NoiseAwareILQG:
         return ILQGResult(x=x, u=u, K=K, K_full=K_full, expected_cost=E, mean_cost=self.model.cost(x, u), iterations=it,
                           status=status, message=message, sigma=self.noise.sigma,
                           solve_time_s=time.perf_counter() - t0, start=start, history=tuple(history))
+
+    def _raised(self, mu: float, lq) -> float | None:
+        """The Levenberg-Marquardt weight after a failure (x10, at least the floor); None past mu_max."""
+        mu = max(10 * mu, self._mu_floor(lq))
+        return None if mu > self.mu_max else mu
+
+    def _model_step(self, x, u, k_ff, K, c, J0: float, d1: float, d2: float):
+        """The line search on the model cost: the largest step length whose cost decreases by
+        an Armijo fraction of the expected decrease: (J, x, u, K), or None."""
+        Js, xs, us = self.model.forward(x, u, k_ff, K, c)
+        alphas = np.array(ALPHAS)
+        exp_a = -(alphas * d1 + alphas ** 2 * d2)
+        good = (Js < J0) & ((J0 - Js) > 1e-4 * np.maximum(exp_a, 0))
+        if not good.any():
+            return None
+        j = int(np.argmax(good))
+        return Js[j], xs[:, :, j], us[:, :, j], K
 
     def _predicted_step(self, x, u, k_ff, K, c, K_cur, E_cur):
         """The line search on the policy's own E[J]: per step length, largest first, the trials

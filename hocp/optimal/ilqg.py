@@ -188,7 +188,7 @@ class NoiseAwareILQG:
         m = self.noise.moments(u)
         return trajectory_lq(self.problem, x, u, u_dynamics=m.mean), m
 
-    def _backward(self, lq, mom, u_bar, mu: float, k_warm, x=None):
+    def _backward(self, lq, mom, u_bar, mu: float, x=None):
         """Box-constrained Riccati sweep; (k, K, c, (d1, d2), K_full) or None (Q_uu not PD).
         K has zero rows for the controls the box QP holds at a bound, K_full the gains of every
         control (-Q_uu^-1 Q_ux); with ``second_order`` the PSD part of V_x' . F_xx joins Q_xx
@@ -219,8 +219,7 @@ class NoiseAwareILQG:
             # state cost-to-go keeps the step's scale in the plant's units)
             Quu_r = Quu + mu * (Bm.T @ Bm) if mu > 0 else Quu
             Qux_r = Qux + mu * (Bm.T @ A) if mu > 0 else Qux
-            qp = box_qp(Quu_r, Qu, self.lb - u_bar[t], self.ub - u_bar[t],
-                        None if k_warm is None else k_warm[t])
+            qp = box_qp(Quu_r, Qu, self.lb - u_bar[t], self.ub - u_bar[t], None)
             if not qp.ok:
                 return None
             kt, Kt = qp.z, np.zeros((n_u, n_x))
@@ -275,7 +274,7 @@ class NoiseAwareILQG:
         E_cur = self.expected_cost(x, u, K_cur, lq, mom) if predicted else None
         while True:
             _interrupt.check()
-            bw = self._backward(lq, mom, u, mu, None, x)
+            bw = self._backward(lq, mom, u, mu, x)
             if bw is None:
                 mu = self._raised(mu, lq)
                 if mu is None:
@@ -283,7 +282,8 @@ class NoiseAwareILQG:
                     break
                 continue
             k_ff, K, c, (d1, d2), _ = bw
-            J0 = self.model.cost(x, u) + 0.5 * float(np.sum(mom.var * c))
+            # the model merit's cost at the nominal (the predicted merit compares E_cur instead)
+            J0 = None if predicted else self.model.cost(x, u) + 0.5 * float(np.sum(mom.var * c))
             if not predicted and -(d1 + d2) <= self.tol * abs(J0):
                 status, message = "optimal", "expected decrease below tolerance"
                 break
@@ -372,7 +372,7 @@ class NoiseAwareILQG:
         that keeps Q_uu positive definite."""
         m = 0.0
         while m <= self.mu_max:
-            bw = self._backward(lq, mom, u, m, None, x)
+            bw = self._backward(lq, mom, u, m, x)
             if bw is not None:
                 return bw[1], bw[4]
             m = max(10 * m, self._mu_floor(lq))

@@ -8,6 +8,7 @@ import pytest
 import hocp
 from hocp.noise import ControlNoise
 from hocp.optimal import NoiseAwareILQG, OptimalControl, noise_aware_reference, search_optimum
+from hocp.optimal.noise import PREDICTED_GATE
 from hocp.optimal.search import rest_controls
 
 A_, B_, Q_, R_, QN_, SIG, N_, DT = 1.02, 0.5, 1.0, 0.3, 5.0, 0.6, 30, 0.1
@@ -164,6 +165,27 @@ def test_reference_chooses_on_training_draws_and_reports_its_prediction():
     assert again == pytest.approx(rec.training_mean[rec.chosen], rel=1e-12)
     if rec.chosen != "tvlqr":
         assert rec.predicted_cost == pytest.approx(again, rel=0.25)
+    # the predicted merit's runs ran because the model merit's candidates mispredict
+    model = [k for k in rec.predicted if "_pe_" not in k and "_sope_" not in k]
+    error = max(abs(rec.predicted[k] / rec.training_mean[k] - 1) for k in model)
+    assert rec.predicted_merit and rec.model_misprediction == pytest.approx(error, rel=1e-12)
+    assert error > PREDICTED_GATE
+
+
+def test_predicted_merit_runs_skipped_where_the_model_predicts_its_candidates():
+    """Bounds the noise rarely reaches: the model merit's E[J] matches the training means within
+    PREDICTED_GATE, and the reference has no predicted-merit runs (they cost ten times as much)."""
+    S = hocp.symbols(states=["p", "v"], controls=["f"], params={})
+    plant = hocp.Plant(S, a=ca.vertcat(S["v"], 0), B=ca.vertcat(0, 1), u_lb=[-50], u_ub=[50])
+    pr = hocp.Problem(plant, hocp.Task(plant, h=S["p"]), hocp.Cost(S, q=(S["p"] - 0.5) ** 2, R=0.01),
+                      dt=0.05, steps=30, x0=[0, 0])
+    nz = ControlNoise.for_plant(plant, 0.2)
+    assert nz.clipped
+    _, rec = noise_aware_reference(pr, nz, OptimalControl(pr).solve(), training_eps=nz.draws(np.random.default_rng(1), 200, 30))
+    assert rec.model_misprediction is not None and rec.model_misprediction < PREDICTED_GATE
+    assert not rec.predicted_merit
+    assert rec.training_mean and not any("_pe_" in k or "_sope_" in k for k in rec.training_mean)
+    assert "ilqg_so_rest/full" in rec.training_mean
 
 
 def test_noise_aware_high_level_recovers_the_riccati_gains():

@@ -16,6 +16,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from .._fast import FastFunction
 from ..controllers import StateFeedback
 from ..errors import DimensionError, HocpError, SolverError
 from ..lqr import tvlqr
@@ -46,13 +47,14 @@ class TrajectoryLQ:
 
 
 def _stack(out, N: int, rows: int, cols: int, batch: int = 1) -> np.ndarray:
-    """casadi map output [M_0 M_1 ...] (rows, batch*N*cols) -> (batch, N, rows, cols)."""
-    return np.array(out, float).reshape(rows, batch, N, cols).transpose(1, 2, 0, 3)
+    """map output [M_0 M_1 ...] (rows, batch*N*cols) -> (batch, N, rows, cols)."""
+    return np.asarray(out, float).reshape(rows, batch, N, cols).transpose(1, 2, 0, 3)
 
 
 @lru_cache(maxsize=32)
-def _lq_functions(plant, task, cost, dt: float, integrator: str, N: int) -> tuple[ca.Function, ca.Function]:
-    """Mapped stage and terminal derivative Functions of a problem structure (built once per
+def _lq_functions(plant, task, cost, dt: float, integrator: str, N: int, nb: int = 1) -> tuple[FastFunction, FastFunction]:
+    """The stage derivatives mapped over N stages (of ``nb`` trajectories side by side) and the
+    terminal ones over ``nb`` final states, dense, evaluated into numpy buffers (built once per
     plant, task, cost and horizon; every target reuses them)."""
     from ..model import discretize
     sym = plant.sym
@@ -62,11 +64,11 @@ def _lq_functions(plant, task, cost, dt: float, integrator: str, N: int) -> tupl
     xn = discretize(plant, dt, integrator)(xs, ud, ps)
     running = dt * (cost.q_expr + 0.5 * ca.bilin(cost.R_expr, us, us))
     H, g = ca.hessian(running, ca.vertcat(xs, us))
-    stage = ca.Function("lq_stage", [ts, xs, us, ud, ps],
-                        [ca.jacobian(xn, xs), ca.jacobian(xn, ud),
-                         H[:n_x, :n_x], H[n_x:, :n_x], H[n_x:, n_x:], g[:n_x], g[n_x:]]).map(N)
+    outs = [ca.jacobian(xn, xs), ca.jacobian(xn, ud), H[:n_x, :n_x], H[n_x:, :n_x], H[n_x:, n_x:], g[:n_x], g[n_x:]]
+    stage = ca.Function("lq_stage", [ts, xs, us, ud, ps], [ca.densify(o) for o in outs]).map(N)
     HN, gN = ca.hessian(cost.terminal_expr, xs)
-    return stage, ca.Function("lq_term", [xs, ps], [HN, gN])
+    term = ca.Function("lq_term", [xs, ps], [ca.densify(HN), ca.densify(gN)])
+    return FastFunction(stage), FastFunction(term if nb == 1 else term.map(nb))
 
 
 def trajectory_lq(problem: Problem, x: np.ndarray, u: np.ndarray, u_dynamics: np.ndarray | None = None) -> TrajectoryLQ:
@@ -89,20 +91,20 @@ def trajectory_lq_batch(problem: Problem, x: np.ndarray, u: np.ndarray, u_dynami
     sym, N = problem.plant.sym, problem.steps
     n_x, n_u, nb = sym.n_x, sym.n_u, x.shape[0]
     stage, term = _lq_functions(problem.plant, problem.task, problem.cost, problem.dt,
-                                problem.integrator, N * nb)
+                                problem.integrator, N * nb, nb)
     P = np.repeat(problem.p.reshape(-1, 1), N * nb, axis=1)
     ud = u if u_dynamics is None else u_dynamics
     t = np.tile(problem.times[:-1], nb).reshape(1, -1)
     flat = lambda a: a.reshape(nb * N, -1).T  # noqa: E731
     A, B, Q, S, R, qx, ru = stage(t, flat(x[:, :-1]), flat(u), flat(ud), P)
-    terms = [term(x[b, -1], problem.p) for b in range(nb)]
-    QN = np.array([np.array(h, float) for h, _ in terms])
-    qN = np.array([np.array(g, float).reshape(-1) for _, g in terms])
+    HN, gN = term(x[:, -1].T, np.repeat(problem.p.reshape(-1, 1), nb, axis=1))
+    QN = HN.reshape(n_x, nb, n_x).transpose(1, 0, 2)
+    qN = gN.T.reshape(nb, n_x)
     sym2 = lambda M: 0.5 * (M + np.swapaxes(M, -1, -2))  # noqa: E731
     return TrajectoryLQ(A=_stack(A, N, n_x, n_x, nb), B=_stack(B, N, n_x, n_u, nb),
                         Q=sym2(_stack(Q, N, n_x, n_x, nb)), S=_stack(S, N, n_u, n_x, nb),
                         R=sym2(_stack(R, N, n_u, n_u, nb)), QN=sym2(QN),
-                        q=np.array(qx, float).T.reshape(nb, N, n_x), r=np.array(ru, float).T.reshape(nb, N, n_u),
+                        q=qx.T.reshape(nb, N, n_x), r=ru.T.reshape(nb, N, n_u),
                         qN=qN)
 
 

@@ -33,7 +33,7 @@ def _batch_functions(plant, task, cost, dt: float, integrator: str, N: int, n_ba
     running = dt * (cost.q_expr + 0.5 * ca.bilin(cost.R_expr, sym.u, sym.u))
     L = ca.Function("l_dt", [sym.t, sym.x, sym.u, sym.p], [running]).map(N * n_batch)
     phi = ca.Function("phi", [sym.x, sym.p], [cost.terminal_expr]).map(n_batch)
-    return FastFunction(Fb), L, phi
+    return FastFunction(Fb), FastFunction(L), FastFunction(phi)
 
 
 @lru_cache(maxsize=16)
@@ -97,8 +97,8 @@ class MeanModel:
         xs = x[:-1].transpose(1, 0, 2).reshape(self.n_x, -1)
         us = u.transpose(1, 0, 2).reshape(self.n_u, -1)
         with np.errstate(all="ignore"):
-            run = np.array(L(t, xs, us, P), float).reshape(N, Bn).sum(axis=0)
-            term = np.array(phi(x[-1], np.repeat(self.problem.p.reshape(-1, 1), Bn, axis=1)), float).ravel()
+            run = L(t, xs, us, P)[0].reshape(N, Bn).sum(axis=0)
+            term = phi(x[-1], np.repeat(self.problem.p.reshape(-1, 1), Bn, axis=1))[0].ravel()
         return run + term
 
     def cost(self, x: np.ndarray, u: np.ndarray) -> float:
@@ -125,8 +125,7 @@ class MeanModel:
             xn, us, l = self._fwd(x0, cols, alpha, P)
             xs = np.concatenate([x0[None], xn.reshape(n_x, nA, N).transpose(2, 0, 1)], axis=0)
             us = us.reshape(n_u, nA, N).transpose(2, 0, 1)
-            J = l.reshape(nA, N).sum(axis=1) + np.array(
-                self._phi(xs[-1], np.repeat(self.problem.p.reshape(-1, 1), nA, axis=1)), float).ravel()
+            J = l.reshape(nA, N).sum(axis=1) + self._phi(xs[-1], np.repeat(self.problem.p.reshape(-1, 1), nA, axis=1))[0].ravel()
         bad = ~np.isfinite(J) | ~np.isfinite(xs).all(axis=(0, 1))
         J[bad] = np.inf
         return J, xs, us

@@ -18,7 +18,9 @@ applies, chosen on training draws kept apart from the evaluation's.
   line search's merit (``merit="predicted"``, tolerance :data:`PREDICTED_TOL`), without and
   with the second-order term (the model merit's noise terms leave out how the feedback moves
   the mean of a clipped control; on Figure 6 these runs won on 5 of 8 targets; with unclipped
-  noise the model merit is the classical iLQG's and they are not run);
+  noise the model merit is the classical iLQG's and they are not run), only where the model's
+  E[J] of some model-merit candidate is off its training mean by more than
+  :data:`PREDICTED_GATE` (the model merit's candidates are simulated first);
 
 simulates each on the training draws (:data:`TRAINING_ROLLOUTS`, compiled; common random
 numbers: all candidates meet the same eps) and keeps the one with the lowest Monte Carlo mean.
@@ -45,7 +47,7 @@ from .nlp import OptimalResult
 from .search import rest_controls
 
 __all__ = ["NoisyReference", "noise_aware_reference", "TRAINING_ROLLOUTS", "TRAINING_STREAM", "PREDICTED_STARTS",
-           "PREDICTED_TOL"]
+           "PREDICTED_TOL", "PREDICTED_GATE"]
 
 #: training rollouts per candidate of the reference under noise (compiled: hocp.optimal.montecarlo)
 TRAINING_ROLLOUTS = 200
@@ -58,6 +60,12 @@ SECOND_ORDER_STARTS = ("optimum", "rest")
 PREDICTED_STARTS = ("optimum", "rest")
 #: the relative tolerance of those runs (PATIENCE accepted steps in a row below it stop them)
 PREDICTED_TOL = 1e-5
+#: they run only where some model-merit candidate's predicted E[J] is off its training mean by
+#: more than this (relative): where the model's E[J] matches the Monte Carlo one, the model
+#: merit's line search already follows the policies' cost, and the predicted merit's repeats it at
+#: ten times the price (on Figure 6 every target's worst error is 3.0-14.8%; on the bioMod, UR5,
+#: Panda and arm7 reaches at most 0.4%, where these runs bought at most 0.3%)
+PREDICTED_GATE = 0.01
 #: the seed stream of the reference's training draws ([noise seed, TRAINING_STREAM, target])
 TRAINING_STREAM = 7727
 
@@ -73,6 +81,10 @@ class NoisyReference:
     statuses: dict                 # iLQG candidate -> status
     solve_time_s: float
     failed: dict = field(default_factory=dict)    # candidate -> why it could not be built
+    #: max |predicted E[J] / training mean - 1| of the model merit's iLQG candidates
+    model_misprediction: float | None = None
+    #: whether the predicted merit's runs ran (clipping acts and the model mispredicts)
+    predicted_merit: bool = False
 
     @property
     def predicted_cost(self) -> float | None:
@@ -82,6 +94,7 @@ class NoisyReference:
     def as_dict(self) -> dict:
         return {"chosen": self.chosen, "training_mean_cost": self.training_mean, "predicted_cost": self.predicted,
                 "iterations": self.iterations, "statuses": self.statuses, "solve_time_s": self.solve_time_s,
+                "model_misprediction": self.model_misprediction, "predicted_merit": self.predicted_merit,
                 **({"failed": self.failed} if self.failed else {})}
 
 
@@ -102,6 +115,67 @@ def _controls(problem: Problem, start) -> np.ndarray | None:
     return u
 
 
+def _ilqg_runs(problem: Problem, noise: ControlNoise, seeds: dict, max_iter: int, second_order_starts) -> list:
+    """The model merit's iLQG runs: (solver, tag, starts) from every seed, and with the
+    second-order term from ``second_order_starts``."""
+    runs = [(NoiseAwareILQG(problem, noise, max_iter=max_iter), "", seeds)]
+    so = {k: v for k, v in seeds.items() if k in second_order_starts}
+    if so:
+        runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, second_order=True), "_so", so))
+    return runs
+
+
+def _predicted_runs(problem: Problem, noise: ControlNoise, seeds: dict, max_iter: int) -> list:
+    """The predicted merit's iLQG runs (without and with the second-order term) from
+    :data:`PREDICTED_STARTS`."""
+    pe = {k: v for k, v in seeds.items() if k in PREDICTED_STARTS}
+    if not pe:
+        return []
+    return [(NoiseAwareILQG(problem, noise, max_iter=max_iter, merit="predicted", tol=PREDICTED_TOL,
+                            second_order=so_), tag, pe) for so_, tag in ((False, "_pe"), (True, "_sope"))]
+
+
+class _Candidates:
+    """The reference's candidates as they are built: controllers, the iLQG's predictions,
+    iterations and statuses, what failed, and the Monte Carlo means on the training draws."""
+
+    def __init__(self, problem: Problem, noise: ControlNoise, training_eps: np.ndarray, label: str):
+        self.problem, self.noise, self.eps, self.label = problem, noise, training_eps, label
+        self.ctrls, self.predicted, self.iters, self.statuses, self.failed, self.means = {}, {}, {}, {}, {}, {}
+
+    def solve(self, runs: list) -> None:
+        for ilqg, tag, group in runs:
+            for name, u0 in group.items():
+                if u0 is not None:
+                    self._one(ilqg, f"ilqg{tag}_{name}", u0, name)
+
+    def _one(self, ilqg: NoiseAwareILQG, key: str, u0: np.ndarray, name: str) -> None:
+        try:
+            res = ilqg.solve(u0, start=name)
+        except (HocpError, ValueError, ArithmeticError) as exc:     # LinAlgError is a ValueError
+            self.failed[key] = f"{type(exc).__name__}: {exc}"
+            return
+        if not np.isfinite(res.expected_cost):
+            self.failed[key] = "non-finite expected cost"
+            return
+        for gains in GAINS:
+            self.ctrls[f"{key}/{gains}"] = ilqg.controller(res, self.label, gains)
+            self.predicted[f"{key}/{gains}"] = float(res.expected_cost)
+        self.iters[key], self.statuses[key] = res.iterations, res.status
+
+    def evaluate(self) -> None:
+        """The Monte Carlo mean on the training draws of every candidate not yet evaluated."""
+        for name, ctrl in self.ctrls.items():
+            if name not in self.means:
+                self.means[name] = float(np.mean(feedback_costs(self.problem, ctrl, self.noise, self.eps)))
+
+    def misprediction(self) -> float | None:
+        """max |predicted E[J] / training mean - 1| over the iLQG candidates evaluated so far."""
+        errs = [abs(self.predicted[k] / m - 1.0) for k, m in self.means.items()
+                if k in self.predicted and np.isfinite(m) and m > 0]
+        return max(errs) if errs else None
+
+
 def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: OptimalResult,
                           starts: dict | None = None, *, training_eps: np.ndarray,
                           label: str = "optimal", max_iter: int = 100,
@@ -111,45 +185,26 @@ def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: Optima
     if noise.sigma <= 0:
         raise DimensionError("noise_aware_reference: needs noise (sigma > 0)")
     t0 = time.perf_counter()
-    cands, predicted, iters, statuses, failed = {}, {}, {}, {}, {}
+    c = _Candidates(problem, noise, training_eps, label)
     try:
-        cands["tvlqr"] = optimal_feedback(problem, optimum, label=label)
+        c.ctrls["tvlqr"] = optimal_feedback(problem, optimum, label=label)
     except (HocpError, np.linalg.LinAlgError) as exc:
-        failed["tvlqr"] = f"{type(exc).__name__}: {exc}"
+        c.failed["tvlqr"] = f"{type(exc).__name__}: {exc}"
     seeds = {"optimum": optimum.u, "rest": np.tile(rest_controls(problem), (problem.steps, 1))}
     seeds.update({name: _controls(problem, s) for name, s in (starts or {}).items()})
-    runs = [(NoiseAwareILQG(problem, noise, max_iter=max_iter), "", seeds)]
-    so = {k: v for k, v in seeds.items() if k in second_order_starts}
-    if so:
-        runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, second_order=True), "_so", so))
-    pe = {k: v for k, v in seeds.items() if k in PREDICTED_STARTS}
-    if pe and noise.clipped:
-        for so_, tag in ((False, "_pe"), (True, "_sope")):
-            runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, merit="predicted", tol=PREDICTED_TOL,
-                                        second_order=so_), tag, pe))
-    for ilqg, tag, group in runs:
-        for name, u0 in group.items():
-            if u0 is None:
-                continue
-            key = f"ilqg{tag}_{name}"
-            try:
-                res = ilqg.solve(u0, start=name)
-            except (HocpError, ValueError, ArithmeticError) as exc:     # LinAlgError is a ValueError
-                failed[key] = f"{type(exc).__name__}: {exc}"
-                continue
-            if not np.isfinite(res.expected_cost):
-                failed[key] = "non-finite expected cost"
-                continue
-            for gains in GAINS:
-                cands[f"{key}/{gains}"] = ilqg.controller(res, label, gains)
-                predicted[f"{key}/{gains}"] = float(res.expected_cost)
-            iters[key], statuses[key] = res.iterations, res.status
-    if not cands:
-        raise SolverError(f"noise_aware_reference: no candidate could be built ({failed})")
-    means = {name: float(np.mean(feedback_costs(problem, ctrl, noise, training_eps))) for name, ctrl in cands.items()}
-    chosen = min(means, key=means.get)
-    rec = NoisyReference(chosen=chosen, training_mean=means, predicted=predicted, iterations=iters,
-                         statuses=statuses, solve_time_s=time.perf_counter() - t0, failed=failed)
-    ctrl = cands[chosen]
+    c.solve(_ilqg_runs(problem, noise, seeds, max_iter, second_order_starts))
+    c.evaluate()
+    error = c.misprediction()
+    gated = noise.clipped and (error is None or error > PREDICTED_GATE)
+    if gated:
+        c.solve(_predicted_runs(problem, noise, seeds, max_iter))
+        c.evaluate()
+    if not c.ctrls:
+        raise SolverError(f"noise_aware_reference: no candidate could be built ({c.failed})")
+    chosen = min(c.means, key=c.means.get)
+    rec = NoisyReference(chosen=chosen, training_mean=c.means, predicted=c.predicted, iterations=c.iters,
+                         statuses=c.statuses, solve_time_s=time.perf_counter() - t0, failed=c.failed,
+                         model_misprediction=error, predicted_merit=gated)
+    ctrl = c.ctrls[chosen]
     ctrl.info["reference"] = rec.as_dict()
     return ctrl, rec

@@ -826,3 +826,38 @@ def test_threaded_derivatives_equal_the_serial_map_to_the_bit():
     assert np.array_equal(D["A"], out[0].reshape(n_x, 30, n_x).transpose(1, 0, 2))
     assert np.array_equal(D["lxx"], out[7].reshape(n_x, 30, n_x).transpose(1, 0, 2))
     assert np.array_equal(D["lv"], out[6].T)
+
+
+def _crawling(opt: HighLevelTrajOpt, decrease: float):
+    """Make every line search accept a step of alpha = 1e-3 lowering J by ``decrease`` of it."""
+    import dataclasses
+    from hocp.highlevel.trajopt import SHORT_STEP
+
+    def line_search(tr, bw, s, alpha0=1.0):
+        new = dataclasses.replace(tr, J=tr.J * (1 - decrease))
+        return new, 0.1 * SHORT_STEP, opt._derivatives(tr, s)
+    opt._line_search = line_search
+
+
+def test_trajopt_stage_that_crawls_stops_as_inaccurate():
+    """Accepted steps all shorter than SHORT_STEP that together lower J by at most CRAWL_FTOL
+    per CRAWL_STEPS stop the stage (``inaccurate``, a success, the message saying why) after
+    exactly CRAWL_STEPS steps; steps that lower it by more per window go on to max_iter;
+    crawl_steps=0 never stops."""
+    from hocp.highlevel.trajopt import CRAWL_FTOL, CRAWL_STEPS
+    pl, task, cost = nonlinear_plant(bounded=True)
+    prob = hocp.Problem(pl, task, cost, dt=0.01, steps=20, x0=np.full(10, 0.5))
+    ll = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task))
+    per_step = 0.5 * CRAWL_FTOL / CRAWL_STEPS             # half the allowed decrease per window
+    opt = HighLevelTrajOpt(ll, max_iter=50, continuation=None, starts=None, ftol=0.0)
+    _crawling(opt, per_step)
+    res = opt.solve()
+    assert res.status == "inaccurate" and res.success and res.iterations == CRAWL_STEPS
+    assert "stalled" in res.message and f"{CRAWL_STEPS} accepted steps" in res.message
+    fast = HighLevelTrajOpt(ll, max_iter=50, continuation=None, starts=None, ftol=0.0)
+    _crawling(fast, 3 * CRAWL_FTOL / CRAWL_STEPS)         # more than CRAWL_FTOL per window
+    res = fast.solve()
+    assert res.status == "max-iterations" and res.iterations == 50
+    never = HighLevelTrajOpt(ll, max_iter=50, continuation=None, starts=None, ftol=0.0, crawl_steps=0)
+    _crawling(never, per_step)
+    assert never.solve().iterations == 50

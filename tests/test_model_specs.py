@@ -387,3 +387,19 @@ def test_schema_accepts_the_package_form():
     doc["plant"]["urdf"] = {"package": "example-robot-data"}
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(doc, schema)
+
+
+@pytest.mark.slow
+@needs_robots
+def test_ur5_reach_default_design_stops_its_crawl_and_stays_near_the_optimum(tmp_path, capsys):
+    """UR5 reach 0 (problems/ur5_reach.yaml, without noise): the plain trajopt stage of the
+    default design crawled 280 steps at alpha ~1e-3 (100 s) for 3.7% of its cost; it now stops
+    stalled and the null-space refinement from there ends where it ended before (1.848229e-3),
+    within 30% of the optimum (the IPOPT NLP searched over its starts)."""
+    s = _run("ur5_reach.yaml", tmp_path / "ur5", capsys, "targets=[{tx: 0.487, ty: 0.309, tz: 0.432}]",
+             "noise.rollouts=0")
+    c = s["controllers"]
+    h, opt = c["hierarchical"], c["optimal"]
+    assert opt["status"] == "optimal" and h["design"]["design"] == "nullspace"
+    assert h["cost_total"] == pytest.approx(1.848229e-3, rel=1e-5)
+    assert 0 <= h["gap"] < 0.30                        # measured +2.2% (docs/robots.md)

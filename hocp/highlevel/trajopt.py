@@ -97,6 +97,11 @@ __all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt
 
 #: with ``short_steps``, an accepted step shorter than this raises mu instead of lowering it
 SHORT_STEP = 0.1
+#: a stage stops (status ``inaccurate``) after CRAWL_STEPS accepted steps in a row shorter than
+#: SHORT_STEP that together lowered J by at most CRAWL_FTOL of it: the local model fails at the
+#: low level's active-set changes and the iteration crawls (the UR5's default design on a
+#: 0.2 m reach: 280 steps at alpha ~1e-3, 100 s, for 3.7% of J)
+CRAWL_STEPS, CRAWL_FTOL = 10, 1e-2
 
 #: the default continuation schedule on plants with activation states (module docstring)
 CONTINUATION = (1000.0, 300.0, 100.0, 30.0, 10.0, 3.0, 1.0)
@@ -176,7 +181,7 @@ class HighLevelTrajOpt:
                  cost_scale: float = 0.0, noise_sigma: float = 0.0, compiled: bool = True,
                  codegen: bool = False, continuation="auto", stage_ftol: float = 3e-3,
                  augmented: AugmentedPlant | None = None, starts: str | None = "auto",
-                 short_steps: bool = False):
+                 short_steps: bool = False, crawl_steps: int = CRAWL_STEPS):
         if not isinstance(lowlevel, LowLevelController):
             raise TypeError(f"HighLevelTrajOpt: expected a LowLevelController, got {type(lowlevel).__name__}")
         if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
@@ -199,6 +204,8 @@ class HighLevelTrajOpt:
         #: ftol): what the null-space refinement needs (hocp.highlevel.auto), where the
         #: iteration otherwise crawls at alpha ~1e-3; elsewhere it slowed convergence
         self.short_steps = bool(short_steps)
+        #: stop a stage that crawls (CRAWL_STEPS, CRAWL_FTOL); 0: never
+        self.crawl_steps = int(crawl_steps)
         #: ftol of the intermediate continuation stages (they only carry v to the next stage)
         self.stage_ftol = max(float(stage_ftol), self.ftol)
         self.plant = (augmented.bind(lowlevel) if augmented is not None
@@ -384,6 +391,7 @@ class HighLevelTrajOpt:
     def _stage(self, tr: Trajectory, s: float, history: list):
         """iLQR at control-cost weight s from ``tr``; (tr, D, bw, mu, status, message, its)."""
         mu, it, small, alpha0 = self.mu0, 0, 0, 1.0
+        crawl, J_crawl = 0, tr.J          # accepted short steps in a row, J before the first
         ftol = self.ftol if s == 1.0 else self.stage_ftol
         status, message = "max-iterations", f"{self.max_iter} accepted steps without convergence"
         D = self._derivatives(tr, s)
@@ -415,6 +423,7 @@ class HighLevelTrajOpt:
             # the iteration crawls at alpha ~1e-3 (null-space refinements of 4-5 link arms)
             short = self.short_steps and alpha < SHORT_STEP
             small = small if short else (small + 1 if (tr.J - new.J) <= ftol * scale else 0)
+            crawl, J_crawl = (crawl + 1, J_crawl if crawl else tr.J) if alpha < SHORT_STEP else (0, new.J)
             tr, it = new, it + 1
             if s == 1.0:
                 history.append(tr.J)
@@ -425,6 +434,14 @@ class HighLevelTrajOpt:
                 bw, mu = self._backward_regularized(D, mu)
                 return tr, D, bw, mu, "optimal", (f"cost decrease below ftol = {ftol:g} twice "
                                                    "(the local model stops at active-set changes)"), it
+            if self.crawl_steps and crawl >= self.crawl_steps:
+                if J_crawl - tr.J <= CRAWL_FTOL * max(self.cost_scale, abs(tr.J)):
+                    bw, mu = self._backward_regularized(D, mu)
+                    return tr, D, bw, mu, "inaccurate", (
+                        f"stalled: {crawl} accepted steps in a row shorter than alpha = {SHORT_STEP:g} lowered the "
+                        f"cost by {(J_crawl - tr.J) / max(self.cost_scale, abs(tr.J), 1e-300):.2g} of it together (at most {CRAWL_FTOL:g}: the "
+                        "local model fails at the low level's active-set changes)"), it
+                crawl = 0
 
     def solve(self, v_init=None) -> TrajOptResult:
         """Optimise v from ``v_init``: None (v = 0, and with ``starts="auto"`` the LQ start

@@ -422,3 +422,26 @@ def test_predicted_merit_runs_only_where_clipping_acts():
     assert not nz.clipped
     _, rec = noise_aware_reference(pr, nz, OptimalControl(pr).solve(), training_eps=nz.draws(np.random.default_rng(1), 10, 30))
     assert rec.training_mean and not any("_pe_" in k or "_sope_" in k for k in rec.training_mean)
+
+
+def test_reference_under_noise_keeps_the_optimums_state_bounds():
+    """A position bound the optimum is held to (p <= 0.3 while the cost pulls p to 0.5): the
+    iLQG, which knows only the control bounds, moves its mean trajectory past it; such
+    candidates are left out (named in ``failed``), and the reference's nominal stays inside.
+    Without the bounds the same run chooses a candidate beyond them."""
+    S = hocp.symbols(states=["p", "v"], controls=["f"], params={})
+    plant = hocp.Plant(S, a=ca.vertcat(S["v"], 0), B=ca.vertcat(0, 1), u_lb=[-1], u_ub=[1])
+    pr = hocp.Problem(plant, hocp.Task(plant, h=S["p"]), hocp.Cost(S, q=(S["p"] - 0.5) ** 2, R=0.01),
+                      dt=0.05, steps=30, x0=[0, 0])
+    ub = [0.3, np.inf]
+    opt = OptimalControl(pr, x_ub=ub).solve()
+    assert opt.status == "optimal" and opt.x[:, 0].max() <= 0.3 + 1e-6 and opt.x[:, 0].max() > 0.29
+    nz = ControlNoise.for_plant(plant, 0.3)
+    eps = nz.draws(np.random.default_rng(2), 40, pr.steps)
+    ctrl, rec = noise_aware_reference(pr, nz, opt, training_eps=eps, x_bounds=(-np.inf, ub))
+    left_out = {k: v for k, v in rec.failed.items() if "leaves the state bounds" in v}
+    assert left_out and all("state 'p'" in v for v in left_out.values())
+    assert not any(k.split("/")[0] in left_out for k in rec.training_mean)
+    assert ctrl.x_bar[:, 0].max() <= 0.3 * (1 + 1e-6) + 1e-6
+    _, free = noise_aware_reference(pr, nz, opt, training_eps=eps)
+    assert free.chosen != "tvlqr" and free.chosen.split("/")[0] in left_out

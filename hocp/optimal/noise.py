@@ -22,7 +22,10 @@ applies, chosen on training draws kept apart from the evaluation's.
   E[J] of some model-merit candidate is off its training mean by more than
   :data:`PREDICTED_GATE` (the model merit's candidates are simulated first);
 
-simulates each on the training draws (:data:`TRAINING_ROLLOUTS`, compiled; common random
+leaves out every iLQG candidate whose mean trajectory leaves the optimum's state bounds (beyond
+:data:`STATE_BOUND_TOL`; the iLQG knows the control bounds, not the state bounds, so such a
+candidate solves the relaxed problem: named in the record's ``failed``; TVLQR around the
+optimum always stays), simulates each other on the training draws (:data:`TRAINING_ROLLOUTS`, compiled; common random
 numbers: all candidates meet the same eps) and keeps the one with the lowest Monte Carlo mean.
 On Figure 6 the choice among candidates whose means differ by a few percent needs that many
 rollouts: at 40 the costs' heavy tail picked a candidate 12% worse on the evaluation draws. The
@@ -66,6 +69,8 @@ PREDICTED_TOL = 1e-5
 #: ten times the price (on Figure 6 every target's worst error is 3.0-14.8%; on the bioMod, UR5,
 #: Panda and arm7 reaches at most 0.4%, where these runs bought at most 0.3%)
 PREDICTED_GATE = 0.01
+#: an iLQG candidate's mean trajectory may exceed a state bound by this much of max(1, |bound|)
+STATE_BOUND_TOL = 1e-6
 #: the seed stream of the reference's training draws ([noise seed, TRAINING_STREAM, target])
 TRAINING_STREAM = 7727
 
@@ -139,8 +144,14 @@ class _Candidates:
     """The reference's candidates as they are built: controllers, the iLQG's predictions,
     iterations and statuses, what failed, and the Monte Carlo means on the training draws."""
 
-    def __init__(self, problem: Problem, noise: ControlNoise, training_eps: np.ndarray, label: str):
+    def __init__(self, problem: Problem, noise: ControlNoise, training_eps: np.ndarray, label: str, x_bounds=None):
         self.problem, self.noise, self.eps, self.label = problem, noise, training_eps, label
+        self.x_bounds = None
+        if x_bounds is not None:
+            shape = (problem.steps + 1, problem.plant.n_x)
+            lb, ub = (np.broadcast_to(np.asarray(b, float), shape) for b in x_bounds)
+            if np.isfinite(lb).any() or np.isfinite(ub).any():
+                self.x_bounds = (lb, ub)
         self.ctrls, self.predicted, self.iters, self.statuses, self.failed, self.means = {}, {}, {}, {}, {}, {}
 
     def solve(self, runs: list) -> None:
@@ -158,10 +169,27 @@ class _Candidates:
         if not np.isfinite(res.expected_cost):
             self.failed[key] = "non-finite expected cost"
             return
+        outside = self.outside(res.x)
+        if outside:
+            self.failed[key] = f"its mean trajectory {outside}, which the optimum is held to"
+            return
         for gains in GAINS:
             self.ctrls[f"{key}/{gains}"] = ilqg.controller(res, self.label, gains)
             self.predicted[f"{key}/{gains}"] = float(res.expected_cost)
         self.iters[key], self.statuses[key] = res.iterations, res.status
+
+    def outside(self, x: np.ndarray) -> str:
+        """How a trajectory (N+1, n_x) leaves the state bounds ('' if it does not, or if there are
+        none), beyond STATE_BOUND_TOL of max(1, |bound|)."""
+        if self.x_bounds is None:
+            return ""
+        lb, ub = self.x_bounds
+        scale = lambda b: STATE_BOUND_TOL * np.maximum(1.0, np.where(np.isfinite(b), np.abs(b), 0.0))  # noqa: E731
+        over = np.maximum(x - ub - scale(ub), 0.0) + np.maximum(lb - x - scale(lb), 0.0)
+        if not (over > 0).any():
+            return ""
+        k, i = np.unravel_index(np.argmax(over), over.shape)
+        return f"leaves the state bounds (state {self.problem.plant.sym.states[i]!r} by {over[k, i]:.3g} at step {k})"
 
     def evaluate(self) -> None:
         """The Monte Carlo mean on the training draws of every candidate not yet evaluated."""
@@ -179,13 +207,15 @@ class _Candidates:
 def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: OptimalResult,
                           starts: dict | None = None, *, training_eps: np.ndarray,
                           label: str = "optimal", max_iter: int = 100,
-                          second_order_starts=SECOND_ORDER_STARTS):
+                          second_order_starts=SECOND_ORDER_STARTS, x_bounds=None):
     """(controller, :class:`NoisyReference`): the candidate with the lowest mean cost on
-    ``training_eps`` (R, N, n_u) (module docstring)."""
+    ``training_eps`` (R, N, n_u) (module docstring). ``x_bounds``: the optimum's state bounds
+    (lb, ub), each a scalar, (n_x,) or (N+1, n_x): an iLQG candidate whose mean trajectory
+    leaves them solves another problem and is left out (named in ``failed``)."""
     if noise.sigma <= 0:
         raise DimensionError("noise_aware_reference: needs noise (sigma > 0)")
     t0 = time.perf_counter()
-    c = _Candidates(problem, noise, training_eps, label)
+    c = _Candidates(problem, noise, training_eps, label, x_bounds)
     try:
         c.ctrls["tvlqr"] = optimal_feedback(problem, optimum, label=label)
     except (HocpError, np.linalg.LinAlgError) as exc:

@@ -57,5 +57,6 @@ def design_reference(ocp: OptimalControl, starts: dict | None = None, *, builtin
     if noise is None or noise.sigma <= 0 or training_eps is None:
         return Reference(best, ctrl)
     t0 = time.perf_counter()
-    noisy, rec = noise_aware_reference(problem, noise, res, starts, training_eps=training_eps, label=label)
+    noisy, rec = noise_aware_reference(problem, noise, res, starts, training_eps=training_eps, label=label,
+                                       x_bounds=(ocp.x_lb, ocp.x_ub))
     return Reference(best, ctrl, noisy, rec, time.perf_counter() - t0)

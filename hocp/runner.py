@@ -264,6 +264,8 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
         noisy = simulate(problem, under_noise, sigma=nz["sigma"], rollouts=nz["rollouts"], rng=rng,
                          clip=nz["clip"], label=spec.label, progress=progress, on_diverge="record")
         all_bad = _noisy_entry(entry, noisy, study, ti, main_problem, warnings)
+        if not all_bad:
+            _noisy_state_limits(entry, noisy, problem, spec, warnings)
         ref = designed.record.get("noisy_reference")
         if ref is not None and "noisy" in entry:
             entry["noisy"]["predicted_cost"] = ref["predicted_cost"].get(ref["chosen"])
@@ -308,6 +310,42 @@ def _noisy_entry(entry: dict, noisy: Rollouts, study: Study, ti: int, main_probl
         entry["var_task_mean"] = float(var["task"].mean())
         entry["var_redundant_mean"] = float(var["redundant"].mean())
     return None
+
+
+def _noisy_state_limits(entry: dict, noisy: Rollouts, problem: Problem, spec: ControllerSpec, warnings: list) -> None:
+    """Where the plant has state limits (joint ranges, velocity limits; an optimum's own
+    ``x_lb`` / ``x_ub`` where its spec sets them): how many finite noisy rollouts leave them by
+    more than LIMIT_RTOL, and the worst excursion, in ``noisy.state_limits``; a warning when any
+    does (the noise acts on the plant after the controller: neither level can stop it)."""
+    lim = plant_limits(problem.plant).get("x")
+    if spec.type == "optimal" and (spec.options.get("x_lb") is not None or spec.options.get("x_ub") is not None):
+        n_x = problem.plant.n_x
+        base = lim or (np.full(n_x, -np.inf), np.full(n_x, np.inf))
+        own = (spec.options.get("x_lb"), spec.options.get("x_ub"))
+        lim = tuple(b if v is None else np.broadcast_to(np.asarray(v, float), (n_x,)) for v, b in zip(own, base))
+    good = noisy.finite()
+    if lim is None or good is None or not (np.isfinite(lim[0]).any() or np.isfinite(lim[1]).any()):
+        return
+    lb, ub = lim
+    x = good.x                                             # (R, N+1, n_x)
+    with np.errstate(invalid="ignore"):
+        tol = LIMIT_RTOL * np.maximum(np.abs(np.where(np.isfinite(lb), lb, 0)), np.abs(np.where(np.isfinite(ub), ub, 0))) + 1e-9
+        over = np.maximum(x - ub, 0) + np.maximum(lb - x, 0)
+        bad = over > tol
+    outside = int(bad.any(axis=(1, 2)).sum())
+    rec = {"rollouts_outside": outside, "rollouts": int(x.shape[0])}
+    if outside:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            limit = np.where(x > ub, ub, lb) * np.ones_like(x)
+            ratio = np.where(bad, np.abs(x / limit), 0.0)
+            ratio = np.where(np.isfinite(ratio), ratio, 0.0)
+        r, k, i = np.unravel_index(np.argmax(np.where(bad, over, 0.0)), x.shape)
+        name = good.state_names[i]
+        rec.update(worst_state=name, worst_excess=float(over[r, k, i]), worst_ratio=float(ratio.max()))
+        warnings.append(f"under noise {spec.label!r} leaves the state limits in {outside} of {x.shape[0]} rollouts "
+                        f"(worst: {name} = {x[r, k, i]:.4g} at step {k} of rollout {r}, limit {limit[r, k, i]:.4g}; "
+                        f"up to {ratio.max():.3g}x a limit)")
+    entry["noisy"]["state_limits"] = rec
 
 
 def _lowlevel_counts(entry: dict, det: Rollouts, warnings: list) -> None:

@@ -170,6 +170,20 @@ def test_arm7_reach_hierarchy_reduced(tmp_path, capsys):
     assert e["lowlevel"]["fallbacks"] == {} and e["lowlevel"]["max_constraint_residual"] < 1e-6
     assert e["final_error"] < 0.03                   # m and m/s at t = 0.5 s (measured 0.018)
     assert e["var_redundant"] > 10 * e["var_task"]   # measured ratio ~40
+    # under noise the joints' speed limits are left (the noise acts after the low level), and
+    # the entry says so: its count against the URDF's limits read here and the saved rollouts
+    import xml.etree.ElementTree as ET
+    joints = {j.get("name"): j.find("limit") for j in ET.parse(PROBLEMS / "models" / "arm7.urdf").getroot().iter("joint")}
+    names = [f"j{i}" for i in range(1, 8)]
+    lo = np.array([float(joints[n].get("lower")) for n in names] + [-float(joints[n].get("velocity")) for n in names])
+    hi = np.array([float(joints[n].get("upper")) for n in names] + [float(joints[n].get("velocity")) for n in names])
+    x = np.load(tmp_path / "a7" / "trajectories.npz")["hier_lq/x_noisy"]
+    over = np.maximum(x - hi, 0) + np.maximum(lo - x, 0)
+    outside = int((over > 1e-3 * np.maximum(np.abs(lo), np.abs(hi)) + 1e-9).any(axis=(1, 2)).sum())
+    rec = e["noisy"]["state_limits"]
+    assert rec["rollouts"] == 8 and rec["rollouts_outside"] == outside > 0
+    assert rec["worst_excess"] == pytest.approx(over.max(), rel=1e-9) and 1 < rec["worst_ratio"] < 1.3
+    assert any(w.startswith("under noise 'hier_lq' leaves the state limits in") for w in e["warnings"])
 
 
 @pytest.mark.slow

@@ -828,23 +828,25 @@ def test_threaded_derivatives_equal_the_serial_map_to_the_bit():
     assert np.array_equal(D["lv"], out[6].T)
 
 
-def _crawling(opt: HighLevelTrajOpt, decrease: float):
-    """Make every line search accept a step of alpha = 1e-3 lowering J by ``decrease`` of it."""
+def _crawling(opt: HighLevelTrajOpt, decrease: float, alpha: float | None = None):
+    """Make every line search accept a step of ``alpha`` (default SHORT_STEP / 10) lowering J
+    by ``decrease`` of it."""
     import dataclasses
     from hocp.highlevel.trajopt import SHORT_STEP
 
     def line_search(tr, bw, s, alpha0=1.0):
         new = dataclasses.replace(tr, J=tr.J * (1 - decrease))
-        return new, 0.1 * SHORT_STEP, opt._derivatives(tr, s)
+        return new, 0.1 * SHORT_STEP if alpha is None else alpha, opt._derivatives(tr, s)
     opt._line_search = line_search
 
 
 def test_trajopt_stage_that_crawls_stops_as_inaccurate():
     """Accepted steps all shorter than SHORT_STEP that together lower J by at most CRAWL_FTOL
     per CRAWL_STEPS stop the stage (``inaccurate``, a success, the message saying why) after
-    exactly CRAWL_STEPS steps; steps that lower it by more per window go on to max_iter;
-    crawl_steps=0 never stops."""
-    from hocp.highlevel.trajopt import CRAWL_FTOL, CRAWL_STEPS
+    exactly CRAWL_STEPS steps; full steps that lower it by at most SLOW_FTOL per SLOW_STEPS
+    after exactly SLOW_STEPS; steps that lower it by more go on to max_iter; stall=False never
+    stops."""
+    from hocp.highlevel.trajopt import CRAWL_FTOL, CRAWL_STEPS, SLOW_FTOL, SLOW_STEPS
     pl, task, cost = nonlinear_plant(bounded=True)
     prob = hocp.Problem(pl, task, cost, dt=0.01, steps=20, x0=np.full(10, 0.5))
     ll = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task))
@@ -858,6 +860,10 @@ def test_trajopt_stage_that_crawls_stops_as_inaccurate():
     _crawling(fast, 3 * CRAWL_FTOL / CRAWL_STEPS)         # more than CRAWL_FTOL per window
     res = fast.solve()
     assert res.status == "max-iterations" and res.iterations == 50
-    never = HighLevelTrajOpt(ll, max_iter=50, continuation=None, starts=None, ftol=0.0, crawl_steps=0)
+    slow = HighLevelTrajOpt(ll, max_iter=50, continuation=None, starts=None, ftol=0.0)
+    _crawling(slow, 0.5 * SLOW_FTOL / SLOW_STEPS, alpha=1.0)
+    res = slow.solve()
+    assert res.status == "inaccurate" and res.iterations == SLOW_STEPS and f"last {SLOW_STEPS} accepted" in res.message
+    never = HighLevelTrajOpt(ll, max_iter=50, continuation=None, starts=None, ftol=0.0, stall=False)
     _crawling(never, per_step)
     assert never.solve().iterations == 50

@@ -78,30 +78,33 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _interrupt
-from .._fast import FastFunction
 from ..controllers import HierarchicalController
-from ..errors import DimensionError, HocpError, SolverError
+from ..errors import DimensionError, HocpError
 from ..lowlevel import LowLevelController
 from ..model import CostBreakdown
-from ..simulate import first_bad, describe_state
+from ..simulate import first_bad
 from .augmented import AugmentedPlant, Trajectory
+from .diagnosis import derivative_message, diverged_message, explain_trial, nonfinite_step
+from .gains import (GAIN_CANDIDATES, TRAINING_ROLLOUTS, choose_policy, feedback_on_y, feedback_pass, policy,
+                    tuned_policy)
 from .ilqr import ALPHAS, backward_pass
 from .lq import lq_start
 from ..interface import AffinePolicy
 
-#: training rollouts of :meth:`HighLevelTrajOpt.tuned_policy`, and its candidate gains
-TRAINING_ROLLOUTS, GAIN_CANDIDATES = 20, ("trajopt", "lq", "none")
 
 __all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
-           "CONTINUATION"]
+           "CONTINUATION", "TRAINING_ROLLOUTS", "GAIN_CANDIDATES"]
 
 #: with ``short_steps``, an accepted step shorter than this raises mu instead of lowering it
 SHORT_STEP = 0.1
-#: a stage stops (status ``inaccurate``) after CRAWL_STEPS accepted steps in a row shorter than
-#: SHORT_STEP that together lowered J by at most CRAWL_FTOL of it: the local model fails at the
-#: low level's active-set changes and the iteration crawls (the UR5's default design on a
-#: 0.2 m reach: 280 steps at alpha ~1e-3, 100 s, for 3.7% of J)
+#: a stage stops (status ``inaccurate``, "stalled") after CRAWL_STEPS accepted steps in a row
+#: shorter than SHORT_STEP that together lowered J by at most CRAWL_FTOL of it (the local model
+#: fails at the low level's active-set changes and the iteration crawls: the UR5's default
+#: design on a 0.2 m reach took 280 steps at alpha ~1e-3, 100 s, for 3.7% of J), or after
+#: SLOW_STEPS accepted steps of any length that together lowered it by at most SLOW_FTOL (the
+#: UR10's null-space refinement: 260 steps, 50 s, for 0.5%)
 CRAWL_STEPS, CRAWL_FTOL = 10, 1e-2
+SLOW_STEPS, SLOW_FTOL = 20, 1e-3
 
 #: the default continuation schedule on plants with activation states (module docstring)
 CONTINUATION = (1000.0, 300.0, 100.0, 30.0, 10.0, 3.0, 1.0)
@@ -181,7 +184,7 @@ class HighLevelTrajOpt:
                  cost_scale: float = 0.0, noise_sigma: float = 0.0, compiled: bool = True,
                  codegen: bool = False, continuation="auto", stage_ftol: float = 3e-3,
                  augmented: AugmentedPlant | None = None, starts: str | None = "auto",
-                 short_steps: bool = False, crawl_steps: int = CRAWL_STEPS):
+                 short_steps: bool = False, stall: bool = True):
         if not isinstance(lowlevel, LowLevelController):
             raise TypeError(f"HighLevelTrajOpt: expected a LowLevelController, got {type(lowlevel).__name__}")
         if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
@@ -204,8 +207,8 @@ class HighLevelTrajOpt:
         #: ftol): what the null-space refinement needs (hocp.highlevel.auto), where the
         #: iteration otherwise crawls at alpha ~1e-3; elsewhere it slowed convergence
         self.short_steps = bool(short_steps)
-        #: stop a stage that crawls (CRAWL_STEPS, CRAWL_FTOL); 0: never
-        self.crawl_steps = int(crawl_steps)
+        #: stop a stage that stalls (CRAWL_STEPS, CRAWL_FTOL; SLOW_STEPS, SLOW_FTOL)
+        self.stall = bool(stall)
         #: ftol of the intermediate continuation stages (they only carry v to the next stage)
         self.stage_ftol = max(float(stage_ftol), self.ftol)
         self.plant = (augmented.bind(lowlevel) if augmented is not None
@@ -261,31 +264,8 @@ class HighLevelTrajOpt:
     last_failed_trial = None
 
     def explain_trial(self, trial=None) -> str:
-        """Where a failed trial rollout left the finite states: the step, time and state,
-        found stepwise (only when a message needs it)."""
-        trial = trial or self.last_failed_trial
-        if trial is None:
-            return ""
-        v_bar, x_bar, k_ff, K, alpha, why = trial
-        x = self.problem.x0.copy()
-        F, p, names = FastFunction(self.problem.F), self.plant.p, self.problem.plant.sym.states
-        for k in range(self.N):
-            v = v_bar[k].copy()
-            if k_ff is not None:
-                v = v + alpha * k_ff[k] + K[k] @ (x - x_bar[k])
-            try:
-                with np.errstate(all="ignore"):
-                    u = self.lowlevel.step(v, x).u
-                    xn = F(x, u, p)[0].ravel()
-            except Exception as exc:  # noqa: BLE001 - described, not raised
-                return (f"the trial rollout with alpha = {alpha:g} failed at step {k} (t = {k * self.problem.dt:g}; "
-                        f"{describe_state(names, x)}): {type(exc).__name__}: {exc}")
-            i = first_bad(xn)
-            if i is not None:
-                return (f"the trial rollout with alpha = {alpha:g} diverged at step {k} (t = {k * self.problem.dt:g}): "
-                        f"{names[i]} = {xn[i]:.3g} after the step, from {describe_state(names, x)}")
-            x = xn
-        return f"the trial rollout with alpha = {alpha:g} failed ({why or 'no step identified'})"
+        """Where a failed trial rollout left the finite states (:func:`hocp.highlevel.diagnosis.explain_trial`)."""
+        return explain_trial(self, trial)
 
     def _initial(self, v_init, s: float) -> Trajectory:
         N, n_v = self.N, self.n_v
@@ -299,28 +279,8 @@ class HighLevelTrajOpt:
                 raise DimensionError(f"trajopt v_init: expected shape {(N, n_v)}, got {v0.shape}")
             tr = self.rollout(v0, s=s)
         if tr is None:
-            raise HocpError(self._diverged_message(v_init))
+            raise HocpError(diverged_message(self, v_init))
         return tr
-
-    def _diverged_message(self, v_init) -> str:
-        """Where the initial rollout left the finite states (stepwise, to name the step)."""
-        v0 = np.zeros((self.N, self.n_v)) if v_init is None or callable(v_init) else np.asarray(v_init, float)
-        x = self.problem.x0.copy()
-        F, p = FastFunction(self.problem.F), self.plant.p
-        for k in range(self.N):
-            _interrupt.check()
-            try:
-                u = self.lowlevel.step(v0[k], x).u
-            except SolverError as exc:
-                return f"trajopt: the initial rollout failed at step {k}: {exc}"
-            xn = F(x, u, p)[0].ravel()
-            if not np.isfinite(xn).all():
-                i = int(np.argmax(~np.isfinite(xn)))
-                return (f"trajopt: the initial rollout diverged at step {k} (t = {k * self.problem.dt:g}, "
-                        f"{self.problem.plant.sym.states[i]} = {xn[i]:.3g} after it, "
-                        f"max |x| = {np.abs(x).max():.3g} before the step); give a better v_init")
-            x = xn
-        return "trajopt: the initial rollout diverged (non-finite state); give a better v_init"
 
     # -- regularisation and line search ----------------------------------------------------
     @staticmethod
@@ -361,21 +321,14 @@ class HighLevelTrajOpt:
             expected = -(alpha * d1 + alpha**2 * d2)
             if np.isfinite(new.J) and new.J < tr.J and (expected <= 0 or (tr.J - new.J) > 1e-4 * expected):
                 D = self._derivatives(new, s)
-                bad = _nonfinite_step(D)
+                bad = nonfinite_step(D)
                 if bad is None:
                     return new, alpha, D
                 self.last_failed_trial = None
-                self._derivative_failure = self._derivative_message(new, bad, f"the trial with alpha = {alpha:g}")
+                self._derivative_failure = derivative_message(self, new, bad, f"the trial with alpha = {alpha:g}")
         return None, 0.0, None
 
     _derivative_failure = None
-
-    def _derivative_message(self, tr: Trajectory, bad: tuple, what: str) -> str:
-        k, key = bad
-        names = self.problem.plant.sym.states
-        state = describe_state(names, tr.x[min(k, self.N)])
-        where = "the terminal cost" if k == self.N else f"step {k} (t = {k * self.problem.dt:g})"
-        return f"non-finite derivatives ({key}) along {what} at {where}; {state}"
 
     # -- the iteration ---------------------------------------------------------------------
     def _derivatives(self, tr: Trajectory, s: float) -> dict:
@@ -392,15 +345,16 @@ class HighLevelTrajOpt:
         """iLQR at control-cost weight s from ``tr``; (tr, D, bw, mu, status, message, its)."""
         mu, it, small, alpha0 = self.mu0, 0, 0, 1.0
         crawl, J_crawl = 0, tr.J          # accepted short steps in a row, J before the first
+        Js = [tr.J]                       # J after each accepted step of this stage
         ftol = self.ftol if s == 1.0 else self.stage_ftol
         status, message = "max-iterations", f"{self.max_iter} accepted steps without convergence"
         D = self._derivatives(tr, s)
         self.last_failed_trial = self._derivative_failure = None
         while True:
             _interrupt.check()
-            bad = _nonfinite_step(D)
+            bad = nonfinite_step(D)
             if bad is not None:
-                return tr, D, None, mu, "error", self._derivative_message(tr, bad, "the trajectory"), it
+                return tr, D, None, mu, "error", derivative_message(self, tr, bad, "the trajectory"), it
             bw, mu = self._backward_regularized(D, mu)
             if bw is None:
                 return tr, D, None, mu, "inaccurate", "Q_vv not positive definite up to mu_max", it
@@ -434,14 +388,25 @@ class HighLevelTrajOpt:
                 bw, mu = self._backward_regularized(D, mu)
                 return tr, D, bw, mu, "optimal", (f"cost decrease below ftol = {ftol:g} twice "
                                                    "(the local model stops at active-set changes)"), it
-            if self.crawl_steps and crawl >= self.crawl_steps:
-                if J_crawl - tr.J <= CRAWL_FTOL * max(self.cost_scale, abs(tr.J)):
-                    bw, mu = self._backward_regularized(D, mu)
-                    return tr, D, bw, mu, "inaccurate", (
-                        f"stalled: {crawl} accepted steps in a row shorter than alpha = {SHORT_STEP:g} lowered the "
-                        f"cost by {(J_crawl - tr.J) / max(self.cost_scale, abs(tr.J), 1e-300):.2g} of it together (at most {CRAWL_FTOL:g}: the "
-                        "local model fails at the low level's active-set changes)"), it
+            Js.append(tr.J)
+            stalled = self._stalled(crawl, J_crawl, Js) if self.stall else None
+            if stalled:
+                bw, mu = self._backward_regularized(D, mu)
+                return tr, D, bw, mu, "inaccurate", stalled, it
+            if crawl >= CRAWL_STEPS:
                 crawl = 0
+
+    def _stalled(self, crawl: int, J_crawl: float, Js: list) -> str | None:
+        """Why the stage stops stalled (module constants CRAWL_*, SLOW_*), or None."""
+        scale = max(self.cost_scale, abs(Js[-1]), 1e-300)
+        if crawl >= CRAWL_STEPS and J_crawl - Js[-1] <= CRAWL_FTOL * scale:
+            return (f"stalled: {crawl} accepted steps in a row shorter than alpha = {SHORT_STEP:g} lowered the cost "
+                    f"by {(J_crawl - Js[-1]) / scale:.2g} of it together (at most {CRAWL_FTOL:g}: the local model "
+                    "fails at the low level's active-set changes)")
+        if len(Js) > SLOW_STEPS and Js[-SLOW_STEPS - 1] - Js[-1] <= SLOW_FTOL * scale:
+            return (f"stalled: the last {SLOW_STEPS} accepted steps lowered the cost by "
+                    f"{(Js[-SLOW_STEPS - 1] - Js[-1]) / scale:.2g} of it together (at most {SLOW_FTOL:g})")
+        return None
 
     def solve(self, v_init=None) -> TrajOptResult:
         """Optimise v from ``v_init``: None (v = 0, and with ``starts="auto"`` the LQ start
@@ -490,88 +455,29 @@ class HighLevelTrajOpt:
                 break
         mu_fb, sigma_fb = mu, 0.0
         if bw is not None and status != "error":
-            bw_fb, mu_b = self._feedback_pass(tr, D, bw, mu, self.noise_sigma)
+            bw_fb, mu_b = feedback_pass(self, tr, D, bw, mu, self.noise_sigma)
             if bw_fb is not None:
                 bw, mu_fb, sigma_fb = bw_fb, mu_b, self.noise_sigma
         K_x = bw[1] if bw is not None else np.zeros((self.N, self.n_v, self.n_x))
         return self._result(tr, K_x, history, status, message, total, mu, time.perf_counter() - t0,
                             mu_fb, sigma_fb, tuple(stages))
 
-    def _feedback_pass(self, tr: Trajectory, D: dict, bw, mu, noise_sigma: float):
-        """The backward pass that gives the feedback gains at the final trajectory (module
-        docstring): the least regularisation (a large line-search mu would shrink the gains
-        toward zero: it is a step-size device, not a model), and the exact Hessians of costs
-        on the outputs when that pass is positive definite at mu0 (the iteration's
-        Gauss-Newton Hessians drop the curvature of h; at a converged trajectory the exact
-        second-order model is the better one, as in iLQG), else the Gauss-Newton ones.
-        (bw, mu) or (None, mu)."""
-        if self.plant.has_output_costs:
-            exact = self.backward(self.plant.with_exact_cost(D, tr), self.mu0, noise_sigma)
-            if exact is not None:
-                return exact, self.mu0
-        if bw is not None and mu == self.mu0 and noise_sigma == 0:    # the last pass already is that one
-            return bw, mu
-        return self._backward_regularized(D, self.mu0, noise_sigma)
-
     def policy(self, result: TrajOptResult, noise_sigma: float) -> AffinePolicy:
-        """The feedback policy around ``result``'s trajectory with gains designed for
-        control-multiplicative noise ``noise_sigma`` (0: deterministic gains), from one more
-        backward pass at the least regularisation (module docstring)."""
-        tr = self.rollout(result.v, warm=None)
-        if tr is None:
-            raise HocpError("trajopt policy: the result's trajectory no longer rolls out")
-        bw, _ = self._feedback_pass(tr, self._derivatives(tr, 1.0), None, None, noise_sigma)
-        if bw is None:
-            raise HocpError(f"trajopt policy: no positive-definite backward pass for sigma = {noise_sigma}")
-        return AffinePolicy(v_bar=result.v.copy(), K=self.feedback_on_y(result.x, bw[1]),
-                            y_bar=result.y[:-1].copy())
+        """The feedback policy around ``result`` for noise ``noise_sigma`` (:func:`hocp.highlevel.gains.policy`)."""
+        return policy(self, result, noise_sigma)
 
     def choose_policy(self, candidates: dict, sigma: float, eps: np.ndarray) -> tuple[str, dict]:
-        """The candidate (name -> AffinePolicy on y, the same nominal) with the lowest mean cost
-        under control-multiplicative noise ``sigma`` with the draws ``eps`` (R, N, n_u), in
-        :func:`hocp.simulate`'s order: all rollouts of a candidate in one compiled call
-        (:meth:`AugmentedPlant.noisy_costs`), a rollout whose steps do not all check out rerun
-        stepwise (one that diverges or whose low level fails costs inf; without the compiled
-        rollout, every rollout stepwise). (name, {name: mean cost}); all inf: the first."""
-        means = {}
-        for name, pol in candidates.items():
-            if self.plant.compiled:
-                J, good = self.plant.noisy_costs(pol, sigma, eps)
-            else:
-                J, good = np.zeros(eps.shape[0]), np.zeros(eps.shape[0], bool)
-            for r in np.nonzero(~good)[0]:
-                try:        # as hocp.simulate records a divergence: no overflow warnings
-                    with np.errstate(over="ignore", invalid="ignore"):
-                        J[r] = self.plant.noisy_cost_stepwise(pol, sigma, eps[r])
-                except HocpError:
-                    J[r] = np.inf
-            means[name] = float(np.mean(J))
-        return min(means, key=means.get), means
+        """The candidate gains with the lowest mean cost on ``eps`` (:func:`hocp.highlevel.gains.choose_policy`)."""
+        return choose_policy(self, candidates, sigma, eps)
 
     def tuned_policy(self, result: TrajOptResult, sigma: float, rng: np.random.Generator,
                      rollouts: int = TRAINING_ROLLOUTS) -> tuple[AffinePolicy, dict]:
-        """Feedback gains for ``result``'s nominal under noise ``sigma`` (:meth:`choose_policy`
-        on ``rollouts`` training rollouts drawn from ``rng``, apart from any evaluation's)
-        among :data:`GAIN_CANDIDATES`: the optimisation's own (K_x H^+), the reduced LQ's
-        (:attr:`lq_policy`, where it has y's shape) and none. On a planar 4-link arm the
-        first made every rollout diverge on 4 of 8 reaches even at 2% noise (the y feedback
-        ignores the null-space states it cannot see); the LQ gains never diverged there.
-        (policy, {chosen, training_mean_cost})."""
-        pol = result.policy
-        cands = {"trajopt": pol}
-        if self.lq_policy is not None and self.lq_policy.K.shape == pol.K.shape:
-            cands["lq"] = AffinePolicy(pol.v_bar, self.lq_policy.K.copy(), pol.y_bar)
-        cands["none"] = AffinePolicy(pol.v_bar, np.zeros_like(pol.K), pol.y_bar)
-        eps = rng.standard_normal((rollouts, self.N, self.n_u))
-        name, means = self.choose_policy(cands, sigma, eps)
-        return cands[name], {"chosen": name, "training_mean_cost": means}
+        """Gains for ``result``'s nominal under noise ``sigma`` (:func:`hocp.highlevel.gains.tuned_policy`)."""
+        return tuned_policy(self, result, sigma, rng, rollouts)
 
     def feedback_on_y(self, xs: np.ndarray, K_x: np.ndarray) -> np.ndarray:
-        """AffinePolicy gains K = -K_x H(x_k)^+ (module docstring), shape (N, n_v, n_y)."""
-        N, n_y = self.N, self.problem.task.n_y
-        P = np.repeat(self.plant.p.reshape(-1, 1), N, axis=1)
-        H = np.array(self._H(xs[:-1].T, P), float).reshape(n_y, N, self.n_x).transpose(1, 0, 2)
-        return -K_x @ np.linalg.pinv(H, rcond=1e-10)
+        """K = -K_x H(x_k)^+ (:func:`hocp.highlevel.gains.feedback_on_y`)."""
+        return feedback_on_y(self, xs, K_x)
 
     def _result(self, tr: Trajectory, K_x, history, status, message, it, mu, elapsed,
                 mu_fb: float, sigma_fb: float, stages: tuple) -> TrajOptResult:
@@ -596,19 +502,6 @@ class HighLevelTrajOpt:
     def __repr__(self) -> str:
         return (f"HighLevelTrajOpt({self.lowlevel!r}, steps={self.N}, max_iter={self.max_iter}, "
                 f"continuation={self.schedule})")
-
-
-def _nonfinite_step(D: dict) -> tuple[int, str] | None:
-    """(first step, derivative name) where a derivative is not finite; step N: the terminal."""
-    first = None
-    for key, a in D.items():
-        a = np.asarray(a)
-        if np.isfinite(a).all():
-            continue
-        k = D["A"].shape[0] if key in ("px", "pxx") else int(np.argwhere(~np.isfinite(a))[0][0])
-        if first is None or k < first[0]:
-            first = (k, key)
-    return first
 
 
 def solve_trajopt(lowlevel: LowLevelController, *, v_init=None, **options) -> TrajOptResult:

@@ -210,15 +210,16 @@ def test_codegen_matches_the_vm_and_falls_back(tmp_path, monkeypatch):
 def test_compiled_monte_carlo_equals_simulate(arm):
     """The compiled noisy closed loop (used to choose gains) gives hocp.simulate's costs on the
     same draws, rollout by rollout: compiled where every step checks out, stepwise otherwise."""
+    from hocp.highlevel.montecarlo import noisy_cost_stepwise, noisy_costs
     _, _, lls = arm
     ll = lls["y_p_pd"]
     opt = HighLevelTrajOpt(ll)
     res = opt.solve()
     R, N = 12, ll.problem.steps
     eps = np.random.default_rng(5).standard_normal((R, N, 6))
-    J, good = opt.plant.noisy_costs(res.policy, 1.0, eps)
+    J, good = noisy_costs(opt.plant, res.policy, 1.0, eps)
     ro = hocp.simulate(ll.problem, opt.controller(res), sigma=1.0, rollouts=R, rng=np.random.default_rng(5))
     assert good.sum() >= R // 3
     np.testing.assert_allclose(J[good], ro.cost_total[good], rtol=1e-9)
     for r in np.nonzero(~good)[0][:2]:
-        assert opt.plant.noisy_cost_stepwise(res.policy, 1.0, eps[r]) == pytest.approx(ro.cost_total[r], rel=1e-12)
+        assert noisy_cost_stepwise(opt.plant, res.policy, 1.0, eps[r]) == pytest.approx(ro.cost_total[r], rel=1e-12)

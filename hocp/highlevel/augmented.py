@@ -38,12 +38,10 @@ import numpy as np
 from .. import _interrupt
 from .._codegen import compiled_function
 from .._fast import FastFunction
-from ..errors import DimensionError
 from ..lowlevel import LowLevelController
 from ..lowlevel.active_rows import qp_solve_rows_sx
 from ..lowlevel.active_set import qp_solve_sx
 from ..lowlevel.sensitivity import sensitivity_expressions
-from ..simulate import first_bad
 from .ilqr import CompiledBackward
 
 __all__ = ["AugmentedPlant", "Trajectory"]
@@ -122,7 +120,7 @@ class AugmentedPlant:
         self._rollout = self._wrap(self._step_function().mapaccum("rollout", self.N)) \
             if compiled and supported else None
         self.counts = {"compiled": 0, "stepwise": 0, "resumed_steps": 0}
-        self._noisy, self._noisy_R = None, 0
+        self._noisy, self._noisy_R = None, 0     # the compiled Monte Carlo (hocp.highlevel.montecarlo), once needed
         self._curv = []     # built when first needed, shared by bound copies
 
     @property
@@ -235,76 +233,6 @@ class AugmentedPlant:
         xn = pr.F(x, self._deliver_expr(u), p)
         return ca.Function("closed_loop_step", [x, col, alpha, p, t, s],
                            [xn, u, v, lo, up, mode, ok, self._running(t, x, u, p, s)])
-
-    def _noisy_step_function(self) -> ca.Function:
-        """One compiled step of the two-level controller under control-multiplicative noise:
-        (x, [v_bar; vec K; y_bar; eps], p, t) -> (x+, ok, l): v = v_bar - K (h(x) - y_bar),
-        u the low level's solve, the plant driven by clip(u (1 + sigma eps), lb, ub) (as in
-        :func:`hocp.simulate`), l the running cost charged on the commanded u."""
-        ll, pr = self.lowlevel, self.problem
-        n_x, n_v, n_u, n_y = self.n_x, self.n_v, self.n_u, pr.task.n_y
-        t, x, _, p, _ = self._symbols()
-        lo0, up0 = ca.SX.sym("lo0", self.n_a), ca.SX.sym("up0", self.n_a)     # the last step's active set
-        col = ca.SX.sym("col", n_v + n_v * n_y + n_y + n_u)
-        sigma = ca.SX.sym("sigma")
-        vb, K = col[:n_v], ca.reshape(col[n_v:n_v + n_v * n_y], n_v, n_y)
-        yb, eps = col[n_v + n_v * n_y:n_v + n_v * n_y + n_y], col[n_v + n_v * n_y + n_y:]
-        v = vb - ca.mtimes(K, pr.task.h(x, p) - yb)
-        X, c, W, d = ll.terms(x, v, p)[:4]
-        zero = ca.SX.zeros(n_u, 1)
-        if ll.form == "qp":
-            u, lo, up, _, ok = _qp_sx(X, c, W, d, ll, lo0, up0, _limit_rows(ll, x, p))
-        else:
-            u, _ = sensitivity_expressions(ll, x, v, p, zero, zero, ca.SX(1))
-            lo, up, ok = zero, zero, ca.SX(1)
-        lb = ca.DM(np.where(np.isfinite(ll.lb), ll.lb, -1e300))
-        ub = ca.DM(np.where(np.isfinite(ll.ub), ll.ub, 1e300))
-        ua = ca.fmin(ca.fmax(u * (1 + sigma * eps), lb), ub)
-        xa = ca.vertcat(x, lo0, up0)
-        return ca.Function("noisy_step", [xa, col, p, t, sigma],
-                           [ca.vertcat(pr.F(x, ua, p), lo, up), ok, self._running(t, x, u, p, ca.SX(1))])
-
-    def noisy_costs(self, policy, sigma: float, eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Costs J of the two-level controller (``policy`` an AffinePolicy on y) under the noise
-        draws ``eps`` (R, N, n_u) (the draws :func:`hocp.simulate` makes for R rollouts, in its
-        order), all rollouts in one compiled call; and whether every step of each rollout
-        checked out (False: that rollout's cost is not valid; :func:`hocp.simulate` is the
-        reference). Used for cheap Monte Carlo (choosing gains), not for reported results."""
-        N, R = self.N, eps.shape[0]
-        if self._noisy is None:
-            self._noisy = self._wrap(self._noisy_step_function().mapaccum("noisy", N).map(R))
-            self._noisy_R = R
-        if R != self._noisy_R:
-            raise DimensionError(f"noisy_costs: built for {self._noisy_R} rollouts, got {R}")
-        n_v, n_y = self.n_v, self.problem.task.n_y
-        base = np.hstack([policy.v_bar, policy.K.transpose(0, 2, 1).reshape(N, -1), policy.y_bar])
-        cols = np.hstack([np.hstack([base, eps[r]]).T for r in range(R)])
-        P = np.repeat(self.p.reshape(-1, 1), N * R, axis=1)
-        T = np.tile(self.problem.times[:-1], R).reshape(1, -1)
-        x0 = np.concatenate([self.problem.x0, np.zeros(2 * self.n_a)])
-        xs, ok, l = self._noisy(np.repeat(x0.reshape(-1, 1), R, axis=1), cols, P, T,
-                                np.full((1, N * R), float(sigma)))
-        xN = xs.reshape(-1, R, N)[:self.n_x, :, -1]
-        phi = np.array([float(self.problem.cost.terminal(xN[:, r], self.p)) for r in range(R)])
-        J = l.reshape(R, N).sum(axis=1) + phi
-        good = (ok.reshape(R, N) > 0.5).all(axis=1) & np.isfinite(J)
-        return J, good
-
-    def noisy_cost_stepwise(self, policy, sigma: float, eps: np.ndarray) -> float:
-        """J of one rollout under the draws ``eps`` (N, n_u), stepwise (the reference of
-        :meth:`noisy_costs`: the same as :func:`hocp.simulate` with these draws)."""
-        ll, pr, h = self.lowlevel, self.problem, self._h
-        x, us, xs = pr.x0.copy(), np.zeros((self.N, self.n_u)), [pr.x0.copy()]
-        for k in range(self.N):
-            _interrupt.check()
-            v = policy(k, h(x, self.p)[0].ravel())
-            us[k] = ll.step(v, x).u
-            ua = np.clip(us[k] * (1.0 + sigma * eps[k]), ll.lb, ll.ub)
-            x = self._F(x, ua, self.p)[0].ravel()
-            if first_bad(np.concatenate([us[k], x])) is not None:     # diverged, as in simulate
-                return np.inf
-            xs.append(x)
-        return self.cost(np.array(xs), us)
 
     # -- evaluation ----------------------------------------------------------------------
     def cost(self, xs, us, s: float = 1.0) -> float:

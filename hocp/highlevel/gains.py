@@ -14,6 +14,7 @@ import numpy as np
 from ..errors import HocpError
 from ..interface import AffinePolicy
 from .augmented import Trajectory
+from .montecarlo import noisy_cost_stepwise, noisy_costs
 
 __all__ = ["TRAINING_ROLLOUTS", "GAIN_CANDIDATES", "feedback_pass", "feedback_on_y", "policy", "choose_policy",
            "tuned_policy"]
@@ -56,19 +57,19 @@ def choose_policy(opt, candidates: dict, sigma: float, eps: np.ndarray) -> tuple
     """The candidate (name -> AffinePolicy on y, the same nominal) with the lowest mean cost
     under control-multiplicative noise ``sigma`` with the draws ``eps`` (R, N, n_u), in
     :func:`hocp.simulate`'s order: all rollouts of a candidate in one compiled call
-    (:meth:`AugmentedPlant.noisy_costs`), a rollout whose steps do not all check out rerun
+    (:func:`hocp.highlevel.montecarlo.noisy_costs`), a rollout whose steps do not all check out rerun
     stepwise (one that diverges or whose low level fails costs inf; without the compiled
     rollout, every rollout stepwise). (name, {name: mean cost}); all inf: the first."""
     means = {}
     for name, pol in candidates.items():
         if opt.plant.compiled:
-            J, good = opt.plant.noisy_costs(pol, sigma, eps)
+            J, good = noisy_costs(opt.plant, pol, sigma, eps)
         else:
             J, good = np.zeros(eps.shape[0]), np.zeros(eps.shape[0], bool)
         for r in np.nonzero(~good)[0]:
             try:        # as hocp.simulate records a divergence: no overflow warnings
                 with np.errstate(over="ignore", invalid="ignore"):
-                    J[r] = opt.plant.noisy_cost_stepwise(pol, sigma, eps[r])
+                    J[r] = noisy_cost_stepwise(opt.plant, pol, sigma, eps[r])
             except HocpError:
                 J[r] = np.inf
         means[name] = float(np.mean(J))

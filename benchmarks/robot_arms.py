@@ -99,19 +99,28 @@ def run_arm(name: str, out: Path, distance: float, directions: list[str], noise:
     t0 = time.perf_counter()
     code = main(["run", str(spec), "--out", str(d / "run"), "--force", "--quiet"])
     wall = time.perf_counter() - t0
+    (d / "run_info.json").write_text(json.dumps({"exit": code, "wall_s": wall}))
+    return {"rows": rows_of(name, d, directions), "spec": doc}
+
+
+def rows_of(name: str, d: Path, directions: list[str]) -> list[dict]:
+    """The table rows of one arm's run directory ``d`` (written by :func:`run_arm`)."""
+    info = json.loads((d / "run_info.json").read_text()) if (d / "run_info.json").exists() else {}
+    code, wall = info.get("exit"), info.get("wall_s")
     s = json.loads((d / "run" / "summary.json").read_text()) if (d / "run" / "summary.json").exists() else {}
     rows = []
     for i, t in enumerate(s.get("targets", [{"controllers": s.get("controllers", {})}])):
         c = t["controllers"]
         h, o = c.get("hierarchical", {}), c.get("optimal", {})
         warn = [w for e in (h, o) for w in e.get("warnings", [])
-                if any(k in w for k in ("limit", "unreached", "below the optimum", "below the reference"))]
+                if any(k in w for k in ("limit", "unreached", "below the optimum", "below the reference", "infeasible"))]
         rows.append({"arm": name, "reach": directions[i] if i < len(directions) else str(i), "exit": code,
                      "hierarchy": h.get("status"), "optimum": o.get("status"), "gap": h.get("gap"),
                      "gap_noisy": h.get("gap_noisy"), "design": (h.get("design") or {}).get("design"),
                      "optimum_start": (o.get("optimum") or {}).get("start"),
+                     "qp_infeasible_steps": (h.get("lowlevel") or {}).get("qp_infeasible_steps"),
                      "warnings": warn, "wall_s": wall})
-    return {"rows": rows, "spec": doc}
+    return rows
 
 
 def main(argv=None) -> None:
@@ -121,24 +130,27 @@ def main(argv=None) -> None:
     ap.add_argument("--directions", default="y")
     ap.add_argument("--distance", type=float, default=0.1)
     ap.add_argument("--noise", type=int, default=0, help="noisy rollouts at 20%% noise (0: none)")
+    ap.add_argument("--report", action="store_true", help="only tabulate the run directories already in --out")
     args = ap.parse_args(argv)
     out = Path(args.out)
     dirs = args.directions.split(",")
     rows = []
     for name in args.arms.split(","):
         try:
-            rows += run_arm(name, out, args.distance, dirs, args.noise)["rows"]
+            rows += (rows_of(name, out / name, dirs) if args.report else
+                     run_arm(name, out, args.distance, dirs, args.noise)["rows"])
         except Exception as exc:  # noqa: BLE001 - a study that cannot be built is a row too
             rows.append({"arm": name, "reach": "-", "exit": "error", "hierarchy": None, "optimum": None,
-                         "gap": None, "gap_noisy": None, "design": None, "optimum_start": None,
+                         "gap": None, "gap_noisy": None, "design": None, "optimum_start": None, "qp_infeasible_steps": None,
                          "warnings": [f"{type(exc).__name__}: {exc}"], "wall_s": None})
         (out / "rows.json").write_text(json.dumps(rows, indent=1))
     fmt = lambda g: "-" if g is None else f"{100 * g:+.1f}%"  # noqa: E731
-    print("| arm | reach | exit | hierarchy | optimum | gap | gap under noise | design | optimum's start | run [s] | warnings |")
-    print("|---|---|---|---|---|---:|---:|---|---|---:|---|")
+    print("| arm | reach | exit | hierarchy | optimum | gap | gap under noise | design | optimum's start | "
+          "low-level QP infeasible (steps) | run [s] | warnings |")
+    print("|---|---|---|---|---|---:|---:|---|---|---:|---:|---|")
     for r in rows:
         print(f"| {r['arm']} | {r['reach']} | {r['exit']} | {r['hierarchy']} | {r['optimum']} | {fmt(r['gap'])} | "
-              f"{fmt(r['gap_noisy'])} | {r['design']} | {r['optimum_start']} | "
+              f"{fmt(r['gap_noisy'])} | {r['design']} | {r['optimum_start']} | {r.get('qp_infeasible_steps')} | "
               f"{'-' if r['wall_s'] is None else round(r['wall_s'])} | {'; '.join(r['warnings'])[:300]} |")
 
 

@@ -319,7 +319,10 @@ def _start_as_result(ocp: OptimalControl, name: str, init, solved: OptimalResult
     """A feasible start cheaper than every solve, as the optimum (module docstring)."""
     x, u = _as_start(ocp.problem, init)
     cost = ocp.problem.evaluate_cost(x, u)
+    rel = (solved.cost.total - cost.total) / max(abs(solved.cost.total), 1e-300)
+    why = ("IPOPT left its basin" if rel > SAME_RTOL else
+           f"the same optimum to round-off (by {rel:.2g} of it: {name!r} is optimal)")
     msg = (f"the trajectory of {name!r} itself: cheaper ({cost.total:.6g}) than every NLP solve "
-           f"(best {solved.cost.total:.6g}, {solved.message}); IPOPT left its basin")
+           f"(best {solved.cost.total:.6g}, {solved.message}); {why}")
     return dataclasses.replace(solved, x=np.array(x), u=np.array(u), cost=cost, objective=float(cost.total),
                                message=msg, constraint_violation=0.0)

@@ -40,7 +40,7 @@ ARMS = {
     "tiago": ("tiago_description/robots/tiago_no_hand.urdf", [f"arm_{i}_joint" for i in range(1, 8)],
               "arm_tool_link", [0.2, -0.3, -0.2, 1.5, -1.5, 0.5, 0]),
     "talos_left_arm": ("talos_data/robots/talos_left_arm.urdf", [f"arm_left_{i}_joint" for i in range(2, 8)],
-                       "gripper_left_fingertip_1_link", None),
+                       "gripper_left_fingertip_1_link", [0.3, 0.0, -1.2, 0.0, 0.0, 0.0]),
 }
 DIRECTIONS = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1), "-x": (-1, 0, 0), "-y": (0, -1, 0), "-z": (0, 0, -1)}
 

@@ -445,3 +445,21 @@ def test_reference_under_noise_keeps_the_optimums_state_bounds():
     assert ctrl.x_bar[:, 0].max() <= 0.3 * (1 + 1e-6) + 1e-6
     _, free = noise_aware_reference(pr, nz, opt, training_eps=eps)
     assert free.chosen != "tvlqr" and free.chosen.split("/")[0] in left_out
+
+
+def test_no_predicted_merit_runs_when_no_model_candidate_keeps_the_state_bounds():
+    """Every model-merit iLQG candidate leaves the optimum's state bounds (the bound at the
+    start pose, p <= 0.001): nothing measures the model's misprediction, and the predicted merit's
+    runs (the same model, the same starts) are not tried; TVLQR remains."""
+    S = hocp.symbols(states=["p", "v"], controls=["f"], params={})
+    plant = hocp.Plant(S, a=ca.vertcat(S["v"], 0), B=ca.vertcat(0, 1), u_lb=[-1], u_ub=[1])
+    pr = hocp.Problem(plant, hocp.Task(plant, h=S["p"]), hocp.Cost(S, q=(S["p"] - 0.5) ** 2, R=0.01),
+                      dt=0.05, steps=30, x0=[0, 0])
+    ub = [1e-3, np.inf]
+    opt = OptimalControl(pr, x_ub=ub).solve()
+    nz = ControlNoise.for_plant(plant, 0.3)
+    _, rec = noise_aware_reference(pr, nz, opt, training_eps=nz.draws(np.random.default_rng(2), 40, pr.steps),
+                                   x_bounds=(-np.inf, ub))
+    assert rec.chosen == "tvlqr" and set(rec.training_mean) == {"tvlqr"}
+    assert rec.model_misprediction is None and not rec.predicted_merit
+    assert not any("_pe_" in k or "_sope_" in k for k in rec.failed)

@@ -225,7 +225,9 @@ def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: Optima
     c.solve(_ilqg_runs(problem, noise, seeds, max_iter, second_order_starts))
     c.evaluate()
     error = c.misprediction()
-    gated = noise.clipped and (error is None or error > PREDICTED_GATE)
+    # none measured (every model-merit candidate failed or left the state bounds): the predicted
+    # merit's runs, the same model from the same starts, are not tried either
+    gated = noise.clipped and error is not None and error > PREDICTED_GATE
     if gated:
         c.solve(_predicted_runs(problem, noise, seeds, max_iter))
         c.evaluate()

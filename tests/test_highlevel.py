@@ -867,3 +867,32 @@ def test_trajopt_stage_that_crawls_stops_as_inaccurate():
     never = HighLevelTrajOpt(ll, max_iter=50, continuation=None, starts=None, ftol=0.0, stall=False)
     _crawling(never, per_step)
     assert never.solve().iterations == 50
+
+
+def test_trajopt_starts_prefer_a_converged_run_then_the_lower_cost_a_stalled_one_is_not_converged():
+    """Of the two starts (v = 0, the LQ), a run that stopped stalled counts as unconverged, like
+    one at max_iter: between a stalled run and a max-iterations run the lower cost wins (a
+    stalled LQ start at 1e5 no longer beats the v = 0 start at 3e-5, as it did on the 4-link
+    arm of tests/test_figures.py), and a converged run beats both."""
+    import dataclasses
+    pl, task, cost = nonlinear_plant(bounded=True)
+    prob = hocp.Problem(pl, task, cost, dt=0.01, steps=20, x0=np.full(10, 0.5))
+    ll = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task))
+    opt = HighLevelTrajOpt(ll, max_iter=3, continuation=None)
+    if opt.lq_policy is None:
+        pytest.skip("no LQ start on this plant")
+    base = HighLevelTrajOpt(ll, max_iter=3, continuation=None, starts=None).solve()
+
+    def fake(results):
+        it = iter(results)
+        return lambda v_init: next(it)
+    with_cost = lambda r, c, status, message: dataclasses.replace(  # noqa: E731
+        r, status=status, message=message, cost=dataclasses.replace(r.cost, state=c, control=0.0, terminal=0.0))
+    zero_maxit = with_cost(base, 3e-5, "max-iterations", "3 accepted steps without convergence")
+    lq_stalled = with_cost(base, 1e5, "inaccurate", "stalled: the last 20 accepted steps lowered the cost by 0 of it")
+    opt._solve_once = fake([zero_maxit, lq_stalled])
+    assert opt.solve().start == "zero"
+    lq_conv = with_cost(base, 1e5, "optimal", "expected decrease below tolerance")
+    opt._solve_once = fake([zero_maxit, lq_conv])
+    assert opt.solve().start == "lq"
+    assert lq_stalled.success and not lq_stalled.converged and lq_conv.converged

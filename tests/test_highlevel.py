@@ -869,11 +869,12 @@ def test_trajopt_stage_that_crawls_stops_as_inaccurate():
     assert never.solve().iterations == 50
 
 
-def test_trajopt_starts_prefer_a_converged_run_then_the_lower_cost_a_stalled_one_is_not_converged():
-    """Of the two starts (v = 0, the LQ), a run that stopped stalled counts as unconverged, like
-    one at max_iter: between a stalled run and a max-iterations run the lower cost wins (a
-    stalled LQ start at 1e5 no longer beats the v = 0 start at 3e-5, as it did on the 4-link
-    arm of tests/test_figures.py), and a converged run beats both."""
+def test_trajopt_starts_keep_the_lower_cost_whatever_their_status():
+    """Of the two starts (v = 0, the LQ) the lower cost wins, converged, stalled or at max_iter
+    (a run that errs is out): a stalled LQ start at 1e5 must not beat the v = 0 start at 3e-5
+    at max-iterations (as it did on the 4-link arm of tests/test_figures.py when successes came
+    first), and a stalled run at a lower cost beats a converged one (the planar arm's 90 deg
+    reach: 1.1019e-5 stalled against 1.1348e-5 converged)."""
     import dataclasses
     pl, task, cost = nonlinear_plant(bounded=True)
     prob = hocp.Problem(pl, task, cost, dt=0.01, steps=20, x0=np.full(10, 0.5))
@@ -892,7 +893,11 @@ def test_trajopt_starts_prefer_a_converged_run_then_the_lower_cost_a_stalled_one
     lq_stalled = with_cost(base, 1e5, "inaccurate", "stalled: the last 20 accepted steps lowered the cost by 0 of it")
     opt._solve_once = fake([zero_maxit, lq_stalled])
     assert opt.solve().start == "zero"
-    lq_conv = with_cost(base, 1e5, "optimal", "expected decrease below tolerance")
-    opt._solve_once = fake([zero_maxit, lq_conv])
+    zero_conv = with_cost(base, 1.1348e-5, "optimal", "expected decrease below tolerance")
+    lq_stalled_low = with_cost(base, 1.1019e-5, "inaccurate", "stalled: the last 20 accepted steps lowered the cost by 0 of it")
+    opt._solve_once = fake([zero_conv, lq_stalled_low])
     assert opt.solve().start == "lq"
-    assert lq_stalled.success and not lq_stalled.converged and lq_conv.converged
+    zero_error = with_cost(base, 1e-9, "error", "the rollout diverged")
+    opt._solve_once = fake([zero_error, lq_stalled])
+    assert opt.solve().start == "lq"
+    assert lq_stalled.success and not lq_stalled.converged and zero_conv.converged

@@ -145,7 +145,7 @@ class TrajOptResult:
     @property
     def converged(self) -> bool:
         """A success that is not a stalled stop (a stalled run, like one at max_iter, stopped
-        without converging: a best-of selection prefers converged runs, then the lower cost)."""
+        without converging; the best of two starts is the lower cost either way)."""
         return self.success and not self.message.startswith("stalled")
 
     def summary(self) -> dict:
@@ -432,7 +432,7 @@ class HighLevelTrajOpt:
             runs["lq"] = dataclasses.replace(self._solve_once(lq), start="lq")
         except HocpError as exc:       # the LQ start's rollout diverged: v = 0 stands
             record.append({"start": "lq", "cost": float("nan"), "status": f"error: {exc}", "iterations": 0})
-        ok = {k: r for k, r in runs.items() if r.converged} or {k: r for k, r in runs.items() if r.status != "error"}
+        ok = {k: r for k, r in runs.items() if r.status != "error"}
         best = min(ok.values(), key=lambda r: r.cost.total) if ok else zero
         record[:0] = [{"start": k, "cost": float(r.cost.total), "status": r.status,
                        "iterations": int(r.iterations)} for k, r in runs.items()]

@@ -378,6 +378,7 @@ def test_api_doc_covers_every_public_name():
     assert not missing, f"docs/api.md lacks {missing}"
 
 
+@pytest.mark.slow      # 19 s; the spec-level Dask parity tests below stay in the default suite
 def test_dask_fig6_study_identical_to_serial(cluster):
     """Figure 6's targets as units on two workers (each worker builds the setup and solvers
     once, from the options): the same numbers as the serial run, to the last bit."""

@@ -900,4 +900,6 @@ def test_trajopt_starts_keep_the_lower_cost_whatever_their_status():
     zero_error = with_cost(base, 1e-9, "error", "the rollout diverged")
     opt._solve_once = fake([zero_error, lq_stalled])
     assert opt.solve().start == "lq"
-    assert lq_stalled.success and not lq_stalled.converged and zero_conv.converged
+    opt._solve_once = fake([zero_conv, lq_stalled_low])
+    assert [(r["start"], r["status"]) for r in opt.solve().starts] == [("zero", "optimal"), ("lq", "inaccurate")]
+    assert lq_stalled.success

@@ -102,7 +102,7 @@ SHORT_STEP = 0.1
 #: fails at the low level's active-set changes and the iteration crawls: the UR5's default
 #: design on a 0.2 m reach took 280 steps at alpha ~1e-3, 100 s, for 3.7% of J), or after
 #: SLOW_STEPS accepted steps of any length that together lowered it by at most SLOW_FTOL (the
-#: UR10's null-space refinement: 260 steps, 50 s, for 0.5%)
+#: UR10's null-space refinement ran 300 steps to max_iter in 60 s, its last 260 for 0.5% of J)
 CRAWL_STEPS, CRAWL_FTOL = 10, 1e-2
 SLOW_STEPS, SLOW_FTOL = 20, 1e-3
 
@@ -141,12 +141,6 @@ class TrajOptResult:
     @property
     def success(self) -> bool:
         return self.status in ("optimal", "inaccurate")
-
-    @property
-    def converged(self) -> bool:
-        """A success that is not a stalled stop (a stalled run, like one at max_iter, stopped
-        without converging; the best of two starts is the lower cost either way)."""
-        return self.success and not self.message.startswith("stalled")
 
     def summary(self) -> dict:
         """Costs, status and solver statistics as plain Python values."""
@@ -350,8 +344,7 @@ class HighLevelTrajOpt:
     def _stage(self, tr: Trajectory, s: float, history: list):
         """iLQR at control-cost weight s from ``tr``; (tr, D, bw, mu, status, message, its)."""
         mu, it, small, alpha0 = self.mu0, 0, 0, 1.0
-        crawl, J_crawl = 0, tr.J          # accepted short steps in a row, J before the first
-        Js = [tr.J]                       # J after each accepted step of this stage
+        crawl, Js = 0, [tr.J]             # accepted short steps in a row; J after each accepted step
         ftol = self.ftol if s == 1.0 else self.stage_ftol
         status, message = "max-iterations", f"{self.max_iter} accepted steps without convergence"
         D = self._derivatives(tr, s)
@@ -383,7 +376,7 @@ class HighLevelTrajOpt:
             # the iteration crawls at alpha ~1e-3 (null-space refinements of 4-5 link arms)
             short = self.short_steps and alpha < SHORT_STEP
             small = small if short else (small + 1 if (tr.J - new.J) <= ftol * scale else 0)
-            crawl, J_crawl = (crawl + 1, J_crawl if crawl else tr.J) if alpha < SHORT_STEP else (0, new.J)
+            crawl = crawl + 1 if alpha < SHORT_STEP else 0
             tr, it = new, it + 1
             if s == 1.0:
                 history.append(tr.J)
@@ -395,19 +388,20 @@ class HighLevelTrajOpt:
                 return tr, D, bw, mu, "optimal", (f"cost decrease below ftol = {ftol:g} twice "
                                                    "(the local model stops at active-set changes)"), it
             Js.append(tr.J)
-            stalled = self._stalled(crawl, J_crawl, Js) if self.stall else None
+            stalled = self._stalled(crawl, Js) if self.stall else None
             if stalled:
                 bw, mu = self._backward_regularized(D, mu)
                 return tr, D, bw, mu, "inaccurate", stalled, it
             if crawl >= CRAWL_STEPS:
                 crawl = 0
 
-    def _stalled(self, crawl: int, J_crawl: float, Js: list) -> str | None:
-        """Why the stage stops stalled (module constants CRAWL_*, SLOW_*), or None."""
+    def _stalled(self, crawl: int, Js: list) -> str | None:
+        """Why the stage stops stalled (module constants CRAWL_*, SLOW_*) after ``crawl`` short
+        steps in a row and the costs ``Js`` after each accepted step, or None."""
         scale = max(self.cost_scale, abs(Js[-1]), 1e-300)
-        if crawl >= CRAWL_STEPS and J_crawl - Js[-1] <= CRAWL_FTOL * scale:
+        if crawl >= CRAWL_STEPS and Js[-crawl - 1] - Js[-1] <= CRAWL_FTOL * scale:
             return (f"stalled: {crawl} accepted steps in a row shorter than alpha = {SHORT_STEP:g} lowered the cost "
-                    f"by {(J_crawl - Js[-1]) / scale:.2g} of it together (at most {CRAWL_FTOL:g}: the local model "
+                    f"by {(Js[-crawl - 1] - Js[-1]) / scale:.2g} of it together (at most {CRAWL_FTOL:g}: the local model "
                     "fails at the low level's active-set changes)")
         if len(Js) > SLOW_STEPS and Js[-SLOW_STEPS - 1] - Js[-1] <= SLOW_FTOL * scale:
             return (f"stalled: the last {SLOW_STEPS} accepted steps lowered the cost by "

@@ -21,7 +21,7 @@ from .model import Problem
 from .status import FAILED_STATUSES, OK_STATUSES, UNREACHED_RTOL, worst
 from .parallel import SerialExecutor
 from .progress import as_progress
-from .simulate import Rollouts, describe_state, simulate
+from .simulate import Rollouts, describe_state, leaves_bounds, simulate
 from .spec.loader import ControllerSpec, Study, design_of, noise_aware_sigma, optimises_v
 
 __all__ = ["run_study", "StudyResult", "FAILED_STATUSES", "OK_STATUSES"]
@@ -258,6 +258,7 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
         entry["fit"] = fitted[1].as_dict()
     noisy = None
     nz = study.noise
+    own = (spec.options.get("x_lb"), spec.options.get("x_ub")) if spec.type == "optimal" else None
     if nz["sigma"] > 0 and nz["rollouts"] > 0:
         rng = np.random.default_rng(nz["seed"] + 7919 * ti)   # common random numbers across controllers
         under_noise = designed.noisy_controller if designed.noisy_controller is not None else ctrl
@@ -265,13 +266,12 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
                          clip=nz["clip"], label=spec.label, progress=progress, on_diverge="record")
         all_bad = _noisy_entry(entry, noisy, study, ti, main_problem, warnings)
         if not all_bad:
-            _noisy_state_limits(entry, noisy, problem, spec, warnings)
+            _noisy_state_limits(entry, noisy, problem, spec.label, warnings, own)
         ref = designed.record.get("noisy_reference")
         if ref is not None and "noisy" in entry:
             entry["noisy"]["predicted_cost"] = ref["predicted_cost"].get(ref["chosen"])
     else:
         all_bad = None
-    own = (spec.options.get("x_lb"), spec.options.get("x_ub")) if spec.type == "optimal" else None
     _verdict(entry, det, problem, main_problem, study.y_target[ti], spec.label, warnings, study.y_tolerance,
              x_bounds=own)
     if all_bad:                # no noisy number at all: the entry cannot stay ok
@@ -312,37 +312,29 @@ def _noisy_entry(entry: dict, noisy: Rollouts, study: Study, ti: int, main_probl
     return None
 
 
-def _noisy_state_limits(entry: dict, noisy: Rollouts, problem: Problem, spec: ControllerSpec, warnings: list) -> None:
-    """Where the plant has state limits (joint ranges, velocity limits; an optimum's own
-    ``x_lb`` / ``x_ub`` where its spec sets them): how many finite noisy rollouts leave them by
-    more than LIMIT_RTOL, and the worst excursion, in ``noisy.state_limits``; a warning when any
-    does (the noise acts on the plant after the controller: neither level can stop it)."""
-    lim = plant_limits(problem.plant).get("x")
-    if spec.type == "optimal" and (spec.options.get("x_lb") is not None or spec.options.get("x_ub") is not None):
-        n_x = problem.plant.n_x
-        base = lim or (np.full(n_x, -np.inf), np.full(n_x, np.inf))
-        own = (spec.options.get("x_lb"), spec.options.get("x_ub"))
-        lim = tuple(b if v is None else np.broadcast_to(np.asarray(v, float), (n_x,)) for v, b in zip(own, base))
-    good = noisy.finite()
+def _noisy_state_limits(entry: dict, noisy: Rollouts, problem: Problem, label: str, warnings: list,
+                        x_bounds=None) -> None:
+    """Where there are state limits (:func:`_state_limits`: the plant's joint ranges and velocity
+    limits, an optimum's own ``x_bounds``): how many finite noisy rollouts leave them by more than
+    LIMIT_RTOL, and the worst excursion, in ``noisy.state_limits``; a warning when any does (the
+    noise acts on the plant after the controller: neither level can stop it)."""
+    lim, good = _state_limits(problem, x_bounds), noisy.finite()
     if lim is None or good is None or not (np.isfinite(lim[0]).any() or np.isfinite(lim[1]).any()):
         return
     lb, ub = lim
     x = good.x                                             # (R, N+1, n_x)
-    with np.errstate(invalid="ignore"):
-        tol = LIMIT_RTOL * np.maximum(np.abs(np.where(np.isfinite(lb), lb, 0)), np.abs(np.where(np.isfinite(ub), ub, 0))) + 1e-9
-        over = np.maximum(x - ub, 0) + np.maximum(lb - x, 0)
-        bad = over > tol
+    over, tol = _excess(x, lb, ub)
+    bad = over > tol
     outside = int(bad.any(axis=(1, 2)).sum())
     rec = {"rollouts_outside": outside, "rollouts": int(x.shape[0])}
     if outside:
+        limit = np.broadcast_to(np.where(x > ub, ub, lb), x.shape)
         with np.errstate(divide="ignore", invalid="ignore"):
-            limit = np.where(x > ub, ub, lb) * np.ones_like(x)
-            ratio = np.where(bad, np.abs(x / limit), 0.0)
-            ratio = np.where(np.isfinite(ratio), ratio, 0.0)
+            ratio = np.where(bad & (limit != 0), np.abs(x / limit), 0.0)
         r, k, i = np.unravel_index(np.argmax(np.where(bad, over, 0.0)), x.shape)
         name = good.state_names[i]
         rec.update(worst_state=name, worst_excess=float(over[r, k, i]), worst_ratio=float(ratio.max()))
-        warnings.append(f"under noise {spec.label!r} leaves the state limits in {outside} of {x.shape[0]} rollouts "
+        warnings.append(f"under noise {label!r} leaves the state limits in {outside} of {x.shape[0]} rollouts "
                         f"(worst: {name} = {x[r, k, i]:.4g} at step {k} of rollout {r}, limit {limit[r, k, i]:.4g}; "
                         f"up to {ratio.max():.3g}x a limit)")
     entry["noisy"]["state_limits"] = rec
@@ -504,29 +496,43 @@ def plant_limits(plant) -> dict:
     return out
 
 
+def _state_limits(problem: Problem, x_bounds=None) -> tuple[np.ndarray, np.ndarray] | None:
+    """The states' limits (lb, ub): the plant's, or ``x_bounds`` (lb, ub), either None or a
+    number or one per state, instead (an unset side keeps the plant's); None when neither has any."""
+    base = plant_limits(problem.plant).get("x")
+    if x_bounds is None or x_bounds == (None, None):
+        return base
+    n_x = problem.plant.n_x
+    base = base or (np.full(n_x, -np.inf), np.full(n_x, np.inf))
+    return tuple(b if v is None else np.broadcast_to(np.asarray(v, float), (n_x,)) for v, b in zip(x_bounds, base))
+
+
+def _excess(arr: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(how far ``arr`` lies beyond [lb, ub], the tolerance LIMIT_RTOL of the limit's magnitude
+    + 1e-9 beyond which that counts)."""
+    with np.errstate(invalid="ignore"):
+        tol = LIMIT_RTOL * np.maximum(np.abs(np.where(np.isfinite(lb), lb, 0)),
+                                      np.abs(np.where(np.isfinite(ub), ub, 0))) + 1e-9
+        return np.maximum(arr - ub, 0) + np.maximum(lb - arr, 0), tol
+
+
 def _limits_exceeded(det: Rollouts, problem: Problem, label: str, x_bounds=None):
     """States (joint ranges, velocity limits) and commanded or applied controls (effort)
     beyond the plant's limits by more than LIMIT_RTOL of the limit along the deterministic
-    rollout: the worst of each signal named, with the step and the limit. ``x_bounds``
-    (lb, ub), either None or a number or one per state: the states' limits instead of the
-    plant's (an unset side keeps the plant's)."""
-    lim = plant_limits(problem.plant)
-    if x_bounds is not None:
-        n_x = problem.plant.n_x
-        base = lim.get("x", (np.full(n_x, -np.inf), np.full(n_x, np.inf)))
-        lim["x"] = tuple(b if v is None else np.broadcast_to(np.asarray(v, float), (n_x,))
-                         for v, b in zip(x_bounds, base))
+    rollout: the worst of each signal named, with the step and the limit. ``x_bounds``: the
+    states' limits instead of the plant's (:func:`_state_limits`)."""
+    lim = {"u": (problem.plant.u_lb, problem.plant.u_ub)}
+    xl = _state_limits(problem, x_bounds)
+    if xl is not None:
+        lim["x"] = xl
     found = []
     for kind, arrs, names in (("x", (det.x[0],), det.state_names), ("u", (det.u[0], det.u_applied[0]), det.control_names)):
         if kind not in lim:
             continue
         lb, ub = lim[kind]
         for arr in arrs:
-            with np.errstate(invalid="ignore"):
-                tol = LIMIT_RTOL * np.maximum(np.abs(np.where(np.isfinite(lb), lb, 0)),
-                                              np.abs(np.where(np.isfinite(ub), ub, 0))) + 1e-9
-                over = np.maximum(arr - ub, 0) + np.maximum(lb - arr, 0)
-                bad = over > tol
+            over, tol = _excess(arr, lb, ub)
+            bad = over > tol
             for i in np.nonzero(bad.any(axis=0))[0]:
                 k = int(np.argmax(over[:, i]))
                 lim_i = ub[i] if arr[k, i] > ub[i] else lb[i]
@@ -557,8 +563,14 @@ def _gaps(entries: dict, study: Study, noisy_runs: dict | None = None, dets: dic
     if ref["cost_total"] is None or ref["status"] in FAILED_STATUSES:     # no gap to a failed optimum
         return
     noisy_runs = noisy_runs or {}
+    specs = {c.label: c for c in study.controllers}
+    bounds = lambda c: (repr(c.options.get("x_lb")), repr(c.options.get("x_ub")))  # noqa: E731
     for label, e in entries.items():
         if label == opt[0] or e["cost_total"] is None or e["status"] in FAILED_STATUSES:
+            continue
+        if specs[label].type == "optimal" and bounds(specs[label]) != bounds(specs[opt[0]]):
+            # another problem (other state bounds): its cost is no controller's gap to the optimum
+            e["gap_note"] = f"not compared: its state bounds differ from those of the optimum {opt[0]!r}"
             continue
         e["gap"] = gap(e["cost_total"], ref["cost_total"])
         if "noisy" in e and "noisy" in ref and None not in (e["noisy"]["cost_total"], ref["noisy"]["cost_total"]):
@@ -566,7 +578,6 @@ def _gaps(entries: dict, study: Study, noisy_runs: dict | None = None, dets: dic
             se = _paired_se(noisy_runs.get(label), noisy_runs.get(opt[0]))
             if se is not None:
                 e["gap_noisy_se"] = se
-    specs = {c.label: c for c in study.controllers}
     for o in opt:
         if entries[o]["cost_total"] is not None and entries[o]["status"] not in FAILED_STATUSES:
             _below_optimum(entries, o, specs[o], dets or {})
@@ -618,14 +629,9 @@ def _outside_bounds(det, spec: ControllerSpec) -> str:
     """How a deterministic rollout leaves the state bounds of an optimum's spec ('' if not)."""
     if det is None:
         return ""
-    x = det.x[0]
     lb = np.asarray(spec.options.get("x_lb", -np.inf), float)
     ub = np.asarray(spec.options.get("x_ub", np.inf), float)
-    over = np.maximum(x - ub, 0) + np.maximum(lb - x, 0)
-    if not (over > 1e-9).any():
-        return ""
-    k, i = np.unravel_index(np.argmax(over), over.shape)
-    return (f"leaves the state bounds (state {det.state_names[i]!r} by {over[k, i]:.3g} at step {k})")
+    return leaves_bounds(det.x[0], lb, ub, det.state_names, 1e-9)
 
 
 def _recipe(study: Study, base_dir=None) -> dict:

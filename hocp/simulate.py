@@ -275,6 +275,18 @@ def simulate(problem: Problem, controller, *, sigma: float = 0.0, rollouts: int 
                     fallback_steps=rec.fb_steps)
 
 
+def leaves_bounds(x: np.ndarray, lb, ub, names, tol=0.0) -> str:
+    """How a trajectory x (N+1, n_x) leaves the state bounds [lb, ub] by more than ``tol`` (a
+    number or one per state): the worst state, by how much and at which step; '' if it does not."""
+    with np.errstate(invalid="ignore"):
+        over = np.maximum(x - ub, 0) + np.maximum(lb - x, 0)
+        bad = over > tol
+    if not bad.any():
+        return ""
+    k, i = np.unravel_index(np.argmax(np.where(bad, over, 0.0)), over.shape)
+    return f"leaves the state bounds (state {names[i]!r} by {over[k, i]:.3g} at step {k})"
+
+
 def describe_state(names, x) -> str:
     """``"q1 = 0.3, q2 = 1.2, ..."``: a state named in a message (divergence, failed steps)."""
     return ", ".join(f"{n} = {v:.3g}" for n, v in zip(names, x))

@@ -463,3 +463,18 @@ def test_no_predicted_merit_runs_when_no_model_candidate_keeps_the_state_bounds(
     assert rec.chosen == "tvlqr" and set(rec.training_mean) == {"tvlqr"}
     assert rec.model_misprediction is None and not rec.predicted_merit
     assert not any("_pe_" in k or "_sope_" in k for k in rec.failed)
+
+
+def test_an_optimum_of_other_state_bounds_gets_no_gap():
+    """Two optima, the second with a velocity bound the first does not have (v <= 1.2 on the
+    point mass's 1 m reach): the second solves another problem, costs more than the first and is
+    not given a gap to it (``gap_note`` says why); the hierarchy is compared with the first."""
+    from hocp.runner import run_study
+    spec = __import__("pathlib").Path(__file__).parent.parent / "problems" / "point_mass.yaml"
+    st = hocp.load_study(spec, ["noise.rollouts=0", "controllers=[{type: hierarchical, label: h, design: lq, "
+                                "R_v: [[1.0]]}, {type: optimal, label: optimal}, {type: optimal, label: bounded, "
+                                "x_ub: [.inf, 1.2]}]"])
+    c = run_study(st).summary["controllers"]
+    assert c["bounded"]["cost_total"] > c["optimal"]["cost_total"]
+    assert "gap" not in c["bounded"] and "state bounds differ" in c["bounded"]["gap_note"]
+    assert c["h"]["gap"] == pytest.approx(c["h"]["cost_total"] / c["optimal"]["cost_total"] - 1)

@@ -42,7 +42,7 @@ import numpy as np
 from ..errors import DimensionError, HocpError, SolverError
 from ..model import Problem
 from ..noise import ControlNoise
-from ..simulate import Rollouts
+from ..simulate import Rollouts, leaves_bounds
 from .feedback import optimal_feedback
 from .ilqg import NoiseAwareILQG
 from .montecarlo import feedback_costs
@@ -179,17 +179,13 @@ class _Candidates:
         self.iters[key], self.statuses[key] = res.iterations, res.status
 
     def outside(self, x: np.ndarray) -> str:
-        """How a trajectory (N+1, n_x) leaves the state bounds ('' if it does not, or if there are
-        none), beyond STATE_BOUND_TOL of max(1, |bound|)."""
+        """How a trajectory (N+1, n_x) leaves the state bounds beyond STATE_BOUND_TOL of max(1,
+        |bound|) ('' if it does not, or if there are none; :func:`hocp.simulate.leaves_bounds`)."""
         if self.x_bounds is None:
             return ""
         lb, ub = self.x_bounds
-        scale = lambda b: STATE_BOUND_TOL * np.maximum(1.0, np.where(np.isfinite(b), np.abs(b), 0.0))  # noqa: E731
-        over = np.maximum(x - ub - scale(ub), 0.0) + np.maximum(lb - x - scale(lb), 0.0)
-        if not (over > 0).any():
-            return ""
-        k, i = np.unravel_index(np.argmax(over), over.shape)
-        return f"leaves the state bounds (state {self.problem.plant.sym.states[i]!r} by {over[k, i]:.3g} at step {k})"
+        mag = np.maximum(np.abs(np.where(np.isfinite(lb), lb, 0.0)), np.abs(np.where(np.isfinite(ub), ub, 0.0)))
+        return leaves_bounds(x, lb, ub, self.problem.plant.sym.states, STATE_BOUND_TOL * np.maximum(1.0, mag))
 
     def evaluate(self) -> None:
         """The Monte Carlo mean on the training draws of every candidate not yet evaluated."""

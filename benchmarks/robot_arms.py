@@ -17,7 +17,6 @@ the design that won, every limit or target warning, and the run's time.
 from __future__ import annotations
 
 import argparse
-import importlib.metadata as metadata
 import json
 import time
 from pathlib import Path
@@ -46,11 +45,9 @@ DIRECTIONS = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1), "-x": (-1, 0, 0), 
 
 
 def _urdf(rel: str) -> Path:
-    dist = metadata.distribution("example-robot-data")
-    for f in dist.files or []:
-        if str(f).replace("\\", "/").endswith("robots/" + rel):
-            return Path(dist.locate_file(f))
-    raise FileNotFoundError(rel)
+    """The installed file robots/REL of example-robot-data (hocp's own package lookup)."""
+    from hocp.spec.modelpaths import package_model_path
+    return package_model_path({"package": "example-robot-data", "file": "robots/" + rel}, "plant.urdf")
 
 
 def spec_for(name: str, distance: float, directions: list[str], noise: int) -> dict:

@@ -19,8 +19,8 @@ import numpy as np
 from .errors import SpecError
 from .model import Problem
 from .optimal.nlp import OK_STATUSES, OptimalControl
-from .optimal.search import (DEFAULT_STARTS, HOPS, RANDOM_STARTS, SEARCH_STREAM, GlobalOptimum, StartRecord, lower,
-                             search_optimum)
+from .optimal.search import (DEFAULT_STARTS, HOPS, RANDOM_STARTS, SEARCH_STREAM, WINDINGS, GlobalOptimum, StartRecord,
+                             lower, search_optimum)
 from .spec.loader import ControllerSpec, Study
 
 __all__ = ["optimal_control", "optimum_starts", "search_target", "cross_targets", "CROSS_ROUNDS"]
@@ -58,10 +58,10 @@ def optimum_starts(spec: ControllerSpec, study: Study, done: dict) -> tuple[dict
         raise SpecError(f"{spec.path}.init", f"'zero' or the label of a controller listed before "
                         f"this one; found {init!r} (have {', '.join(done) or 'none'})")
     if o.get("starts", "auto") == "auto":
-        search = {"random": RANDOM_STARTS, "hops": HOPS, **(o.get("search") or {})}
+        search = {"random": RANDOM_STARTS, "hops": HOPS, "windings": WINDINGS, **(o.get("search") or {})}
         return dict(done), DEFAULT_STARTS, search, note
     starts = {init: done[init]} if init != "zero" else {}
-    return starts, (("zero",) if init == "zero" else ()), {"random": 0, "hops": 0}, note
+    return starts, (("zero",) if init == "zero" else ()), {"random": 0, "hops": 0, "windings": 0}, note
 
 
 def search_target(spec: ControllerSpec, problem: Problem, study: Study, done: dict, ti: int) -> tuple[GlobalOptimum, str]:
@@ -69,7 +69,7 @@ def search_target(spec: ControllerSpec, problem: Problem, study: Study, done: di
     with [noise.seed, SEARCH_STREAM, target]) and the note of its starts."""
     starts, builtin, search, note = optimum_starts(spec, study, done)
     best = search_optimum(optimal_control(spec, problem), starts, builtin=builtin, random=int(search["random"]),
-                          hops=int(search["hops"]), seed=[study.noise["seed"], SEARCH_STREAM, ti])
+                          hops=int(search["hops"]), windings=int(search["windings"]), seed=[study.noise["seed"], SEARCH_STREAM, ti])
     return best, note
 
 

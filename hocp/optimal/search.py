@@ -23,14 +23,20 @@ optimum (a problem with one basin, as Figure 6's targets mostly are):
 - ``random_i``: smooth random controls (a cubic spline through 3-7 normal knots per control,
   zero-centred, twice the best solution's RMS control; rest-centred where the controls are
   bounded), rolled out and halved until the rollout stays finite and moderate;
+- ``wind ...``: on a plant with states of period 2 pi (joint angles without a range), the best
+  solution of the starts above (not of the random ones: from a random start's optimum, often
+  wound already, the planar 4-link reaches below did not reach their best known) moved into
+  the other winding classes, each such joint a turn more or less
+  alone and each pair of them oppositely (:mod:`hocp.optimal.windings`; at most ``windings``,
+  cheapest guess first);
 - ``hop_i``: basin hopping, the best solution's controls plus such a spline (alternately twice
   and half the RMS), kept when the solve from it is lower; it stops after ``patience``
   hops in a row that do not improve.
 
-On planar 4-link reaches whose zero start stops at 2.6-5.2x the best known optimum, neither
-the built-in starts nor hops alone got out of that basin; 10 random starts moved it to
-+46..+240%, and the hops from there reached the best known on all four (an outside search of
-4395 starts over 48 such reaches).
+On planar 4- and 5-link reaches whose zero start stops at 3.6-10x the best optimum known (an
+outside search of 4395 starts over 48 such reaches), the built-in starts, random starts and hops
+stayed 4-102% above it on three reaches of eight: the best optima there turn a link a full
+revolution, a basin one random start in 60 reaches; the winding starts offer it directly.
 
 The result keeps the lowest-cost usable solve (status in ``OK_STATUSES``). A start that is
 itself a feasible trajectory cheaper than every solve (IPOPT moved away from it and stopped
@@ -52,9 +58,10 @@ from ..errors import DimensionError
 from ..model import Problem
 from ..simulate import Rollouts
 from .nlp import OK_STATUSES, OptimalControl, OptimalResult
+from .windings import WINDINGS, periodic_states, winding_starts
 
 __all__ = ["CONTINUATION", "GlobalOptimum", "StartRecord", "rest_controls", "search_optimum", "DEFAULT_STARTS",
-           "RANDOM_STARTS", "HOPS", "PATIENCE", "SEARCH_STREAM"]
+           "RANDOM_STARTS", "HOPS", "PATIENCE", "SEARCH_STREAM", "WINDINGS"]
 
 #: the control-cost weights of the continuation start, the last the problem's own
 CONTINUATION = (1000.0, 100.0, 10.0, 1.0)
@@ -181,10 +188,11 @@ def _trajectory_cost(problem: Problem, x: np.ndarray, u: np.ndarray, ocp: Optima
 
 def search_optimum(ocp: OptimalControl, starts: dict | None = None, *,
                    builtin=DEFAULT_STARTS, schedule=CONTINUATION, random: int = 0, hops: int = 0,
-                   patience: int = PATIENCE, seed=0) -> GlobalOptimum:
+                   windings: int = 0, patience: int = PATIENCE, seed=0) -> GlobalOptimum:
     """The lowest-cost solve of ``ocp`` over the built-in starts ``builtin`` (a subset of
-    :data:`DEFAULT_STARTS`), the named trajectories ``starts`` and ``random`` random starts and
-    ``hops`` basin hops seeded with ``seed`` (module docstring)."""
+    :data:`DEFAULT_STARTS`), the named trajectories ``starts``, ``random`` random starts, at
+    most ``windings`` winding starts and ``hops`` basin hops seeded with ``seed`` (module
+    docstring)."""
     unknown = set(builtin) - set(DEFAULT_STARTS)
     if unknown:
         raise ValueError(f"search_optimum: unknown built-in starts {sorted(unknown)}; "
@@ -217,8 +225,8 @@ def search_optimum(ocp: OptimalControl, starts: dict | None = None, *,
         c = _trajectory_cost(problem, *pair, ocp)
         if c is not None:
             own[name] = c
-    if random or hops:
-        _globalise(ocp, sols, records, u_rest, random, hops, patience, np.random.default_rng(seed))
+    if random or hops or windings:
+        _globalise(ocp, sols, records, u_rest, (random, windings, hops), patience, np.random.default_rng(seed))
     ok = {n: r for n, r in sols.items() if r.status in OK_STATUSES and np.isfinite(r.cost.total)}
     pool = ok or {n: r for n, r in sols.items() if np.isfinite(r.cost.total)} or sols
     low = min((r.cost.total for r in pool.values() if np.isfinite(r.cost.total)), default=np.inf)
@@ -280,10 +288,22 @@ def _spline_start(problem: Problem, rng, center: np.ndarray, scale: np.ndarray):
     return None
 
 
-def _globalise(ocp, sols, records, u_rest, random: int, hops: int, patience: int, rng) -> None:
-    """The random starts and basin hops of the module docstring, into ``sols`` / ``records``."""
+def _wind(ocp, sols, records, best, limit: int) -> None:
+    """The winding starts from ``best`` (module docstring)."""
+    periodic = periodic_states(ocp.problem, best.x, best.u) if best is not None and limit > 0 else []
+    for w in winding_starts(ocp.problem, best.x, best.u, periodic, x_bounds=(ocp.x_lb, ocp.x_ub),
+                            limit=limit) if periodic else ():
+        _interrupt.check()
+        sols[w.name] = r = ocp.solve((w.x, w.u))
+        records.append(_record(w.name, r))
+
+
+def _globalise(ocp, sols, records, u_rest, counts: tuple[int, int, int], patience: int, rng) -> None:
+    """The random starts, winding starts and basin hops (``counts``) of the module docstring,
+    into ``sols`` / ``records``."""
+    random, windings, hops = counts
     problem = ocp.problem
-    best = _best_ok(sols)
+    best = base = _best_ok(sols)
     if best is None:
         return
     rms = lambda u: np.maximum(np.sqrt(np.mean(u ** 2, axis=0)), 1e-6 * np.sqrt(np.mean(u ** 2)) + 1e-300)  # noqa: E731
@@ -299,6 +319,7 @@ def _globalise(ocp, sols, records, u_rest, random: int, hops: int, patience: int
             records.append(_record(f"random_{i}", r))
     if random and not _multimodal(sols):
         return
+    _wind(ocp, sols, records, base, windings)
     best, misses = _best_ok(sols), 0
     for i in range(hops):
         _interrupt.check()

@@ -306,8 +306,8 @@ def _check_optimal(c: dict, path: str, plant: Plant | None) -> dict:
     if solver != "ipopt" and c.get("ipopt") is not None:
         raise SpecError(f"{path}.ipopt", f"ipopt options apply to solver: ipopt; this controller's solver is {solver}")
     if c.get("search") is not None:
-        _need(c["search"], dict, f"{path}.search", "mapping of random, hops")
-        _keys(c["search"], {"random", "hops"}, f"{path}.search")
+        _need(c["search"], dict, f"{path}.search", "mapping of random, hops, windings")
+        _keys(c["search"], {"random", "hops", "windings"}, f"{path}.search")
         for k, v in c["search"].items():
             n = _number(v, f"{path}.search.{k}", integer=True)
             if not 0 <= n <= 200:

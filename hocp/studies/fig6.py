@@ -307,11 +307,12 @@ def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> dict:
     ocp = solvers["ocp"].bind(pr)
     noise = ControlNoise.for_plant(pr.plant, o["noise_sigma"]) if o["noise_aware"] and o["noise_sigma"] > 0 else None
     eps = None if noise is None else noise.draws(np.random.default_rng([o["seed"], i, 1]), TRAINING_ROLLOUTS, pr.steps)
-    from ..optimal.search import HOPS, RANDOM_STARTS
+    from ..optimal.search import HOPS, RANDOM_STARTS, WINDINGS
     from ..optimal.search import SEARCH_STREAM
     ref = design_reference(ocp, {k: (r.x, r.u) for k, r in starts.items()} if o["optimum_restarts"] else None,
                            noise=noise, training_eps=eps, label=LABELS["optimal"],
                            random=RANDOM_STARTS if o["optimum_restarts"] else 0, hops=HOPS if o["optimum_restarts"] else 0,
+                           windings=WINDINGS if o["optimum_restarts"] else 0,
                            seed=[o["seed"], SEARCH_STREAM, i])
     rec = {r.name: r for r in ref.optimum.starts}
     zero = rec["zero"]

@@ -11,6 +11,7 @@ import scipy.linalg
 import hocp
 from hocp.highlevel.fitting import fit_highlevel, iterate_fit, passive_compatibility
 from hocp.highlevel.trajopt import HighLevelTrajOpt, design_trajopt, solve_trajopt
+from hocp.highlevel import closedloop
 from hocp.optimal import OptimalControl
 from hocp.plants import make_plant
 from hocp.lowlevel.sensitivity import LowLevelSensitivity
@@ -636,7 +637,7 @@ def test_output_costs_get_the_gauss_newton_hessian_through_h(rng):
         # running: dt q, with q_yy of the quartic by central differences in y
         qy = ca.Function("qy", [task.y], [cost.q_y_expr])
         qyy = hess_fd(qy, yv)
-        D = aug._derivative_function()(0.0, x, np.zeros(2), p, np.zeros(3), np.zeros(3), 1.0, 1.0)
+        D = closedloop.derivative_function(ll, aug.n_a)(0.0, x, np.zeros(2), p, np.zeros(3), np.zeros(3), 1.0, 1.0)
         lxx, lx = np.array(D[7]), np.array(D[5]).ravel()
         Sx, luu = np.array(D[4]), pr.dt * 2e-4 * np.eye(3)
         u = np.array(ll.step(np.zeros(2), x).u)
@@ -818,7 +819,7 @@ def test_threaded_derivatives_equal_the_serial_map_to_the_bit():
     assert augmented._THREADS >= 1
     # the VM path really is the thread map where the machine has more than one core
     assert aug._deriv.fn.class_name() == ("ThreadMap" if augmented._THREADS > 1 else "Map")
-    serial = augmented.FastFunction(aug._derivative_function().map(30))
+    serial = augmented.FastFunction(closedloop.derivative_function(aug.lowlevel, aug.n_a).map(30))
     P = np.repeat(aug.p.reshape(-1, 1), 30, axis=1)
     out = serial(prob.times[:-1].reshape(1, -1), tr.x[:-1].T, tr.v.T, P, tr.lo.T.astype(float),
                  tr.up.T.astype(float), tr.mode.reshape(1, -1), np.ones((1, 30)))

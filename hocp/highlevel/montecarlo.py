@@ -12,7 +12,8 @@ from .. import _interrupt
 from ..errors import DimensionError
 from ..lowlevel.sensitivity import sensitivity_expressions
 from ..simulate import first_bad
-from .augmented import AugmentedPlant, _limit_rows, _qp_sx
+from .augmented import AugmentedPlant
+from .closedloop import limit_rows as _limit_rows, qp_sx as _qp_sx
 
 __all__ = ["noisy_costs", "noisy_cost_stepwise", "noisy_step_function"]
 

@@ -334,7 +334,7 @@ class HighLevelTrajOpt:
     def _derivatives(self, tr: Trajectory, s: float) -> dict:
         """The augmented plant's derivatives at control-cost weight s (Gauss-Newton in the
         dynamics, the low level and h: a cost on the task's outputs gets H^T e_yy H, a cost
-        on x its exact Hessian; :func:`hocp.highlevel.augmented._state_cost_derivatives`).
+        on x its exact Hessian; :func:`hocp.highlevel.closedloop.state_cost_derivatives`).
         Projecting exact Hessians onto the positive semidefinite cone was tried and slowed
         convergence (the 2-link arm of tests/specs/good/manipulator_fit_trajopt.yaml ended
         at 0.051 instead of 1.3e-4 in 30 iterations); dropping h's curvature does not (the

@@ -28,7 +28,8 @@ import numpy as np
 from .. import _interrupt
 from scipy.linalg.lapack import dpotrf, dpotrs
 
-__all__ = ["backward_pass", "noise_diagonals", "ALPHAS", "backward_function", "CompiledBackward"]
+__all__ = ["backward_pass", "noise_diagonals", "ALPHAS", "backward_function", "CompiledBackward", "mu_floor",
+           "raise_mu", "lower_mu"]
 
 #: line-search step lengths tried, from the largest allowed down
 ALPHAS = tuple(0.5 ** i for i in range(11))
@@ -185,3 +186,19 @@ class CompiledBackward:
         k_ff = k.T[::-1].copy()
         K = Kv.T[::-1].reshape(N, n_x, n_v).transpose(0, 2, 1).copy()
         return k_ff, K, (float(d1.sum()), float(d2.sum())), dn.T[::-1].copy()
+
+
+def mu_floor(D: dict) -> float:
+    """Smallest nonzero regularisation: 1e-6 of the mean diagonal of l_vv."""
+    return max(1e-6 * float(np.mean(np.diagonal(D["lvv"], axis1=1, axis2=2))), 1e-300)
+
+
+def raise_mu(mu: float, D: dict) -> float:
+    """The Levenberg-Marquardt mu after a failed step: 10x, at least :func:`mu_floor`."""
+    return max(10.0 * mu, mu_floor(D))
+
+
+def lower_mu(mu: float, D: dict, mu0: float) -> float:
+    """mu after an accepted step: a tenth, or ``mu0`` below :func:`mu_floor`."""
+    mu = 0.1 * mu
+    return mu if mu >= mu_floor(D) else mu0

@@ -29,7 +29,7 @@ from .. import _interrupt
 from ..errors import DimensionError, HocpError
 from ..noise import ControlNoise
 from .augmented import AugmentedPlant, Trajectory
-from .ilqr import ALPHAS, backward_pass
+from .ilqr import ALPHAS, backward_pass, lower_mu, raise_mu
 from ..interface import AffinePolicy
 
 __all__ = ["NoisyDesign", "NoiseAwareHighLevel"]
@@ -88,7 +88,7 @@ class NoiseAwareHighLevel:
             out = self._backward(D, mu, coeff)
             if out is not None:
                 return out, mu
-            mu = self.opt._raise_mu(mu, D)
+            mu = raise_mu(mu, D)
         return None, mu
 
     def _rollout(self, *args, **kw) -> Trajectory | None:
@@ -138,7 +138,7 @@ class NoiseAwareHighLevel:
                     new = (trial, Jn, alpha)
                     break
             if new is None:
-                mu = self.opt._raise_mu(mu, D)
+                mu = raise_mu(mu, D)
                 if mu > self.opt.mu_max:
                     status, message = "optimal", "no step decreased the model cost with mu up to mu_max"
                     break
@@ -148,7 +148,7 @@ class NoiseAwareHighLevel:
             tr, it = trial, it + 1
             history.append(Jn)
             D = self.plant.derivatives(tr)
-            mu = self.opt._lower_mu(mu, D)
+            mu = lower_mu(mu, D, self.opt.mu0)
             if small >= 2:
                 status, message = "optimal", "model cost decrease below tol twice"
                 break

@@ -87,24 +87,14 @@ from .augmented import AugmentedPlant, Trajectory
 from .diagnosis import derivative_message, diverged_message, explain_trial, nonfinite_step
 from .gains import (GAIN_CANDIDATES, TRAINING_ROLLOUTS, choose_policy, feedback_on_y, feedback_pass, policy,
                     tuned_policy)
-from .ilqr import ALPHAS, backward_pass
+from .ilqr import ALPHAS, backward_pass, raise_mu
 from .lq import lq_start
+from .stage import CRAWL_FTOL, CRAWL_STEPS, SHORT_STEP, SLOW_FTOL, SLOW_STEPS, run_stage  # noqa: F401
 from ..interface import AffinePolicy
 
 
 __all__ = ["HighLevelTrajOpt", "TrajOptResult", "design_trajopt", "solve_trajopt",
            "CONTINUATION", "TRAINING_ROLLOUTS", "GAIN_CANDIDATES"]
-
-#: with ``short_steps``, an accepted step shorter than this raises mu instead of lowering it
-SHORT_STEP = 0.1
-#: a stage stops (status ``inaccurate``, "stalled") after CRAWL_STEPS accepted steps in a row
-#: shorter than SHORT_STEP that together lowered J by at most CRAWL_FTOL of it (the local model
-#: fails at the low level's active-set changes and the iteration crawls: the UR5's default
-#: design on a 0.2 m reach took 280 steps at alpha ~1e-3, 100 s, for 3.7% of J), or after
-#: SLOW_STEPS accepted steps of any length that together lowered it by at most SLOW_FTOL (the
-#: UR10's null-space refinement ran 300 steps to max_iter in 60 s, its last 260 for 0.5% of J)
-CRAWL_STEPS, CRAWL_FTOL = 10, 1e-2
-SLOW_STEPS, SLOW_FTOL = 20, 1e-3
 
 #: the default continuation schedule on plants with activation states (module docstring)
 CONTINUATION = (1000.0, 300.0, 100.0, 30.0, 10.0, 3.0, 1.0)
@@ -199,7 +189,7 @@ class HighLevelTrajOpt:
         self.mu0, self.mu_max = float(mu0), float(mu_max)
         self.cost_scale = float(cost_scale)
         self.noise_sigma = float(noise_sigma)
-        self.schedule = self._schedule(continuation)
+        self.schedule = continuation_schedule(continuation, bool(lowlevel.activations))
         if starts not in ("auto", None):
             raise ValueError(f"starts: expected 'auto' or None, got {starts!r}")
         self.starts = starts
@@ -218,18 +208,6 @@ class HighLevelTrajOpt:
         self.N, self.n_x, self.n_u, self.n_v = pr.steps, pr.plant.n_x, pr.plant.n_u, lowlevel.n_v
         self._h = pr.task.h.map(self.N + 1)
         self._H = lowlevel.derivation.H.map(self.N)
-
-    def _schedule(self, continuation) -> tuple[float, ...]:
-        if continuation is None or continuation is False:
-            return (1.0,)
-        if isinstance(continuation, str):
-            if continuation != "auto":
-                raise ValueError(f"continuation: expected 'auto', None or a sequence of weights, got {continuation!r}")
-            return CONTINUATION if self.lowlevel.activations else (1.0,)
-        s = tuple(float(v) for v in continuation)
-        if not s or s[-1] != 1.0 or any(not (v >= 1 and np.isfinite(v)) for v in s):
-            raise ValueError(f"continuation: weights must be finite, >= 1 and end in 1, got {continuation!r}")
-        return s
 
     @property
     def rollout_counts(self) -> dict:
@@ -283,18 +261,6 @@ class HighLevelTrajOpt:
         return tr
 
     # -- regularisation and line search ----------------------------------------------------
-    @staticmethod
-    def _mu_floor(D: dict) -> float:
-        """Smallest nonzero regularisation: 1e-6 of the mean diagonal of l_vv."""
-        return max(1e-6 * float(np.mean(np.diagonal(D["lvv"], axis1=1, axis2=2))), 1e-300)
-
-    def _raise_mu(self, mu: float, D: dict) -> float:
-        return max(10.0 * mu, self._mu_floor(D))
-
-    def _lower_mu(self, mu: float, D: dict) -> float:
-        mu = 0.1 * mu
-        return mu if mu >= self._mu_floor(D) else self.mu0
-
     def backward(self, D: dict, mu: float, noise_sigma: float = 0.0):
         """Riccati sweep (:func:`hocp.highlevel.ilqr.backward_pass`): (k, K, (d1, d2)) or None."""
         out = self._backward(D, mu, noise_sigma)
@@ -306,7 +272,7 @@ class HighLevelTrajOpt:
             out = self.backward(D, mu, noise_sigma)
             if out is not None:
                 return out, mu
-            mu = self._raise_mu(mu, D)
+            mu = raise_mu(mu, D)
         return None, mu
 
     def _line_search(self, tr: Trajectory, bw, s: float, alpha0: float = 1.0):
@@ -342,71 +308,8 @@ class HighLevelTrajOpt:
         return self.plant.derivatives(tr, s)
 
     def _stage(self, tr: Trajectory, s: float, history: list):
-        """iLQR at control-cost weight s from ``tr``; (tr, D, bw, mu, status, message, its)."""
-        mu, it, small, alpha0 = self.mu0, 0, 0, 1.0
-        crawl, Js = 0, [tr.J]             # accepted short steps in a row; J after each accepted step
-        ftol = self.ftol if s == 1.0 else self.stage_ftol
-        status, message = "max-iterations", f"{self.max_iter} accepted steps without convergence"
-        D = self._derivatives(tr, s)
-        self.last_failed_trial = self._derivative_failure = None
-        while True:
-            _interrupt.check()
-            bad = nonfinite_step(D)
-            if bad is not None:
-                return tr, D, None, mu, "error", derivative_message(self, tr, bad, "the trajectory"), it
-            bw, mu = self._backward_regularized(D, mu)
-            if bw is None:
-                return tr, D, None, mu, "inaccurate", "Q_vv not positive definite up to mu_max", it
-            scale = max(self.cost_scale, abs(tr.J))
-            if -(bw[2][0] + bw[2][1]) <= self.tol * scale:
-                return tr, D, bw, mu, "optimal", "expected decrease below tolerance", it
-            if it >= self.max_iter:
-                return tr, D, bw, mu, status, message, it
-            new, alpha, D_new = self._line_search(tr, bw, s, alpha0)
-            if new is None:
-                mu, alpha0 = self._raise_mu(mu, D), 1.0
-                if mu > self.mu_max:
-                    bw, mu = self._backward_regularized(D, self.mu0)
-                    why = self._derivative_failure or self.explain_trial()
-                    return tr, D, bw, mu, "inaccurate", ("no step decreased the cost with mu up to mu_max"
-                                                         + (f"; the last failed trial: {why}" if why else "")), it
-                continue
-            # a step accepted only at alpha < SHORT_STEP means the quadratic model is poor at
-            # this mu: raise it (and such a step says nothing about convergence), otherwise
-            # the iteration crawls at alpha ~1e-3 (null-space refinements of 4-5 link arms)
-            short = self.short_steps and alpha < SHORT_STEP
-            small = small if short else (small + 1 if (tr.J - new.J) <= ftol * scale else 0)
-            crawl = crawl + 1 if alpha < SHORT_STEP else 0
-            tr, it = new, it + 1
-            if s == 1.0:
-                history.append(tr.J)
-            D = D_new
-            mu = self._raise_mu(mu, D) if short else self._lower_mu(mu, D)
-            alpha0 = min(1.0, 4.0 * alpha)
-            if small >= 2:
-                bw, mu = self._backward_regularized(D, mu)
-                return tr, D, bw, mu, "optimal", (f"cost decrease below ftol = {ftol:g} twice "
-                                                   "(the local model stops at active-set changes)"), it
-            Js.append(tr.J)
-            stalled = self._stalled(crawl, Js) if self.stall else None
-            if stalled:
-                bw, mu = self._backward_regularized(D, mu)
-                return tr, D, bw, mu, "inaccurate", stalled, it
-            if crawl >= CRAWL_STEPS:
-                crawl = 0
-
-    def _stalled(self, crawl: int, Js: list) -> str | None:
-        """Why the stage stops stalled (module constants CRAWL_*, SLOW_*) after ``crawl`` short
-        steps in a row and the costs ``Js`` after each accepted step, or None."""
-        scale = max(self.cost_scale, abs(Js[-1]), 1e-300)
-        if crawl >= CRAWL_STEPS and Js[-crawl - 1] - Js[-1] <= CRAWL_FTOL * scale:
-            return (f"stalled: {crawl} accepted steps in a row shorter than alpha = {SHORT_STEP:g} lowered the cost "
-                    f"by {(Js[-crawl - 1] - Js[-1]) / scale:.2g} of it together (at most {CRAWL_FTOL:g}: the local model "
-                    "fails at the low level's active-set changes)")
-        if len(Js) > SLOW_STEPS and Js[-SLOW_STEPS - 1] - Js[-1] <= SLOW_FTOL * scale:
-            return (f"stalled: the last {SLOW_STEPS} accepted steps lowered the cost by "
-                    f"{(Js[-SLOW_STEPS - 1] - Js[-1]) / scale:.2g} of it together (at most {SLOW_FTOL:g})")
-        return None
+        """iLQR at control-cost weight s from ``tr`` (:func:`hocp.highlevel.stage.run_stage`)."""
+        return run_stage(self, tr, s, history)
 
     def solve(self, v_init=None) -> TrajOptResult:
         """Optimise v from ``v_init``: None (v = 0, and with ``starts="auto"`` the LQ start
@@ -459,8 +362,8 @@ class HighLevelTrajOpt:
             if bw_fb is not None:
                 bw, mu_fb, sigma_fb = bw_fb, mu_b, self.noise_sigma
         K_x = bw[1] if bw is not None else np.zeros((self.N, self.n_v, self.n_x))
-        return self._result(tr, K_x, history, status, message, total, mu, time.perf_counter() - t0,
-                            mu_fb, sigma_fb, tuple(stages))
+        return _result(self, tr, K_x, history, status, message, total, mu, time.perf_counter() - t0,
+                       mu_fb, sigma_fb, tuple(stages))
 
     def policy(self, result: TrajOptResult, noise_sigma: float) -> AffinePolicy:
         """The feedback policy around ``result`` for noise ``noise_sigma`` (:func:`hocp.highlevel.gains.policy`)."""
@@ -479,22 +382,6 @@ class HighLevelTrajOpt:
         """K = -K_x H(x_k)^+ (:func:`hocp.highlevel.gains.feedback_on_y`)."""
         return feedback_on_y(self, xs, K_x)
 
-    def _result(self, tr: Trajectory, K_x, history, status, message, it, mu, elapsed,
-                mu_fb: float, sigma_fb: float, stages: tuple) -> TrajOptResult:
-        xs, us, vs = tr.x, tr.u, tr.v
-        pr = self.problem
-        P = np.repeat(self.plant.p.reshape(-1, 1), self.N + 1, axis=1)
-        ys = np.array(self._h(xs.T, P), float).T
-        policy = AffinePolicy(v_bar=vs.copy(), K=self.feedback_on_y(xs, K_x), y_bar=ys[:-1].copy())
-        return TrajOptResult(status=status, message=message, iterations=it,
-                             cost_history=np.array(history), t=pr.times, x=xs, u=us, v=vs, y=ys,
-                             K_x=K_x, policy=policy, cost=pr.evaluate_cost(xs, us),
-                             solve_time_s=elapsed, regularization=mu,
-                             state_names=pr.plant.sym.states, control_names=pr.plant.sym.controls,
-                             output_names=pr.task.outputs, feedback_regularization=float(mu_fb),
-                             noise_sigma=float(sigma_fb), stages=stages,
-                             rollouts=dict(self.plant.counts))
-
     def controller(self, result: TrajOptResult, label: str = "hierarchical-trajopt") -> HierarchicalController:
         """The two-level controller: ``result.policy`` on y driving this low level."""
         return HierarchicalController(self.lowlevel, result.policy, label=label)
@@ -502,6 +389,39 @@ class HighLevelTrajOpt:
     def __repr__(self) -> str:
         return (f"HighLevelTrajOpt({self.lowlevel!r}, steps={self.N}, max_iter={self.max_iter}, "
                 f"continuation={self.schedule})")
+
+
+def _result(opt, tr: Trajectory, K_x, history, status, message, it, mu, elapsed,
+            mu_fb: float, sigma_fb: float, stages: tuple) -> TrajOptResult:
+    xs, us, vs = tr.x, tr.u, tr.v
+    pr = opt.problem
+    P = np.repeat(opt.plant.p.reshape(-1, 1), opt.N + 1, axis=1)
+    ys = np.array(opt._h(xs.T, P), float).T
+    policy = AffinePolicy(v_bar=vs.copy(), K=opt.feedback_on_y(xs, K_x), y_bar=ys[:-1].copy())
+    return TrajOptResult(status=status, message=message, iterations=it,
+                         cost_history=np.array(history), t=pr.times, x=xs, u=us, v=vs, y=ys,
+                         K_x=K_x, policy=policy, cost=pr.evaluate_cost(xs, us),
+                         solve_time_s=elapsed, regularization=mu,
+                         state_names=pr.plant.sym.states, control_names=pr.plant.sym.controls,
+                         output_names=pr.task.outputs, feedback_regularization=float(mu_fb),
+                         noise_sigma=float(sigma_fb), stages=stages,
+                         rollouts=dict(opt.plant.counts))
+
+
+def continuation_schedule(continuation, activations: bool) -> tuple[float, ...]:
+    """The control-cost weights of the stages: ``continuation`` None / False (one stage at 1),
+    "auto" (:data:`CONTINUATION` on plants with activation states, else one stage) or a
+    sequence of finite weights >= 1 ending in 1."""
+    if continuation is None or continuation is False:
+        return (1.0,)
+    if isinstance(continuation, str):
+        if continuation != "auto":
+            raise ValueError(f"continuation: expected 'auto', None or a sequence of weights, got {continuation!r}")
+        return CONTINUATION if activations else (1.0,)
+    s = tuple(float(v) for v in continuation)
+    if not s or s[-1] != 1.0 or any(not (v >= 1 and np.isfinite(v)) for v in s):
+        raise ValueError(f"continuation: weights must be finite, >= 1 and end in 1, got {continuation!r}")
+    return s
 
 
 def solve_trajopt(lowlevel: LowLevelController, *, v_init=None, **options) -> TrajOptResult:

@@ -267,7 +267,7 @@ class Run:
         """The Problem a controller ran on (its own y map's problem for a task variant)."""
         st = self.built
         spec = next((c for c in st.controllers if c.label == label), None) if label else None
-        return (spec.options.get("_problems", st.problems) if spec else st.problems)[target]
+        return ((spec.problems or st.problems) if spec else st.problems)[target]
 
     def controller(self, label: str, target: int = 0, *, noisy: bool = False):
         """A controller saved by ``--save-controllers``, loaded onto its problem; ``noisy``:

@@ -60,10 +60,10 @@ def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fi
     t0 = time.perf_counter()
     o = spec.options
     if spec.type == "hierarchical":
-        model, R_v = (fitted[0], o.get("R_v", fitted[1].R_v)) if fitted else (o.get("_model", study.models[0]), o.get("R_v"))
+        model, R_v = (fitted[0], o.get("R_v", fitted[1].R_v)) if fitted else (spec.model or study.models[0], o.get("R_v"))
         if design_of(o) == "auto":
             return _design_auto(spec, problem, study, model, R_v, t0)
-        ll = LowLevelController(problem, model, **dict(o.get("_lowlevel", {})))
+        ll = LowLevelController(problem, model, **dict(spec.lowlevel))
         if design_of(o) == "trajopt":
             from .highlevel.trajopt import design_trajopt
             tro, tune = _trajopt_options(o)
@@ -105,7 +105,7 @@ def _design_auto(spec: ControllerSpec, problem: Problem, study: Study, model, R_
     from .highlevel.auto import design_auto
     o = spec.options
     tro, tune = _trajopt_options(o)
-    ctrl, rec = design_auto(problem, model, dict(o.get("_lowlevel", {})), label=spec.label, R_v=R_v,
+    ctrl, rec = design_auto(problem, model, dict(spec.lowlevel), label=spec.label, R_v=R_v,
                             noise_sigma=noise_aware_sigma(o, study.noise),
                             tune_sigma=study.noise["sigma"] if tune else 0.0,
                             tune_rng=[study.noise["seed"], TRAINING_STREAM], **tro)
@@ -129,7 +129,7 @@ def _fit(spec: ControllerSpec, study: Study, done_all: dict, noisy_all: dict):
     """Fit the model of a ``model: {fitted: ...}`` controller (eq. 32-34, 58) on the
     deterministic (or noisy) rollouts of the controller named in ``data``, pooled over all
     targets."""
-    fs = spec.options.get("_fitted")
+    fs = spec.fitted
     if fs is None:
         return None
     from .highlevel.fitting import fit_highlevel
@@ -141,7 +141,7 @@ def _fit(spec: ControllerSpec, study: Study, done_all: dict, noisy_all: dict):
             raise HocpError(f"controller {fs.data!r} (model.fitted.data) produced no rollouts to fit on: "
                             "its design or rollouts failed")
         raise SpecError(f"{spec.path}.model.fitted.data", f"controller {fs.data!r} produced no rollouts to fit on")
-    problem = spec.options.get("_problems", study.problems)[0]
+    problem = (spec.problems or study.problems)[0]
     x = np.concatenate([ro.x[:, :-1].reshape(-1, ro.x.shape[2]) for ro in runs])
     u = np.concatenate([(ro.u_applied if fs.controls == "applied" else ro.u).reshape(-1, ro.u.shape[2]) for ro in runs])
     base = fs.base_model(problem.task) if fs.base_model is not None else None
@@ -227,7 +227,7 @@ def _caught(exc: Exception, what: str) -> dict:
 
 
 def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, on_design=None, optimum=None):
-    problem = spec.options.get("_problems", study.problems)[ti]
+    problem = (spec.problems or study.problems)[ti]
     try:
         designed = _design(spec, problem, study, done, fitted, ti, optimum)
     except SpecError:
@@ -653,7 +653,7 @@ def _controller_unit(recipe: dict, item: tuple, progress=None):
     spec = study.controllers[ci]
     fitted = None
     if fitted_data is not None:
-        task = spec.options.get("_problems", study.problems)[0].task
+        task = (spec.problems or study.problems)[0].task
         fitted = (model_from_data(fitted_data[0], task), fitted_data[1])
     saved = []
 
@@ -757,7 +757,7 @@ def _mean_of(vals):
 
 def _depends_on(spec: ControllerSpec) -> set:
     """Labels a controller needs the rollouts of: a fitted model's data, an optimum's init."""
-    fs = spec.options.get("_fitted")
+    fs = spec.fitted
     need = {fs.data} if fs is not None else set()
     init = spec.options.get("init", "zero")
     return need | ({init} if spec.type == "optimal" and init != "zero" else set())

@@ -624,7 +624,7 @@ def test_cost_may_mix_outputs_and_signals(tmp_path):
     st = load_study(_write(tmp_path, "mix", _shared_cost_spec()))
     main = st.problems[0]
     assert main.cost.terminal_y_expr is not None            # rewritten on y: hand_vx is output vx
-    variant = st.controllers[1].options["_problems"][0]
+    variant = st.controllers[1].problems[0]
     assert variant.task.outputs == ("px", "py") and variant.cost.terminal_y_expr is None
     rng = np.random.default_rng(0)
     for _ in range(5):

@@ -63,10 +63,20 @@ class FittedSpec:
 
 @dataclass
 class ControllerSpec:
+    """One entry of ``controllers``: its type, label, the spec's options as written (vetted),
+    its path in the spec, and what the loader built for a hierarchical one: ``problems`` (one
+    per target, when it has a ``task:`` of its own; None: the study's), ``model`` (its
+    high-level model; None: the study's), ``lowlevel`` (the low level's keyword settings) and
+    ``fitted`` (a fitted model's recipe, or None)."""
+
     type: str
     label: str
     options: dict
     path: str
+    problems: list | None = None
+    model: HighLevelModel | None = None
+    lowlevel: dict = field(default_factory=dict)
+    fitted: FittedSpec | None = None
 
 
 @dataclass
@@ -633,10 +643,10 @@ def _check_hierarchical_design(c: ControllerSpec, problems: list[Problem], main_
     reduced LQ design's needs (an explicit model, costs on y), the low-level form's needs
     (``potential``: a g(x); ``clarabel:`` settings: the qp form), a fitted v~'s size."""
     o = c.options
-    prob = o.get("_problems", problems)[0]
+    prob = (c.problems or problems)[0]
     plant, task = prob.plant, prob.task
-    fitted = o.get("_fitted")
-    model = o.get("_model", main_model)
+    fitted = c.fitted
+    model = c.model or main_model
     n_v = int(fitted.v_tilde.numel()) if fitted is not None else model.n_v
     if fitted is not None:
         vpath = f"{c.path}.model.fitted.v_tilde" if o.get("model") is not None else f"{c.path}.task.model.fitted.v_tilde"
@@ -664,7 +674,7 @@ def _check_hierarchical_design(c: ControllerSpec, problems: list[Problem], main_
         if cost.terminal_y_expr is None and not ca.SX(cost.terminal_expr).is_zero():
             raise SpecError("cost.terminal", f"{c.path} (design: lq) needs the terminal cost written on the task "
                             f"outputs ({', '.join(task.outputs)}); it is on the states; use design: trajopt")
-    ll = o.get("_lowlevel", {})
+    ll = c.lowlevel
     form = ll.get("form") or ("qp" if plant.bounded else "explicit")
     where = f"{c.path}.lowlevel" if (o.get("lowlevel") or {}) else (f"{c.path}.task.lowlevel" if o.get("task") else "task.lowlevel")
     if ll.get("clarabel") and form != "qp":
@@ -688,7 +698,7 @@ def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task
     """A hierarchical controller may bring its own y map (``task:``), model and low level.
 
     Its cost is the spec's cost section parsed again on its outputs (eq. 4), so the same
-    q(t, x) is charged; its problems are stored in ``options['_problems']``."""
+    q(t, x) is charged; its problems are stored in ``c.problems``."""
     o = c.options
     own = o.get("task")
     if own is not None:
@@ -702,7 +712,7 @@ def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task
         except SpecError as exc:
             raise SpecError(exc.path, f"{exc.detail} (cost parsed on the outputs of {c.path}.task)") from None
         try:
-            o["_problems"] = [Problem(plant, vtask, vcost, dt=pr.dt, steps=pr.steps, x0=pr.x0, params=pr.params,
+            c.problems = [Problem(plant, vtask, vcost, dt=pr.dt, steps=pr.steps, x0=pr.x0, params=pr.params,
                                       integrator=pr.integrator, name=pr.name) for pr in problems]
         except ModelError as exc:
             raise SpecError(f"{c.path}.task.h" if exc.part.startswith("task") else "cost", str(exc)) from None
@@ -713,11 +723,11 @@ def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task
         model_spec = o["model"]
     mpath = f"{c.path}.model" if o.get("model") is not None else (f"{c.path}.task.model" if own is not None else "task.model")
     if isinstance(model_spec, dict) and set(model_spec) == {"fitted"}:
-        o["_fitted"] = _fitted_spec(_need(model_spec["fitted"], dict, f"{mpath}.fitted", "fitted model"),
+        c.fitted = _fitted_spec(_need(model_spec["fitted"], dict, f"{mpath}.fitted", "fitted model"),
                                     task, f"{mpath}.fitted")
         model_spec = "integrator"        # placeholder until the fit replaces it
-    o["_model"] = _build_model(model_spec, task, mpath, (o.get("_problems") or problems)[0])
-    o["_lowlevel"] = {**lowlevel, **_lowlevel(o.get("lowlevel"), f"{c.path}.lowlevel")}
+    c.model = _build_model(model_spec, task, mpath, (c.problems or problems)[0])
+    c.lowlevel = {**lowlevel, **_lowlevel(o.get("lowlevel"), f"{c.path}.lowlevel")}
 
 
 def load_study(path: str | Path, overrides: list[str] | None = None, *,

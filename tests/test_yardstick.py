@@ -259,7 +259,8 @@ def test_design_order_puts_an_optimum_after_what_does_not_need_it():
     cs = [spec("optimal", "opt"), spec("hierarchical", "h1"), spec("optimal", "opt2", init="h1"),
           spec("hierarchical", "h2")]
     assert [cs[i].label for i in design_order(cs)] == ["h1", "h2", "opt", "opt2"]
-    cs[3] = spec("hierarchical", "h2", _fitted=type("F", (), {"data": "opt"})())    # fitted on the optimum's data
+    cs[3] = spec("hierarchical", "h2")
+    cs[3].fitted = type("F", (), {"data": "opt"})()    # fitted on the optimum's data
     # h2 needs opt's rollouts: opt comes first, then h2 (ready, not an optimum), then opt2
     assert [cs[i].label for i in design_order(cs)] == ["h1", "opt", "h2", "opt2"]
 

@@ -56,37 +56,84 @@ class Designed:
 def _design(spec: ControllerSpec, problem: Problem, study: Study, done: dict, fitted=None, ti: int = 0,
             optimum=None) -> Designed:
     """Build one controller for target ``ti``; ``done`` holds the deterministic rollouts of
-    the controllers designed before it (label -> Rollouts)."""
+    the controllers designed before it (label -> Rollouts). The design is
+    ``DESIGNS[(type, design)]`` (a hierarchy's ``design``; None for the other types)."""
     t0 = time.perf_counter()
-    o = spec.options
-    if spec.type == "hierarchical":
-        model, R_v = (fitted[0], o.get("R_v", fitted[1].R_v)) if fitted else (spec.model or study.models[0], o.get("R_v"))
-        if design_of(o) == "auto":
-            return _design_auto(spec, problem, study, model, R_v, t0)
-        ll = LowLevelController(problem, model, **dict(spec.lowlevel))
-        if design_of(o) == "trajopt":
-            from .highlevel.trajopt import design_trajopt
-            tro, tune = _trajopt_options(o)
-            # the gains under the spec's noise: training draws apart from the evaluation's (a
-            # seed sequence [noise.seed, TRAINING_STREAM] instead of the integer seeds)
-            ctrl = design_trajopt(ll, label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise),
-                                  tune_sigma=study.noise["sigma"] if tune else 0.0,
-                                  tune_rng=[study.noise["seed"], TRAINING_STREAM], **tro)
-            res = ctrl.trajopt
-            msg = res.message + (f"; the better of two starts (v = 0, LQ): {res.start}" if res.starts else "")
-            if hasattr(ctrl, "gain_tuning"):
-                means = ctrl.gain_tuning["training_mean_cost"]
-                costs = ", ".join(f"{k} {v:.3g}" for k, v in means.items())
-                msg += (f"; feedback gains chosen on {TRAINING_ROLLOUTS} training rollouts under the noise: "
-                        f"{ctrl.gain_tuning['chosen']} ({costs})")
-            return Designed(ctrl, res.status, msg, time.perf_counter() - t0)
-        ctrl = design_reduced_lq(ll, R_v=R_v, label=spec.label)
-        return Designed(ctrl, "optimal", "", time.perf_counter() - t0)
-    if spec.type == "state_lq":
-        ctrl = design_state_lq(problem, Q=o.get("Q"), QN=o.get("QN"), x_target=o.get("x_target"),
-                               label=spec.label)
-        return Designed(ctrl, "optimal", "", time.perf_counter() - t0)
-    return _design_optimal(spec, problem, study, done, t0, ti, optimum)
+    key = (spec.type, design_of(spec.options) if spec.type == "hierarchical" else None)
+    job = _Job(spec, problem, study, done, fitted, ti, optimum, t0)
+    return DESIGNS[key](job)
+
+
+@dataclass(frozen=True)
+class _Job:
+    """What a design function of :data:`DESIGNS` gets: the controller's spec, the target's
+    problem, the study, the rollouts designed before it, a fitted model (or None), the
+    target's index, an optimum searched already (or None) and the start time."""
+
+    spec: ControllerSpec
+    problem: Problem
+    study: Study
+    done: dict
+    fitted: tuple | None
+    ti: int
+    optimum: object
+    t0: float
+
+    def model(self):
+        """(high-level model, R_v) of a hierarchy: the fitted one's or the spec's."""
+        o = self.spec.options
+        if self.fitted:
+            return self.fitted[0], o.get("R_v", self.fitted[1].R_v)
+        return self.spec.model or self.study.models[0], o.get("R_v")
+
+    def lowlevel(self) -> LowLevelController:
+        return LowLevelController(self.problem, self.model()[0], **dict(self.spec.lowlevel))
+
+
+def _hier_auto(job: _Job) -> Designed:
+    model, R_v = job.model()
+    return _design_auto(job.spec, job.problem, job.study, model, R_v, job.t0)
+
+
+def _hier_trajopt(job: _Job) -> Designed:
+    from .highlevel.trajopt import design_trajopt
+    spec, study, o = job.spec, job.study, job.spec.options
+    tro, tune = _trajopt_options(o)
+    # the gains under the spec's noise: training draws apart from the evaluation's (a
+    # seed sequence [noise.seed, TRAINING_STREAM] instead of the integer seeds)
+    ctrl = design_trajopt(job.lowlevel(), label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise),
+                          tune_sigma=study.noise["sigma"] if tune else 0.0,
+                          tune_rng=[study.noise["seed"], TRAINING_STREAM], **tro)
+    res = ctrl.trajopt
+    msg = res.message + (f"; the better of two starts (v = 0, LQ): {res.start}" if res.starts else "")
+    if hasattr(ctrl, "gain_tuning"):
+        means = ctrl.gain_tuning["training_mean_cost"]
+        costs = ", ".join(f"{k} {v:.3g}" for k, v in means.items())
+        msg += (f"; feedback gains chosen on {TRAINING_ROLLOUTS} training rollouts under the noise: "
+                f"{ctrl.gain_tuning['chosen']} ({costs})")
+    return Designed(ctrl, res.status, msg, time.perf_counter() - job.t0)
+
+
+def _hier_lq(job: _Job) -> Designed:
+    ll = job.lowlevel()
+    ctrl = design_reduced_lq(ll, R_v=job.model()[1], label=job.spec.label)
+    return Designed(ctrl, "optimal", "", time.perf_counter() - job.t0)
+
+
+def _state_lq(job: _Job) -> Designed:
+    o = job.spec.options
+    ctrl = design_state_lq(job.problem, Q=o.get("Q"), QN=o.get("QN"), x_target=o.get("x_target"),
+                           label=job.spec.label)
+    return Designed(ctrl, "optimal", "", time.perf_counter() - job.t0)
+
+
+def _optimal(job: _Job) -> Designed:
+    return _design_optimal(job.spec, job.problem, job.study, job.done, job.t0, job.ti, job.optimum)
+
+
+#: the design of each (controller type, hierarchy design): a function of a :class:`_Job`
+DESIGNS = {("hierarchical", "auto"): _hier_auto, ("hierarchical", "trajopt"): _hier_trajopt,
+           ("hierarchical", "lq"): _hier_lq, ("state_lq", None): _state_lq, ("optimal", None): _optimal}
 
 
 def _trajopt_options(o: dict) -> tuple[dict, bool]:

@@ -144,3 +144,11 @@ def test_imports_point_down(name):
     up = sorted(f"{m} -> {d} ({LAYERS[layer[d]][0]})" for m, deps in folded(import_graph()).items()
                 if m in here for d in deps if layer.get(d, -1) > layer[m])
     assert up == [], f"imports from a higher layer than {name!r}"
+
+
+def test_every_controller_type_and_design_has_its_design_function():
+    """The runner's dispatch table covers exactly what the loader accepts."""
+    from hocp.runner import DESIGNS
+    from hocp.spec.loader import CONTROLLER_TYPES, DESIGNS as HIER_DESIGNS
+    want = {("hierarchical", d) for d in HIER_DESIGNS} | {(t, None) for t in CONTROLLER_TYPES if t != "hierarchical"}
+    assert set(DESIGNS) == want and all(callable(f) for f in DESIGNS.values())

@@ -115,3 +115,18 @@ def test_the_search_with_windings_finds_the_whirl_basin():
     assert sum(s.name.startswith("wind ") for s in a.starts) == 20
     b = search_optimum(ocp, builtin=("zero",))
     assert b.result.cost.total > 3.5 * BEST_90
+
+
+def test_the_spec_key_sets_the_number_of_winding_starts(tmp_path):
+    """``search.windings`` reaches the search (default WINDINGS; 0 turns them off; starts:
+    none tries none)."""
+    from hocp.optimal.windings import WINDINGS
+    from hocp.optimum_runs import optimum_starts
+    spec = tmp_path / "s.yaml"
+    base = ("plant: {builtin: planar_manipulator, params: {n: 2}}\ntask: {h: {px: hand_x, py: hand_y}}\n"
+            "horizon: {steps: 10, dt: 0.01}\nx0: [0.3, 0.9, 0, 0]\ncost: {terminal: 'px**2 + py**2'}\n")
+    for ctrl, want in (("{type: optimal}", WINDINGS), ("{type: optimal, search: {windings: 0}}", 0),
+                       ("{type: optimal, search: {windings: 7, random: 1}}", 7), ("{type: optimal, starts: none}", 0)):
+        spec.write_text(base + f"controllers: [{ctrl}]\n")
+        st = hocp.load_study(spec)
+        assert optimum_starts(st.controllers[0], st, {})[2]["windings"] == want

@@ -18,7 +18,7 @@ variance explained, 1 - SS_res / SS_tot, is reported per output and for the cost
 paper reports 87% for pdd and 95% for r in Section 5.1).
 
 Cost convention: R_v is a Hessian, r~ = 1/2 v~^T R_v v~ (hocp's r = 1/2 u^T R u), so it can
-be passed as ``R_v`` to :func:`~hocp.controllers.design_reduced_lq`; the paper's R of eq. 58
+be passed as ``R_v`` to :func:`~hocp.highlevel.lq.design_reduced_lq`; the paper's R of eq. 58
 is R_v / 2.
 
 :func:`iterate_fit` is the iterative design of Section 3.4: fit, redesign the two-level

@@ -432,7 +432,7 @@ def solve_trajopt(lowlevel: LowLevelController, *, v_init=None, **options) -> Tr
 def design_trajopt(lowlevel: LowLevelController, *, v_init=None, label: str = "hierarchical-trajopt",
                    tune_sigma: float = 0.0, tune_rng=None, **options) -> HierarchicalController:
     """High-level feedback policy by trajectory optimisation of v (eq. 37 and explicit models),
-    composed with ``lowlevel``; analogous to :func:`~hocp.controllers.design_reduced_lq`.
+    composed with ``lowlevel``; analogous to :func:`~hocp.highlevel.lq.design_reduced_lq`.
 
     The optimisation result is attached as ``controller.trajopt`` (a :class:`TrajOptResult`).
     A failed optimisation (status ``error``) raises :class:`~hocp.errors.HocpError`. With

@@ -198,6 +198,7 @@ def test_arm7_reach_hierarchy_vs_optimum_reduced(tmp_path, capsys):
     assert c["optimal_limits"]["cost_total"] > c["optimal"]["cost_total"]
 
 
+@pytest.mark.slow     # moved from the default suite to keep it under 5 minutes (2026-12-25)
 def test_biomod_arm_reach_reduced(tmp_path, capsys):
     s = _run("biomod_arm_reach.yaml", tmp_path / "bm", capsys, "targets=[{tx: 0.1288, ty: 0.4455}]",
              "noise.rollouts=4", "controllers=[{type: hierarchical, label: hier_implicit, design: trajopt, "

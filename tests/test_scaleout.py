@@ -92,6 +92,7 @@ def test_dask_fig4_and_fig7_studies_identical_to_serial(cluster):
     assert set(a["singular_values_by_dt"]) == {"0.005", "0.01", "0.02"}
 
 
+@pytest.mark.slow     # moved from the default suite to keep it under 5 minutes (2026-12-25)
 def test_parallel_sweep_equals_serial_sweep(cluster, tmp_path):
     grid = ["parameters.target=0.5,2.0"]
     sets = ["noise.rollouts=5"]
@@ -102,6 +103,7 @@ def test_parallel_sweep_equals_serial_sweep(cluster, tmp_path):
     assert strip(rows[0]) == strip(rows[1]) and len(rows[0]) == 6
 
 
+@pytest.mark.slow     # moved from the default suite to keep it under 5 minutes (2026-12-25)
 def test_run_on_an_existing_scheduler_equals_serial(cluster, tmp_path):
     """hocp run --scheduler ADDRESS: the units go to the cluster of the fixture."""
     addr = cluster.client.scheduler.address
@@ -135,6 +137,7 @@ def test_model_file_spec_on_workers_and_read_back(cluster, tmp_path):
     assert np.array_equal(tr.signal("hand_z"), tr.signal("pz"))     # a plant signal, rebuilt from the URDF
 
 
+@pytest.mark.slow     # moved from the default suite to keep it under 5 minutes (2026-12-25)
 def test_models_dir_reaches_the_workers_and_leaves_them(cluster, tmp_path):
     """--models-dir on Dask workers: they rebuild the study from the spec, whose URDF lies
     outside the spec's directory; the worker plugin is removed from the cluster afterwards."""

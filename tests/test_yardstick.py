@@ -293,6 +293,7 @@ def test_compiled_monte_carlo_equals_simulate_for_both_gain_variants():
         assert load_controller(path, pr).hold_at_bounds is False
 
 
+@pytest.mark.slow     # moved from the default suite to keep it under 5 minutes (2026-12-25)
 def test_basin_hops_find_the_better_optimum_of_a_4_link_reach():
     """A planar 4-link reach (315 degrees, the style of problems/planar_arm_reach.yaml) whose
     zero start, continuation and rest stop at 2.5x the best optimum an outside search of 101

@@ -86,8 +86,8 @@ class _Job:
             return self.fitted[0], o.get("R_v", self.fitted[1].R_v)
         return self.spec.model or self.study.models[0], o.get("R_v")
 
-    def lowlevel(self) -> LowLevelController:
-        return LowLevelController(self.problem, self.model()[0], **dict(self.spec.lowlevel))
+    def lowlevel(self, model) -> LowLevelController:
+        return LowLevelController(self.problem, model, **dict(self.spec.lowlevel))
 
 
 def _hier_auto(job: _Job) -> Designed:
@@ -101,7 +101,7 @@ def _hier_trajopt(job: _Job) -> Designed:
     tro, tune = _trajopt_options(o)
     # the gains under the spec's noise: training draws apart from the evaluation's (a
     # seed sequence [noise.seed, TRAINING_STREAM] instead of the integer seeds)
-    ctrl = design_trajopt(job.lowlevel(), label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise),
+    ctrl = design_trajopt(job.lowlevel(job.model()[0]), label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise),
                           tune_sigma=study.noise["sigma"] if tune else 0.0,
                           tune_rng=[study.noise["seed"], TRAINING_STREAM], **tro)
     res = ctrl.trajopt
@@ -115,8 +115,8 @@ def _hier_trajopt(job: _Job) -> Designed:
 
 
 def _hier_lq(job: _Job) -> Designed:
-    ll = job.lowlevel()
-    ctrl = design_reduced_lq(ll, R_v=job.model()[1], label=job.spec.label)
+    model, R_v = job.model()
+    ctrl = design_reduced_lq(job.lowlevel(model), R_v=R_v, label=job.spec.label)
     return Designed(ctrl, "optimal", "", time.perf_counter() - job.t0)
 
 

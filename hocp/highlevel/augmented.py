@@ -125,13 +125,7 @@ class AugmentedPlant:
         other.counts = {"compiled": 0, "stepwise": 0, "resumed_steps": 0}
         return other
 
-    # -- Functions (hocp.highlevel.closedloop) ------------------------------------------
-    def _symbols(self):
-        return closedloop.symbols(self.problem)
-
-    def _running(self, t, x, u, p, s):
-        return closedloop.running_cost(self.problem, t, x, u, p, s)
-
+    # -- the closed loop's CasADi Functions are built by hocp.highlevel.closedloop ----------
     # -- evaluation ----------------------------------------------------------------------
     def cost(self, xs, us, s: float = 1.0) -> float:
         """J_s of a trajectory (J, the problem's true cost, at s = 1)."""

@@ -13,7 +13,7 @@ from ..errors import DimensionError
 from ..lowlevel.sensitivity import sensitivity_expressions
 from ..simulate import first_bad
 from .augmented import AugmentedPlant
-from .closedloop import limit_rows as _limit_rows, qp_sx as _qp_sx
+from .closedloop import limit_rows as _limit_rows, qp_sx as _qp_sx, running_cost, symbols
 
 __all__ = ["noisy_costs", "noisy_cost_stepwise", "noisy_step_function"]
 
@@ -25,7 +25,7 @@ def noisy_step_function(plant: AugmentedPlant) -> ca.Function:
     :func:`hocp.simulate`), l the running cost charged on the commanded u."""
     ll, pr = plant.lowlevel, plant.problem
     n_x, n_v, n_u, n_y = plant.n_x, plant.n_v, plant.n_u, pr.task.n_y
-    t, x, _, p, _ = plant._symbols()
+    t, x, _, p, _ = symbols(pr)
     lo0, up0 = ca.SX.sym("lo0", plant.n_a), ca.SX.sym("up0", plant.n_a)     # the last step's active set
     col = ca.SX.sym("col", n_v + n_v * n_y + n_y + n_u)
     sigma = ca.SX.sym("sigma")
@@ -44,7 +44,7 @@ def noisy_step_function(plant: AugmentedPlant) -> ca.Function:
     ua = ca.fmin(ca.fmax(u * (1 + sigma * eps), lb), ub)
     xa = ca.vertcat(x, lo0, up0)
     return ca.Function("noisy_step", [xa, col, p, t, sigma],
-                       [ca.vertcat(pr.F(x, ua, p), lo, up), ok, plant._running(t, x, u, p, ca.SX(1))])
+                       [ca.vertcat(pr.F(x, ua, p), lo, up), ok, running_cost(pr, t, x, u, p, ca.SX(1))])
 
 
 def noisy_costs(plant: AugmentedPlant, policy, sigma: float, eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -78,15 +78,20 @@ def _samples(x: np.ndarray, u: np.ndarray, rng, count: int = 3):
         yield x + rng.standard_normal(x.shape), u + rng.standard_normal(u.shape)
 
 
-def _velocity_state(problem: Problem, i: int, points) -> int | None:
-    """j with f_i = x_j at every point (row i of df/dx is e_j, of df/du zero), else None."""
+def _jacobians(problem: Problem) -> ca.Function:
+    """(x, u, p) -> (df/dx, df/du) of the plant's continuous dynamics."""
     pl = problem.plant
     x, u, p = pl.sym.x, pl.sym.u, pl.sym.p
-    f = pl.f(x, u, p)[i]
-    jac = ca.Function("jac_f_i", [x, u, p], [ca.jacobian(f, x), ca.jacobian(f, u)])
+    f = pl.f(x, u, p)
+    return ca.Function("jac_f", [x, u, p], [ca.jacobian(f, x), ca.jacobian(f, u)])
+
+
+def _velocity_state(jacs: list, i: int) -> int | None:
+    """j with f_i = x_j at every point (row i of df/dx is e_j, of df/du zero), else None;
+    ``jacs`` the (df/dx, df/du) at the test points."""
     found = None
-    for xk, uk in points:
-        jx, ju = (np.array(m, float).ravel() for m in jac(xk, uk, problem.p))
+    for jxm, jum in jacs:
+        jx, ju = jxm[i], jum[i]
         nz = np.flatnonzero(jx)
         if np.abs(ju).max(initial=0.0) > 0 or nz.size != 1 or jx[nz[0]] != 1.0:
             return None
@@ -106,7 +111,7 @@ def periodic_states(problem: Problem, x: np.ndarray, u: np.ndarray, *, seed=0) -
     rng = np.random.default_rng(seed)
     samples = list(_samples(x, u, rng))
     names = problem.plant.sym.states
-    out = []
+    out, jacs = [], None
     for i in range(problem.plant.n_x):
         e = np.zeros(problem.plant.n_x)
         e[i] = TURN
@@ -127,8 +132,11 @@ def periodic_states(problem: Problem, x: np.ndarray, u: np.ndarray, *, seed=0) -
                 if not ok:
                     break
         if ok:
-            pts = [(xs[k], us[k]) for xs, us in samples[:2] for k in (0, len(us) - 1)]
-            out.append(PeriodicState(i, names[i], _velocity_state(problem, i, pts)))
+            if jacs is None:        # at the trajectory's and one copy's first and last steps
+                jac = _jacobians(problem)
+                jacs = [tuple(np.array(m, float) for m in jac(xs[k], us[k], problem.p))
+                        for xs, us in samples[:2] for k in (0, len(us) - 1)]
+            out.append(PeriodicState(i, names[i], _velocity_state(jacs, i)))
     return out
 
 

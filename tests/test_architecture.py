@@ -23,7 +23,7 @@ LAYERS = (
     ("high level and optimum", {"hocp.highlevel", "hocp.optimal", "hocp.baselines", "hocp.persist"}),
     ("figures", {"hocp.plotting", "hocp.run_plots"}),
     ("specs and studies", {"hocp.studies", "hocp.spec"}),
-    ("runs", {"hocp.results", "hocp.optimum_runs", "hocp.runner", "hocp.sweep"}),
+    ("runs", {"hocp.results", "hocp.optimum_runs", "hocp.runner", "hocp.verdicts", "hocp.sweep"}),
     ("command", {"hocp.cli", "hocp.__main__"}),
 )
 

@@ -4,8 +4,8 @@ The functions take the :class:`~hocp.highlevel.trajopt.HighLevelTrajOpt` whose n
 serve (its augmented plant, derivatives and backward pass): the last backward pass at the
 least regularisation (:func:`feedback_pass`), the projection of its state gains onto y
 (:func:`feedback_on_y`, K = -K_x H^+), the policy for a noise level (:func:`policy`), and the
-choice among candidate gains on training rollouts (:func:`choose_policy`,
-:func:`tuned_policy`).
+choice among candidate gains on training rollouts (:func:`candidate_policies`,
+:func:`choose_policy`, :func:`tuned_policy`: the one gain-tuning procedure of the high level).
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from .augmented import Trajectory
 from .montecarlo import noisy_cost_stepwise, noisy_costs
 
 __all__ = ["TRAINING_ROLLOUTS", "GAIN_CANDIDATES", "feedback_pass", "feedback_on_y", "policy", "choose_policy",
-           "tuned_policy"]
+           "candidate_policies", "tuned_policy"]
 
 #: training rollouts of :func:`tuned_policy`, and its candidate gains
 TRAINING_ROLLOUTS, GAIN_CANDIDATES = 20, ("trajopt", "lq", "none")
@@ -76,20 +76,39 @@ def choose_policy(opt, candidates: dict, sigma: float, eps: np.ndarray) -> tuple
     return min(means, key=means.get), means
 
 
+def candidate_policies(opt, result, candidates=GAIN_CANDIDATES) -> dict:
+    """The candidate feedback policies on ``result``'s nominal, by name: ``"trajopt"`` the
+    optimisation's own gains (K_x H^+), ``"lq"`` the reduced LQ's (:attr:`lq_policy`, where it
+    has y's shape), ``"none"`` no feedback, and a number s the gains of one more backward pass
+    designed for noise s (:func:`policy`; named ``gains_sigma_<s>``, left out where that pass
+    fails)."""
+    pol, out = result.policy, {}
+    for c in candidates:
+        if c == "trajopt":
+            out["trajopt"] = pol
+        elif c == "lq":
+            if opt.lq_policy is not None and opt.lq_policy.K.shape == pol.K.shape:
+                out["lq"] = AffinePolicy(pol.v_bar, opt.lq_policy.K.copy(), pol.y_bar)
+        elif c == "none":
+            out["none"] = AffinePolicy(pol.v_bar, np.zeros_like(pol.K), pol.y_bar)
+        else:
+            try:
+                out[f"gains_sigma_{float(c):g}"] = policy(opt, result, float(c))
+            except HocpError:
+                continue
+    return out
+
+
 def tuned_policy(opt, result, sigma: float, rng: np.random.Generator,
-                 rollouts: int = TRAINING_ROLLOUTS) -> tuple[AffinePolicy, dict]:
-    """Feedback gains for ``result``'s nominal under noise ``sigma`` (:func:`choose_policy`
-    on ``rollouts`` training rollouts drawn from ``rng``, apart from any evaluation's)
-    among :data:`GAIN_CANDIDATES`: the optimisation's own (K_x H^+), the reduced LQ's
-    (:attr:`lq_policy`, where it has y's shape) and none. On a planar 4-link arm the
-    first made every rollout diverge on 4 of 8 reaches even at 2% noise (the y feedback
-    ignores the null-space states it cannot see); the LQ gains never diverged there.
-    (policy, {chosen, training_mean_cost})."""
-    pol = result.policy
-    cands = {"trajopt": pol}
-    if opt.lq_policy is not None and opt.lq_policy.K.shape == pol.K.shape:
-        cands["lq"] = AffinePolicy(pol.v_bar, opt.lq_policy.K.copy(), pol.y_bar)
-    cands["none"] = AffinePolicy(pol.v_bar, np.zeros_like(pol.K), pol.y_bar)
+                 rollouts: int = TRAINING_ROLLOUTS, candidates=GAIN_CANDIDATES) -> tuple[AffinePolicy, dict]:
+    """Feedback gains for ``result``'s nominal under noise ``sigma``: :func:`choose_policy`
+    on ``rollouts`` training rollouts drawn from ``rng`` (apart from any evaluation's) among
+    :func:`candidate_policies` (by default :data:`GAIN_CANDIDATES`: the optimisation's own,
+    the reduced LQ's and none; the Figure 6 study's are the gains designed for sigma in 0,
+    0.5, 1, 2). On a planar 4-link arm the optimisation's own gains made every rollout
+    diverge on 4 of 8 reaches even at 2% noise (the y feedback ignores the null-space states
+    it cannot see); the LQ gains never diverged there. (policy, {chosen, training_mean_cost})."""
+    cands = candidate_policies(opt, result, candidates)
     eps = rng.standard_normal((rollouts, opt.N, opt.n_u))
     name, means = choose_policy(opt, cands, sigma, eps)
     return cands[name], {"chosen": name, "training_mean_cost": means}

@@ -92,7 +92,7 @@ import numpy as np
 from .. import _interrupt
 from ..noise import MAX_SIGMA
 from . import MAX_WEIGHT
-from ..errors import HocpError, SpecError
+from ..errors import SpecError
 from ..optimal.nlp import OK_STATUSES
 from . import StudyOutput, StudyType, register_study
 
@@ -247,25 +247,18 @@ def _cross_started(solvers, setup, target, o, designs: dict) -> dict:
 
 
 def _tuned_hierarchy(opt, res, key, o, i) -> tuple:
-    """Gains for the noise (module docstring): the policy with gains designed for each of the
-    design noise levels, the one with the lowest mean cost on training rollouts (seeds apart
-    from the evaluation's; the same procedure as the optimum's), the rollouts run by the
-    compiled closed loop (a rollout with a step that does not check out: stepwise);
-    (controller, record)."""
+    """Gains for the noise (module docstring): the high level's gain tuning
+    (:func:`hocp.highlevel.gains.tuned_policy`) among the gains designed for each of the design
+    noise levels, on training rollouts (seeds apart from the evaluation's; the same procedure
+    as the optimum's); (controller, record)."""
     from ..controllers import HierarchicalController
+    from ..highlevel.gains import tuned_policy
     if not (o["noise_aware_hierarchy"] and o["noise_sigma"] > 0):
         return opt.controller(res, LABELS[key]), {"chosen": "gains_sigma_0", "mean_cost": {}}
-    pols = {}
-    for sd in TUNING_SIGMAS:
-        try:
-            pols[f"gains_sigma_{sd:g}"] = opt.policy(res, sd)
-        except HocpError:
-            continue
     rng = np.random.default_rng(int(np.random.default_rng([o["seed"], i, 2]).integers(2**62)))
-    eps = rng.standard_normal((o["tuning_rollouts"], opt.N, opt.n_u))
-    name, means = opt.choose_policy(pols, o["noise_sigma"], eps)
-    return (HierarchicalController(opt.lowlevel, pols[name], label=LABELS[key]),
-            {"chosen": name, "mean_cost": means})
+    pol, rec = tuned_policy(opt, res, o["noise_sigma"], rng, o["tuning_rollouts"], candidates=TUNING_SIGMAS)
+    return (HierarchicalController(opt.lowlevel, pol, label=LABELS[key]),
+            {"chosen": rec["chosen"], "mean_cost": rec["training_mean_cost"]})
 
 
 def _best(sols: dict) -> str:

@@ -1,7 +1,7 @@
 """Benchmark: the reference-optimum NLP (hocp.optimal) on the bundled small problems.
 
 For point_mass (unbounded and with |f| <= 0.7) and redundant_sum, horizon 100, dt 0.01,
-built in Python exactly like tests/test_optimal.py, time
+built in Python exactly like tests/optimal/test_optimal.py, time
 
 - building the solver (``OptimalControl(...)``: transcription + casadi nlpsol setup),
 - the IPOPT solve from the zero initial guess (``solve_time_s``),
@@ -30,7 +30,7 @@ from hocp.optimal import OptimalControl, optimal_feedback  # noqa: E402
 STEPS, DT = 100, 0.01
 
 
-# the very problems of tests/test_optimal.py (horizon 100, dt 0.01)
+# the very problems of tests/optimal/test_optimal.py (horizon 100, dt 0.01)
 from test_optimal import point_mass_problem, redundant_sum_problem  # noqa: E402
 
 

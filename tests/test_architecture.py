@@ -152,3 +152,14 @@ def test_every_controller_type_and_design_has_its_design_function():
     from hocp.spec.loader import CONTROLLER_TYPES, DESIGNS as HIER_DESIGNS
     want = {("hierarchical", d) for d in HIER_DESIGNS} | {(t, None) for t in CONTROLLER_TYPES if t != "hierarchical"}
     assert set(DESIGNS) == want and all(callable(f) for f in DESIGNS.values())
+
+
+def test_the_tests_mirror_the_package():
+    """Each test folder is named after a folder of hocp/ (its tests), and each folder of hocp/
+    has one; the top-level modules' tests sit at the top."""
+    tests = Path(__file__).resolve().parent
+    test_dirs = {d.name for d in tests.iterdir() if d.is_dir() and d.name not in ("specs", "__pycache__")}
+    packages = {d.name for d in ROOT.iterdir() if d.is_dir() and (d / "__init__.py").exists()}
+    assert test_dirs - packages == set(), "test folders without a package folder of that name"
+    assert packages - test_dirs == set(), "package folders without a test folder"
+    assert all(f.name.startswith("test_") for d in test_dirs for f in (tests / d).glob("*.py"))

@@ -56,7 +56,7 @@ def test_fig7_numbers():
 
 
 @pytest.mark.slow
-def test_fig5_numbers():        # the same numbers are asserted in tests/test_fig5.py (fast suite)
+def test_fig5_numbers():        # the same numbers are asserted in tests/studies/test_fig5.py (fast suite)
     ref = VALUES["fig5_adaptation"]
     s = run("fig5_adaptation.yaml")["study"]
     for k, v in ref.items():

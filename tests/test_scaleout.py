@@ -21,7 +21,7 @@ PROBLEMS = ROOT / "problems"
 MANIP = ROOT / "tests" / "specs" / "good" / "manipulator_fit_trajopt.yaml"
 #: The spec's two trajopt controllers on the explicit point-mass model instead of the implicit
 #: one (eq. 37): on main at 2b65494 the implicit designs' rollouts diverge at step 43 on this
-#: arm (tests/test_cli.py::test_fitted_model_and_trajopt_from_yaml fails there too), and this
+#: arm (tests/cli/test_cli.py::test_fitted_model_and_trajopt_from_yaml fails there too), and this
 #: module tests running, reading back and reloading, not that design. Still: reduced LQ,
 #: fitted model, trajectory optimisation (deterministic and noise-aware gains), optimum
 #: started from a trajopt controller.

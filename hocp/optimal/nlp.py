@@ -258,7 +258,7 @@ class OptimalControl:
     def _finite_at(self, w0: np.ndarray, p: np.ndarray) -> bool:
         """Whether the objective, the constraints and the objective's gradient are finite at w0:
         fatrop does not stop on an infinite value at its first iterate (it ran on, for minutes,
-        on tests/test_optimal.py's NaN problem), where IPOPT stops with Invalid_Number_Detected.
+        on tests/optimal/test_optimal.py's NaN problem), where IPOPT stops with Invalid_Number_Detected.
         (The two cheapest evaluations, ~0.1 ms: the Jacobian and Hessian are not checked.)"""
         with np.errstate(all="ignore"):
             outs = self.solver.oracle().call([w0, p]) + self.solver.get_function("nlp_grad_f").call([w0, p])

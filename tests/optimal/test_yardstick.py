@@ -226,7 +226,7 @@ def test_compiled_line_search_equals_its_stepwise_twin():
         np.testing.assert_allclose(p, q, rtol=1e-12, atol=1e-14)
 
 
-LOCAL = __import__("pathlib").Path(__file__).parent / "specs" / "good" / "planar3_local_optimum.yaml"
+LOCAL = __import__("pathlib").Path(__file__).parents[1] / "specs" / "good" / "planar3_local_optimum.yaml"
 
 
 def test_run_searches_the_optimum_and_warns_when_a_controller_beats_it():
@@ -472,7 +472,7 @@ def test_an_optimum_of_other_state_bounds_gets_no_gap():
     point mass's 1 m reach): the second solves another problem, costs more than the first and is
     not given a gap to it (``gap_note`` says why); the hierarchy is compared with the first."""
     from hocp.runner import run_study
-    spec = __import__("pathlib").Path(__file__).parent.parent / "problems" / "point_mass.yaml"
+    spec = __import__("pathlib").Path(__file__).parents[2] / "problems" / "point_mass.yaml"
     st = hocp.load_study(spec, ["noise.rollouts=0", "controllers=[{type: hierarchical, label: h, design: lq, "
                                 "R_v: [[1.0]]}, {type: optimal, label: optimal}, {type: optimal, label: bounded, "
                                 "x_ub: [.inf, 1.2]}]"])

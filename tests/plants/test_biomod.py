@@ -15,7 +15,7 @@ biorbd = pytest.importorskip("biorbd")
 from hocp.plants import MissingDependencyError, ModelFileError, ModelPlant, biomod_functions, from_biomod
 from hocp.plants import modelfile
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 ARM6 = ROOT / "problems" / "models" / "arm6.bioMod"
 VISC = np.array([[0.05, 0.025], [0.025, 0.05]])
 TOL = 1e-9

@@ -15,7 +15,7 @@ from hocp.plants import ModelPlant, modelfile
 from hocp.spec import build_study, load_study
 from hocp.errors import SpecError
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PROBLEMS = ROOT / "problems"
 
 URDF_SPEC = """name: t

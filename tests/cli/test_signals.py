@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PM = str(ROOT / "problems" / "point_mass.yaml")
 #: minutes of work, and little memory in its first seconds
 LONG = ["--set", "horizon.steps=300000", "--set", "noise.rollouts=2"]

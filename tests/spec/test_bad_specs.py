@@ -8,7 +8,7 @@ import pytest
 
 from hocp.cli import main
 
-BAD = sorted((Path(__file__).parent / "specs" / "bad").glob("*.yaml"))
+BAD = sorted((Path(__file__).parents[1] / "specs" / "bad").glob("*.yaml"))
 
 
 def test_corpus_is_large_enough():

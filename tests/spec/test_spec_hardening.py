@@ -24,7 +24,7 @@ from hocp.spec import apply_overrides, build_study, load_study
 from hocp.spec.options import CLARABEL_OPTIONS, IPOPT_OPTIONS
 from hocp.spec.safeyaml import MAX_SPEC_BYTES, brief, parse_yaml
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PROBLEMS = sorted((ROOT / "problems").glob("*.yaml"))
 GOOD = sorted((ROOT / "tests" / "specs" / "good").glob("*.yaml"))
 

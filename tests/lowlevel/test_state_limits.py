@@ -353,7 +353,7 @@ def arm7():
     pytest.importorskip("adam")
     from hocp.spec import load_study
     from pathlib import Path
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     study = load_study(root / ARM7, ["targets=[{tx: 0.577, ty: 0.2, tz: 0.404}]"])
     return study
 
@@ -364,7 +364,7 @@ def test_spec_state_bounds(arm7):
     pr = arm7.problems[0]
     ll = hocp.LowLevelController(pr, arm7.models[0], **arm7.lowlevel)
     assert ll.limits is not None and ll.limits.n == 7 and ll.limits.kinds == ("one- and two-step",) * 7
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     off = load_study(root / ARM7, ["task.lowlevel.state_bounds=none"])
     assert hocp.LowLevelController(off.problems[0], off.models[0], **off.lowlevel).limits is None
     with pytest.raises(SpecError) as err:

@@ -16,7 +16,7 @@ from hocp.cli import main
 from hocp.studies import STUDIES
 from hocp.studies import fig7
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 DT, R = 0.01, 1e-5
 C = slice(0, 7)                       # q1, q2, dq1, dq2, a1, a2, a3
 Z = slice(7, 9)                       # one, p_star: uncontrollable, eigenvalue 1

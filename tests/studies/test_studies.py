@@ -7,7 +7,7 @@ import pytest
 
 from hocp.cli import main
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_fig4_small_study_orders_methods_as_the_paper(tmp_path, capsys):

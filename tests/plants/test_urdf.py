@@ -13,7 +13,7 @@ pin = pytest.importorskip("pinocchio")
 from hocp.plants import MissingDependencyError, ModelFileError, ModelPlant, from_urdf, urdf_functions
 from hocp.plants import modelfile
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 ARM7 = ROOT / "problems" / "models" / "arm7.urdf"
 JOINTS = [f"j{i}" for i in range(1, 8)]
 TOL = 1e-9

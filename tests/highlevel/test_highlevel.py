@@ -17,7 +17,7 @@ from hocp.plants import make_plant
 from hocp.lowlevel.sensitivity import LowLevelSensitivity
 from conftest import nonlinear_plant, point_mass_problem, random_linear_plant
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 TIGHT_QP = {"tol_gap_abs": 1e-13, "tol_gap_rel": 1e-13, "tol_feas": 1e-13, "tol_ktratio": 1e-10}
 

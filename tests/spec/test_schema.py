@@ -10,7 +10,7 @@ import yaml
 
 from hocp.spec import load_study
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 GOOD = sorted((ROOT / "problems").glob("*.yaml")) + sorted((ROOT / "tests" / "specs" / "good").glob("*.yaml"))
 SCHEMA = json.loads(resources.files("hocp.spec").joinpath("schema.json").read_text())
 

@@ -9,8 +9,8 @@ import hocp
 from hocp.runner import run_study
 from hocp.spec import load_study
 
-GOOD = Path(__file__).parent / "specs" / "good"
-ROOT = Path(__file__).resolve().parent.parent
+GOOD = Path(__file__).parents[1] / "specs" / "good"
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def cart_pendulum_python():

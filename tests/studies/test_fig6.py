@@ -14,10 +14,10 @@ import hocp
 from hocp.cli import main
 from hocp.studies import STUDIES, fig6
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PCSA = np.array([22.0, 12.0, 18.0, 14.0, 5.0, 10.0])     # cm^2, docs/plants.md, human_arm
 L1, L2 = 0.30, 0.33                                       # m, docs/plants.md, human_arm
-SMALL = {"n_targets": 2, "dt": 0.02, "rollouts": 8, "noise_aware": False}   # the reference under noise: test_full_size_study, tests/test_yardstick.py
+SMALL = {"n_targets": 2, "dt": 0.02, "rollouts": 8, "noise_aware": False}   # the reference under noise: test_full_size_study, tests/optimal/test_yardstick.py
 
 
 def _options(**kw):

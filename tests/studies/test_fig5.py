@@ -19,7 +19,7 @@ from hocp.optimal import OptimalControl
 from hocp.plants.manipulator import HUMAN_JOINT_RANGES, joint_range_bounds, joint_range_violation, two_link_ik
 from hocp.studies import STUDIES, fig5
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SPEC = ROOT / "problems" / "fig5_adaptation.yaml"
 W, DT, N, GRAV = 1e-4, 0.001, 500, 9.81
 L, M = 0.5, 0.5                                     # link length and mass (1 m, 1 kg, 2 links)

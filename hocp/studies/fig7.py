@@ -71,10 +71,10 @@ import time
 
 import numpy as np
 
-from .. import _interrupt
 from ..noise import MAX_SIGMA
 from . import MAX_WEIGHT
 from ..errors import SpecError
+from ..lqr import converged_lqr_gain
 from . import StudyOutput, StudyType, executor_or_serial, register_study
 
 __all__ = ["telescopic_linear", "converged_lqr_gain", "lowlevel_gain", "scalar_lq_gain",
@@ -106,31 +106,6 @@ def telescopic_linear(dt: float) -> dict:
             "plant": pl, "task": task, "dt": float(dt)}
 
 
-def converged_lqr_gain(Ad, Bd, Q, R, *, tol: float = 1e-12, chunk: int = 500,
-                       max_steps: int = 200_000) -> tuple[np.ndarray, np.ndarray, int, float]:
-    """Infinite-horizon gain u = L x of sum x^T Q x + u^T R u by iterating the Riccati recursion.
-
-    Works with uncontrollable marginally stable states (where the value Hessian grows
-    without bound but the gain converges). Returns (L, P of the last iterate, steps,
-    relative change of L over the last chunk); raises if it has not converged.
-    """
-    from ..errors import SolverError
-    from ..lqr import tvlqr
-    n = Ad.shape[0]
-    P, L_prev, steps = np.zeros((n, n)), None, 0
-    while steps < max_steps:
-        _interrupt.check()
-        sol = tvlqr(Ad, Bd, 2.0 * Q, 2.0 * R, P, N=chunk)   # tvlqr charges 1/2 x^T Q x
-        P, L = sol.P[0], sol.K[0]
-        steps += chunk
-        if L_prev is not None:
-            change = float(np.abs(L - L_prev).max() / np.abs(L).max())
-            if change <= tol:
-                return L, P / 2.0, steps, change
-        L_prev = L
-    raise SolverError(f"Riccati recursion did not converge in {max_steps} steps (tol {tol})")
-
-
 def lowlevel_gain(lin: dict, R: float) -> np.ndarray:
     """K = (H B~)^dagger_R: u = K v solves H B~ u = v with least u^T R u (eq. 11)."""
     from ..lowlevel import weighted_pinv_solve
@@ -158,104 +133,52 @@ def make_target(rng: np.random.Generator, steps: int, dt: float, start: float, s
     return start + w - w[0]
 
 
-def _closed_loop(lin: dict, L: np.ndarray) -> np.ndarray:
-    return lin["Ad"] + lin["Bd"] @ L
-
-
 def expected_moments(lin: dict, L, x0, targets, sigma: float, R: float) -> dict:
-    """Exact mean and covariance of u = L x under u (1 + sigma eps) with p* set to each target.
-
-    x+ = M x + Bd diag(sigma eps) L x, M = Ad + Bd L, so m+ = M m and
-    S+ = M S M^T + sigma^2 Bd diag(diag(L (S + m m^T) L^T)) Bd^T. ``targets`` is (N+1,) or
-    a batch (T, N+1). Returns the means (T, N+1, 9), the variances of hand and elbow
-    (T, N+1) and the expected costs sum_k dt (y_k^2 + u_k^T R u_k) (T,), batch axis
-    dropped for a single target.
-    """
-    tg = np.atleast_2d(np.asarray(targets, float))
-    T, N = tg.shape[0], tg.shape[1] - 1
-    M, Bd, H = _closed_loop(lin, L), lin["Bd"], lin["H"]
-    m = np.tile(np.asarray(x0, float), (T, 1))
-    m[:, STATE["p_star"]] = tg[:, 0]
-    S = np.zeros((T, 9, 9))
-    means, var_h, var_e = np.zeros((T, N + 1, 9)), np.zeros((T, N + 1)), np.zeros((T, N + 1))
-    means[:, 0] = m
-    cost = np.zeros(T)
-    for k in range(N):
-        _interrupt.check()
-        second = S + m[:, :, None] * m[:, None, :]
-        Uu = np.einsum("ij,tjk,lk->til", L, second, L)
-        du = np.einsum("tii->ti", Uu)
-        cost += lin["dt"] * (np.einsum("i,tij,j->t", H, second, H) + R * du.sum(axis=1))
-        S = np.einsum("ij,tjk,lk->til", M, S, M) + sigma**2 * np.einsum("ij,tj,kj->tik", Bd, du, Bd)
-        m = m @ M.T
-        m[:, STATE["p_star"]] = tg[:, k + 1]
-        means[:, k + 1] = m
-        var_h[:, k + 1] = S[:, 0, 0] + 2 * S[:, 0, 1] + S[:, 1, 1]
-        var_e[:, k + 1] = S[:, 0, 0]
-    out = {"mean": means, "var_hand": var_h, "var_elbow": var_e, "cost": cost}
+    """Exact mean and covariance of u = L x under u (1 + sigma eps) with p* set to each target
+    (:func:`hocp.lqr.closed_loop_moments`). ``targets`` is (N+1,) or a batch (T, N+1). Returns
+    the means (T, N+1, 9), the variances of hand and elbow (T, N+1) and the expected costs
+    sum_k dt (y_k^2 + u_k^T u_k R) (T,), batch axis dropped for a single target."""
+    from ..lqr import closed_loop_moments
+    mo = closed_loop_moments(lin["Ad"], lin["Bd"], L, lin["H"], x0, STATE["p_star"], targets, sigma, R, lin["dt"])
+    S = mo["cov"]
+    out = {"mean": mo["mean"], "var_hand": S[:, :, 0, 0] + 2 * S[:, :, 0, 1] + S[:, :, 1, 1],
+           "var_elbow": S[:, :, 0, 0], "cost": mo["cost"]}
     return {k: v[0] for k, v in out.items()} if np.ndim(targets) == 1 else out
 
 
 def simulate_rollouts(lin: dict, L, x0, target, eps: np.ndarray, sigma: float, R: float) -> dict:
-    """Monte Carlo rollouts of u = L x with u_applied = u (1 + sigma eps[k, r]); p* set each step.
-
-    ``eps`` has shape (steps, rollouts, 3). Returns x (rollouts, steps+1, 9), u (commanded)
-    and the per-rollout cost sum_k dt (y_k^2 + u_k^T R u_k).
-    """
-    N, n_r, _ = eps.shape
-    Ad, Bd, H = lin["Ad"], lin["Bd"], lin["H"]
-    X = np.zeros((n_r, N + 1, 9))
-    U = np.zeros((n_r, N, 3))
-    x = np.tile(np.asarray(x0, float), (n_r, 1))
-    X[:, 0] = x
-    for k in range(N):
-        _interrupt.check()
-        u = x @ L.T
-        x = x @ Ad.T + (u * (1.0 + sigma * eps[k])) @ Bd.T
-        x[:, STATE["p_star"]] = target[k + 1]
-        X[:, k + 1], U[:, k] = x, u
-    y = X[:, :-1] @ H
-    cost = lin["dt"] * (np.sum(y**2, axis=1) + R * np.sum(U**2, axis=(1, 2)))
-    return {"x": X, "u": U, "cost": cost}
+    """Monte Carlo rollouts of u = L x with u_applied = u (1 + sigma eps[k, r]), p* set each step
+    (:func:`hocp.lqr.closed_loop_rollouts`; ``eps`` (steps, rollouts, 3)): x (rollouts,
+    steps+1, 9), u (commanded) and the per-rollout cost sum_k dt (y_k^2 + u_k^T u_k R)."""
+    from ..lqr import closed_loop_rollouts
+    return closed_loop_rollouts(lin["Ad"], lin["Bd"], L, lin["H"], x0, STATE["p_star"], target, eps, sigma, R,
+                                lin["dt"])
 
 
 def _spectral_radius(lin: dict, L) -> float:
-    M = _closed_loop(lin, L)[CONTROLLABLE, CONTROLLABLE]
+    M = (lin["Ad"] + lin["Bd"] @ L)[CONTROLLABLE, CONTROLLABLE]
     return float(np.abs(np.linalg.eigvals(M)).max())
 
 
 def ms_spectral_radius(lin: dict, L, sigma: float) -> float:
-    """Mean-square stability under multiplicative noise: spectral radius of the covariance map
-    S -> M S M^T + sigma^2 sum_i (B e_i e_i^T L) S (B e_i e_i^T L)^T on the controllable states."""
+    """Mean-square stability under the noise on the controllable states
+    (:func:`hocp.lqr.ms_spectral_radius`)."""
+    from ..lqr import ms_spectral_radius as radius
     c = CONTROLLABLE
-    M, B1, L1 = _closed_loop(lin, L)[c, c], lin["Bd"][c], L[:, c]
-    op = np.kron(M, M)
-    for i in range(B1.shape[1]):
-        G = np.outer(B1[:, i], L1[i])
-        op = op + sigma**2 * np.kron(G, G)
-    return float(np.abs(np.linalg.eigvals(op)).max())
+    return radius((lin["Ad"] + lin["Bd"] @ L)[c, c], lin["Bd"][c], L[:, c], sigma)
 
 
 def min_cost_gain(lin: dict, K, x0, targets, sigma: float, R: float) -> tuple[float, float, float]:
-    """g < 0 minimising the mean exact expected cost of L = K g H over a batch of targets.
-
-    Bounded Brent search on (g_crit, 0), g_crit the mean-square stability limit (doubling,
-    then bisection). Returns (g, its mean expected cost, g_crit).
-    """
-    from scipy.optimize import minimize_scalar
-    L_of = lambda g: g * np.outer(K, lin["H"])  # noqa: E731
-    stable = lambda g: ms_spectral_radius(lin, L_of(g), sigma) < 1.0  # noqa: E731
-    lo, hi = 0.0, -1e-3
-    while stable(hi):
-        if hi < -1e6:
-            raise SpecError("study", "the hierarchical loop is stable for every g: no bracket")
-        lo, hi = hi, 2.0 * hi
-    for _ in range(50):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
-    J = lambda g: float(expected_moments(lin, L_of(g), x0, targets, sigma, R)["cost"].mean())  # noqa: E731
-    res = minimize_scalar(J, bounds=(lo, 0.0), method="bounded", options={"xatol": 1e-5 * abs(lo)})
-    return float(res.x), float(res.fun), float(lo)
+    """g < 0 minimising the mean exact expected cost of L = K g H over a batch of targets, on
+    the mean-square stable side (:func:`hocp.lqr.min_cost_scalar_gain`). Returns (g, its mean
+    expected cost, g_crit)."""
+    from ..errors import SolverError
+    from ..lqr import min_cost_scalar_gain
+    try:
+        return min_cost_scalar_gain(K, lin["H"], lambda L: expected_moments(lin, L, x0, targets, sigma, R)["cost"].mean(),
+                                    lambda L: ms_spectral_radius(lin, L, sigma) < 1.0)
+    except SolverError:
+        raise SpecError("study", "the hierarchical loop is stable for every g: no bracket") from None
 
 
 def _validate(o: dict) -> None:

@@ -3,9 +3,6 @@ from __future__ import annotations
 
 __all__ = ["HocpError", "SpecError", "DimensionError", "SolverError", "ModelError"]
 
-# the exit codes and the interrupt message live with the statuses (hocp.status); kept importable here
-from .status import EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_OK, EXIT_SOLVER, EXIT_SPEC, INTERRUPTED  # noqa: E402,F401
-
 
 class HocpError(Exception):
     """Base class of every error hocp raises on purpose."""

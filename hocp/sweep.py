@@ -24,13 +24,13 @@ import json
 import os
 import re
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 from . import _interrupt
-from .errors import INTERRUPTED, SpecError
+from .errors import SpecError
+from .status import INTERRUPTED
 
 __all__ = ["parse_grid", "sweep_points", "run_sweep", "after_interrupt"]
 

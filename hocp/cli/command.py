@@ -7,8 +7,8 @@ import os
 import sys
 
 from .. import _interrupt
-from ..errors import (EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_OK, EXIT_SOLVER, EXIT_SPEC, INTERRUPTED, HocpError,
-                      SpecError)
+from ..errors import HocpError, SpecError
+from ..status import EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_OK, EXIT_SOLVER, EXIT_SPEC, INTERRUPTED
 from . import common
 from .common import bundled_problems, err, resolve_spec, say
 from .run import run_command

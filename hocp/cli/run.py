@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 from .. import _interrupt
-from ..errors import EXIT_OK, EXIT_SOLVER, EXIT_SPEC, SpecError
+from ..errors import SpecError
+from ..status import EXIT_OK, EXIT_SOLVER, EXIT_SPEC
 from ..outdir import OutputDir, OutputMoved
 from ..results import versions, write_run
 from . import common

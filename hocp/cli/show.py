@@ -170,7 +170,7 @@ def show_command(args) -> int:
     """The ``hocp show`` handler: derived quantities at x0, or a paper study's settings."""
     import numpy as np
     from ..derive import Derivation
-    from ..errors import EXIT_OK
+    from ..status import EXIT_OK
     from . import common
     study = common.load(args)
     if study.paper_study is not None:

@@ -89,7 +89,7 @@ from .gains import (GAIN_CANDIDATES, TRAINING_ROLLOUTS, choose_policy, feedback_
                     tuned_policy)
 from .ilqr import ALPHAS, backward_pass, raise_mu
 from .lq import lq_start
-from .stage import CRAWL_FTOL, CRAWL_STEPS, SHORT_STEP, SLOW_FTOL, SLOW_STEPS, run_stage  # noqa: F401
+from .stage import run_stage
 from ..interface import AffinePolicy
 
 

@@ -32,8 +32,6 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import dataclass, field
-from functools import cached_property
 
 from typing import TYPE_CHECKING
 
@@ -41,11 +39,10 @@ import casadi as ca
 import numpy as np
 
 from .._fast import FastFunction
-from ..derive import Derivation, activation_states, numeric_rank
-from ..errors import DimensionError, SolverError
+from ..derive import Derivation, activation_states
+from ..errors import DimensionError
 from ..model import Cost, Problem
 from .limits import StateLimits, resolve_state_bounds, state_limits
-from .solvers import _RANK_RTOL, _chol_rank_ok
 from .step import LowLevelStep, StepSolver
 
 if TYPE_CHECKING:
@@ -258,6 +255,26 @@ class LowLevelController:
         if self.limits is not None:
             return self.solve(X, c, W, d, t0, limits=self.limit_rows(x))
         return self.solve(X, c, W, d, t0)
+
+    def commands_reproducing(self, U) -> np.ndarray:
+        """v_k = G_r^+ X(x_k) U_k along this low level's own rollout from x0: the commands whose
+        kept constraint rows the controls U (N, n_u; the last row repeated past its end) satisfy,
+        a start for the high level from another controller's controls. Needs a constant G."""
+        from .. import _interrupt
+        try:
+            G = np.array(ca.DM(ca.evalf(self.model.G_expr)), float)[list(self.rows)]
+        except RuntimeError:
+            raise DimensionError("commands_reproducing: the high-level model's G depends on the state or "
+                                 "parameters; only a constant G has one pseudo-inverse") from None
+        problem = self.problem
+        F, x, Gp, U = FastFunction(problem.F), problem.x0.copy(), np.linalg.pinv(G), np.asarray(U, float)
+        vs = np.zeros((problem.steps, self.n_v))
+        for k in range(problem.steps):
+            _interrupt.check()
+            X = self.evaluate(np.zeros(self.n_v), x)[0]
+            vs[k] = Gp @ (X @ U[min(k, len(U) - 1)])
+            x = F(x, self.step(vs[k], x).u, problem.p)[0].ravel()
+        return vs
 
     def solve(self, X, c, W, d, t0: float | None = None, *, limits=None) -> LowLevelStep:
         """Solve the low-level problem for given data (used by ``step`` and by tests);

@@ -21,8 +21,7 @@ from ..optimal.solvers import DEFAULT_SOLVER, SOLVERS
 from ..model import INTEGRATORS, Plant, Problem, Task
 from .models import apply_state_bounds, build_file_plant, is_file_plant
 from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
-from .options import (CLARABEL_OPTIONS, IPOPT_OPTIONS, check_bounds, check_matrix, check_solver_options, check_vector,
-                      number_or_inf)
+from .options import (CLARABEL_OPTIONS, IPOPT_OPTIONS, check_bounds, check_matrix, check_solver_options, check_vector)
 from .safeyaml import brief, parse_yaml, read_yaml_file
 from ..status import UNREACHED_RTOL
 from .validate import (MAX_CONTROLLERS, MAX_DT, MAX_ROLLOUTS, MAX_SIGMA, MAX_SIM_STEPS, MAX_STEPS, MAX_TARGETS,

@@ -9,7 +9,7 @@ from ..interface import HighLevelModel
 from ..model import Cost, Plant, Task, symbols
 from ..plants import PLANTS, make_plant
 from .expr import parse_expr
-from .options import check_bounds, number_or_inf
+from .options import check_bounds
 from .safeyaml import brief
 from .validate import (MAX_CONTROLS, MAX_OUTPUTS, MAX_STATES, _keys, _need, _number, _number_map,
                        check_names, check_text)

@@ -170,22 +170,6 @@ def _G(key: str, o: dict):
     return ca.vertcat(ca.SX.zeros(2, 2), ca.SX.eye(2))
 
 
-def _v_reproducing(ll, problem, U) -> np.ndarray:
-    """v_k = G_r^+ X(x_k) U_k along the low level's own rollout: the high-level command whose
-    constraint (kept rows) the reference controls U (N, 6) satisfy."""
-    from .._fast import FastFunction
-    F, x = FastFunction(problem.F), problem.x0.copy()
-    G = np.array(ca.DM(ca.evalf(ll.model.G_expr)), float)[list(ll.rows)]
-    Gp = np.linalg.pinv(G)
-    vs = np.zeros((problem.steps, ll.n_v))
-    for k in range(problem.steps):
-        _interrupt.check()
-        X = ll.evaluate(np.zeros(ll.n_v), x)[0]
-        vs[k] = Gp @ (X @ np.asarray(U)[min(k, len(U) - 1)])
-        x = F(x, ll.step(vs[k], x).u, problem.p)[0].ravel()
-    return vs
-
-
 def _form(key: str, o: dict) -> str:
     return o["lowlevel_p"] if key == "y_p" else o["lowlevel_p_pd"]
 
@@ -228,7 +212,7 @@ def _hierarchy(solvers, setup, key, target, o, U_init=None):
     t0 = time.perf_counter()
     # from the optimum's controls there is nothing to globalise: no continuation
     opt, ll = _trajopt(solvers, key, pr, o, sigma, "auto" if U_init is None else None)
-    res = opt.solve(None if U_init is None else _v_reproducing(ll, pr, U_init))
+    res = opt.solve(None if U_init is None else ll.commands_reproducing(U_init))
     return opt.controller(res, LABELS[key]), res, time.perf_counter() - t0, opt
 
 

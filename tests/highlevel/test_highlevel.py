@@ -833,7 +833,7 @@ def _crawling(opt: HighLevelTrajOpt, decrease: float, alpha: float | None = None
     """Make every line search accept a step of ``alpha`` (default SHORT_STEP / 10) lowering J
     by ``decrease`` of it."""
     import dataclasses
-    from hocp.highlevel.trajopt import SHORT_STEP
+    from hocp.highlevel.stage import SHORT_STEP
 
     def line_search(tr, bw, s, alpha0=1.0):
         new = dataclasses.replace(tr, J=tr.J * (1 - decrease))
@@ -847,7 +847,7 @@ def test_trajopt_stage_that_crawls_stops_as_inaccurate():
     exactly CRAWL_STEPS steps; full steps that lower it by at most SLOW_FTOL per SLOW_STEPS
     after exactly SLOW_STEPS; steps that lower it by more go on to max_iter; stall=False never
     stops."""
-    from hocp.highlevel.trajopt import CRAWL_FTOL, CRAWL_STEPS, SLOW_FTOL, SLOW_STEPS
+    from hocp.highlevel.stage import CRAWL_FTOL, CRAWL_STEPS, SLOW_FTOL, SLOW_STEPS
     pl, task, cost = nonlinear_plant(bounded=True)
     prob = hocp.Problem(pl, task, cost, dt=0.01, steps=20, x0=np.full(10, 0.5))
     ll = hocp.LowLevelController(prob, hocp.HighLevelModel.implicit_model(task))

@@ -85,6 +85,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -204,16 +205,27 @@ def _trajopt(solvers: dict, key: str, pr, o: dict, sigma: float, continuation="a
                             augmented=solvers["augmented"][key]), ll
 
 
-def _hierarchy(solvers, setup, key, target, o, U_init=None):
-    """The trajectory-optimised high level on the bound low level for one task: (controller,
-    result, design seconds). ``U_init``: start from the v that reproduces these controls."""
+@dataclass(frozen=True)
+class _Design:
+    """One hierarchy's design for one target: its trajectory optimiser, the result, the
+    design seconds and the optimiser's rollout counts (summed over the runs it took)."""
+
+    opt: object                 # HighLevelTrajOpt
+    res: object                 # TrajOptResult
+    seconds: float
+    rollouts: dict
+
+
+def _hierarchy(solvers, setup, key, target, o, U_init=None) -> _Design:
+    """The trajectory-optimised high level on the bound low level for one task. ``U_init``:
+    start from the v that reproduces these controls."""
     pr = _problem(setup, key, target)
     sigma = o["noise_sigma"] if o["noise_aware_hierarchy"] else 0.0
     t0 = time.perf_counter()
     # from the optimum's controls there is nothing to globalise: no continuation
     opt, ll = _trajopt(solvers, key, pr, o, sigma, "auto" if U_init is None else None)
     res = opt.solve(None if U_init is None else ll.commands_reproducing(U_init))
-    return opt.controller(res, LABELS[key]), res, time.perf_counter() - t0, opt
+    return _Design(opt, res, time.perf_counter() - t0, res.rollouts)
 
 
 def _cross_started(solvers, setup, target, o, designs: dict) -> dict:
@@ -222,11 +234,10 @@ def _cross_started(solvers, setup, target, o, designs: dict) -> dict:
     keeping the lower cost; the design time includes both runs."""
     out = {}
     for key, other in zip(HIERARCHIES, HIERARCHIES[::-1]):
-        ctrl, res, secs, opt = designs[key]
-        c2, r2, s2, o2 = _hierarchy(solvers, setup, key, target, o, designs[other][1].u)
-        rollouts = {k: res.rollouts[k] + r2.rollouts[k] for k in res.rollouts}
-        best = (c2, r2, secs + s2, o2) if r2.cost.total < res.cost.total else (ctrl, res, secs + s2, opt)
-        out[key] = best + (rollouts,)
+        d, d2 = designs[key], _hierarchy(solvers, setup, key, target, o, designs[other].res.u)
+        rollouts = {k: d.res.rollouts[k] + d2.res.rollouts[k] for k in d.res.rollouts}
+        best = d2 if d2.res.cost.total < d.res.cost.total else d
+        out[key] = _Design(best.opt, best.res, d.seconds + d2.seconds, rollouts)
     return out
 
 
@@ -308,13 +319,13 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
     solvers = build_solvers(o, setup) if solvers is None else solvers
     target, out = setup["targets"][i], {"hier": {}}
     designs = {key: _hierarchy(solvers, setup, key, target, o) for key in HIERARCHIES}
-    designs = (_cross_started(solvers, setup, target, o, designs) if o["cross_starts"]
-               else {k: d + (d[1].rollouts,) for k, d in designs.items()})
-    for key, (_, res, secs, opt, rollouts) in designs.items():
+    if o["cross_starts"]:
+        designs = _cross_started(solvers, setup, target, o, designs)
+    for key, d in designs.items():
         t0 = time.perf_counter()
-        ctrl, tuning = _tuned_hierarchy(opt, res, key, o, i)
-        out["hier"][key] = {"ctrl": ctrl, "res": res, "seconds": secs, "tuning": tuning,
-                            "tuning_s": time.perf_counter() - t0, "rollouts": rollouts}
+        ctrl, tuning = _tuned_hierarchy(d.opt, d.res, key, o, i)
+        out["hier"][key] = {"ctrl": ctrl, "res": d.res, "seconds": d.seconds, "tuning": tuning,
+                            "tuning_s": time.perf_counter() - t0, "rollouts": d.rollouts}
     pr = _problem(setup, "y_p", target)
     opt = _optimum(solvers, pr, {k: h["res"] for k, h in out["hier"].items()}, o, i)
     best = opt["result"]
@@ -329,7 +340,7 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
     for key in HIERARCHIES:     # the designs' compiled trajectories against the Clarabel rollouts
         out["hier"][key]["qp_check"] = float(np.abs(out[key]["u"] - out["hier"][key]["res"].u).max())
     if o["warm_start_check"]:
-        out["warm"] = {k: _hierarchy(solvers, setup, k, target, o, best.u)[1].cost.total for k in HIERARCHIES}
+        out["warm"] = {k: _hierarchy(solvers, setup, k, target, o, best.u).res.cost.total for k in HIERARCHIES}
     return out
 
 

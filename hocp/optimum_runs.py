@@ -69,7 +69,7 @@ def search_target(spec: ControllerSpec, problem: Problem, study: Study, done: di
     with [noise.seed, SEARCH_STREAM, target]) and the note of its starts."""
     starts, builtin, search, note = optimum_starts(spec, study, done)
     best = search_optimum(optimal_control(spec, problem), starts, builtin=builtin, random=int(search["random"]),
-                          hops=int(search["hops"]), windings=int(search["windings"]), seed=[study.noise["seed"], SEARCH_STREAM, ti])
+                          hops=int(search["hops"]), windings=int(search["windings"]), seed=[study.noise.seed, SEARCH_STREAM, ti])
     return best, note
 
 

@@ -327,9 +327,9 @@ def write_run(folder, study, result) -> None:
     with open(folder / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(result.summary, fh, indent=2, allow_nan=False)
     write_run_extras(folder, result)
-    if study.outputs["trajectories"]:
+    if study.outputs.trajectories:
         np.savez_compressed(folder / "trajectories.npz", **result.arrays)
-    if study.outputs["figures"]:
+    if study.outputs.figures:
         import itertools
         import matplotlib.pyplot as plt
         from .plotting import save_figure

@@ -164,7 +164,7 @@ def _states(study, result, ti: int, units):
 
 
 def _ucm(study, result, ti: int, units):
-    if not (study.analysis.get("ucm") and _noisy(result, ti)):
+    if not (study.analysis.ucm and _noisy(result, ti)):
         return None
     runs, _ = _finite_runs(_noisy(result, ti))
     if not runs:

@@ -103,8 +103,8 @@ def _hier_trajopt(job: _Job) -> Designed:
     # the gains under the spec's noise: training draws apart from the evaluation's (a
     # seed sequence [noise.seed, TRAINING_STREAM] instead of the integer seeds)
     ctrl = design_trajopt(job.lowlevel(job.model()[0]), label=spec.label, noise_sigma=noise_aware_sigma(o, study.noise),
-                          tune_sigma=study.noise["sigma"] if tune else 0.0,
-                          tune_rng=[study.noise["seed"], TRAINING_STREAM], **tro)
+                          tune_sigma=study.noise.sigma if tune else 0.0,
+                          tune_rng=[study.noise.seed, TRAINING_STREAM], **tro)
     res = ctrl.trajopt
     msg = res.message + (f"; the better of two starts (v = 0, LQ): {res.start}" if res.starts else "")
     if hasattr(ctrl, "gain_tuning"):
@@ -155,8 +155,8 @@ def _design_auto(spec: ControllerSpec, problem: Problem, study: Study, model, R_
     tro, tune = _trajopt_options(o)
     ctrl, rec = design_auto(problem, model, dict(spec.lowlevel), label=spec.label, R_v=R_v,
                             noise_sigma=noise_aware_sigma(o, study.noise),
-                            tune_sigma=study.noise["sigma"] if tune else 0.0,
-                            tune_rng=[study.noise["seed"], TRAINING_STREAM], **tro)
+                            tune_sigma=study.noise.sigma if tune else 0.0,
+                            tune_rng=[study.noise.seed, TRAINING_STREAM], **tro)
     costs = ", ".join(f"{k} {v:.6g}" for k, v in rec["candidates"].items())
     res = getattr(ctrl, "trajopt", None)
     status = res.status if res is not None else "optimal"
@@ -214,10 +214,10 @@ def _design_optimal(spec: ControllerSpec, problem: Problem, study: Study, done: 
         optimum, note = search_target(spec, problem, study, done, ti)
     nz = study.noise
     sigma = noise_aware_sigma(o, nz, default=True)
-    noise = ControlNoise.for_plant(problem.plant, sigma, nz["clip"]) if sigma > 0 and nz["rollouts"] > 0 else None
+    noise = ControlNoise.for_plant(problem.plant, sigma, nz.clip) if sigma > 0 and nz.rollouts > 0 else None
     eps = None
     if noise is not None:
-        eps = noise.draws(np.random.default_rng([nz["seed"], REF_STREAM, ti]), REF_ROLLOUTS, problem.steps)
+        eps = noise.draws(np.random.default_rng([nz.seed, REF_STREAM, ti]), REF_ROLLOUTS, problem.steps)
     ref = design_reference(optimal_control(spec, problem), starts, noise=noise, training_eps=eps, label=spec.label,
                            optimum=optimum)
     res = ref.optimum.result
@@ -307,11 +307,11 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
     noisy = None
     nz = study.noise
     own = (spec.options.get("x_lb"), spec.options.get("x_ub")) if spec.type == "optimal" else None
-    if nz["sigma"] > 0 and nz["rollouts"] > 0:
-        rng = np.random.default_rng(nz["seed"] + 7919 * ti)   # common random numbers across controllers
+    if nz.sigma > 0 and nz.rollouts > 0:
+        rng = np.random.default_rng(nz.seed + 7919 * ti)   # common random numbers across controllers
         under_noise = designed.noisy_controller if designed.noisy_controller is not None else ctrl
-        noisy = simulate(problem, under_noise, sigma=nz["sigma"], rollouts=nz["rollouts"], rng=rng,
-                         clip=nz["clip"], label=spec.label, progress=progress, on_diverge="record")
+        noisy = simulate(problem, under_noise, sigma=nz.sigma, rollouts=nz.rollouts, rng=rng,
+                         clip=nz.clip, label=spec.label, progress=progress, on_diverge="record")
         all_bad = _noisy_entry(entry, noisy, study, ti, main_problem, warnings)
         if not all_bad:
             noisy_state_limits(entry, noisy, problem, spec.label, warnings, own)
@@ -350,7 +350,7 @@ def _noisy_entry(entry: dict, noisy: Rollouts, study: Study, ti: int, main_probl
                         f"{noisy.n_rollouts - n_bad} finite ones")
     if good is None:
         return f"every noisy rollout diverged (first: {noisy.divergence[0]['reason']})"
-    if study.analysis["ucm"]:
+    if study.analysis.ucm:
         H = _H_function(main_problem)
         var = ucm_variance(good, H)
         entry["var_task"] = float(var["task"][-1])
@@ -438,7 +438,7 @@ def _controller_unit(recipe: dict, item: tuple, progress=None):
             saved.append(controller_payload(noisy, problem))
     keep = keep if save else None
     bar = as_progress(progress)
-    n_roll = study.noise["rollouts"] if study.noise["sigma"] > 0 else 0
+    n_roll = study.noise.rollouts if study.noise.sigma > 0 else 0
     name = spec.label + (f", target {ti}" if len(study.problems) > 1 else "")
     with bar.sub(name, n_roll or None, "rollout") as sub:     # the noisy rollouts of this unit
         try:

@@ -63,7 +63,7 @@ def run_command(args) -> int:
         _interrupt.check()     # an interrupt a solver swallowed still stops the run
     finally:
         bar.close()
-    result.summary.update({"versions": versions(), "seed": study.noise["seed"],
+    result.summary.update({"versions": versions(), "seed": study.noise.seed,
                            "spec": json.loads(json.dumps(study.spec, default=str)),
                            "spec_dir": str(spec_dir)})
     if args.models_dir is not None:

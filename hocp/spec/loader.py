@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import copy
 import re
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import casadi as ca
@@ -23,6 +23,7 @@ from .models import apply_state_bounds, build_file_plant, is_file_plant
 from .sections import _build_cost, _build_model, _build_plant, _build_task, _vector_of_exprs, _x0
 from .options import (CLARABEL_OPTIONS, IPOPT_OPTIONS, check_bounds, check_matrix, check_solver_options, check_vector)
 from .safeyaml import brief, parse_yaml, read_yaml_file
+from .settings import AnalysisSettings, NoiseSettings, OutputSettings
 from ..status import UNREACHED_RTOL
 from .validate import (MAX_CONTROLLERS, MAX_DT, MAX_ROLLOUTS, MAX_SIGMA, MAX_SIM_STEPS, MAX_STEPS, MAX_TARGETS,
                        MAX_TRAJECTORY_VALUES, _keys, _need, _number, _number_map, check_document, check_text)
@@ -90,9 +91,9 @@ class Study:
     models: list[HighLevelModel]
     lowlevel: dict
     controllers: list[ControllerSpec]
-    noise: dict
-    outputs: dict
-    analysis: dict
+    noise: NoiseSettings
+    outputs: OutputSettings
+    analysis: AnalysisSettings
     y_target: list[np.ndarray | None] = field(default_factory=list)
     #: ``task.tolerance``: the share of the task's scale an output may miss its target by at the
     #: end before its entry is ``unreached``
@@ -294,7 +295,7 @@ def noise_aware_sigma(options: dict, noise: dict, default: bool = False) -> floa
     hierarchy, true for an optimum: its reference under noise)."""
     na = options.get("noise_aware", default)
     if isinstance(na, bool):
-        return float(noise["sigma"]) if na else 0.0
+        return float(noise.sigma) if na else 0.0
     return float(na)
 
 
@@ -379,7 +380,7 @@ def _fitted_spec(d, task: Task, path: str) -> FittedSpec:
     return FittedSpec(v, rows, bases[base], d["data"], controls, affine, source)
 
 
-def _noise(v) -> dict:
+def _noise(v) -> NoiseSettings:
     v = {} if v is None else v
     _keys(v, {"sigma", "rollouts", "seed", "clip"}, "noise")
     sigma = float(_number(v.get("sigma", 0.0), "noise.sigma"))
@@ -394,7 +395,7 @@ def _noise(v) -> dict:
     clip = v.get("clip", True)
     if not isinstance(clip, bool):
         raise SpecError("noise.clip", f"expected true or false, found {brief(clip)}")
-    return {"sigma": sigma, "rollouts": rollouts, "seed": seed, "clip": clip}
+    return NoiseSettings(sigma=sigma, rollouts=rollouts, seed=seed, clip=clip)
 
 
 def _flags(v, path: str, allowed: dict) -> dict:
@@ -497,10 +498,9 @@ def _build_paper_study(doc: dict) -> Study:
         spec_t.validate(opts)
     name, description = _name_description(doc, typ)
     return Study(name=name, description=description, spec=doc, problems=[],
-                 target_params=[], models=[], lowlevel={}, controllers=[], noise={"seed": opts.get("seed"),
-                 "rollouts": 0, "sigma": 0.0, "clip": True},
-                 outputs=_flags(doc.get("outputs"), "outputs", {"figures": True, "trajectories": True}),
-                 analysis={"ucm": False}, paper_study=(typ, opts))
+                 target_params=[], models=[], lowlevel={}, controllers=[], noise=NoiseSettings(seed=opts.get("seed")),
+                 outputs=OutputSettings(**_flags(doc.get("outputs"), "outputs", asdict(OutputSettings()))),
+                 analysis=AnalysisSettings(), paper_study=(typ, opts))
 
 
 MAX_DESCRIPTION_CHARS = 20_000
@@ -593,8 +593,8 @@ def build_study(doc: dict, base_dir: str | Path | None = None, *, models_dir: st
     return Study(name=name, description=description, spec=doc,
                  problems=problems, target_params=tparams, models=models, lowlevel=lowlevel,
                  controllers=controllers, noise=noise,
-                 outputs=_flags(doc.get("outputs"), "outputs", {"figures": True, "trajectories": True}),
-                 analysis=_flags(doc.get("analysis"), "analysis", {"ucm": False}),
+                 outputs=OutputSettings(**_flags(doc.get("outputs"), "outputs", asdict(OutputSettings()))),
+                 analysis=AnalysisSettings(**_flags(doc.get("analysis"), "analysis", asdict(AnalysisSettings()))),
                  y_target=y_targets, y_tolerance=tolerance)
 
 
@@ -610,11 +610,11 @@ def _tolerance(v) -> float:
 def _check_work(doc: dict, plant: Plant, task: Task, steps: int, controllers: list, noise: dict) -> None:
     """Estimate the run's work and memory up front (limits in :mod:`hocp.spec.validate`)."""
     n_targets = len(doc["targets"]) if isinstance(doc.get("targets"), list) else 1
-    rollouts = noise["rollouts"] if noise["sigma"] > 0 else 0
+    rollouts = noise.rollouts if noise.sigma > 0 else 0
     # a trajectory-optimised hierarchy under noise also runs training rollouts for each
     # candidate of its gains (hocp.highlevel.trajopt.tuned_policy), counted as more rollouts
     training = TRAINING_ROLLOUTS * len(GAIN_CANDIDATES)
-    tuned = sum(1 for c in controllers if noise["sigma"] > 0 and c.type == "hierarchical"
+    tuned = sum(1 for c in controllers if noise.sigma > 0 and c.type == "hierarchical"
                 and optimises_v(c.options)
                 and (c.options.get("trajopt") or {}).get("tune_gains", True) is not False)
     # an optimum's reference under noise simulates each of its candidates (the TVLQR and an

@@ -721,7 +721,7 @@ def test_limits_are_named_constants_the_bundled_problems_respect():
         st = load_study(spec)
         for pr in st.problems:
             assert pr.plant.n_x <= V.MAX_STATES and pr.steps <= V.MAX_STEPS
-        assert st.noise["rollouts"] <= V.MAX_ROLLOUTS
+        assert st.noise.rollouts <= V.MAX_ROLLOUTS
 
 
 def test_schema_accepts_the_spec_a_run_embeds(tmp_path):

@@ -44,14 +44,14 @@ from . import closedloop
 from .closedloop import flags as _flags
 from .ilqr import CompiledBackward
 
-__all__ = ["AugmentedPlant", "Trajectory"]
+__all__ = ["AugmentedPlant", "ClosedLoopRollout"]
 
 #: threads of the mapped derivative evaluation in the CasADi VM (bitwise the same results)
 _THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
 @dataclass
-class Trajectory:
+class ClosedLoopRollout:
     """One closed-loop rollout: states, controls, commands, active sets and modes, cost J_s."""
 
     x: np.ndarray        # (N+1, n_x)
@@ -140,7 +140,7 @@ class AugmentedPlant:
                           lo.astype(float), up.astype(float)]).T
 
     def rollout(self, v_bar, x_bar=None, k_ff=None, K=None, alpha: float = 1.0, s: float = 1.0,
-                warm=None) -> Trajectory | None:
+                warm=None) -> ClosedLoopRollout | None:
         """Closed-loop rollout of v_k = v_bar_k + alpha k_k + K_k (x_k - x_bar_k); None when the
         state becomes non-finite. Compiled where the plant has the compiled rollout: a step
         whose compiled solve does not check out is solved by the stepwise low level
@@ -191,7 +191,7 @@ class AugmentedPlant:
                 return self._finish_stepwise(xs, us, vs, lo, up, mode, start, v_bar, x_bar, k_ff, K, alpha, s)
         self.counts["compiled"] += 1
         self.counts["resumed_steps"] += resumes
-        return Trajectory(xs, us, vs, lo, up, mode, self.cost(xs, us, s))
+        return ClosedLoopRollout(xs, us, vs, lo, up, mode, self.cost(xs, us, s))
 
     #: steps a compiled rollout hands to the stepwise solve before it finishes stepwise
     MAX_RESUMES = 8
@@ -209,9 +209,9 @@ class AugmentedPlant:
             xs[k + 1] = self._F(xs[k], self._deliver(st.u), self.p)[0].ravel()
             if not np.isfinite(xs[k + 1]).all():
                 return None
-        return Trajectory(xs, us, vs, lo, up, mode, self.cost(xs, us, s), compiled=False)
+        return ClosedLoopRollout(xs, us, vs, lo, up, mode, self.cost(xs, us, s), compiled=False)
 
-    def _rollout_stepwise(self, v_bar, x_bar, k_ff, K, alpha, s) -> Trajectory | None:
+    def _rollout_stepwise(self, v_bar, x_bar, k_ff, K, alpha, s) -> ClosedLoopRollout | None:
         def command(k, x):
             v = v_bar[k].copy()
             if k_ff is not None:
@@ -219,12 +219,12 @@ class AugmentedPlant:
             return v
         return self._stepwise(command, s)
 
-    def rollout_policy(self, policy, s: float = 1.0) -> Trajectory | None:
+    def rollout_policy(self, policy, s: float = 1.0) -> ClosedLoopRollout | None:
         """Closed-loop rollout of a high-level policy v_k = policy(k, y_k) (stepwise)."""
         h = FastFunction(self.problem.task.h)
         return self._stepwise(lambda k, x: np.atleast_1d(policy(k, h(x, self.p)[0].ravel())), s)
 
-    def _stepwise(self, command, s) -> Trajectory | None:
+    def _stepwise(self, command, s) -> ClosedLoopRollout | None:
         N, ll = self.N, self.lowlevel
         xs = np.zeros((N + 1, self.n_x))
         us, vs = np.zeros((N, self.n_u)), np.zeros((N, self.n_v))
@@ -242,7 +242,7 @@ class AugmentedPlant:
                 xs[k + 1] = self._F(xs[k], self._deliver(st.u), self.p)[0].ravel()
                 if not np.isfinite(xs[k + 1]).all():
                     return None
-        return Trajectory(xs, us, vs, lo, up, mode, self.cost(xs, us, s), compiled=False)
+        return ClosedLoopRollout(xs, us, vs, lo, up, mode, self.cost(xs, us, s), compiled=False)
 
     @property
     def has_output_costs(self) -> bool:
@@ -258,7 +258,7 @@ class AugmentedPlant:
             self._curv.extend(FastFunction(f) for f in closedloop.curvature_functions(self.problem))
         return self._curv
 
-    def derivatives(self, tr: Trajectory, s: float = 1.0) -> dict[str, np.ndarray]:
+    def derivatives(self, tr: ClosedLoopRollout, s: float = 1.0) -> dict[str, np.ndarray]:
         """Augmented A, B, the low level's sensitivities and the cost derivatives along a
         trajectory (module docstring); costs on the outputs with their Gauss-Newton Hessians
         (:meth:`with_exact_cost` puts the curvature of h back)."""
@@ -274,7 +274,7 @@ class AugmentedPlant:
                 "lxx": blk(out[7], n_x), "lvv": blk(out[8], n_v), "lvx": blk(out[9], n_x),
                 "px": px.reshape(-1), "pxx": pxx}
 
-    def with_exact_cost(self, D: dict, tr: Trajectory) -> dict:
+    def with_exact_cost(self, D: dict, tr: ClosedLoopRollout) -> dict:
         """``D`` (Gauss-Newton, along ``tr``) with the exact Hessians of the output costs (the
         feedback gains' last pass at a converged trajectory, :mod:`hocp.highlevel.trajopt`)."""
         if not self.has_output_costs:

@@ -9,7 +9,7 @@ from .. import _interrupt
 from .._fast import FastFunction
 from ..errors import SolverError
 from ..simulate import describe_state, first_bad
-from .augmented import Trajectory
+from .augmented import ClosedLoopRollout
 
 __all__ = ["explain_trial", "diverged_message", "derivative_message", "nonfinite_step"]
 
@@ -63,7 +63,7 @@ def diverged_message(opt, v_init) -> str:
     return "trajopt: the initial rollout diverged (non-finite state); give a better v_init"
 
 
-def derivative_message(opt, tr: Trajectory, bad: tuple, what: str) -> str:
+def derivative_message(opt, tr: ClosedLoopRollout, bad: tuple, what: str) -> str:
     k, key = bad
     names = opt.problem.plant.sym.states
     state = describe_state(names, tr.x[min(k, opt.N)])

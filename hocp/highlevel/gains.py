@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import HocpError
 from ..interface import AffinePolicy
-from .augmented import Trajectory
+from .augmented import ClosedLoopRollout
 from .montecarlo import noisy_cost_stepwise, noisy_costs
 
 __all__ = ["TRAINING_ROLLOUTS", "GAIN_CANDIDATES", "feedback_pass", "feedback_on_y", "policy", "choose_policy",
@@ -23,7 +23,7 @@ __all__ = ["TRAINING_ROLLOUTS", "GAIN_CANDIDATES", "feedback_pass", "feedback_on
 TRAINING_ROLLOUTS, GAIN_CANDIDATES = 20, ("trajopt", "lq", "none")
 
 
-def feedback_pass(opt, tr: Trajectory, D: dict, bw, mu, noise_sigma: float):
+def feedback_pass(opt, tr: ClosedLoopRollout, D: dict, bw, mu, noise_sigma: float):
     """The backward pass that gives the feedback gains at the final trajectory (:mod:`hocp.highlevel.trajopt`): the least regularisation (a large line-search mu would shrink the gains
     toward zero: it is a step-size device, not a model), and the exact Hessians of costs
     on the outputs when that pass is positive definite at mu0 (the iteration's

@@ -28,7 +28,7 @@ import numpy as np
 from .. import _interrupt
 from ..errors import DimensionError, HocpError
 from ..noise import ControlNoise
-from .augmented import AugmentedPlant, Trajectory
+from .augmented import AugmentedPlant, ClosedLoopRollout
 from .ilqr import ALPHAS, backward_pass, lower_mu, raise_mu
 from ..interface import AffinePolicy
 
@@ -91,7 +91,7 @@ class NoiseAwareHighLevel:
             mu = raise_mu(mu, D)
         return None, mu
 
-    def _rollout(self, *args, **kw) -> Trajectory | None:
+    def _rollout(self, *args, **kw) -> ClosedLoopRollout | None:
         try:
             with np.errstate(all="ignore"):
                 tr = self.plant.rollout(*args, **kw)

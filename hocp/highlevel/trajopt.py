@@ -1,4 +1,4 @@
-"""Trajectory optimisation of the high-level control v through the augmented plant (Section 3.4).
+"""ClosedLoopRollout optimisation of the high-level control v through the augmented plant (Section 3.4).
 
 The augmented plant is the plant closed by the low level (eq. 7, 11, 37;
 :mod:`hocp.highlevel.augmented`):
@@ -83,7 +83,7 @@ from ..errors import DimensionError, HocpError
 from ..lowlevel import LowLevelController
 from ..model import CostBreakdown
 from ..simulate import first_bad
-from .augmented import AugmentedPlant, Trajectory
+from .augmented import AugmentedPlant, ClosedLoopRollout
 from .diagnosis import derivative_message, diverged_message, explain_trial, nonfinite_step
 from .gains import (GAIN_CANDIDATES, TRAINING_ROLLOUTS, choose_policy, feedback_on_y, feedback_pass, policy,
                     tuned_policy)
@@ -220,7 +220,7 @@ class HighLevelTrajOpt:
 
     # -- rollouts --------------------------------------------------------------------------
     def rollout(self, v_bar, x_bar=None, k_ff=None, K=None, alpha: float = 1.0, s: float = 1.0,
-                warm=None) -> Trajectory | None:
+                warm=None) -> ClosedLoopRollout | None:
         """Closed-loop rollout v_k = v_bar_k + alpha k_k + K_k (x_k - x_bar_k); None when the
         state becomes non-finite or blows up (|x| > BLOWUP) or the low level fails (the trial
         is kept in ``last_failed_trial`` to be explained by :meth:`explain_trial`)."""
@@ -245,7 +245,7 @@ class HighLevelTrajOpt:
         """Where a failed trial rollout left the finite states (:func:`hocp.highlevel.diagnosis.explain_trial`)."""
         return explain_trial(self, trial)
 
-    def _initial(self, v_init, s: float) -> Trajectory:
+    def _initial(self, v_init, s: float) -> ClosedLoopRollout:
         N, n_v = self.N, self.n_v
         if v_init is None:
             tr = self.rollout(np.zeros((N, n_v)), s=s)
@@ -275,7 +275,7 @@ class HighLevelTrajOpt:
             mu = raise_mu(mu, D)
         return None, mu
 
-    def _line_search(self, tr: Trajectory, bw, s: float, alpha0: float = 1.0):
+    def _line_search(self, tr: ClosedLoopRollout, bw, s: float, alpha0: float = 1.0):
         """Backtracking from ``alpha0``; (new trajectory, alpha, its derivatives) or (None, 0,
         None). A trial that fails (see :meth:`rollout`) or along which the derivatives are not
         finite is a failed trial: alpha shrinks."""
@@ -297,7 +297,7 @@ class HighLevelTrajOpt:
     _derivative_failure = None
 
     # -- the iteration ---------------------------------------------------------------------
-    def _derivatives(self, tr: Trajectory, s: float) -> dict:
+    def _derivatives(self, tr: ClosedLoopRollout, s: float) -> dict:
         """The augmented plant's derivatives at control-cost weight s (Gauss-Newton in the
         dynamics, the low level and h: a cost on the task's outputs gets H^T e_yy H, a cost
         on x its exact Hessian; :func:`hocp.highlevel.closedloop.state_cost_derivatives`).
@@ -307,7 +307,7 @@ class HighLevelTrajOpt:
         same 1.29e-4), and it is what lets a 4-5 link arm's reach converge at all."""
         return self.plant.derivatives(tr, s)
 
-    def _stage(self, tr: Trajectory, s: float, history: list):
+    def _stage(self, tr: ClosedLoopRollout, s: float, history: list):
         """iLQR at control-cost weight s from ``tr`` (:func:`hocp.highlevel.stage.run_stage`)."""
         return run_stage(self, tr, s, history)
 
@@ -391,7 +391,7 @@ class HighLevelTrajOpt:
                 f"continuation={self.schedule})")
 
 
-def _result(opt, tr: Trajectory, K_x, history, status, message, it, mu, elapsed,
+def _result(opt, tr: ClosedLoopRollout, K_x, history, status, message, it, mu, elapsed,
             mu_fb: float, sigma_fb: float, stages: tuple) -> TrajOptResult:
     xs, us, vs = tr.x, tr.u, tr.v
     pr = opt.problem

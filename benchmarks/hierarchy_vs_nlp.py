@@ -129,10 +129,9 @@ def fig6_rows(codegen: bool) -> None:
     """Per-target design and solve times of the Figure 6 study's objects (module docstring)."""
     from hocp.studies import STUDIES, fig6
     o = dict(STUDIES["fig6_arm_reaching"].defaults)
-    o["_codegen"] = codegen
     setup = fig6.reaching_setup(o)
     t0 = time.perf_counter()
-    solvers = fig6.build_solvers(o, setup)
+    solvers = fig6.build_solvers(o, setup, codegen=codegen)
     build = time.perf_counter() - t0
     rows = {k: [] for k in ("y_p", "y_p_pd", "nlp")}
     gaps = {k: [] for k in fig6.HIERARCHIES}
@@ -141,9 +140,9 @@ def fig6_rows(codegen: bool) -> None:
         sol = solvers["ocp"].bind(pr).solve(None)
         rows["nlp"].append(sol.solve_time_s)
         for key in fig6.HIERARCHIES:
-            _, res, secs, _ = fig6._hierarchy(solvers, setup, key, target, o)
-            rows[key].append(secs)
-            gaps[key].append(res.cost.total / sol.cost.total - 1)
+            design = fig6._hierarchy(solvers, setup, key, target, o)
+            rows[key].append(design.seconds)
+            gaps[key].append(design.res.cost.total / sol.cost.total - 1)
     med = {k: float(np.median(v)) for k, v in rows.items()}
     print(f"\nFigure 6, {'C code generation' if codegen else 'CasADi VM'} (build once: {build:.1f} s for the NLP, "
           f"two low levels and their augmented plants{', compile included' if codegen else ''}):\n")
@@ -161,10 +160,9 @@ def fig6_parts(codegen: bool, calls: int = 20) -> None:
     QP's KKT system, the compiled backward pass; medians of ``calls`` calls."""
     from hocp.studies import STUDIES, fig6
     o = dict(STUDIES["fig6_arm_reaching"].defaults)
-    o["_codegen"] = codegen
     setup = fig6.reaching_setup(o)
-    solvers = fig6.build_solvers(o, setup)
-    _, _, _, opt = fig6._hierarchy(solvers, setup, "y_p_pd", setup["targets"][0], o)
+    solvers = fig6.build_solvers(o, setup, codegen=codegen)
+    opt = fig6._hierarchy(solvers, setup, "y_p_pd", setup["targets"][0], o).opt
     v = np.full((opt.N, opt.n_v), 0.3)
     tr = opt.rollout(v, warm=None)
     D = opt._derivatives(tr, 1.0)
@@ -194,7 +192,6 @@ ARM_Q0 = {3: (0.3, 0.9, 0.9), 4: (0.3, 0.6, 0.6, 0.6), 5: (0.3, 0.5, 0.5, 0.5, 0
 def arm_rows(links=(3,), reaches: int = 4) -> None:
     """The planar-arm reaches of the module docstring, for each number of links."""
     from hocp.plants import make_plant
-    from hocp.studies.fig6 import _v_reproducing
     R = 2e-4
     for n in links:
         pl = make_plant("planar_manipulator", {"n": n})
@@ -223,7 +220,7 @@ def arm_rows(links=(3,), reaches: int = 4) -> None:
             s0, s1 = oc.solve(None), oc.solve((res.x, res.u))
             best = min((s for s in (s0, s1) if s.success), key=lambda s: s.cost.total)
             Jo = best.cost.total
-            warm = HighLevelTrajOpt(ll, ftol=1e-4).solve(_v_reproducing(ll, pr, best.u))
+            warm = HighLevelTrajOpt(ll, ftol=1e-4).solve(ll.commands_reproducing(best.u))
             share = []       # |u - P u|^2 / |u|^2, P the projection on the row space of X = H B
             for k in range(pr.steps):
                 X = ll.evaluate(np.zeros(ll.n_v), best.x[k])[0]

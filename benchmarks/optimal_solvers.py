@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 
 from hocp.optimal import OptimalControl  # noqa: E402
 from hocp.optimal.search import CONTINUATION, _rollout, rest_controls  # noqa: E402
-from hocp.spec.loader import load_study  # noqa: E402
+from hocp.spec.loader import PaperStudy, load_study  # noqa: E402
 
 REL = 1e-6
 
@@ -43,8 +43,8 @@ REL = 1e-6
 def spec_nlps(path: Path, n_targets: int):
     """(name, [problem per target], OptimalControl keywords) of a spec's first optimal controller."""
     study = load_study(path)
-    if study.paper_study is not None:
-        return paper_nlps(*study.paper_study, n_targets)
+    if isinstance(study, PaperStudy):
+        return paper_nlps(study.type, study.options, n_targets)
     opt = next((c for c in study.controllers if c.type == "optimal"), None)
     if opt is None:
         return None

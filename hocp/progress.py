@@ -15,7 +15,7 @@ from __future__ import annotations
 import sys
 from typing import Callable, TextIO
 
-__all__ = ["Progress", "as_progress", "terminal_progress", "on_terminal", "run_progress"]
+__all__ = ["Progress", "as_progress", "terminal_progress", "on_terminal"]
 
 
 class Progress:
@@ -85,11 +85,3 @@ def on_terminal(quiet: bool = False) -> bool:
 def terminal_progress(desc: str, total: int | None, unit: str, *, quiet: bool = False) -> Progress:
     """The CLI's progress: tqdm on stderr when :func:`on_terminal`, else disabled."""
     return Progress(desc, total=total, unit=unit, enabled=on_terminal(quiet))
-
-
-def run_progress(study, *, quiet: bool = False) -> Progress:
-    """The bars of ``hocp run``: one unit per controller and target (with a nested bar over
-    each unit's noisy rollouts in process), or a paper study's own units (it sets the total)."""
-    if study.paper_study is not None:
-        return terminal_progress(study.paper_study[0], None, "unit", quiet=quiet)
-    return terminal_progress(study.name, len(study.controllers) * len(study.problems), "design", quiet=quiet)

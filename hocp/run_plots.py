@@ -58,8 +58,9 @@ def iter_run_figures(study, result) -> Iterator[tuple[str, object]]:
     and closes each). Rollouts that diverged are left out (the title says whose); a
     controller without one of the signals is left out of that panel (its title says so). A
     figure that fails anyway becomes a note naming the error
-    (:func:`~hocp.plotting.failed_figure`), never an exception."""
-    if not study.problems or not result.rollouts:
+    (:func:`~hocp.plotting.failed_figure`), never an exception. A paper study's run has no
+    rollouts here (its figures are the study's own, ``result.figures``)."""
+    if not result.rollouts or not study.problems:
         return
     n = len(result.rollouts)
     units = None

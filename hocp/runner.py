@@ -22,7 +22,7 @@ from .status import FAILED_STATUSES, OK_STATUSES, join_messages, worst
 from .parallel import SerialExecutor
 from .progress import as_progress
 from .simulate import Rollouts, simulate
-from .spec.loader import ControllerSpec, Study, design_of, noise_aware_sigma, optimises_v
+from .spec.loader import ControllerSpec, PaperStudy, Study, design_of, noise_aware_sigma, optimises_v
 from .verdicts import apply_verdict, below_optimum, lowlevel_counts, noisy_state_limits, verdict
 
 __all__ = ["run_study", "StudyResult", "FAILED_STATUSES", "OK_STATUSES"]
@@ -555,18 +555,17 @@ def design_order(controllers: list[ControllerSpec]) -> list[int]:
     return order
 
 
-def _run_paper_study(study: Study, progress, executor=None) -> StudyResult:
+def _run_paper_study(study: PaperStudy, progress, executor=None) -> StudyResult:
     from .studies import STUDIES, call_run
-    typ, opts = study.paper_study
-    out = call_run(STUDIES[typ], opts, progress, executor)
-    summary = {"problem": study.name, "description": study.description, "study_type": typ,
+    out = call_run(STUDIES[study.type], study.options, progress, executor, codegen=study.codegen)
+    summary = {"problem": study.name, "description": study.description, "study_type": study.type,
                "controllers": out.controllers, "study": out.study, "failed": out.failed}
     res = StudyResult(summary=_clean(summary), arrays=out.arrays, failed=out.failed)
     res.figures = out.figures
     return res
 
 
-def run_study(study: Study, *, progress=None, executor=None, save_controllers: bool = False,
+def run_study(study: Study | PaperStudy, *, progress=None, executor=None, save_controllers: bool = False,
               base_dir=None) -> StudyResult:
     """Design, simulate and analyse every controller for every target.
 
@@ -576,7 +575,7 @@ def run_study(study: Study, *, progress=None, executor=None, save_controllers: b
     in ``result.controllers`` (``LABEL``, or ``targetI/LABEL`` with several targets).
     ``base_dir``: where the spec's model files (``plant: {urdf: ...}``) are resolved on the
     workers, the spec file's directory (``load_study`` resolves them there too)."""
-    if study.paper_study is not None:
+    if isinstance(study, PaperStudy):
         return _run_paper_study(study, progress, executor)
     n_t = len(study.problems)
     per_target = [dict() for _ in range(n_t)]

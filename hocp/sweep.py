@@ -144,7 +144,7 @@ def _write_point(root: Path, point: dict, out: dict) -> None:
     from .spec import cached_study
     result = out["result"]
     study = cached_study(point["spec"], point["base_dir"], point.get("models_dir"))
-    result.summary.update({"versions": versions(), "seed": study.noise.seed, "spec": point["spec"],
+    result.summary.update({"versions": versions(), "seed": study.seed, "spec": point["spec"],
                            "spec_dir": point["base_dir"]})
     if point.get("models_dir") is not None:
         result.summary["models_dir"] = point["models_dir"]

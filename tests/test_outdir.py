@@ -309,7 +309,7 @@ def test_codegen_options_reach_the_solvers(monkeypatch):
     from hocp.spec import load_study
     monkeypatch.setattr(_codegen, "compiler", lambda: "cc")
     s6 = load_study(ROOT / "problems" / "fig6_arm_reaching.yaml")
-    assert apply_codegen(s6, None) == "" and s6.paper_study[1]["_codegen"] is True
+    assert apply_codegen(s6, None) == "" and s6.codegen is True
     st = load_study(ROOT / "tests" / "specs" / "good" / "manipulator_fit_trajopt.yaml")
     assert apply_codegen(st, None) == ""
     traj = [c for c in st.controllers if c.options.get("design") == "trajopt"]
@@ -318,7 +318,7 @@ def test_codegen_options_reach_the_solvers(monkeypatch):
     assert "nothing to compile" in apply_codegen(load_study(PM), None)
     monkeypatch.setattr(_codegen, "compiler", lambda: None)
     s6 = load_study(ROOT / "problems" / "fig6_arm_reaching.yaml")
-    assert "no C compiler" in apply_codegen(s6, None) and "_codegen" not in s6.paper_study[1]
+    assert "no C compiler" in apply_codegen(s6, None) and s6.codegen is False
 
 
 def test_codegen_flag_runs_with_a_note(tmp_path, capsys):

@@ -66,8 +66,9 @@ def _add_parallel_args(p: argparse.ArgumentParser) -> None:
 
 
 def _validate(args) -> int:
+    from ..spec import PaperStudy
     study = common.load(args)
-    what = (f"study {study.paper_study[0]}" if study.paper_study else
+    what = (f"study {study.type}" if isinstance(study, PaperStudy) else
             f"{len(study.problems)} target(s), {len(study.controllers)} controller(s)")
     say(f"{args.spec}: ok ({study.name}: {what})")
     return EXIT_OK

@@ -18,17 +18,17 @@ __all__ = ["run_command", "print_table", "apply_codegen"]
 
 def apply_codegen(study, workers) -> str:
     """``--codegen``: compile the hierarchy's CasADi Functions to C. Returns a note for the
-    user ('' when nothing to say). A paper study gets the ``_codegen`` option (Figure 6's
-    trajectory optimisers read it, also on Dask workers); a spec's ``design: trajopt``
+    user ('' when nothing to say). A paper study gets ``codegen`` set (Figure 6's trajectory
+    optimisers are compiled, also on Dask workers); a spec's ``design: trajopt``
     controllers get ``trajopt.codegen`` (in this process: Dask workers rebuild the spec,
     which cannot ask for C code, and use the VM)."""
     from .._codegen import compiler
+    from ..spec import PaperStudy
     if compiler() is None:
         return "--codegen: no C compiler found (cc, gcc or $CC); using the CasADi VM"
-    if study.paper_study is not None:
-        typ, opts = study.paper_study
-        study.paper_study = (typ, {**opts, "_codegen": True})
-        return "" if typ == "fig6_arm_reaching" else f"--codegen: study {typ} has no compiled path; using the CasADi VM"
+    if isinstance(study, PaperStudy):
+        study.codegen = True
+        return "" if study.type == "fig6_arm_reaching" else f"--codegen: study {study.type} has no compiled path; using the CasADi VM"
     from ..spec.loader import optimises_v
     hits = [c for c in study.controllers if c.type == "hierarchical" and optimises_v(c.options)]
     for c in hits:
@@ -40,12 +40,21 @@ def apply_codegen(study, workers) -> str:
     return ""
 
 
+def _run_progress(study, *, quiet: bool = False):
+    """The bars of ``hocp run``: one unit per controller and target (with a nested bar over
+    each unit's noisy rollouts in process), or a paper study's own units (it sets the total)."""
+    from ..progress import terminal_progress
+    from ..spec import PaperStudy
+    if isinstance(study, PaperStudy):
+        return terminal_progress(study.type, None, "unit", quiet=quiet)
+    return terminal_progress(study.name, len(study.controllers) * len(study.problems), "design", quiet=quiet)
+
+
 def run_command(args) -> int:
     """The ``hocp run`` handler (exit 0, 2 bad spec or --out, 3 a solver or a check failed)."""
     import matplotlib
     matplotlib.use("Agg")      # figures go to files; no screen needed
     from ..parallel import open_executor
-    from ..progress import run_progress
     from ..runner import run_study
     spec_dir = Path(args.spec).resolve().parent
     dest = OutputDir(args.out, force=args.force, spec=args.spec, marker="summary.json", what="run")
@@ -55,7 +64,7 @@ def run_command(args) -> int:
         note = apply_codegen(study, args.workers)
         if note:
             common.err(note)
-    bar = run_progress(study, quiet=args.quiet)
+    bar = _run_progress(study, quiet=args.quiet)
     try:
         with open_executor(args.workers, args.scheduler, models_dir=args.models_dir) as ex:
             result = run_study(study, progress=bar, executor=ex, save_controllers=args.save_controllers,
@@ -63,7 +72,7 @@ def run_command(args) -> int:
         _interrupt.check()     # an interrupt a solver swallowed still stops the run
     finally:
         bar.close()
-    result.summary.update({"versions": versions(), "seed": study.noise.seed,
+    result.summary.update({"versions": versions(), "seed": study.seed,
                            "spec": json.loads(json.dumps(study.spec, default=str)),
                            "spec_dir": str(spec_dir)})
     if args.models_dir is not None:

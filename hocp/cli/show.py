@@ -159,7 +159,7 @@ def _condition_35(prob) -> dict:
 
 def _paper_study(args, study) -> str:
     from ..studies import STUDIES
-    typ, opts = study.paper_study
+    typ, opts = study.type, study.options
     out = {"problem": study.name, "study_type": typ, "description": STUDIES[typ].description}
     if args.json:
         return show_json({**out, "options": opts})
@@ -170,10 +170,11 @@ def show_command(args) -> int:
     """The ``hocp show`` handler: derived quantities at x0, or a paper study's settings."""
     import numpy as np
     from ..derive import Derivation
+    from ..spec import PaperStudy
     from ..status import EXIT_OK
     from . import common
     study = common.load(args)
-    if study.paper_study is not None:
+    if isinstance(study, PaperStudy):
         common.say(_paper_study(args, study))
         return EXIT_OK
     prob = study.problems[0]

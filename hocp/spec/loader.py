@@ -28,7 +28,7 @@ from ..status import UNREACHED_RTOL
 from .validate import (MAX_CONTROLLERS, MAX_DT, MAX_ROLLOUTS, MAX_SIGMA, MAX_SIM_STEPS, MAX_STEPS, MAX_TARGETS,
                        MAX_TRAJECTORY_VALUES, _keys, _need, _number, _number_map, check_document, check_text)
 
-__all__ = ["Study", "ControllerSpec", "load_spec", "load_study", "build_study", "apply_overrides",
+__all__ = ["Study", "PaperStudy", "ControllerSpec", "load_spec", "load_study", "build_study", "apply_overrides",
            "CONTROLLER_TYPES"]
 
 TOP_KEYS = {"name", "description", "plant", "parameters", "targets", "task", "cost", "horizon",
@@ -98,7 +98,34 @@ class Study:
     #: ``task.tolerance``: the share of the task's scale an output may miss its target by at the
     #: end before its entry is ``unreached``
     y_tolerance: float = UNREACHED_RTOL
-    paper_study: tuple[str, dict] | None = None     # (study type, validated options)
+
+    @property
+    def seed(self) -> int | None:
+        """The seed the run's summary records: ``noise.seed``."""
+        return self.noise.seed
+
+
+@dataclass
+class PaperStudy:
+    """A loaded ``study:`` spec: one of the paper's registered experiments
+    (:data:`hocp.studies.STUDIES`) with its options checked against the study type's
+    defaults. It runs as a whole (:func:`hocp.runner.run_study` calls the study's ``run``),
+    not controller by controller as a :class:`Study` does."""
+
+    name: str
+    description: str
+    spec: dict
+    type: str                 # the key of hocp.studies.STUDIES
+    options: dict             # every option of the type, validated (defaults filled in)
+    outputs: OutputSettings
+    #: ``hocp run --codegen``: compile the study's trajectory optimisers to C (Figure 6's; the
+    #: other studies have no compiled path)
+    codegen: bool = False
+
+    @property
+    def seed(self) -> int | None:
+        """The seed the run's summary records: the study's ``seed`` option (None if it has none)."""
+        return self.options.get("seed")
 
 
 def _yaml(text: str):
@@ -484,7 +511,7 @@ def _check_option(value, default, path: str):
     return value
 
 
-def _build_paper_study(doc: dict) -> Study:
+def _build_paper_study(doc: dict) -> PaperStudy:
     from ..studies import STUDIES
     _keys(doc, {"name", "description", "study", "outputs"}, "", {"study"})
     st = _need(doc["study"], dict, "study", "study")
@@ -497,10 +524,8 @@ def _build_paper_study(doc: dict) -> Study:
     if spec_t.validate is not None:
         spec_t.validate(opts)
     name, description = _name_description(doc, typ)
-    return Study(name=name, description=description, spec=doc, problems=[],
-                 target_params=[], models=[], lowlevel={}, controllers=[], noise=NoiseSettings(seed=opts.get("seed")),
-                 outputs=OutputSettings(**_flags(doc.get("outputs"), "outputs", asdict(OutputSettings()))),
-                 analysis=AnalysisSettings(), paper_study=(typ, opts))
+    return PaperStudy(name=name, description=description, spec=doc, type=typ, options=opts,
+                      outputs=OutputSettings(**_flags(doc.get("outputs"), "outputs", asdict(OutputSettings()))))
 
 
 MAX_DESCRIPTION_CHARS = 20_000
@@ -518,7 +543,7 @@ def _name_description(doc: dict, default: str) -> tuple[str, str]:
     return name, desc
 
 
-def cached_study(doc: dict, base_dir: str | None = None, models_dir: str | None = None) -> "Study":
+def cached_study(doc: dict, base_dir: str | None = None, models_dir: str | None = None) -> "Study | PaperStudy":
     """The :class:`Study` of a spec document, built once per process
     (:func:`hocp.parallel.cached`; ``base_dir``: where its model files are resolved, the spec
     file's directory; ``models_dir``: the user's opt-in directory for model files outside it,
@@ -529,7 +554,7 @@ def cached_study(doc: dict, base_dir: str | None = None, models_dir: str | None 
     return cached("study:" + spec_key(key), lambda: build_study(copy.deepcopy(doc), base_dir, models_dir=models_dir))
 
 
-def build_study(doc: dict, base_dir: str | Path | None = None, *, models_dir: str | Path | None = None) -> Study:
+def build_study(doc: dict, base_dir: str | Path | None = None, *, models_dir: str | Path | None = None) -> Study | PaperStudy:
     """Validate a spec document and build its objects. Raises SpecError on any problem.
 
     ``base_dir``: the directory model files (``plant: {urdf: ...}``) are resolved in, the spec
@@ -537,7 +562,8 @@ def build_study(doc: dict, base_dir: str | Path | None = None, *, models_dir: st
     outside it the user allows model files from (absolute paths, ``..``; see
     :mod:`hocp.spec.modelpaths`). The document is checked as a
     whole first (:func:`~hocp.spec.validate.check_document`: size, no NaN, +-inf only in
-    bounds); ``Study.spec`` is its JSON-safe copy (infinite bounds as "inf" / "-inf")."""
+    bounds); ``Study.spec`` is its JSON-safe copy (infinite bounds as "inf" / "-inf"). A spec
+    with a top-level ``study:`` gives a :class:`PaperStudy`, any other a :class:`Study`."""
     if not isinstance(doc, dict):
         raise SpecError("(top level)", f"the spec must be a mapping, found {type(doc).__name__} {brief(doc)}")
     doc = check_document(doc)
@@ -730,7 +756,7 @@ def _hierarchical_variant(c: ControllerSpec, doc: dict, plant: Plant, task: Task
 
 
 def load_study(path: str | Path, overrides: list[str] | None = None, *,
-               models_dir: str | Path | None = None) -> Study:
+               models_dir: str | Path | None = None) -> Study | PaperStudy:
     """Read, override (``--set``) and build a spec (``models_dir``: as :func:`build_study`)."""
     doc = apply_overrides(load_spec(path), overrides or [])
     try:

@@ -4,7 +4,8 @@ A spec with a top-level ``study: {type: NAME, ...options}`` runs ``STUDIES[NAME]
 numbers land under ``study`` in summary.json (names in docs/outputs.md). Each study type
 declares its options with defaults; unknown options are spec errors with their key path.
 
-Protocol: ``run(options, progress=None, executor=None) -> StudyOutput``. ``progress`` is a
+Protocol: ``run(options, progress=None, executor=None, codegen=False) -> StudyOutput``
+(``executor`` and ``codegen`` are optional in a study's signature). ``progress`` is a
 :class:`hocp.progress.Progress` (``progress(n)`` advances the main bar, ``progress.reset``
 sets its total, ``progress.sub(desc, total)`` opens a nested bar; wrap what you are given in
 :func:`hocp.progress.as_progress`). ``executor`` (:mod:`hocp.parallel`, None = serial) maps a
@@ -13,6 +14,8 @@ link counts, time steps) and returns their results in order; a unit rebuilds its
 objects from data (``context``: the options), cached per worker with
 :func:`hocp.parallel.cached`. ``headline(study_dict) -> rows`` (optional) gives the small
 table printed at the end of a run (:mod:`hocp.studies.headlines` holds the bundled ones).
+``codegen`` (``hocp run --codegen``): compile the study's CasADi Functions to C where it has
+a compiled path.
 """
 from __future__ import annotations
 
@@ -40,7 +43,7 @@ class StudyType:
     name: str
     description: str
     defaults: dict                        # option -> default value (type checked against it)
-    run: Callable[..., StudyOutput]       # (options, progress=None, executor=None) -> StudyOutput
+    run: Callable[..., StudyOutput]       # (options, progress=None, executor=None, codegen=False) -> StudyOutput
     validate: Callable[[dict], None] | None = None   # raises SpecError for bad values
     headline: Callable[[dict], list] | None = None   # study dict -> rows of the end-of-run table
 
@@ -52,15 +55,20 @@ def register_study(st: StudyType) -> None:
     STUDIES[st.name] = st
 
 
-def call_run(st: StudyType, options: dict, progress=None, executor=None) -> StudyOutput:
-    """Run a study; ``executor`` only reaches a ``run`` that takes it (older studies run serially)."""
+def call_run(st: StudyType, options: dict, progress=None, executor=None, codegen: bool = False) -> StudyOutput:
+    """Run a study; ``executor`` and ``codegen`` only reach a ``run`` that takes them (a study
+    without an executor runs serially, one without ``codegen`` in the CasADi VM)."""
     import inspect
-    if executor is not None and "executor" in inspect.signature(st.run).parameters:
-        return st.run(options, progress, executor=executor)
-    if executor is not None and getattr(executor, "workers", 1) > 1:
+    params = inspect.signature(st.run).parameters
+    kwargs = {}
+    if executor is not None and "executor" in params:
+        kwargs["executor"] = executor
+    elif executor is not None and getattr(executor, "workers", 1) > 1:
         import warnings
         warnings.warn(f"study {st.name} takes no executor: it runs serially in this process", stacklevel=2)
-    return st.run(options, progress)
+    if codegen and "codegen" in params:
+        kwargs["codegen"] = True
+    return st.run(options, progress, **kwargs)
 
 
 def executor_or_serial(executor):

@@ -175,10 +175,10 @@ def _form(key: str, o: dict) -> str:
     return o["lowlevel_p"] if key == "y_p" else o["lowlevel_p_pd"]
 
 
-def build_solvers(o: dict, setup: dict) -> dict:
+def build_solvers(o: dict, setup: dict, codegen: bool = False) -> dict:
     """Everything built once per study (the targets are CasADi parameters): the NLP, and per
-    hierarchy the low level and the augmented plant of its trajectory optimiser; with the
-    seconds each build took."""
+    hierarchy the low level and the augmented plant of its trajectory optimiser (compiled to C
+    with ``codegen``); with the seconds each build took."""
     import hocp
     from ..highlevel.trajopt import HighLevelTrajOpt
     from ..optimal import OptimalControl
@@ -192,7 +192,7 @@ def build_solvers(o: dict, setup: dict) -> dict:
         ll = hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(pr.task, _G(key, o)),
                                      form=_form(key, o), predictive="always")
         out["lowlevel"][key] = ll
-        out["augmented"][key] = HighLevelTrajOpt(ll, codegen=o.get("_codegen", False)).plant
+        out["augmented"][key] = HighLevelTrajOpt(ll, codegen=codegen).plant
         out["build_s"][key] = time.perf_counter() - t1
     return out
 
@@ -475,16 +475,23 @@ def _arrays(setup, per) -> dict:
     return a
 
 
-def _build(o: dict) -> tuple[dict, dict]:
+def _build(o: dict, codegen: bool) -> tuple[dict, dict]:
     setup = reaching_setup(o)
-    return setup, build_solvers(o, setup)
+    return setup, build_solvers(o, setup, codegen)
 
 
-def _target_unit(o: dict, i: int, progress=None) -> dict:
-    """One target as an independent work unit (hocp.parallel): the setup and solvers are
-    built once per process (cached on the study's options), the result is data only."""
-    from ..parallel import cached, spec_key
-    setup, solvers = cached("fig6:" + spec_key(o), lambda: _build(o))
+def _build_key(o: dict, codegen: bool) -> str:
+    from ..parallel import spec_key
+    return "fig6:" + spec_key({"options": o, "codegen": codegen})
+
+
+def _target_unit(context: tuple[dict, bool], i: int, progress=None) -> dict:
+    """One target as an independent work unit (hocp.parallel; ``context``: the options and
+    ``codegen``): the setup and solvers are built once per process (cached on both), the
+    result is data only."""
+    from ..parallel import cached
+    o, codegen = context
+    setup, solvers = cached(_build_key(o, codegen), lambda: _build(o, codegen))
     out = reach_target(o, i, setup, solvers)
     for h in out["hier"].values():
         h.pop("ctrl", None)            # no CasADi objects cross processes
@@ -493,17 +500,17 @@ def _target_unit(o: dict, i: int, progress=None) -> dict:
     return out
 
 
-def run(o: dict, progress=None, executor=None) -> StudyOutput:
-    from ..parallel import remember, spec_key
+def run(o: dict, progress=None, executor=None, codegen: bool = False) -> StudyOutput:
+    from ..parallel import remember
     from ..progress import as_progress
     from . import executor_or_serial
     t0 = time.perf_counter()
     progress = as_progress(progress)
     progress.reset(o["n_targets"], desc="fig6: targets", unit="target")
-    built = _build(o)
+    built = _build(o, codegen)
     setup, solvers = built
-    remember("fig6:" + spec_key(o), built)
-    per = executor_or_serial(executor).map(_target_unit, range(o["n_targets"]), context=o,
+    remember(_build_key(o, codegen), built)
+    per = executor_or_serial(executor).map(_target_unit, range(o["n_targets"]), context=(o, codegen),
                                            names=[f"target {i}" for i in range(o["n_targets"])],
                                            progress=progress)
     study = _study_dict(o, setup, per, solvers["build_s"])

@@ -717,8 +717,12 @@ def test_limits_are_named_constants_the_bundled_problems_respect():
     for name in ("MAX_STATES", "MAX_OUTPUTS", "MAX_TARGETS", "MAX_STEPS", "MAX_ROLLOUTS", "MAX_SIM_STEPS",
                  "MAX_TRAJECTORY_VALUES"):
         assert isinstance(getattr(V, name), int) and getattr(V, name) > 0
+    from hocp.spec import PaperStudy
     for spec in PROBLEMS + GOOD:
         st = load_study(spec)
+        if isinstance(st, PaperStudy):          # its own option checks; no problems of its own
+            assert st.options.get("rollouts", 0) <= V.MAX_ROLLOUTS
+            continue
         for pr in st.problems:
             assert pr.plant.n_x <= V.MAX_STATES and pr.steps <= V.MAX_STEPS
         assert st.noise.rollouts <= V.MAX_ROLLOUTS

@@ -64,3 +64,41 @@ def test_study_spec_errors_have_key_paths(tmp_path, capsys):
     assert main(["validate", str(spec)]) == 2 and "study.colour" in capsys.readouterr().err
     spec.write_text("study: {type: fig99}\n")
     assert main(["validate", str(spec)]) == 2 and "study.type" in capsys.readouterr().err
+
+
+def test_call_run_passes_executor_and_codegen_only_to_runs_that_take_them():
+    """A study's ``run`` gets ``executor`` / ``codegen`` only if its signature names them; a
+    run without an executor given workers warns that it runs serially."""
+    from hocp.parallel import SerialExecutor
+    from hocp.studies import StudyOutput, StudyType, call_run
+    seen = []
+
+    def full(o, progress=None, executor=None, codegen=False):
+        seen.append(("full", executor, codegen))
+        return StudyOutput(study={})
+
+    def bare(o, progress=None):
+        seen.append(("bare",))
+        return StudyOutput(study={})
+
+    ex = SerialExecutor()
+    call_run(StudyType("a", "", {}, full), {}, None, ex, codegen=True)
+    call_run(StudyType("a", "", {}, full), {}, None)
+    call_run(StudyType("b", "", {}, bare), {}, None, ex, codegen=True)
+
+    class Two:
+        workers = 2
+    with pytest.warns(UserWarning, match="runs serially"):
+        call_run(StudyType("b", "", {}, bare), {}, None, Two(), codegen=True)
+    assert seen == [("full", ex, True), ("full", None, False), ("bare",), ("bare",)]
+
+
+def test_a_study_spec_loads_as_a_paper_study_with_typed_fields():
+    from hocp.spec import PaperStudy, Study, load_study
+    root = Path(__file__).resolve().parents[2] / "problems"
+    s = load_study(root / "fig6_arm_reaching.yaml")
+    assert isinstance(s, PaperStudy) and not isinstance(s, Study)
+    assert s.type == "fig6_arm_reaching" and s.seed == s.options["seed"] == 2005 and s.codegen is False
+    assert not hasattr(s, "controllers")
+    p = load_study(root / "point_mass.yaml")
+    assert isinstance(p, Study) and p.seed == p.noise.seed

@@ -50,7 +50,7 @@ from .plants.manipulator import ManipulatorFunctions, evaluate_batch, manipulato
 __all__ = ["Batch", "make_batch", "sample_batch", "moore_penrose", "dynamically_consistent",
            "impedance", "operational_space", "hierarchical", "METHODS", "KINEMATIC",
            "torque", "achieved_acceleration", "EnergyError", "energy_and_error",
-           "Figure4Result", "figure4_study", "impedance_weight_function", "JDOT_MODES",
+           "Figure4Result", "FIGURE4_STATISTICS", "figure4_study", "impedance_weight_function", "JDOT_MODES",
            "IMPEDANCE_READINGS", "DELTA", "compare_methods"]
 
 DELTA = 0.01                      # s, the velocity step of Section 5.1
@@ -276,12 +276,19 @@ def energy_and_error(method: str, batch: Batch, noise_sigma: float = 0.1,
                        np.linalg.norm(pdd_clean - batch.pdd_star, axis=1))
 
 
+#: the statistics of Figure 4 per quantity, method and n (the medians and quartiles are the
+#: headline: energy and error are heavy-tailed near singular postures)
+FIGURE4_STATISTICS = ("median", "q25", "q75", "mean")
+
+
 @dataclass(frozen=True)
 class Figure4Result:
     """Means over each database: energy[m][i], error[m][i] for method m at ns[i].
 
     ``energy_median`` / ``error_median`` are the medians (the impedance method's heavy
-    tails make its means unstable); ``seconds`` is the wall time of the whole study.
+    tails make its means unstable); ``statistics[quantity][statistic][m]`` (quantity
+    ``energy`` or ``error``, statistic one of :data:`FIGURE4_STATISTICS`) holds them all,
+    quartiles included; ``seconds`` is the wall time of the whole study.
     """
 
     ns: tuple[int, ...]
@@ -290,6 +297,7 @@ class Figure4Result:
     energy_median: dict[str, np.ndarray]
     error_median: dict[str, np.ndarray]
     seconds: float
+    statistics: dict = field(default_factory=dict)
 
     def table(self) -> str:
         rows = [f"{'n':>3} " + " ".join(f"{m[:14]:>15}" for m in self.energy)]
@@ -308,9 +316,10 @@ def _advance_database(rng: np.random.Generator, n: int, size: int) -> None:
     rng.standard_normal((size, n))
 
 
-def _figure4_unit(ctx: dict, item: tuple, progress=None) -> list[tuple[float, float, float, float]]:
-    """One manipulator of Figure 4 from its generator state: (mean energy, mean error,
-    medians) per method. Checks that it drew exactly what the serial loop draws."""
+def _figure4_unit(ctx: dict, item: tuple, progress=None) -> dict:
+    """One manipulator of Figure 4 from its generator state: {quantity: {statistic: {method:
+    value}}} (quantities ``energy``, ``error``; :data:`FIGURE4_STATISTICS`). Checks that it
+    drew exactly what the serial loop draws."""
     n, state, next_state, q0 = item
     rng = np.random.Generator(getattr(np.random, state["bit_generator"])())
     rng.bit_generator.state = state
@@ -318,7 +327,7 @@ def _figure4_unit(ctx: dict, item: tuple, progress=None) -> list[tuple[float, fl
     eps = rng.standard_normal((ctx["size"], n))
     if rng.bit_generator.state != next_state:
         raise DimensionError(f"figure4_study: the draws of n = {n} are out of step with _advance_database")
-    out = []
+    out: dict = {q: {s: {} for s in FIGURE4_STATISTICS} for q in ("energy", "error")}
     for m in ctx["methods"]:
         opts: dict = {}
         if m in KINEMATIC:
@@ -326,7 +335,10 @@ def _figure4_unit(ctx: dict, item: tuple, progress=None) -> list[tuple[float, fl
         if m == "impedance":
             opts.update(q0=q0, impedance_reading=ctx["impedance_reading"])
         r = energy_and_error(m, batch, ctx["noise_sigma"], eps=eps, **opts)
-        out.append((r.energy.mean(), r.error.mean(), np.median(r.energy), np.median(r.error)))
+        for q, v in (("energy", r.energy), ("error", r.error)):
+            q25, med, q75 = np.percentile(v, [25, 50, 75])
+            for st, val in zip(FIGURE4_STATISTICS, (med, q25, q75, v.mean())):
+                out[q][st][m] = val
     if progress is not None:
         progress(1)
     return out
@@ -337,7 +349,8 @@ def figure4_study(rng: np.random.Generator, ns: Sequence[int] = range(2, 11),
                   noise_sigma: float = 0.1, *, delta: float = DELTA, jdot: str = "compensate",
                   q0=None, impedance_reading: str = "total", executor=None,
                   progress=None) -> Figure4Result:
-    """The Section 5.1 study: one database per n, every method, mean energy and error.
+    """The Section 5.1 study: one database per n, every method, energy and error (means,
+    medians and quartiles; the registered study ``fig4_manipulators`` reports them).
 
     The methods share each database and its noise draw (common random numbers). ``q0``
     (impedance only) is a function of n or None (straight pose). ``executor``
@@ -356,9 +369,10 @@ def figure4_study(rng: np.random.Generator, ns: Sequence[int] = range(2, 11),
            "impedance_reading": impedance_reading}
     ex = executor if executor is not None else SerialExecutor()
     per_n = ex.map(_figure4_unit, items, context=ctx, names=[f"n = {n}" for n in ns], progress=progress)
-    stats = [{m: np.array([per_n[i][j][k] for i in range(len(ns))]) for j, m in enumerate(methods)}
-             for k in range(4)]
-    return Figure4Result(tuple(ns), *stats, seconds=time.perf_counter() - start)
+    stats = {q: {st: {m: np.array([p[q][st][m] for p in per_n]) for m in methods} for st in FIGURE4_STATISTICS}
+             for q in ("energy", "error")}
+    return Figure4Result(tuple(ns), stats["energy"]["mean"], stats["error"]["mean"], stats["energy"]["median"],
+                         stats["error"]["median"], seconds=time.perf_counter() - start, statistics=stats)
 
 
 def compare_methods(batch: Batch, noise_sigma: float = 0.1, rng: np.random.Generator | None = None, *,

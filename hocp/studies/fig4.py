@@ -23,13 +23,13 @@ trajectories.npz: ``ns`` and per method ``{m}/energy_median``, ``{m}/energy_q25`
 """
 from __future__ import annotations
 
-import time
 from typing import Sequence
 
 import numpy as np
 
-from ..noise import MAX_SIGMA
+from ..baselines import FIGURE4_STATISTICS
 from ..errors import SpecError
+from ..noise import MAX_SIGMA
 from . import StudyOutput, StudyType, register_study
 
 __all__ = ["LABELS", "UNITS", "STATISTICS", "figure4_statistics", "run"]
@@ -38,57 +38,21 @@ LABELS = {"moore_penrose": "Moore-Penrose", "dynamically_consistent": "dynamical
           "impedance": "impedance control", "operational_space": "operational space",
           "hierarchical": "hierarchical (eq. 54)"}
 UNITS = {"energy": "N^2 m^2", "accel_error": "m/s^2"}
-STATISTICS = ("median", "q25", "q75", "mean")
-
-
-def _statistics_unit(ctx: dict, item: tuple, progress=None) -> dict:
-    """One n of :func:`figure4_statistics` from the generator state the serial loop has
-    there (a unit of an executor): {quantity: {statistic: {method: value}}}."""
-    from ..baselines import KINEMATIC, METHODS, energy_and_error, sample_batch
-    n, state, next_state = item
-    rng = np.random.Generator(getattr(np.random, state["bit_generator"])())
-    rng.bit_generator.state = state
-    batch = sample_batch(n, ctx["size"], rng)
-    eps = rng.standard_normal((ctx["size"], n))
-    if rng.bit_generator.state != next_state:
-        raise SpecError("study", f"fig4: the draws of n = {n} are out of step with baselines._advance_database")
-    out = {q: {s: {} for s in STATISTICS} for q in UNITS}
-    for m in METHODS:
-        opts = {"delta": ctx["delta"], "jdot": ctx["jdot"]} if m in KINEMATIC else {}
-        r = energy_and_error(m, batch, ctx["noise_sigma"], eps=eps, **opts)
-        for q, v in (("energy", r.energy), ("accel_error", r.error)):
-            q25, med, q75 = np.percentile(v, [25, 50, 75])
-            for s, val in zip(STATISTICS, (med, q25, q75, v.mean())):
-                out[q][s][m] = val
-    if progress is not None:
-        progress(1)
-    return out
+STATISTICS = FIGURE4_STATISTICS      # ("median", "q25", "q75", "mean")
 
 
 def figure4_statistics(rng: np.random.Generator, ns: Sequence[int], size: int, noise_sigma: float,
                        *, delta: float, jdot: str, executor=None, progress=None) -> dict:
-    """Median, quartiles and mean of energy and error per method and n.
-
-    Draws exactly what :func:`hocp.baselines.figure4_study` draws (one database, then one
-    noise draw per n, shared by all methods), so its means equal that function's.
-    Returns {quantity: {statistic: {method: array over ns}}} and ``seconds``. ``executor``
-    (:mod:`hocp.parallel`, default serial) runs the link counts as units, each from the
-    generator state the serial loop has there: the same numbers.
+    """Median, quartiles and mean of energy and error per method and n:
+    :func:`hocp.baselines.figure4_study` (one database, then one noise draw per n, shared by
+    all methods; ``executor``: its link counts as units, the same numbers), its statistics
+    keyed by this study's names. Returns {quantity: {statistic: {method: array over ns}}}
+    and ``seconds``.
     """
-    from ..baselines import METHODS, _advance_database
-    from . import executor_or_serial
-    t0 = time.perf_counter()
-    items = []
-    for n in ns:
-        state = rng.bit_generator.state
-        _advance_database(rng, n, size)
-        items.append((n, state, rng.bit_generator.state))
-    ctx = {"size": size, "noise_sigma": noise_sigma, "delta": delta, "jdot": jdot}
-    per = executor_or_serial(executor).map(_statistics_unit, items, context=ctx,
-                                           names=[f"n = {n}" for n in ns], progress=progress)
-    out = {q: {s: {m: np.array([p[q][s][m] for p in per]) for m in METHODS} for s in STATISTICS} for q in UNITS}
-    out["seconds"] = time.perf_counter() - t0
-    return out
+    from ..baselines import figure4_study
+    r = figure4_study(rng, ns, size, noise_sigma=noise_sigma, delta=delta, jdot=jdot,
+                      executor=executor, progress=progress)
+    return {"energy": r.statistics["energy"], "accel_error": r.statistics["error"], "seconds": r.seconds}
 
 
 def _validate(o: dict) -> None:

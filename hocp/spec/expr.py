@@ -107,10 +107,11 @@ class _Translator:
             raise self.fail(f"constant {v!r} is not a number")
         try:
             f = float(v)
-        except OverflowError:
-            raise self.fail("number too large") from None
+        except OverflowError:            # an integer beyond the float range
+            f = math.inf
         if not math.isfinite(f) or abs(f) > MAX_ABS_CONSTANT:
-            raise self.fail(f"number {_token(node)!r} is too large (limit {MAX_ABS_CONSTANT:g})")
+            raise self.fail(f"number {_token(node)!r} is too large: expected a finite number "
+                            f"within +-{MAX_ABS_CONSTANT:g}")
         return ca.SX(f)
 
     def name(self, ident: str) -> ca.SX:

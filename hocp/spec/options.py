@@ -110,14 +110,7 @@ def _check_kind(v, kind: tuple, path: str):
         if not kind[1] <= v <= kind[2]:
             raise SpecError(path, f"must be an integer between {kind[1]} and {kind[2]:g}, found {brief(v)}")
         return v
-    if not _is_number(v):
-        raise SpecError(path, f"expected a number, found {brief(v)}")
-    try:
-        f = float(v)
-    except OverflowError:
-        f = math.inf
-    if not math.isfinite(f):
-        raise SpecError(path, f"expected a finite number, found {brief(v)}")
+    f = number_or_inf(v, path)
     lo, hi, lo_open = kind[1], kind[2], kind[3]
     if (f <= lo if lo_open else f < lo) or f > hi:
         rng = f"{'>' if lo_open else '>='} {lo:g}" + (f" and <= {hi:g}" if math.isfinite(hi) else "")
@@ -163,8 +156,8 @@ def number_or_inf(e, path: str, *, inf_ok: bool = False) -> float:
         raise SpecError(path, f"expected a number, found {brief(e)}")
     try:
         f = float(e)
-    except OverflowError:
-        raise SpecError(path, f"number out of range: {brief(e)}") from None
+    except OverflowError:            # an integer beyond the float range
+        raise SpecError(path, f"expected a finite number, found {brief(e)}") from None
     if math.isnan(f) or (math.isinf(f) and not inf_ok) or (math.isfinite(f) and abs(f) > 1e300):
         raise SpecError(path, f"expected a finite number, found {brief(e)}")
     return f

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..errors import SpecError
 from ..noise import MAX_SIGMA    # noise.sigma, a noise_aware sigma, a study's noise_sigma: the noise model's limit
+from .options import number_or_inf
 from .safeyaml import MAX_COLLECTION, MAX_NESTING, MAX_NODES, brief
 
 __all__ = ["_need", "_keys", "_number", "_number_map", "check_name", "check_names", "check_document",
@@ -129,12 +130,7 @@ def _number(v, path: str, *, positive=False, integer=False) -> float:
         raise SpecError(path, f"expected a number, found {type(v).__name__} {brief(v)}")
     if integer and not isinstance(v, int):
         raise SpecError(path, f"expected an integer, found {brief(v)}")
-    try:
-        finite = bool(np.isfinite(float(v))) and abs(float(v)) <= 1e300
-    except OverflowError:            # an integer beyond the float range
-        finite = False
-    if not finite:
-        raise SpecError(path, f"expected a finite number, found {brief(v)}")
+    number_or_inf(v, path)           # finite and within +-1e300 (the one rule for a number)
     if positive and not v > 0:
         raise SpecError(path, f"must be > 0, found {brief(v)}")
     return v

@@ -745,3 +745,25 @@ def test_set_changes_one_place_of_an_aliased_value(tmp_path):
     doc = load_spec(_write(tmp_path, "alias", text))
     out = apply_overrides(doc, ["x0[0]=5"])
     assert out["x0"] == [5, 0.0] and out["xx"] == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("path, value", [
+    ("parameters.target", 1e301), ("parameters.target", 10**400),          # a parameter
+    ("plant.params.mass", 1e301),                                           # a plant parameter
+    ("x0", [1e301, 0.0]), ("x0", [10**400, 0.0]),                           # a vector
+    ("controllers[2].ipopt", {"tol": 1e301}),                               # a solver option
+    ("controllers[2].ipopt", {"tol": 10**400}),
+    ("controllers[2].x_ub", [1e301, "inf"]),                                # a bound: +-inf, not 1e301
+])
+def test_one_finite_number_rule_everywhere(path, value):
+    """Every number a spec gives passes the same rule (hocp.spec.options.number_or_inf):
+    finite and within +-1e300, an integer beyond the float range refused the same way; +-inf
+    only where a bound is meant."""
+    doc = _doc("point_mass")
+    node, keys = doc, path.replace("]", "").replace("[", ".").split(".")
+    for k in keys[:-1]:
+        node = node[int(k)] if k.isdigit() else node[k]
+    node[int(keys[-1]) if keys[-1].isdigit() else keys[-1]] = value
+    with pytest.raises(SpecError, match="finite number") as e:
+        build_study(doc, ROOT / "problems")
+    assert e.value.path.startswith(path.split("[")[0].split(".")[0])

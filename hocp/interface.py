@@ -76,10 +76,8 @@ class HighLevelModel:
         - where it does not (the control acts on y only through prediction, H B~: a muscle arm,
           Section 5.2): the implicit model (eq. 37), H a handed to the high level online.
 
-        Measured: on a Franka Panda reach the trajectory-optimised hierarchy reaches the optimum
-        (+0.0%) with the first and stalls at 170x with the implicit model (gravity uncancelled);
-        on the six-muscle bioMod arm the implicit model is better (+8% against +20%).
-        ``name`` says which model and outputs."""
+        (The measurements behind the choice: docs/reproduction.md, section 10.) ``name`` says
+        which model and outputs."""
         from .derive import Derivation, numeric_rank
         x_ref = np.asarray(x_ref, float)
         d = Derivation(task, dt, x_ref=x_ref, p_ref=p)

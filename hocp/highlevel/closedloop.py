@@ -179,10 +179,8 @@ def state_cost_derivatives(e_x: ca.SX, e_y: ca.SX | None, task, x: ca.SX) -> tup
     e(x) = e_y(h(x)), gets the Gauss-Newton Hessian H^T e_yy H (the curvature of h is
     dropped, as the dynamics' and the low level's are): the exact Hessian adds
     sum_i de/dy_i d^2 h_i/dx^2, which is indefinite wherever the output is away from its
-    target. On a 4-link arm reaching with a terminal cost on the hand, that term made the
-    Riccati model predict almost no decrease (J 0.225 -> 0.142 in 100 full steps, the target
-    never reached); with it dropped the same reaches converge in 0.2-0.4 s to +23% to +49%
-    of the optimum (docs/reproduction.md, section 5). The feedback gains' last pass, at the
+    target and stalls the Riccati model's predicted decrease (docs/reproduction.md, section
+    10). The feedback gains' last pass, at the
     converged trajectory, puts the curvature back (:meth:`AugmentedPlant.with_exact_cost`)."""
     if e_y is None:
         exx, ex = ca.hessian(e_x, x)

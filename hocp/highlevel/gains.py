@@ -105,9 +105,9 @@ def tuned_policy(opt, result, sigma: float, rng: np.random.Generator,
     on ``rollouts`` training rollouts drawn from ``rng`` (apart from any evaluation's) among
     :func:`candidate_policies` (by default :data:`GAIN_CANDIDATES`: the optimisation's own,
     the reduced LQ's and none; the Figure 6 study's are the gains designed for sigma in 0,
-    0.5, 1, 2). On a planar 4-link arm the optimisation's own gains made every rollout
-    diverge on 4 of 8 reaches even at 2% noise (the y feedback ignores the null-space states
-    it cannot see); the LQ gains never diverged there. (policy, {chosen, training_mean_cost})."""
+    0.5, 1, 2). The optimisation's own gains ignore the null-space states the y feedback
+    cannot see and may diverge where the LQ's do not (docs/reproduction.md, section 10).
+    (policy, {chosen, training_mean_cost})."""
     cands = candidate_policies(opt, result, candidates)
     eps = rng.standard_normal((rollouts, opt.N, opt.n_u))
     name, means = choose_policy(opt, cands, sigma, eps)

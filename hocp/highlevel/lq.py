@@ -72,8 +72,8 @@ def lq_start(lowlevel: LowLevelController) -> AffinePolicy | None:
     (eq. 37, no f(y)) y' = F y + f0 + G v with F the implied rows (y_i' = y_j, as p' = pd,
     eq. 47) and f0 the drift H a at x0 (gravity, a moving start) on the others: a point
     mass for y = [p; pd], an integrator for y = p. Its v knows where the target is, which
-    v = 0 does not; on the planar arms (benchmarks/RESULTS.md) it reaches basins of the
-    high level's cost that v = 0 misses (3 links, 0 deg reach: +22% instead of +1783%)."""
+    v = 0 does not, and reaches basins of the high level's cost that v = 0 misses
+    (docs/reproduction.md, section 10)."""
     problem, model, task = lowlevel.problem, lowlevel.model, lowlevel.problem.task
     y0 = np.array(task.h(problem.x0, problem.p), float).reshape(-1)
     if not model.implicit:

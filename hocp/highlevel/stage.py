@@ -13,10 +13,9 @@ __all__ = ["run_stage", "stalled", "SHORT_STEP", "CRAWL_STEPS", "CRAWL_FTOL", "S
 SHORT_STEP = 0.1
 #: a stage stops (status ``inaccurate``, "stalled") after CRAWL_STEPS accepted steps in a row
 #: shorter than SHORT_STEP that together lowered J by at most CRAWL_FTOL of it (the local model
-#: fails at the low level's active-set changes and the iteration crawls: the UR5's default
-#: design on a 0.2 m reach took 280 steps at alpha ~1e-3, 100 s, for 3.7% of J), or after
-#: SLOW_STEPS accepted steps of any length that together lowered it by at most SLOW_FTOL (the
-#: UR10's null-space refinement ran 300 steps to max_iter in 60 s, its last 260 for 0.5% of J)
+#: fails at the low level's active-set changes and the iteration crawls), or after SLOW_STEPS
+#: accepted steps of any length that together lowered it by at most SLOW_FTOL (the UR5 and
+#: UR10 cases behind these numbers: docs/reproduction.md, section 10)
 CRAWL_STEPS, CRAWL_FTOL = 10, 1e-2
 SLOW_STEPS, SLOW_FTOL = 20, 1e-3
 

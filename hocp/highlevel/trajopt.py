@@ -29,20 +29,16 @@ alpha, the step and the state where it failed.
 
 Globalisation (``continuation``): the optimiser first solves the problem with the control
 cost weighted by s > 1 and then, each stage started from the last one's v, with s lowered to
-1 (the true cost). On the Figure 6 arm a direct start at s = 1 stalls in local minima where
-the high level "kicks" (u = 1 on two or three muscles for a single step, 59-64% of the
-control cost); with the weight high, kicks are expensive and the optimiser finds smooth
-recruitment first. Together with the low level's recruitment potential (eq. 12,
-:class:`~hocp.lowlevel.LowLevelController`) this took the y = [p; pd] gap from +130% to ~1%.
-``"auto"`` (the default) uses the schedule 1000, 300, 100, 30, 10, 3, 1 on plants with
+1 (the true cost): with the weight high, "kicks" (u = 1 on a few muscles for a single step)
+are expensive and the optimiser finds smooth recruitment first (docs/reproduction.md,
+section 10, has the measurements). ``"auto"`` (the default) uses the schedule 1000, 300, 100, 30, 10, 3, 1 on plants with
 activation states and no continuation elsewhere.
 
 Two starts (``starts="auto"``, the default, where there is no continuation and the costs are
 written on the outputs): from v = 0 and from the reduced LQ of eq. 59 on the outputs' own
 kinematics (:func:`hocp.highlevel.lq.lq_start`: a point mass for y = [p; pd]), the lower
-cost kept (``result.starts`` records both). v = 0 does not know where the target is; on a
-planar 3-link arm's reach it settled in a basin at +1783% of the optimum where the LQ start
-found +22% (benchmarks/RESULTS.md). The design time is that of both runs.
+cost kept (``result.starts`` records both): v = 0 does not know where the target is, the LQ
+start does (docs/reproduction.md, section 10). The design time is that of both runs.
 
 Status (hocp vocabulary): ``optimal`` when the expected decrease of the next step is below
 ``tol * max(cost_scale, |J|)`` (smooth convergence), or when two accepted steps in a row

@@ -26,10 +26,8 @@ leaves out every iLQG candidate whose mean trajectory leaves the optimum's state
 :data:`STATE_BOUND_TOL`; the iLQG knows the control bounds, not the state bounds, so such a
 candidate solves the relaxed problem: named in the record's ``failed``; TVLQR around the
 optimum always stays), simulates each other on the training draws (:data:`TRAINING_ROLLOUTS`, compiled; common random
-numbers: all candidates meet the same eps) and keeps the one with the lowest Monte Carlo mean.
-On Figure 6 the choice among candidates whose means differ by a few percent needs that many
-rollouts: at 40 the costs' heavy tail picked a candidate 12% worse on the evaluation draws. The
-record names the winner and holds every candidate's training mean and, for the iLQG ones, the
+numbers: all candidates meet the same eps) and keeps the one with the lowest Monte Carlo mean
+(the number of draws: docs/reproduction.md, section 10). The record names the winner and holds every candidate's training mean and, for the iLQG ones, the
 model's predicted E[J].
 """
 from __future__ import annotations

@@ -33,10 +33,8 @@ optimum (a problem with one basin, as Figure 6's targets mostly are):
   and half the RMS), kept when the solve from it is lower; it stops after ``patience``
   hops in a row that do not improve.
 
-On planar 4- and 5-link reaches whose zero start stops at 3.6-10x the best optimum known (an
-outside search of 4395 starts over 48 such reaches), the built-in starts, random starts and hops
-stayed 4-102% above it on three reaches of eight: the best optima there turn a link a full
-revolution, a basin one random start in 60 reaches; the winding starts offer it directly.
+The winding starts offer directly the optima that turn a link a full revolution, basins the
+random starts and hops rarely reach (docs/reproduction.md, section 10).
 
 The result keeps the lowest-cost usable solve (status in ``OK_STATUSES``). A start that is
 itself a feasible trajectory cheaper than every solve (IPOPT moved away from it and stopped

@@ -102,3 +102,23 @@ def test_a_study_spec_loads_as_a_paper_study_with_typed_fields():
     assert not hasattr(s, "controllers")
     p = load_study(root / "point_mass.yaml")
     assert isinstance(p, Study) and p.seed == p.noise.seed
+
+
+def test_run_study_hands_a_paper_studys_codegen_to_its_run(monkeypatch):
+    """``hocp run --codegen`` sets PaperStudy.codegen; run_study hands it (a typed field, no
+    option key) to the study's run, whose options stay the validated ones."""
+    from hocp.runner import run_study
+    from hocp.spec import PaperStudy
+    from hocp.spec.settings import OutputSettings
+    from hocp.studies import STUDIES, StudyOutput, StudyType
+    seen = {}
+
+    def run(o, progress=None, codegen=False):
+        seen.update(options=dict(o), codegen=codegen)
+        return StudyOutput(study={"n": 1})
+    monkeypatch.setitem(STUDIES, "probe", StudyType("probe", "a probe", {"a": 1}, run))
+    st = PaperStudy(name="p", description="", spec={}, type="probe", options={"a": 1}, outputs=OutputSettings())
+    st.codegen = True
+    res = run_study(st)
+    assert seen == {"options": {"a": 1}, "codegen": True}
+    assert res.summary["study_type"] == "probe" and res.summary["study"] == {"n": 1} and not res.failed

@@ -3,11 +3,13 @@ pass, line search, Levenberg-Marquardt mu, and the stopping rules (tolerance on 
 decrease, two small decreases in a row, max_iter, the stall rules below)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from .. import _interrupt
 from .diagnosis import derivative_message, nonfinite_step
 from .ilqr import lower_mu, raise_mu
 
-__all__ = ["run_stage", "stalled", "SHORT_STEP", "CRAWL_STEPS", "CRAWL_FTOL", "SLOW_STEPS", "SLOW_FTOL"]
+__all__ = ["StageOutcome", "run_stage", "stalled", "SHORT_STEP", "CRAWL_STEPS", "CRAWL_FTOL", "SLOW_STEPS", "SLOW_FTOL"]
 
 #: with ``short_steps``, an accepted step shorter than this raises mu instead of lowering it
 SHORT_STEP = 0.1
@@ -20,10 +22,24 @@ CRAWL_STEPS, CRAWL_FTOL = 10, 1e-2
 SLOW_STEPS, SLOW_FTOL = 20, 1e-3
 
 
-def run_stage(opt, tr, s: float, history: list):
+@dataclass(frozen=True)
+class StageOutcome:
+    """How one continuation stage ended: the last accepted trajectory ``tr``, its derivatives
+    ``D``, the backward pass ``bw`` there (None where none is usable), the regularisation
+    ``mu``, hocp's ``status`` and ``message``, and the accepted ``iterations``."""
+
+    tr: object                  # ClosedLoopRollout
+    D: dict
+    bw: tuple | None
+    mu: float
+    status: str
+    message: str
+    iterations: int
+
+
+def run_stage(opt, tr, s: float, history: list) -> StageOutcome:
     """iLQR of ``opt`` (a :class:`~hocp.highlevel.trajopt.HighLevelTrajOpt`) at control-cost
-    weight s from the trajectory ``tr``; (tr, D, bw, mu, status, message, its). ``history``
-    gets J after each accepted step at s = 1."""
+    weight s from the trajectory ``tr``. ``history`` gets J after each accepted step at s = 1."""
     mu, it, small, alpha0 = opt.mu0, 0, 0, 1.0
     crawl, Js = 0, [tr.J]             # accepted short steps in a row; J after each accepted step
     ftol = opt.ftol if s == 1.0 else opt.stage_ftol
@@ -34,23 +50,24 @@ def run_stage(opt, tr, s: float, history: list):
         _interrupt.check()
         bad = nonfinite_step(D)
         if bad is not None:
-            return tr, D, None, mu, "error", derivative_message(opt, tr, bad, "the trajectory"), it
+            return StageOutcome(tr, D, None, mu, "error", derivative_message(opt, tr, bad, "the trajectory"), it)
         bw, mu = opt._backward_regularized(D, mu)
         if bw is None:
-            return tr, D, None, mu, "inaccurate", "Q_vv not positive definite up to mu_max", it
+            return StageOutcome(tr, D, None, mu, "inaccurate", "Q_vv not positive definite up to mu_max", it)
         scale = max(opt.cost_scale, abs(tr.J))
         if -(bw[2][0] + bw[2][1]) <= opt.tol * scale:
-            return tr, D, bw, mu, "optimal", "expected decrease below tolerance", it
+            return StageOutcome(tr, D, bw, mu, "optimal", "expected decrease below tolerance", it)
         if it >= opt.max_iter:
-            return tr, D, bw, mu, status, message, it
+            return StageOutcome(tr, D, bw, mu, status, message, it)
         new, alpha, D_new = opt._line_search(tr, bw, s, alpha0)
         if new is None:
             mu, alpha0 = raise_mu(mu, D), 1.0
             if mu > opt.mu_max:
                 bw, mu = opt._backward_regularized(D, opt.mu0)
                 why = opt._derivative_failure or opt.explain_trial()
-                return tr, D, bw, mu, "inaccurate", ("no step decreased the cost with mu up to mu_max"
-                                                     + (f"; the last failed trial: {why}" if why else "")), it
+                return StageOutcome(tr, D, bw, mu, "inaccurate",
+                                    "no step decreased the cost with mu up to mu_max"
+                                    + (f"; the last failed trial: {why}" if why else ""), it)
             continue
         # a step accepted only at alpha < SHORT_STEP means the quadratic model is poor at
         # this mu: raise it (and such a step says nothing about convergence), otherwise
@@ -66,13 +83,13 @@ def run_stage(opt, tr, s: float, history: list):
         alpha0 = min(1.0, 4.0 * alpha)
         if small >= 2:
             bw, mu = opt._backward_regularized(D, mu)
-            return tr, D, bw, mu, "optimal", (f"cost decrease below ftol = {ftol:g} twice "
-                                               "(the local model stops at active-set changes)"), it
+            return StageOutcome(tr, D, bw, mu, "optimal", f"cost decrease below ftol = {ftol:g} twice "
+                                "(the local model stops at active-set changes)", it)
         Js.append(tr.J)
         stall = stalled(opt.cost_scale, crawl, Js) if opt.stall else None
         if stall:
             bw, mu = opt._backward_regularized(D, mu)
-            return tr, D, bw, mu, "inaccurate", stall, it
+            return StageOutcome(tr, D, bw, mu, "inaccurate", stall, it)
         if crawl >= CRAWL_STEPS:
             crawl = 0
 

@@ -85,7 +85,7 @@ from .gains import (GAIN_CANDIDATES, TRAINING_ROLLOUTS, choose_policy, feedback_
                     tuned_policy)
 from .ilqr import ALPHAS, backward_pass, raise_mu
 from .lq import lq_start
-from .stage import run_stage
+from .stage import StageOutcome, run_stage
 from ..interface import AffinePolicy
 
 
@@ -303,7 +303,7 @@ class HighLevelTrajOpt:
         same 1.29e-4), and it is what lets a 4-5 link arm's reach converge at all."""
         return self.plant.derivatives(tr, s)
 
-    def _stage(self, tr: ClosedLoopRollout, s: float, history: list):
+    def _stage(self, tr: ClosedLoopRollout, s: float, history: list) -> StageOutcome:
         """iLQR at control-cost weight s from ``tr`` (:func:`hocp.highlevel.stage.run_stage`)."""
         return run_stage(self, tr, s, history)
 
@@ -347,9 +347,10 @@ class HighLevelTrajOpt:
                 tr = self.rollout(tr.v, s=s, warm=(tr.lo, tr.up)) or tr
             if s == 1.0:
                 history.append(tr.J)
-            tr, D, bw, mu, status, message, it = self._stage(tr, s, history)
-            stages.append({"scale": s, "iterations": it, "status": status})
-            total += it
+            out = self._stage(tr, s, history)
+            tr, D, bw, mu, status, message = out.tr, out.D, out.bw, out.mu, out.status, out.message
+            stages.append({"scale": s, "iterations": out.iterations, "status": status})
+            total += out.iterations
             if status == "error":
                 break
         mu_fb, sigma_fb = mu, 0.0

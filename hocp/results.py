@@ -27,7 +27,7 @@ import numpy as np
 from .errors import SpecError
 
 __all__ = ["load_run", "Run", "Trajectory", "results_table", "write_csv", "read_csv", "COLUMNS",
-           "format_gap", "format_rows", "summary_rows", "write_run_extras", "reference_label"]
+           "format_gap", "format_rows", "summary_rows", "write_run_extras", "reference_label", "json_safe"]
 
 #: columns of results.csv for controller comparisons (a run's rows; sweeps add the swept keys)
 COLUMNS = ("target", "controller", "status", "cost", "cost_noisy", "gap", "gap_noisy", "final_error",
@@ -315,6 +315,24 @@ def versions() -> dict:
     from . import __version__
     return {"hocp": __version__, "casadi": casadi.__version__, "clarabel": clarabel.__version__,
             "numpy": np.__version__}
+
+
+def json_safe(obj):
+    """A JSON-safe copy of a summary: numpy -> Python, non-finite floats -> None (summary.json
+    is strict JSON: its readers need no NaN extension)."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    return obj
 
 
 def write_run(folder, study, result) -> None:

@@ -3,7 +3,6 @@ with noise, analyse, and collect the numbers of summary.json (keys in docs/outpu
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +20,7 @@ from .model import Problem
 from .status import FAILED_STATUSES, OK_STATUSES, join_messages, worst
 from .parallel import SerialExecutor
 from .progress import as_progress
+from .results import json_safe
 from .simulate import Rollouts, simulate
 from .spec.loader import ControllerSpec, PaperStudy, Study, design_of, noise_aware_sigma, optimises_v
 from .verdicts import apply_verdict, below_optimum, lowlevel_counts, noisy_state_limits, verdict
@@ -241,23 +241,6 @@ def _final_error(ro: Rollouts, y_target, problem: Problem) -> float | None:
     h = problem.task.h
     yN = np.array([np.array(h(x, problem.p), float).ravel() for x in ro.x[:, -1, :]])
     return float(np.linalg.norm((yN - y_target)[:, has], axis=1).mean())
-
-
-def _clean(obj):
-    """JSON-safe copy: numpy -> Python, non-finite floats -> None."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.bool_,)):
-        return bool(obj)
-    return obj
 
 
 def _failed_entry(status: str, message: str, t_design: float) -> dict:
@@ -560,7 +543,7 @@ def _run_paper_study(study: PaperStudy, progress, executor=None) -> StudyResult:
     out = call_run(STUDIES[study.type], study.options, progress, executor, codegen=study.codegen)
     summary = {"problem": study.name, "description": study.description, "study_type": study.type,
                "controllers": out.controllers, "study": out.study, "failed": out.failed}
-    res = StudyResult(summary=_clean(summary), arrays=out.arrays, failed=out.failed)
+    res = StudyResult(summary=json_safe(summary), arrays=out.arrays, failed=out.failed)
     res.figures = out.figures
     return res
 
@@ -629,5 +612,5 @@ def run_study(study: Study | PaperStudy, *, progress=None, executor=None, save_c
                "failed": failed}
     if len(per_target) > 1:
         summary["targets"] = [{"params": tp, "controllers": e} for tp, e in zip(study.target_params, per_target)]
-    return StudyResult(summary=_clean(summary), arrays=arrays, rollouts=dets, noisy=noisies, failed=failed,
+    return StudyResult(summary=json_safe(summary), arrays=arrays, rollouts=dets, noisy=noisies, failed=failed,
                        controllers=saved)

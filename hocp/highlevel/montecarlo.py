@@ -24,7 +24,7 @@ def noisy_step_function(plant: AugmentedPlant) -> ca.Function:
     u the low level's solve, the plant driven by clip(u (1 + sigma eps), lb, ub) (as in
     :func:`hocp.simulate`), l the running cost charged on the commanded u."""
     ll, pr = plant.lowlevel, plant.problem
-    n_x, n_v, n_u, n_y = plant.n_x, plant.n_v, plant.n_u, pr.task.n_y
+    n_v, n_u, n_y = plant.n_v, plant.n_u, pr.task.n_y
     t, x, _, p, _ = symbols(pr)
     lo0, up0 = ca.SX.sym("lo0", plant.n_a), ca.SX.sym("up0", plant.n_a)     # the last step's active set
     col = ca.SX.sym("col", n_v + n_v * n_y + n_y + n_u)
@@ -59,7 +59,6 @@ def noisy_costs(plant: AugmentedPlant, policy, sigma: float, eps: np.ndarray) ->
         plant._noisy_R = R
     if R != plant._noisy_R:
         raise DimensionError(f"noisy_costs: built for {plant._noisy_R} rollouts, got {R}")
-    n_v, n_y = plant.n_v, plant.problem.task.n_y
     base = np.hstack([policy.v_bar, policy.K.transpose(0, 2, 1).reshape(N, -1), policy.y_bar])
     cols = np.hstack([np.hstack([base, eps[r]]).T for r in range(R)])
     P = np.repeat(plant.p.reshape(-1, 1), N * R, axis=1)

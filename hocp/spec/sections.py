@@ -192,7 +192,6 @@ def _cost_expr(v, task: Task, path: str, time_ok: bool):
     itself one of the task's outputs (``hand_vx`` where an output is ``vx: hand_vx``), else on
     x with each output replaced by its h(x) — so y = p and y = [p; pd] variants share one cost."""
     S = task.plant.sym
-    pn = {n: S[n] for n in S.params}
     tn = {"t": S.t} if time_ok else {}
     yn = {n: task.y[i] for i, n in enumerate(task.outputs)}
     xn = _x_names(task.plant)

@@ -20,7 +20,7 @@ a compiled path.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Callable
 
 __all__ = ["StudyType", "StudyOutput", "STUDIES", "register_study", "call_run", "executor_or_serial", "MAX_WEIGHT"]
 

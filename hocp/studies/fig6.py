@@ -103,7 +103,6 @@ __all__ = ["CONTROLLERS", "rest_activation", "reaching_setup", "eq60_cost", "rea
 CONTROLLERS = ("y_p", "y_p_pd", "optimal")
 LABELS = {"y_p": "hierarchical y = p", "y_p_pd": "hierarchical y = [p; pd]", "optimal": "optimal"}
 HIERARCHIES = ("y_p", "y_p_pd")
-_OK = OK_STATUSES        # usable solves, optimal_inaccurate included (hocp.optimal.nlp)
 #: design noise levels of the candidate feedback gains, for the optimum and the hierarchies
 TUNING_SIGMAS = (0.0, 0.5, 1.0, 2.0)
 
@@ -254,12 +253,6 @@ def _tuned_hierarchy(opt, res, key, o, i) -> tuple:
     pol, rec = tuned_policy(opt, res, o["noise_sigma"], rng, o["tuning_rollouts"], candidates=TUNING_SIGMAS)
     return (HierarchicalController(opt.lowlevel, pol, label=LABELS[key]),
             {"chosen": rec["chosen"], "mean_cost": rec["training_mean_cost"]})
-
-
-def _best(sols: dict) -> str:
-    """Name of the lowest-cost successful NLP solution (any solution if none succeeded)."""
-    ok = {n: r for n, r in sols.items() if r.status in _OK} or sols
-    return min(ok, key=lambda n: ok[n].cost.total if np.isfinite(ok[n].cost.total) else np.inf)
 
 
 def _rollouts(pr, ctrl, o, i, ctrl_det=None):
@@ -515,7 +508,7 @@ def run(o: dict, progress=None, executor=None, codegen: bool = False) -> StudyOu
                                            progress=progress)
     study = _study_dict(o, setup, per, solvers["build_s"])
     study["seconds"] = time.perf_counter() - t0
-    failed = (any(p["best_status"] not in _OK for p in per)
+    failed = (any(p["best_status"] not in OK_STATUSES for p in per)
               or any(p["hier"][k]["res"].status == "error" for p in per for k in HIERARCHIES))
     arrays = _arrays(setup, per)
     figs = _figures(study, arrays, o["plot_rollouts"]) if o["figures"] else {}

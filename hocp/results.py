@@ -258,7 +258,8 @@ class Run:
 
     @cached_property
     def built(self):
-        """The spec built again (:class:`~hocp.spec.Study`): plants, problems, controllers."""
+        """The spec built again: a :class:`~hocp.spec.Study` (plants, problems, controllers),
+        or a :class:`~hocp.spec.PaperStudy` for a ``study:`` spec (its type and options)."""
         from .spec.loader import build_study
         return build_study(json.loads(json.dumps(self.spec)), self.summary.get("spec_dir"),
                            models_dir=self.summary.get("models_dir"))

@@ -461,7 +461,7 @@ def test_ipopt_inaccurate_but_feasible_is_usable():
     r = ocp._result(w_bad, res.objective, g_bad, "Search_Direction_Becomes_Too_Small", 10, 0.1)
     assert r.status == "error" and not r.success and "infeasible point" in r.message
     assert ocp._result(w, res.objective, g, "Restoration_Failed", 10, 0.1).status == "infeasible"
-    assert "optimal_inaccurate" in OK_STATUSES and fig6._OK == OK_STATUSES      # best-of selections keep it
+    assert "optimal_inaccurate" in OK_STATUSES and fig6.OK_STATUSES is OK_STATUSES   # best-of selections keep it
 
 
 # -- the command line: exit 3, everything written, no traceback -----------------------------------

@@ -165,15 +165,23 @@ def test_fig4_figure_and_headline_statistics(tmp_path):
     assert all(f"n = {n}" in _texts(out.figures["fig4"]) for n in o["ns"])
 
 
-def test_fig4_statistics_reproduce_the_baseline_means():
-    """figure4_statistics draws what hocp.baselines.figure4_study draws: equal means."""
-    from hocp.baselines import figure4_study
-    a = fig4.figure4_statistics(np.random.default_rng(7), [3, 4], 300, 0.1, delta=0.01, jdot="compensate")
-    b = figure4_study(np.random.default_rng(7), ns=[3, 4], size=300)
-    for m in b.energy:
-        np.testing.assert_allclose(a["energy"]["mean"][m], b.energy[m], rtol=1e-12)
-        np.testing.assert_allclose(a["accel_error"]["mean"][m], b.error[m], rtol=1e-12)
-        np.testing.assert_allclose(a["energy"]["median"][m], b.energy_median[m], rtol=1e-12)
+def test_fig4_statistics_are_those_of_each_database_drawn_in_turn():
+    """figure4_statistics against a loop written here: for each n in turn from one generator,
+    the database (sample_batch), one noise draw shared by every method, and numpy's
+    percentiles and mean of each method's energy and error; the same numbers."""
+    from hocp.baselines import KINEMATIC, METHODS, energy_and_error, sample_batch
+    ns, size = [3, 4], 300
+    a = fig4.figure4_statistics(np.random.default_rng(7), ns, size, 0.1, delta=0.01, jdot="compensate")
+    rng = np.random.default_rng(7)
+    for i, n in enumerate(ns):
+        batch = sample_batch(n, size, rng)
+        eps = rng.standard_normal((size, n))
+        for m in METHODS:
+            opts = {"delta": 0.01, "jdot": "compensate"} if m in KINEMATIC else {}
+            r = energy_and_error(m, batch, 0.1, eps=eps, **opts)
+            for q, v in (("energy", r.energy), ("accel_error", r.error)):
+                np.testing.assert_allclose([a[q][st][m][i] for st in ("q25", "median", "q75", "mean")],
+                                           [*np.percentile(v, [25, 50, 75]), v.mean()], rtol=1e-12)
 
 
 def test_fig5_figure(tmp_path):

@@ -30,15 +30,12 @@ def _empty(ctx, item, progress=None):
     return item
 
 
-def _fig6_unit(o: dict, i: int, progress=None) -> dict:
+def _fig6_unit(o: dict, i: int, progress=None):
     """One fig6 target as data: reach_target without the controller objects."""
     from hocp.parallel import cached, spec_key
     from hocp.studies import fig6
     setup, solvers = cached("fig6:" + spec_key(o), lambda: _fig6_build(o))
-    out = fig6.reach_target(o, i, setup, solvers)
-    for h in out["hier"].values():
-        h.pop("ctrl", None)
-    return out
+    return fig6.reach_target(o, i, setup, solvers).data_only()
 
 
 def _fig6_build(o: dict):
@@ -98,8 +95,8 @@ def fig6() -> None:
         t0 = time.perf_counter()
         per = ex.map(_fig6_unit, range(o["n_targets"]), context=o, names=[f"target {i}" for i in range(o["n_targets"])])
         wall = time.perf_counter() - t0
-        costs = [[p[c]["cost"] for c in ("y_p", "y_p_pd", "optimal")] + list(np.mean(p["optimal"]["cost_noisy"], keepdims=True))
-                 for p in per]
+        costs = [[p.runs[c].cost for c in ("y_p", "y_p_pd", "optimal")]
+                 + list(np.mean(p.runs["optimal"].cost_noisy, keepdims=True)) for p in per]
         ref = costs if ref is None else ref
         t_serial = wall if t_serial is None else t_serial
         units = ", ".join(f"{s:.1f}" for s in ex.unit_seconds)

@@ -85,7 +85,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -265,15 +265,75 @@ def _rollouts(pr, ctrl, o, i, ctrl_det=None):
     return det, noisy
 
 
-def _record(det, noisy, target) -> dict:
+@dataclass(frozen=True)
+class _Evaluation:
+    """One controller on one target: the deterministic rollout's states, controls, hand path,
+    cost and final hand error; the noisy rollouts' hand paths, costs and final errors; the
+    range of the commanded and delivered controls; the low level's diagnostics."""
+
+    x: np.ndarray
+    u: np.ndarray
+    hand: np.ndarray
+    hand_noisy: np.ndarray
+    cost: float
+    cost_noisy: np.ndarray
+    final_error: float
+    final_error_noisy: np.ndarray
+    u_range: tuple
+    diag: dict
+
+
+#: the arrays of an evaluation that trajectories.npz keeps, per controller
+_ARRAYS = ("x", "u", "hand", "hand_noisy", "cost_noisy", "final_error_noisy")
+
+
+def _record(det, noisy, target) -> _Evaluation:
     hand = lambda ro: ro.y[..., :2]   # noqa: E731  (both tasks start with px, py)
-    return {"x": det.x[0], "u": det.u[0], "hand": hand(det)[0], "hand_noisy": hand(noisy),
-            "cost": float(det.cost_total[0]), "cost_noisy": noisy.cost_total.copy(),
-            "final_error": float(np.linalg.norm(hand(det)[0, -1] - target)),
-            "final_error_noisy": np.linalg.norm(hand(noisy)[:, -1] - target, axis=1),
-            "u_range": [float(min(det.u.min(), noisy.u.min(), noisy.u_applied.min())),
-                        float(max(det.u.max(), noisy.u.max(), noisy.u_applied.max()))],
-            "diag": {"deterministic": det.diagnostics, "noisy": noisy.diagnostics}}
+    return _Evaluation(x=det.x[0], u=det.u[0], hand=hand(det)[0], hand_noisy=hand(noisy),
+                       cost=float(det.cost_total[0]), cost_noisy=noisy.cost_total.copy(),
+                       final_error=float(np.linalg.norm(hand(det)[0, -1] - target)),
+                       final_error_noisy=np.linalg.norm(hand(noisy)[:, -1] - target, axis=1),
+                       u_range=(float(min(det.u.min(), noisy.u.min(), noisy.u_applied.min())),
+                                float(max(det.u.max(), noisy.u.max(), noisy.u_applied.max()))),
+                       diag={"deterministic": det.diagnostics, "noisy": noisy.diagnostics})
+
+
+@dataclass(frozen=True)
+class _HierarchyOutcome:
+    """One hierarchy on one target: its controller (None once it crossed a process), the
+    design's result and seconds, the gain tuning's record and seconds, the optimiser's rollout
+    counts, and the largest difference between the design's controls and the Clarabel rollout's."""
+
+    ctrl: object
+    res: object                 # TrajOptResult
+    seconds: float
+    tuning: dict
+    tuning_s: float
+    rollouts: dict
+    qp_check: float
+
+
+@dataclass(frozen=True)
+class _TargetOutcome:
+    """Everything for one target (:func:`reach_target`): per hierarchy its outcome, per
+    controller its evaluation, the optimum's search record and feedback choice, and
+    (``warm_start_check``) each hierarchy's cost from the optimum's controls."""
+
+    hier: dict                  # key -> _HierarchyOutcome
+    runs: dict                  # controller -> _Evaluation
+    best_start: str
+    nlp_status: str
+    best_status: str
+    nlp_solve_s: float
+    nlp_restarts_s: float
+    tuning: dict
+    tuning_s: float
+    optimum_starts: dict
+    warm: dict | None = None
+
+    def data_only(self) -> "_TargetOutcome":
+        """The same without the controllers (no CasADi objects cross processes)."""
+        return replace(self, hier={k: replace(h, ctrl=None) for k, h in self.hier.items()})
 
 
 def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> dict:
@@ -306,35 +366,38 @@ def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> dict:
             "tuning": tuning, "starts": {n: r.cost for n, r in rec.items()}, "result": ref.optimum.result}
 
 
-def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | None = None) -> dict:
+def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | None = None) -> _TargetOutcome:
     """Everything for target i: the three controllers, their rollouts and diagnostics."""
     setup = reaching_setup(o) if setup is None else setup
     solvers = build_solvers(o, setup) if solvers is None else solvers
-    target, out = setup["targets"][i], {"hier": {}}
+    target = setup["targets"][i]
     designs = {key: _hierarchy(solvers, setup, key, target, o) for key in HIERARCHIES}
     if o["cross_starts"]:
         designs = _cross_started(solvers, setup, target, o, designs)
+    tuned = {}
     for key, d in designs.items():
         t0 = time.perf_counter()
         ctrl, tuning = _tuned_hierarchy(d.opt, d.res, key, o, i)
-        out["hier"][key] = {"ctrl": ctrl, "res": d.res, "seconds": d.seconds, "tuning": tuning,
-                            "tuning_s": time.perf_counter() - t0, "rollouts": d.rollouts}
+        tuned[key] = (ctrl, tuning, time.perf_counter() - t0)
     pr = _problem(setup, "y_p", target)
-    opt = _optimum(solvers, pr, {k: h["res"] for k, h in out["hier"].items()}, o, i)
-    best = opt["result"]
-    out.update(best_start=opt["best"], nlp_status=opt["zero_status"], best_status=opt["best_status"],
-               nlp_solve_s=opt["solve_s"], nlp_restarts_s=opt["restarts_s"], tuning=opt["tuning"],
-               tuning_s=opt["tuning_s"], optimum_starts=opt["starts"])
-    ctrls = {k: h["ctrl"] for k, h in out["hier"].items()}
+    opt = _optimum(solvers, pr, {k: d.res for k, d in designs.items()}, o, i)
+    ctrls = {k: tuned[k][0] for k in designs}
     ctrls["optimal"] = opt["ctrl"]
+    runs = {}
     for key, ctrl in ctrls.items():
         prk = pr if key == "optimal" else ctrl.lowlevel.problem
-        out[key] = _record(*_rollouts(prk, ctrl, o, i, opt["ctrl_det"] if key == "optimal" else None), target)
-    for key in HIERARCHIES:     # the designs' compiled trajectories against the Clarabel rollouts
-        out["hier"][key]["qp_check"] = float(np.abs(out[key]["u"] - out["hier"][key]["res"].u).max())
-    if o["warm_start_check"]:
-        out["warm"] = {k: _hierarchy(solvers, setup, k, target, o, best.u).res.cost.total for k in HIERARCHIES}
-    return out
+        runs[key] = _record(*_rollouts(prk, ctrl, o, i, opt["ctrl_det"] if key == "optimal" else None), target)
+    # the designs' compiled trajectories against the Clarabel rollouts: qp_check
+    hier = {k: _HierarchyOutcome(ctrl=tuned[k][0], res=d.res, seconds=d.seconds, tuning=tuned[k][1],
+                                 tuning_s=tuned[k][2], rollouts=d.rollouts,
+                                 qp_check=float(np.abs(runs[k].u - d.res.u).max()))
+            for k, d in designs.items()}
+    warm = ({k: _hierarchy(solvers, setup, k, target, o, opt["result"].u).res.cost.total for k in HIERARCHIES}
+            if o["warm_start_check"] else None)
+    return _TargetOutcome(hier=hier, runs=runs, best_start=opt["best"], nlp_status=opt["zero_status"],
+                          best_status=opt["best_status"], nlp_solve_s=opt["solve_s"],
+                          nlp_restarts_s=opt["restarts_s"], tuning=opt["tuning"], tuning_s=opt["tuning_s"],
+                          optimum_starts=opt["starts"], warm=warm)
 
 
 def _corr(a, b, min_std: float = 1e-3) -> float:
@@ -366,14 +429,14 @@ def _merge_counts(dicts) -> dict:
 def _lowlevel_summary(per, o) -> dict:
     out = {}
     for key in HIERARCHIES:
-        diag = [p[key]["diag"] for p in per]
+        diag = [p.runs[key].diag for p in per]
         out[key] = {"form": _form(key, o),
                     "G": "identity" if _G(key, o) is None else "[0; I]",
                     **{f"{m}_{what}": _merge_counts(d[m][what] for d in diag)
                        for m in ("deterministic", "noisy") for what in ("statuses", "fallbacks")},
-                    "steps": int(len(per) * per[0][key]["u"].shape[0]),
-                    "compiled_vs_clarabel_max_du": max(p["hier"][key]["qp_check"] for p in per),
-                    "trajopt_rollouts": _merge_counts(p["hier"][key]["rollouts"] for p in per)}
+                    "steps": int(len(per) * per[0].runs[key].u.shape[0]),
+                    "compiled_vs_clarabel_max_du": max(p.hier[key].qp_check for p in per),
+                    "trajopt_rollouts": _merge_counts(p.hier[key].rollouts for p in per)}
     return out
 
 
@@ -389,11 +452,11 @@ def _per_target_gaps(cost: dict, ref: list) -> dict:
 def _timing(per: list, build_s: dict) -> dict:
     """``{label: {build_s, design_s: [per target]}, optimal: {build_s, solve_s, restarts_s,
     feedback_s}}`` and the ratios of the medians (design / the NLP's zero-start solve)."""
-    t = {k: {"build_s": build_s[k], "design_s": [p["hier"][k]["seconds"] for p in per],
-             "feedback_s": [p["hier"][k]["tuning_s"] for p in per]} for k in HIERARCHIES}
-    t["optimal"] = {"build_s": build_s["optimal"], "solve_s": [p["nlp_solve_s"] for p in per],
-                    "restarts_s": [p["nlp_restarts_s"] for p in per],
-                    "feedback_s": [p["tuning_s"] for p in per]}
+    t = {k: {"build_s": build_s[k], "design_s": [p.hier[k].seconds for p in per],
+             "feedback_s": [p.hier[k].tuning_s for p in per]} for k in HIERARCHIES}
+    t["optimal"] = {"build_s": build_s["optimal"], "solve_s": [p.nlp_solve_s for p in per],
+                    "restarts_s": [p.nlp_restarts_s for p in per],
+                    "feedback_s": [p.tuning_s for p in per]}
     med = float(np.median(t["optimal"]["solve_s"]))
     t["design_over_solve"] = {k: float(np.median(t[k]["design_s"])) / med for k in HIERARCHIES}
     return t
@@ -401,16 +464,16 @@ def _timing(per: list, build_s: dict) -> dict:
 
 def _study_dict(o: dict, setup: dict, per: list, build_s: dict) -> dict:
     C = CONTROLLERS
-    cost = {c: [p[c]["cost"] for p in per] for c in C}
-    noisy = {c: [float(np.mean(p[c]["cost_noisy"])) for p in per] for c in C}
-    noisy_median = {c: [float(np.median(p[c]["cost_noisy"])) for p in per] for c in C}
+    cost = {c: [p.runs[c].cost for p in per] for c in C}
+    noisy = {c: [float(np.mean(p.runs[c].cost_noisy)) for p in per] for c in C}
+    noisy_median = {c: [float(np.median(p.runs[c].cost_noisy)) for p in per] for c in C}
     mean = lambda d: {c: float(np.mean(v)) for c, v in d.items()}  # noqa: E731
     m, mn = mean(cost), mean(noisy)
-    U = {c: np.array([p[c]["u"] for p in per]) for c in C}
+    U = {c: np.array([p.runs[c].u for p in per]) for c in C}
     sim = {c: activation_similarity(U[c], U["optimal"]) for c in HIERARCHIES}
     gnt = _per_target_gaps(noisy, noisy["optimal"])
     from ..analysis import paired_gap_se
-    se = {c: [paired_gap_se(p[c]["cost_noisy"], p["optimal"]["cost_noisy"]) for p in per] for c in HIERARCHIES}
+    se = {c: [paired_gap_se(p.runs[c].cost_noisy, p.runs["optimal"].cost_noisy) for p in per] for c in HIERARCHIES}
     s = {"cost": m, "cost_noisy": mn, "cost_per_target": cost, "cost_noisy_per_target": noisy,
          "cost_noisy_median_per_target": noisy_median,
          "gap": {c: _gap(m[c], m["optimal"]) for c in HIERARCHIES},
@@ -426,29 +489,29 @@ def _study_dict(o: dict, setup: dict, per: list, build_s: dict) -> dict:
          "activation_similarity": {c: sim[c]["overall"] for c in HIERARCHIES},
          "activation_similarity_temporal": {c: sim[c]["temporal"] for c in HIERARCHIES},
          "activation_similarity_muscle": {c: sim[c]["muscle"] for c in HIERARCHIES},
-         "final_error": {c: float(np.mean([p[c]["final_error"] for p in per])) for c in C},
-         "final_error_noisy": {c: float(np.mean([np.mean(p[c]["final_error_noisy"]) for p in per])) for c in C},
-         "final_error_per_target": {c: [p[c]["final_error"] for p in per] for c in C},
+         "final_error": {c: float(np.mean([p.runs[c].final_error for p in per])) for c in C},
+         "final_error_noisy": {c: float(np.mean([np.mean(p.runs[c].final_error_noisy) for p in per])) for c in C},
+         "final_error_per_target": {c: [p.runs[c].final_error for p in per] for c in C},
          "lowlevel": _lowlevel_summary(per, o),
-         "u_range": {c: [min(p[c]["u_range"][0] for p in per), max(p[c]["u_range"][1] for p in per)] for c in C},
-         "trajopt": {k: {"statuses": dict(Counter(p["hier"][k]["res"].status for p in per)),
-                         "iterations": [int(p["hier"][k]["res"].iterations) for p in per],
-                         "stage_iterations": [[st["iterations"] for st in p["hier"][k]["res"].stages] for p in per],
-                         "feedback_mu": [float(p["hier"][k]["res"].feedback_regularization) for p in per],
-                         "feedback": [p["hier"][k]["tuning"]["chosen"] for p in per],
-                         "feedback_training_costs": [p["hier"][k]["tuning"]["mean_cost"] for p in per]}
+         "u_range": {c: [min(p.runs[c].u_range[0] for p in per), max(p.runs[c].u_range[1] for p in per)] for c in C},
+         "trajopt": {k: {"statuses": dict(Counter(p.hier[k].res.status for p in per)),
+                         "iterations": [int(p.hier[k].res.iterations) for p in per],
+                         "stage_iterations": [[st["iterations"] for st in p.hier[k].res.stages] for p in per],
+                         "feedback_mu": [float(p.hier[k].res.feedback_regularization) for p in per],
+                         "feedback": [p.hier[k].tuning["chosen"] for p in per],
+                         "feedback_training_costs": [p.hier[k].tuning["mean_cost"] for p in per]}
                      for k in HIERARCHIES},
-         "optimal_nlp": {"zero_start_statuses": dict(Counter(p["nlp_status"] for p in per)),
-                         "best_statuses": dict(Counter(p["best_status"] for p in per)),
-                         "best_start": [p["best_start"] for p in per],
-                         "start_costs": [p["optimum_starts"] for p in per],
-                         "feedback": [p["tuning"]["chosen"] for p in per],
-                         "feedback_training_costs": [p["tuning"]["mean_cost"] for p in per],
-                         "predicted_noisy_cost": [p["tuning"]["predicted_cost"].get(p["tuning"]["chosen"])
+         "optimal_nlp": {"zero_start_statuses": dict(Counter(p.nlp_status for p in per)),
+                         "best_statuses": dict(Counter(p.best_status for p in per)),
+                         "best_start": [p.best_start for p in per],
+                         "start_costs": [p.optimum_starts for p in per],
+                         "feedback": [p.tuning["chosen"] for p in per],
+                         "feedback_training_costs": [p.tuning["mean_cost"] for p in per],
+                         "predicted_noisy_cost": [p.tuning["predicted_cost"].get(p.tuning["chosen"])
                                                   for p in per]},
          "timing": _timing(per, build_s)}
     if o["warm_start_check"]:
-        warm = {c: [p["warm"][c] for p in per] for c in HIERARCHIES}
+        warm = {c: [p.warm[c] for p in per] for c in HIERARCHIES}
         s["cost_warm"] = mean(warm)
         s["gap_warm"] = {c: _gap(s["cost_warm"][c], m["optimal"]) for c in HIERARCHIES}
         s["cost_warm_per_target"] = warm
@@ -463,8 +526,8 @@ def _arrays(setup, per) -> dict:
     a = {"t": setup["dt"] * np.arange(setup["steps"] + 1), "targets": setup["targets"],
          "start_hand": setup["p0"], "x0": setup["x0"]}
     for c in CONTROLLERS:
-        for k in ("x", "u", "hand", "hand_noisy", "cost_noisy", "final_error_noisy"):
-            a[f"{c}/{k}"] = np.array([p[c][k] for p in per])
+        for k in _ARRAYS:
+            a[f"{c}/{k}"] = np.array([getattr(p.runs[c], k) for p in per])
     return a
 
 
@@ -478,16 +541,14 @@ def _build_key(o: dict, codegen: bool) -> str:
     return "fig6:" + spec_key({"options": o, "codegen": codegen})
 
 
-def _target_unit(context: tuple[dict, bool], i: int, progress=None) -> dict:
+def _target_unit(context: tuple[dict, bool], i: int, progress=None) -> _TargetOutcome:
     """One target as an independent work unit (hocp.parallel; ``context``: the options and
     ``codegen``): the setup and solvers are built once per process (cached on both), the
     result is data only."""
     from ..parallel import cached
     o, codegen = context
     setup, solvers = cached(_build_key(o, codegen), lambda: _build(o, codegen))
-    out = reach_target(o, i, setup, solvers)
-    for h in out["hier"].values():
-        h.pop("ctrl", None)            # no CasADi objects cross processes
+    out = reach_target(o, i, setup, solvers).data_only()
     if progress is not None:
         progress(1)
     return out
@@ -508,8 +569,8 @@ def run(o: dict, progress=None, executor=None, codegen: bool = False) -> StudyOu
                                            progress=progress)
     study = _study_dict(o, setup, per, solvers["build_s"])
     study["seconds"] = time.perf_counter() - t0
-    failed = (any(p["best_status"] not in OK_STATUSES for p in per)
-              or any(p["hier"][k]["res"].status == "error" for p in per for k in HIERARCHIES))
+    failed = (any(p.best_status not in OK_STATUSES for p in per)
+              or any(p.hier[k].res.status == "error" for p in per for k in HIERARCHIES))
     arrays = _arrays(setup, per)
     figs = _figures(study, arrays, o["plot_rollouts"]) if o["figures"] else {}
     return StudyOutput(study=study, arrays=arrays, figures=figs, failed=failed)

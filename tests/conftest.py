@@ -100,3 +100,31 @@ def enumerate_qp(X, c, W, d, lb, ub, E=None, l=None, h=None):
             if best is None or J < best[0]:
                 best = (J, u)
     return None if best is None else best[1]
+
+
+#: a two-joint URDF arm and its spec (``{path}``: the URDF's path): quick to build, for the
+#: model-file tests of tests/spec/ and the workers' of tests/test_scaleout.py
+TWO_URDF = """<?xml version="1.0"?>
+<robot name="two">
+  <link name="base"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0 0 0.1"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="10" velocity="3"/>
+    <dynamics damping="0.1" friction="0" D="1"/></joint>
+  <link name="l1"><inertial><origin xyz="0 0 0.2"/><mass value="1"/>
+    <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.001"/></inertial></link>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0 0 0.4"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="10" velocity="3"/></joint>
+  <link name="l2"><inertial><origin xyz="0 0 0.15"/><mass value="0.5"/>
+    <inertia ixx="0.005" ixy="0" ixz="0" iyy="0.005" iyz="0" izz="0.001"/></inertial></link>
+  <joint name="hand_joint" type="fixed"><parent link="l2"/><child link="hand"/><origin xyz="0 0 0.3"/></joint>
+  <link name="hand"/>
+</robot>
+"""
+TWO_SPEC = """name: two
+plant: {{urdf: {path}, joints: [j1, j2], frame: hand}}
+task: {{h: {{px: hand_x, pz: hand_z}}}}
+cost: {{terminal: "(px - 0.3)**2 + (pz - 0.6)**2", R: 1.0e-3}}
+horizon: {{steps: 5, dt: 0.01}}
+x0: [0.3, 0.5, 0, 0]
+controllers: [{{type: hierarchical, label: hier}}]
+"""

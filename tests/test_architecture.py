@@ -163,3 +163,20 @@ def test_the_tests_mirror_the_package():
     assert test_dirs - packages == set(), "test folders without a package folder of that name"
     assert packages - test_dirs == set(), "package folders without a test folder"
     assert all(f.name.startswith("test_") for d in test_dirs for f in (tests / d).glob("*.py"))
+
+
+def test_a_test_imports_helpers_only_from_conftest_or_its_own_folder():
+    """``from test_x import ...`` works only where test_x.py sits on sys.path: in the importing
+    file's own folder (pytest puts it there), or conftest.py at the top. A helper imported from
+    another folder's test file is found only when that file happened to be collected first (a
+    subset run fails), so every such import names a file of the importer's own folder."""
+    import ast
+    tests = Path(__file__).resolve().parent
+    bad = []
+    for f in tests.rglob("test_*.py"):
+        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and node.module.startswith("test_"):
+                if not (f.parent / f"{node.module}.py").exists():
+                    bad.append(f"{f.relative_to(tests)}: from {node.module} import ...")
+    assert not bad, bad
+

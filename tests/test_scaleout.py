@@ -120,7 +120,7 @@ def test_run_on_an_existing_scheduler_equals_serial(cluster, tmp_path):
 def test_model_file_spec_on_workers_and_read_back(cluster, tmp_path):
     """A URDF plant (relative to its spec file) rebuilt on the workers and by load_run."""
     pytest.importorskip("adam")
-    from test_model_specs import TWO_SPEC, TWO_URDF      # a two-joint arm: quick to rebuild
+    from conftest import TWO_SPEC, TWO_URDF              # a two-joint arm: quick to rebuild
     (tmp_path / "spec").mkdir()
     (tmp_path / "spec" / "two.urdf").write_text(TWO_URDF)
     spec = tmp_path / "spec" / "two.yaml"
@@ -142,7 +142,7 @@ def test_models_dir_reaches_the_workers_and_leaves_them(cluster, tmp_path):
     """--models-dir on Dask workers: they rebuild the study from the spec, whose URDF lies
     outside the spec's directory; the worker plugin is removed from the cluster afterwards."""
     pytest.importorskip("adam")
-    from test_model_specs import TWO_SPEC, TWO_URDF      # a two-joint arm: quick to rebuild
+    from conftest import TWO_SPEC, TWO_URDF              # a two-joint arm: quick to rebuild
     (tmp_path / "robots").mkdir()
     (tmp_path / "spec").mkdir()
     (tmp_path / "robots" / "two.urdf").write_text(TWO_URDF)

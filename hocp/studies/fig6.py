@@ -336,7 +336,27 @@ class _TargetOutcome:
         return replace(self, hier={k: replace(h, ctrl=None) for k, h in self.hier.items()})
 
 
-def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> dict:
+@dataclass(frozen=True)
+class _OptimumOutcome:
+    """The reference for one target: its controller under noise and the deterministic
+    optimum's, the winning start and its status, the zero start's status and solve seconds, the
+    other starts' seconds, the feedback choice's record and seconds, every start's cost, and the
+    optimum's result."""
+
+    ctrl: object
+    ctrl_det: object
+    best_start: str
+    best_status: str
+    zero_status: str
+    solve_s: float
+    restarts_s: float
+    tuning: dict
+    tuning_s: float
+    starts: dict
+    result: object              # OptimalResult
+
+
+def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> _OptimumOutcome:
     """The reference for one target (:func:`hocp.optimal.reference.design_reference`): the NLP
     from zero, rest, a continuation on R and (``optimum_restarts``) each hierarchy's trajectory
     and random starts and hops where those disagree, the lowest cost kept; under noise (``noise_aware``) the noise-aware iLQG from the optimum,
@@ -360,10 +380,11 @@ def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> dict:
     tuning = ({"chosen": ref.noisy.chosen, "mean_cost": ref.noisy.training_mean,
                "predicted_cost": ref.noisy.predicted} if ref.noisy is not None
               else {"chosen": "tvlqr", "mean_cost": {}, "predicted_cost": {}})
-    return {"ctrl": ref.under_noise, "ctrl_det": ref.controller, "best": ref.optimum.start,
-            "best_status": ref.optimum.result.status, "zero_status": zero.status, "solve_s": zero.solve_time_s,
-            "restarts_s": ref.optimum.solve_time_s - zero.solve_time_s, "tuning_s": ref.noisy_design_s,
-            "tuning": tuning, "starts": {n: r.cost for n, r in rec.items()}, "result": ref.optimum.result}
+    return _OptimumOutcome(ctrl=ref.under_noise, ctrl_det=ref.controller, best_start=ref.optimum.start,
+                           best_status=ref.optimum.result.status, zero_status=zero.status,
+                           solve_s=zero.solve_time_s, restarts_s=ref.optimum.solve_time_s - zero.solve_time_s,
+                           tuning=tuning, tuning_s=ref.noisy_design_s, starts={n: r.cost for n, r in rec.items()},
+                           result=ref.optimum.result)
 
 
 def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | None = None) -> _TargetOutcome:
@@ -382,22 +403,21 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
     pr = _problem(setup, "y_p", target)
     opt = _optimum(solvers, pr, {k: d.res for k, d in designs.items()}, o, i)
     ctrls = {k: tuned[k][0] for k in designs}
-    ctrls["optimal"] = opt["ctrl"]
+    ctrls["optimal"] = opt.ctrl
     runs = {}
     for key, ctrl in ctrls.items():
         prk = pr if key == "optimal" else ctrl.lowlevel.problem
-        runs[key] = _record(*_rollouts(prk, ctrl, o, i, opt["ctrl_det"] if key == "optimal" else None), target)
+        runs[key] = _record(*_rollouts(prk, ctrl, o, i, opt.ctrl_det if key == "optimal" else None), target)
     # the designs' compiled trajectories against the Clarabel rollouts: qp_check
     hier = {k: _HierarchyOutcome(ctrl=tuned[k][0], res=d.res, seconds=d.seconds, tuning=tuned[k][1],
                                  tuning_s=tuned[k][2], rollouts=d.rollouts,
                                  qp_check=float(np.abs(runs[k].u - d.res.u).max()))
             for k, d in designs.items()}
-    warm = ({k: _hierarchy(solvers, setup, k, target, o, opt["result"].u).res.cost.total for k in HIERARCHIES}
+    warm = ({k: _hierarchy(solvers, setup, k, target, o, opt.result.u).res.cost.total for k in HIERARCHIES}
             if o["warm_start_check"] else None)
-    return _TargetOutcome(hier=hier, runs=runs, best_start=opt["best"], nlp_status=opt["zero_status"],
-                          best_status=opt["best_status"], nlp_solve_s=opt["solve_s"],
-                          nlp_restarts_s=opt["restarts_s"], tuning=opt["tuning"], tuning_s=opt["tuning_s"],
-                          optimum_starts=opt["starts"], warm=warm)
+    return _TargetOutcome(hier=hier, runs=runs, best_start=opt.best_start, nlp_status=opt.zero_status,
+                          best_status=opt.best_status, nlp_solve_s=opt.solve_s, nlp_restarts_s=opt.restarts_s,
+                          tuning=opt.tuning, tuning_s=opt.tuning_s, optimum_starts=opt.starts, warm=warm)
 
 
 def _corr(a, b, min_std: float = 1e-3) -> float:

@@ -1,4 +1,4 @@
-"""ClosedLoopRollout optimisation of the high-level control v through the augmented plant (Section 3.4).
+"""Trajectory optimisation of the high-level control v through the augmented plant (Section 3.4).
 
 The augmented plant is the plant closed by the low level (eq. 7, 11, 37;
 :mod:`hocp.highlevel.augmented`):

@@ -290,7 +290,7 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
     noisy = None
     nz = study.noise
     own = (spec.options.get("x_lb"), spec.options.get("x_ub")) if spec.type == "optimal" else None
-    if nz.sigma > 0 and nz.rollouts > 0:
+    if nz.active:
         rng = np.random.default_rng(nz.seed + 7919 * ti)   # common random numbers across controllers
         under_noise = designed.noisy_controller if designed.noisy_controller is not None else ctrl
         noisy = simulate(problem, under_noise, sigma=nz.sigma, rollouts=nz.rollouts, rng=rng,
@@ -421,7 +421,7 @@ def _controller_unit(recipe: dict, item: tuple, progress=None):
             saved.append(controller_payload(noisy, problem))
     keep = keep if save else None
     bar = as_progress(progress)
-    n_roll = study.noise.rollouts if study.noise.sigma > 0 else 0
+    n_roll = study.noise.rollouts if study.noise.active else 0
     name = spec.label + (f", target {ti}" if len(study.problems) > 1 else "")
     with bar.sub(name, n_roll or None, "rollout") as sub:     # the noisy rollouts of this unit
         try:

@@ -100,7 +100,7 @@ class Study:
     y_tolerance: float = UNREACHED_RTOL
 
     @property
-    def seed(self) -> int | None:
+    def seed(self) -> int:
         """The seed the run's summary records: ``noise.seed``."""
         return self.noise.seed
 
@@ -633,10 +633,10 @@ def _tolerance(v) -> float:
     return float(f)
 
 
-def _check_work(doc: dict, plant: Plant, task: Task, steps: int, controllers: list, noise: dict) -> None:
+def _check_work(doc: dict, plant: Plant, task: Task, steps: int, controllers: list, noise: NoiseSettings) -> None:
     """Estimate the run's work and memory up front (limits in :mod:`hocp.spec.validate`)."""
     n_targets = len(doc["targets"]) if isinstance(doc.get("targets"), list) else 1
-    rollouts = noise.rollouts if noise.sigma > 0 else 0
+    rollouts = noise.rollouts if noise.active else 0
     # a trajectory-optimised hierarchy under noise also runs training rollouts for each
     # candidate of its gains (hocp.highlevel.trajopt.tuned_policy), counted as more rollouts
     training = TRAINING_ROLLOUTS * len(GAIN_CANDIDATES)

@@ -4,7 +4,7 @@
 runner, the results writer and users read them as attributes (``study.noise.sigma``)."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 __all__ = ["NoiseSettings", "OutputSettings", "AnalysisSettings"]
 
@@ -15,17 +15,13 @@ class NoiseSettings:
 
     sigma: float = 0.0          # the noise level (0: no noisy rollouts)
     rollouts: int = 0           # noisy rollouts per controller and target
-    seed: int | None = 0        # the run's seed (noise draws, training draws, the optimum's search;
-                                # a paper study's own seed option, None where it has none)
+    seed: int = 0               # the run's seed (noise draws, training draws, the optimum's search)
     clip: bool = True           # the delivered control clipped to the plant's bounds
 
     @property
     def active(self) -> bool:
         """Whether the run has noisy rollouts."""
         return self.sigma > 0 and self.rollouts > 0
-
-    def as_dict(self) -> dict:
-        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -35,15 +31,9 @@ class OutputSettings:
     figures: bool = True        # the run's figures (PNG and PDF)
     trajectories: bool = True   # trajectories.npz
 
-    def as_dict(self) -> dict:
-        return asdict(self)
-
 
 @dataclass(frozen=True)
 class AnalysisSettings:
     """``analysis:``: optional analyses of the noisy rollouts."""
 
     ucm: bool = False           # variance in task and redundant directions (uncontrolled manifold)
-
-    def as_dict(self) -> dict:
-        return asdict(self)

@@ -283,21 +283,32 @@ FIGURE4_STATISTICS = ("median", "q25", "q75", "mean")
 
 @dataclass(frozen=True)
 class Figure4Result:
-    """Means over each database: energy[m][i], error[m][i] for method m at ns[i].
-
-    ``energy_median`` / ``error_median`` are the medians (the impedance method's heavy
-    tails make its means unstable); ``statistics[quantity][statistic][m]`` (quantity
-    ``energy`` or ``error``, statistic one of :data:`FIGURE4_STATISTICS`) holds them all,
-    quartiles included; ``seconds`` is the wall time of the whole study.
+    """Every statistic of each database: ``statistics[quantity][statistic][m]`` (quantity
+    ``energy`` or ``error``, statistic one of :data:`FIGURE4_STATISTICS`) for method m, an
+    array over ``ns``; ``energy`` / ``error`` the means and ``energy_median`` / ``error_median``
+    the medians (the impedance method's heavy tails make its means unstable); ``seconds`` the
+    wall time of the whole study.
     """
 
     ns: tuple[int, ...]
-    energy: dict[str, np.ndarray]
-    error: dict[str, np.ndarray]
-    energy_median: dict[str, np.ndarray]
-    error_median: dict[str, np.ndarray]
+    statistics: dict
     seconds: float
-    statistics: dict = field(default_factory=dict)
+
+    @property
+    def energy(self) -> dict[str, np.ndarray]:
+        return self.statistics["energy"]["mean"]
+
+    @property
+    def error(self) -> dict[str, np.ndarray]:
+        return self.statistics["error"]["mean"]
+
+    @property
+    def energy_median(self) -> dict[str, np.ndarray]:
+        return self.statistics["energy"]["median"]
+
+    @property
+    def error_median(self) -> dict[str, np.ndarray]:
+        return self.statistics["error"]["median"]
 
     def table(self) -> str:
         rows = [f"{'n':>3} " + " ".join(f"{m[:14]:>15}" for m in self.energy)]
@@ -371,8 +382,7 @@ def figure4_study(rng: np.random.Generator, ns: Sequence[int] = range(2, 11),
     per_n = ex.map(_figure4_unit, items, context=ctx, names=[f"n = {n}" for n in ns], progress=progress)
     stats = {q: {st: {m: np.array([p[q][st][m] for p in per_n]) for m in methods} for st in FIGURE4_STATISTICS}
              for q in ("energy", "error")}
-    return Figure4Result(tuple(ns), stats["energy"]["mean"], stats["error"]["mean"], stats["energy"]["median"],
-                         stats["error"]["median"], seconds=time.perf_counter() - start, statistics=stats)
+    return Figure4Result(tuple(ns), stats, seconds=time.perf_counter() - start)
 
 
 def compare_methods(batch: Batch, noise_sigma: float = 0.1, rng: np.random.Generator | None = None, *,

@@ -28,7 +28,9 @@ candidate solves the relaxed problem: named in the record's ``failed``; TVLQR ar
 optimum always stays), simulates each other on the training draws (:data:`TRAINING_ROLLOUTS`, compiled; common random
 numbers: all candidates meet the same eps) and keeps the one with the lowest Monte Carlo mean
 (the number of draws: docs/reproduction.md, section 10). The record names the winner and holds every candidate's training mean and, for the iLQG ones, the
-model's predicted E[J].
+model's predicted E[J] of that candidate's own policy (for the full gains the policy evaluation
+of K_full, which treats their feedback at a bound as two-sided: the model does not see the clip
+of the commanded control; left out where it is not finite).
 """
 from __future__ import annotations
 
@@ -173,7 +175,10 @@ class _Candidates:
             return
         for gains in GAINS:
             self.ctrls[f"{key}/{gains}"] = ilqg.controller(res, self.label, gains)
-            self.predicted[f"{key}/{gains}"] = float(res.expected_cost)
+            # each variant's own E[J]: the full gains are another policy than the clamped ones
+            E = float(res.expected_cost) if gains == "clamped" else ilqg.expected_cost(res.x, res.u, res.K_full)
+            if np.isfinite(E):
+                self.predicted[f"{key}/{gains}"] = E
         self.iters[key], self.statuses[key] = res.iterations, res.status
 
     def outside(self, x: np.ndarray) -> str:

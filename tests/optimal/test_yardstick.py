@@ -172,6 +172,27 @@ def test_reference_chooses_on_training_draws_and_reports_its_prediction():
     assert error > PREDICTED_GATE
 
 
+def test_each_gain_variant_reports_its_own_prediction():
+    """The reference's predicted E[J] of a full-gain candidate is the policy evaluation of its own
+    gains K_full, not the clamped policy's (they differ where a bound is held; the evaluation
+    itself is checked against exact second moments above)."""
+    S = hocp.symbols(states=["p", "v"], controls=["f"], params={})
+    plant = hocp.Plant(S, a=ca.vertcat(S["v"], 0), B=ca.vertcat(0, 1), u_lb=[-1], u_ub=[1])
+    pr = hocp.Problem(plant, hocp.Task(plant, h=S["p"]), hocp.Cost(S, q=(S["p"] - 0.5) ** 2, R=0.01),
+                      dt=0.05, steps=30, x0=[0, 0])
+    opt = OptimalControl(pr).solve()
+    nz = ControlNoise.for_plant(plant, 0.8)
+    _, rec = noise_aware_reference(pr, nz, opt, training_eps=nz.draws(np.random.default_rng(11), 40, pr.steps))
+    il = NoiseAwareILQG(pr, nz)
+    res = il.solve(opt.u, start="optimum")
+    held = np.any(np.all(res.K == 0, axis=2) & np.any(res.K_full != 0, axis=2))
+    assert held                                     # the case where the two variants differ
+    full, clamped = rec.predicted["ilqg_optimum/full"], rec.predicted["ilqg_optimum/clamped"]
+    assert clamped == pytest.approx(res.expected_cost, rel=1e-12)
+    assert full == pytest.approx(il.expected_cost(res.x, res.u, res.K_full), rel=1e-12)
+    assert abs(full / clamped - 1) > 1e-6
+
+
 def test_predicted_merit_runs_skipped_where_the_model_predicts_its_candidates():
     """Bounds the noise rarely reaches: the model merit's E[J] matches the training means within
     PREDICTED_GATE, and the reference has no predicted-merit runs (they cost ten times as much)."""

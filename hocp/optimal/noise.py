@@ -28,9 +28,10 @@ candidate solves the relaxed problem: named in the record's ``failed``; TVLQR ar
 optimum always stays), simulates each other on the training draws (:data:`TRAINING_ROLLOUTS`, compiled; common random
 numbers: all candidates meet the same eps) and keeps the one with the lowest Monte Carlo mean
 (the number of draws: docs/reproduction.md, section 10). The record names the winner and holds every candidate's training mean and, for the iLQG ones, the
-model's predicted E[J] of that candidate's own policy (for the full gains the policy evaluation
-of K_full, which treats their feedback at a bound as two-sided: the model does not see the clip
-of the commanded control; left out where it is not finite).
+model's E[J] of that candidate's own policy (the policy evaluation of the run's model; for the
+full gains of K_full, whose feedback at a bound it treats as two-sided: it does not see the clip
+of the commanded control; left out where it is not finite) and, for the gate, each run's own
+E[J] (``model_expected``, the clamped policy's, recorded for both variants).
 """
 from __future__ import annotations
 
@@ -81,15 +82,18 @@ class NoisyReference:
 
     chosen: str
     training_mean: dict            # candidate -> Monte Carlo mean cost on the training draws
-    predicted: dict                # iLQG candidate -> the model's E[J]
+    predicted: dict                # iLQG candidate -> the model's E[J] of its own policy
     iterations: dict               # iLQG candidate -> accepted steps
     statuses: dict                 # iLQG candidate -> status
     solve_time_s: float
     failed: dict = field(default_factory=dict)    # candidate -> why it could not be built
-    #: max |predicted E[J] / training mean - 1| of the model merit's iLQG candidates
+    #: max |model E[J] / training mean - 1| of the model merit's iLQG candidates (the model:
+    #: ``model_expected``, each run's own ``expected_cost``)
     model_misprediction: float | None = None
     #: whether the predicted merit's runs ran (clipping acts and the model mispredicts)
     predicted_merit: bool = False
+    #: iLQG candidate -> the optimiser's model E[J] of its run (ILQGResult.expected_cost)
+    model_expected: dict = field(default_factory=dict)
 
     @property
     def predicted_cost(self) -> float | None:
@@ -100,6 +104,7 @@ class NoisyReference:
         return {"chosen": self.chosen, "training_mean_cost": self.training_mean, "predicted_cost": self.predicted,
                 "iterations": self.iterations, "statuses": self.statuses, "solve_time_s": self.solve_time_s,
                 "model_misprediction": self.model_misprediction, "predicted_merit": self.predicted_merit,
+                "model_expected_cost": self.model_expected,
                 **({"failed": self.failed} if self.failed else {})}
 
 
@@ -153,6 +158,7 @@ class _Candidates:
             if np.isfinite(lb).any() or np.isfinite(ub).any():
                 self.x_bounds = (lb, ub)
         self.ctrls, self.predicted, self.iters, self.statuses, self.failed, self.means = {}, {}, {}, {}, {}, {}
+        self.model_expected = {}
 
     def solve(self, runs: list) -> None:
         for ilqg, tag, group in runs:
@@ -175,7 +181,9 @@ class _Candidates:
             return
         for gains in GAINS:
             self.ctrls[f"{key}/{gains}"] = ilqg.controller(res, self.label, gains)
-            # each variant's own E[J]: the full gains are another policy than the clamped ones
+            # the run's own E[J] (what the gate asks about) and each variant's (the full gains are
+            # another policy)
+            self.model_expected[f"{key}/{gains}"] = float(res.expected_cost)
             E = float(res.expected_cost) if gains == "clamped" else ilqg.expected_cost(res.x, res.u, res.K_full)
             if np.isfinite(E):
                 self.predicted[f"{key}/{gains}"] = E
@@ -197,9 +205,10 @@ class _Candidates:
                 self.means[name] = float(np.mean(feedback_costs(self.problem, ctrl, self.noise, self.eps)))
 
     def misprediction(self) -> float | None:
-        """max |predicted E[J] / training mean - 1| over the iLQG candidates evaluated so far."""
-        errs = [abs(self.predicted[k] / m - 1.0) for k, m in self.means.items()
-                if k in self.predicted and np.isfinite(m) and m > 0]
+        """max |model E[J] / training mean - 1| over the iLQG candidates evaluated so far (the
+        optimiser's model, the run's ``expected_cost``: whether its line search follows the cost)."""
+        errs = [abs(self.model_expected[k] / m - 1.0) for k, m in self.means.items()
+                if k in self.model_expected and np.isfinite(m) and m > 0]
         return max(errs) if errs else None
 
 
@@ -235,7 +244,7 @@ def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: Optima
     chosen = min(c.means, key=c.means.get)
     rec = NoisyReference(chosen=chosen, training_mean=c.means, predicted=c.predicted, iterations=c.iters,
                          statuses=c.statuses, solve_time_s=time.perf_counter() - t0, failed=c.failed,
-                         model_misprediction=error, predicted_merit=gated)
+                         model_misprediction=error, predicted_merit=gated, model_expected=c.model_expected)
     ctrl = c.ctrls[chosen]
     ctrl.info["reference"] = rec.as_dict()
     return ctrl, rec

@@ -166,8 +166,8 @@ def test_reference_chooses_on_training_draws_and_reports_its_prediction():
     if rec.chosen != "tvlqr":
         assert rec.predicted_cost == pytest.approx(again, rel=0.25)
     # the predicted merit's runs ran because the model merit's candidates mispredict
-    model = [k for k in rec.predicted if "_pe_" not in k and "_sope_" not in k]
-    error = max(abs(rec.predicted[k] / rec.training_mean[k] - 1) for k in model)
+    model = [k for k in rec.model_expected if "_pe_" not in k and "_sope_" not in k]
+    error = max(abs(rec.model_expected[k] / rec.training_mean[k] - 1) for k in model)
     assert rec.predicted_merit and rec.model_misprediction == pytest.approx(error, rel=1e-12)
     assert error > PREDICTED_GATE
 
@@ -191,6 +191,8 @@ def test_each_gain_variant_reports_its_own_prediction():
     assert clamped == pytest.approx(res.expected_cost, rel=1e-12)
     assert full == pytest.approx(il.expected_cost(res.x, res.u, res.K_full), rel=1e-12)
     assert abs(full / clamped - 1) > 1e-6
+    # the gate asks the optimiser's own model, the run's expected_cost, for both variants
+    assert rec.model_expected["ilqg_optimum/full"] == pytest.approx(res.expected_cost, rel=1e-12)
 
 
 def test_predicted_merit_runs_skipped_where_the_model_predicts_its_candidates():

@@ -17,7 +17,7 @@ from .augmented import ClosedLoopRollout
 from .montecarlo import noisy_cost_stepwise, noisy_costs
 
 __all__ = ["TRAINING_ROLLOUTS", "GAIN_CANDIDATES", "feedback_pass", "feedback_on_y", "policy", "choose_policy",
-           "candidate_policies", "tuned_policy"]
+           "candidate_policies", "tuned_policy", "tuned_policies"]
 
 #: training rollouts of :func:`tuned_policy`, and its candidate gains
 TRAINING_ROLLOUTS, GAIN_CANDIDATES = 20, ("trajopt", "lq", "none")
@@ -108,10 +108,24 @@ def tuned_policy(opt, result, sigma: float, rng: np.random.Generator,
     0.5, 1, 2). The optimisation's own gains ignore the null-space states the y feedback
     cannot see and may diverge where the LQ's do not (docs/reproduction.md, section 10).
     (policy, {chosen, training_mean_cost})."""
-    cands = candidate_policies(opt, result, candidates)
-    eps = rng.standard_normal((rollouts, opt.N, opt.n_u))
-    name, means = choose_policy(opt, cands, sigma, eps)
+    cands, means = tuned_policies(opt, result, sigma, rng, rollouts, candidates)
+    name = min(means, key=means.get)
     return cands[name], {"chosen": name, "training_mean_cost": means}
+
+
+def tuned_policies(opt, result, sigma: float, rng: np.random.Generator, rollouts: int = TRAINING_ROLLOUTS,
+                   candidates=GAIN_CANDIDATES, nominals: dict | None = None) -> tuple[dict, dict]:
+    """Every candidate of :func:`tuned_policy` with its mean cost on the training rollouts:
+    the gains ``candidates`` on ``result``'s nominal and, for each ``prefix: (opt_i,
+    result_i)`` of ``nominals`` (other designs of the same task, e.g. with tightened bounds),
+    on that nominal, named ``prefix/<candidate>``; every one simulated with ``opt``'s low level
+    on the same draws. ({name: policy}, {name: mean cost})."""
+    cands = candidate_policies(opt, result, candidates)
+    for prefix, (opt_i, result_i) in (nominals or {}).items():
+        cands.update({f"{prefix}/{n}": pol for n, pol in candidate_policies(opt_i, result_i, candidates).items()})
+    eps = rng.standard_normal((rollouts, opt.N, opt.n_u))
+    _, means = choose_policy(opt, cands, sigma, eps)
+    return cands, means
 
 
 def feedback_on_y(opt, xs: np.ndarray, K_x: np.ndarray) -> np.ndarray:

@@ -41,6 +41,14 @@ Controllers (per target):
   controls and keeps the lower cost. Feedback v = v_bar + K_y (y - y_bar), K_y = K_x H^+;
   with ``noise_aware_hierarchy`` the gains are the best on ``tuning_rollouts`` training
   rollouts (seeds apart from the evaluation's) among gains designed for sigma in 0, 0.5, 1, 2.
+  With ``noisy_design_floors`` (opt-in, e.g. [0.05, 0.1]) the candidates under noise also
+  include, for each floor, the same design made with every command bounded below by it
+  (:func:`floored`: constraint tightening, a minimum co-contraction) with its gains: the noisy
+  rollouts run the best of all on the training rollouts, always through the hierarchy's own
+  low level (bounds [0, 1]); the deterministic rollout stays the design's own nominal. The
+  noisy cost sits in the steps where the bounded QP is infeasible, which cluster where the
+  nominal holds muscles at 0; [0.05, 0.1] took the mean noisy gaps from +198% / +763% to
+  +140% / +513% at 2.8x the study's time (docs/reproduction.md, section 5).
 - ``optimal``: the full NLP (:class:`hocp.optimal.OptimalControl`, IPOPT, objective scaled
   by 0.1 / r) solved from u = 0 and re-solved from each hierarchy's trajectory; the lowest
   cost is the optimum (the NLP has local minima). Its deterministic rollout is that optimum;
@@ -75,7 +83,8 @@ summary.json ``study`` keys (costs in hocp's convention, J above; lengths in m):
   feedback_mu, the chosen gains and their training costs, per target
 - ``optimal_nlp``: statuses of the zero start, ``best_start`` per target, the chosen feedback
   and its training costs
-- ``timing``: {y_p, y_p_pd: {build_s, design_s, feedback_s}, optimal: {build_s, solve_s (the
+- ``timing``: {y_p, y_p_pd: {build_s, design_s, feedback_s (the gain tuning and each
+  hierarchy's share of the floored designs)}, optimal: {build_s, solve_s (the
   zero-start NLP), restarts_s, feedback_s}} (lists per target), ``design_over_solve`` (ratio
   of the medians)
 - ``targets`` (n x 2), ``start_hand``, ``x0``, ``rest_activation``, ``R_hocp`` (diag of
@@ -97,7 +106,7 @@ from ..errors import SpecError
 from ..optimal.nlp import OK_STATUSES
 from . import StudyOutput, StudyType, register_study
 
-__all__ = ["CONTROLLERS", "rest_activation", "reaching_setup", "eq60_cost", "reach_target",
+__all__ = ["CONTROLLERS", "rest_activation", "reaching_setup", "floored", "eq60_cost", "reach_target",
            "activation_similarity", "run"]
 
 CONTROLLERS = ("y_p", "y_p_pd", "optimal")
@@ -174,17 +183,30 @@ def _form(key: str, o: dict) -> str:
     return o["lowlevel_p"] if key == "y_p" else o["lowlevel_p_pd"]
 
 
-def build_solvers(o: dict, setup: dict, codegen: bool = False) -> dict:
-    """Everything built once per study (the targets are CasADi parameters): the NLP, and per
-    hierarchy the low level and the augmented plant of its trajectory optimiser (compiled to C
-    with ``codegen``); with the seconds each build took."""
+def floored(setup: dict, floor: float) -> dict:
+    """The same reach with the commands bounded below by ``floor`` instead of 0 (the same
+    dynamics, tasks and cost): a design on it keeps every muscle co-contracted at least that
+    much (constraint tightening; the noise-aware hierarchies' extra nominals)."""
+    import hocp
+    pl = setup["plant"]
+    plf = hocp.Plant(pl.sym, pl.a_expr, pl.B_expr, u_lb=float(floor), u_ub=pl.u_ub,
+                     name=f"{pl.name}_floor_{floor:g}", signals=pl.signals)
+    tasks = {k: hocp.Task(plf, t.h_expr, outputs=list(t.outputs), g=t.g_expr, name=t.name)
+             for k, t in setup["tasks"].items()}
+    return {**setup, "plant": plf, "tasks": tasks}
+
+
+def _floors(o: dict) -> list:
+    """The design floors of the noise-aware hierarchies (none without noise or tuning)."""
+    return list(o["noisy_design_floors"]) if o["noise_aware_hierarchy"] and o["noise_sigma"] > 0 else []
+
+
+def _hierarchy_solvers(o: dict, setup: dict, codegen: bool) -> dict:
+    """Per hierarchy its low level and the augmented plant of its trajectory optimiser, with
+    the seconds each build took."""
     import hocp
     from ..highlevel.trajopt import HighLevelTrajOpt
-    from ..optimal import OptimalControl
-    t0 = time.perf_counter()
-    pr0 = _problem(setup, "y_p", setup["targets"][0])
-    out = {"ocp": OptimalControl(pr0, ipopt={"obj_scaling_factor": 0.1 / o["r"]}),
-           "build_s": {"optimal": time.perf_counter() - t0}, "lowlevel": {}, "augmented": {}}
+    out = {"build_s": {}, "lowlevel": {}, "augmented": {}}
     for key in HIERARCHIES:
         t1 = time.perf_counter()
         pr = _problem(setup, key, setup["targets"][0])
@@ -193,6 +215,26 @@ def build_solvers(o: dict, setup: dict, codegen: bool = False) -> dict:
         out["lowlevel"][key] = ll
         out["augmented"][key] = HighLevelTrajOpt(ll, codegen=codegen).plant
         out["build_s"][key] = time.perf_counter() - t1
+    return out
+
+
+def build_solvers(o: dict, setup: dict, codegen: bool = False) -> dict:
+    """Everything built once per study (the targets are CasADi parameters): the NLP, and per
+    hierarchy the low level and the augmented plant of its trajectory optimiser (compiled to C
+    with ``codegen``), also on the setup of each design floor (``floors``: floor -> (setup,
+    solvers)); with the seconds each build took."""
+    from ..optimal import OptimalControl
+    t0 = time.perf_counter()
+    pr0 = _problem(setup, "y_p", setup["targets"][0])
+    out = {"ocp": OptimalControl(pr0, ipopt={"obj_scaling_factor": 0.1 / o["r"]}),
+           "build_s": {"optimal": time.perf_counter() - t0}}
+    h = _hierarchy_solvers(o, setup, codegen)
+    out.update(lowlevel=h["lowlevel"], augmented=h["augmented"])
+    out["build_s"].update(h["build_s"])
+    out["floors"] = {}
+    for f in _floors(o):
+        sf = floored(setup, f)
+        out["floors"][f] = (sf, _hierarchy_solvers(o, sf, codegen))
     return out
 
 
@@ -240,19 +282,33 @@ def _cross_started(solvers, setup, target, o, designs: dict) -> dict:
     return out
 
 
-def _tuned_hierarchy(opt, res, key, o, i) -> tuple:
-    """Gains for the noise (module docstring): the high level's gain tuning
-    (:func:`hocp.highlevel.gains.tuned_policy`) among the gains designed for each of the design
-    noise levels, on training rollouts (seeds apart from the evaluation's; the same procedure
-    as the optimum's); (controller, record)."""
+def _designs(solvers, setup, target, o) -> dict:
+    """Both hierarchies' designs for one target (cross-started with ``cross_starts``)."""
+    designs = {key: _hierarchy(solvers, setup, key, target, o) for key in HIERARCHIES}
+    return _cross_started(solvers, setup, target, o, designs) if o["cross_starts"] else designs
+
+
+def _tuned_hierarchy(opt, res, key, o, i, nominals: dict | None = None) -> tuple:
+    """The controllers for the noise (module docstring): the high level's gain tuning
+    (:func:`hocp.highlevel.gains.tuned_policies`) among the gains designed for each of the
+    design noise levels, on the design's nominal and on each of ``nominals`` (the floored
+    designs, name -> (optimiser, result)), on training rollouts (seeds apart from the
+    evaluation's; the same procedure as the optimum's), all run by the design's own low level.
+    (controller under noise, controller of the deterministic rollout (the best gains on the
+    design's own nominal), record)."""
     from ..controllers import HierarchicalController
-    from ..highlevel.gains import tuned_policy
+    from ..highlevel.gains import tuned_policies
     if not (o["noise_aware_hierarchy"] and o["noise_sigma"] > 0):
-        return opt.controller(res, LABELS[key]), {"chosen": "gains_sigma_0", "mean_cost": {}}
+        ctrl = opt.controller(res, LABELS[key])
+        return ctrl, ctrl, {"chosen": "gains_sigma_0", "mean_cost": {}}
     rng = np.random.default_rng(int(np.random.default_rng([o["seed"], i, 2]).integers(2**62)))
-    pol, rec = tuned_policy(opt, res, o["noise_sigma"], rng, o["tuning_rollouts"], candidates=TUNING_SIGMAS)
-    return (HierarchicalController(opt.lowlevel, pol, label=LABELS[key]),
-            {"chosen": rec["chosen"], "mean_cost": rec["training_mean_cost"]})
+    cands, means = tuned_policies(opt, res, o["noise_sigma"], rng, o["tuning_rollouts"], candidates=TUNING_SIGMAS,
+                                  nominals=nominals)
+    chosen = min(means, key=means.get)
+    own = min((n for n in means if "/" not in n), key=means.get)
+    ctrl = HierarchicalController(opt.lowlevel, cands[chosen], label=LABELS[key])
+    det = ctrl if own == chosen else HierarchicalController(opt.lowlevel, cands[own], label=LABELS[key])
+    return ctrl, det, {"chosen": chosen, "mean_cost": means}
 
 
 def _rollouts(pr, ctrl, o, i, ctrl_det=None):
@@ -392,25 +448,28 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
     setup = reaching_setup(o) if setup is None else setup
     solvers = build_solvers(o, setup) if solvers is None else solvers
     target = setup["targets"][i]
-    designs = {key: _hierarchy(solvers, setup, key, target, o) for key in HIERARCHIES}
-    if o["cross_starts"]:
-        designs = _cross_started(solvers, setup, target, o, designs)
+    designs = _designs(solvers, setup, target, o)
+    t0 = time.perf_counter()
+    floor_designs = {f: _designs(sv, sf, target, o) for f, (sf, sv) in solvers["floors"].items()}
+    floor_s = time.perf_counter() - t0
     tuned = {}
     for key, d in designs.items():
         t0 = time.perf_counter()
-        ctrl, tuning = _tuned_hierarchy(d.opt, d.res, key, o, i)
-        tuned[key] = (ctrl, tuning, time.perf_counter() - t0)
+        nominals = {f"floor_{f:g}": (fd[key].opt, fd[key].res) for f, fd in floor_designs.items()}
+        ctrl, ctrl_det, tuning = _tuned_hierarchy(d.opt, d.res, key, o, i, nominals)
+        # the floored designs are part of the design for the noise: their time counts there
+        tuned[key] = (ctrl, ctrl_det, tuning, time.perf_counter() - t0 + floor_s / len(designs))
     pr = _problem(setup, "y_p", target)
     opt = _optimum(solvers, pr, {k: d.res for k, d in designs.items()}, o, i)
-    ctrls = {k: tuned[k][0] for k in designs}
-    ctrls["optimal"] = opt.ctrl
+    ctrls = {k: (tuned[k][0], tuned[k][1]) for k in designs}
+    ctrls["optimal"] = (opt.ctrl, opt.ctrl_det)
     runs = {}
-    for key, ctrl in ctrls.items():
+    for key, (ctrl, ctrl_det) in ctrls.items():
         prk = pr if key == "optimal" else ctrl.lowlevel.problem
-        runs[key] = _record(*_rollouts(prk, ctrl, o, i, opt.ctrl_det if key == "optimal" else None), target)
+        runs[key] = _record(*_rollouts(prk, ctrl, o, i, None if ctrl_det is ctrl else ctrl_det), target)
     # the designs' compiled trajectories against the Clarabel rollouts: qp_check
-    hier = {k: _HierarchyOutcome(ctrl=tuned[k][0], res=d.res, seconds=d.seconds, tuning=tuned[k][1],
-                                 tuning_s=tuned[k][2], rollouts=d.rollouts,
+    hier = {k: _HierarchyOutcome(ctrl=tuned[k][0], res=d.res, seconds=d.seconds, tuning=tuned[k][2],
+                                 tuning_s=tuned[k][3], rollouts=d.rollouts,
                                  qp_check=float(np.abs(runs[k].u - d.res.u).max()))
             for k, d in designs.items()}
     warm = ({k: _hierarchy(solvers, setup, k, target, o, opt.result.u).res.cost.total for k in HIERARCHIES}
@@ -621,6 +680,9 @@ def _validate(o: dict) -> None:
               ("trajopt_max_iter", o["trajopt_max_iter"] >= 1, "must be >= 1"),
               ("trajopt_ftol", 0 < o["trajopt_ftol"] < 1, "must lie in (0, 1)"),
               ("plot_rollouts", o["plot_rollouts"] >= 0, "must be >= 0")]
+    floors = o["noisy_design_floors"]
+    checks.append(("noisy_design_floors", len(floors) <= 4 and len(set(floors)) == len(floors)
+                   and all(0 < f < 1 for f in floors), "expected at most 4 distinct floors in (0, 1)"))
     for key, ok, msg in checks:
         if not ok:
             raise SpecError(f"study.{key}", f"{msg}, found {o[key]!r}")
@@ -638,5 +700,6 @@ register_study(StudyType(
               "lowlevel_p": "qp", "lowlevel_p_pd": "qp",
               "G_p_pd": "acceleration", "trajopt_max_iter": 100, "trajopt_ftol": 1e-3,
               "optimum_restarts": True, "warm_start_check": True, "tuning_rollouts": 20, "cross_starts": True,
+              "noisy_design_floors": [],
               "plot_rollouts": 5, "figures": True},
     run=run, validate=_validate))

@@ -24,5 +24,6 @@ study:
   optimum_restarts: true  # re-solve the NLP from each hierarchy's trajectory, keep the lowest cost
   cross_starts: true      # re-optimise each hierarchy from the other's controls, keep the lower cost
   warm_start_check: true  # also optimise each hierarchy from the optimum's controls (cost_warm)
+  noisy_design_floors: [] # e.g. [0.05, 0.1]: under noise also try each hierarchy designed with every command >= the floor (y_p_pd noisy gap +198% -> +140%, 2.8x the time)
   plot_rollouts: 5        # noisy paths drawn per target
   figures: true

@@ -346,36 +346,26 @@ class NoiseAwareILQG:
             xs, us = xs.transpose(2, 0, 1), us.transpose(2, 0, 1)
             ok = np.isfinite(xs).all(axis=(1, 2)) & np.isfinite(us).all(axis=(1, 2))
             rolled.append((xs, us, Kg, ok))
-        # the full step first (it is often taken), then every shorter one: each stage's trials of
-        # both gain sets in one batched policy evaluation
-        E = self._trial_costs(rolled, [0])
-        first = [(E[g, 0], xs[0], us[0], Kg) for g, (xs, us, Kg, ok) in enumerate(rolled) if ok[0]]
+        # the full step first, one policy at a time (it is often taken), then every shorter one at once
+        first = [(self.expected_cost(xs[0], us[0], Kg), xs[0], us[0], Kg) for xs, us, Kg, ok in rolled if ok[0]]
         best = min(first, key=lambda e: e[0], default=None)
         if best is not None and best[0] < E_cur - 1e-14 * abs(E_cur):
             return best[0], best[1].copy(), best[2].copy(), best[3]
-        E = self._trial_costs(rolled, range(1, nA))
-        trials = [(E[g], xs, us, Kg) for g, (xs, us, Kg, ok) in enumerate(rolled)]
+        trials = []
+        for xs, us, Kg, ok in rolled:
+            E = np.full(nA, np.inf)
+            rest = np.flatnonzero(ok[1:]) + 1
+            if rest.size == nA - 1:
+                with np.errstate(all="ignore"):
+                    E[1:] = self.expected_costs(xs[1:], us[1:], np.broadcast_to(Kg, (nA - 1,) + Kg.shape))
+            elif rest.size:
+                E[rest] = [self.expected_cost(xs[j], us[j], Kg) for j in rest]
+            trials.append((E, xs, us, Kg))
         for j in range(1, nA):
             E, xs, us, Kg = min(trials, key=lambda tr: tr[0][j])
             if np.isfinite(E[j]) and E[j] < E_cur - 1e-14 * abs(E_cur):
                 return float(E[j]), xs[j].copy(), us[j].copy(), Kg
         return None
-
-    def _trial_costs(self, rolled: list, steps) -> np.ndarray:
-        """The predicted E[J] (n_gain_sets, n_alpha) of the finite trials at the step-length
-        indices ``steps`` of every gain set in ``rolled`` ((xs, us, K, ok) per set), in one
-        batched policy evaluation; inf elsewhere."""
-        E = np.full((len(rolled), len(ALPHAS)), np.inf)
-        idx = [(g, j) for g, (_, _, _, ok) in enumerate(rolled) for j in steps if ok[j]]
-        if idx:
-            xs = np.stack([rolled[g][0][j] for g, j in idx])
-            us = np.stack([rolled[g][1][j] for g, j in idx])
-            Ks = np.stack([rolled[g][2] for g, _ in idx])
-            with np.errstate(all="ignore"):
-                vals = self.expected_costs(xs, us, Ks)
-            for (g, j), v in zip(idx, vals):
-                E[g, j] = v
-        return E
 
     def _final_gains(self, lq, mom, u, x) -> tuple[np.ndarray, np.ndarray]:
         """(K, K_full) of a backward pass at the final nominal with the least regularisation

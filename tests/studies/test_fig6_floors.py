@@ -1,0 +1,55 @@
+"""Figure 6's co-contraction floors for the noisy designs (``noisy_design_floors``): a file of
+its own so that the parallel test run can place it beside tests/studies/test_fig6.py."""
+import numpy as np
+import pytest
+
+import hocp
+from hocp.studies import STUDIES, fig6
+
+SMALL = {"n_targets": 1, "dt": 0.025, "rollouts": 4, "noise_aware": False}
+
+
+def _options(**kw):
+    o = dict(STUDIES["fig6_arm_reaching"].defaults)
+    o.update(kw)
+    return o
+
+
+
+def test_noisy_design_floors_extend_the_noise_candidates_only():
+    """``noisy_design_floors``: the floored setup raises the commands' lower bound and nothing
+    else (its dynamics equal the plant's at random points), and the study with a floor has the
+    same deterministic rollouts, bit for bit, as without one, while its noisy controller is the
+    lowest training cost among the candidates of both nominals (the floored ones named
+    floor_F/...); a step of the floored low level never commands below the floor."""
+    o = _options(**{**SMALL, "trajopt_max_iter": 10, "tuning_rollouts": 4, "warm_start_check": False,
+                    "cross_starts": False, "optimum_restarts": False, "figures": False})
+    setup = fig6.reaching_setup(o)
+    low = fig6.floored(setup, 0.05)
+    pl, plf = setup["plant"], low["plant"]
+    assert np.all(plf.u_lb == 0.05) and np.all(plf.u_ub == pl.u_ub)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        x, u = rng.uniform(0.1, 1.0, pl.n_x), rng.uniform(0, 1, pl.n_u)
+        np.testing.assert_array_equal(np.array(plf.f(x, u, plf.sym.param_vector())),
+                                      np.array(pl.f(x, u, pl.sym.param_vector())))
+    of = {**o, "noisy_design_floors": [0.1]}
+    sv = fig6.build_solvers(of, setup)                     # one build serves both runs
+    floor = fig6.reach_target(of, 0, setup, sv)
+    base = fig6.reach_target(o, 0, setup, {**sv, "floors": {}})
+    sf, svf = sv["floors"][0.1]
+    ll = svf["lowlevel"]["y_p_pd"].bind(fig6._problem(sf, "y_p_pd", sf["targets"][0]))
+    for v in rng.normal(0, 2.0, (5, 2)):         # every command of a floored design is such a step
+        assert ll.step(v, sf["x0"]).u.min() >= 0.1 - 1e-9
+    for c in fig6.HIERARCHIES:
+        assert floor.runs[c].cost == base.runs[c].cost
+        np.testing.assert_array_equal(floor.runs[c].u, base.runs[c].u)
+        costs = floor.hier[c].tuning["mean_cost"]
+        own = {k: v for k, v in costs.items() if "/" not in k}
+        assert own == base.hier[c].tuning["mean_cost"]
+        assert any(k.startswith("floor_0.1/") for k in costs)
+        assert floor.hier[c].tuning["chosen"] == min(costs, key=costs.get)
+    # a floored nominal won somewhere: the deterministic rollouts above did not just coincide
+    assert any(floor.hier[c].tuning["chosen"].startswith("floor_") for c in fig6.HIERARCHIES)
+    with pytest.raises(hocp.SpecError, match="noisy_design_floors"):
+        STUDIES["fig6_arm_reaching"].validate({**o, "noisy_design_floors": [0.0]})

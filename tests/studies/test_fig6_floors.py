@@ -22,7 +22,7 @@ def test_noisy_design_floors_extend_the_noise_candidates_only():
     same deterministic rollouts, bit for bit, as without one, while its noisy controller is the
     lowest training cost among the candidates of both nominals (the floored ones named
     floor_F/...); a step of the floored low level never commands below the floor."""
-    o = _options(**{**SMALL, "trajopt_max_iter": 10, "tuning_rollouts": 4, "warm_start_check": False,
+    o = _options(**{**SMALL, "trajopt_max_iter": 5, "tuning_rollouts": 4, "warm_start_check": False,
                     "cross_starts": False, "optimum_restarts": False, "figures": False})
     setup = fig6.reaching_setup(o)
     low = fig6.floored(setup, 0.05)

@@ -305,17 +305,17 @@ def _tuned_hierarchy(opt, res, key, o, i, nominals: dict | None = None) -> tuple
     cands, means = tuned_policies(opt, res, o["noise_sigma"], rng, o["tuning_rollouts"], candidates=TUNING_SIGMAS,
                                   nominals=nominals)
     chosen = min(means, key=means.get)
-    own = min((n for n in means if "/" not in n), key=means.get)
+    own = min((n for n in means if not any(n.startswith(f"{p}/") for p in nominals or {})), key=means.get)
     ctrl = HierarchicalController(opt.lowlevel, cands[chosen], label=LABELS[key])
     det = ctrl if own == chosen else HierarchicalController(opt.lowlevel, cands[own], label=LABELS[key])
     return ctrl, det, {"chosen": chosen, "mean_cost": means}
 
 
-def _rollouts(pr, ctrl, o, i, ctrl_det=None):
-    """The deterministic rollout (of ``ctrl_det``, the controller of the deterministic
-    optimum, when the noisy one's nominal differs) and the noisy rollouts of ``ctrl``."""
+def _rollouts(pr, ctrl, ctrl_det, o, i):
+    """The deterministic rollout of ``ctrl_det`` (the deterministic design's controller, which
+    may be ``ctrl`` itself) and the noisy rollouts of ``ctrl``."""
     import hocp
-    det = hocp.simulate(pr, ctrl if ctrl_det is None else ctrl_det)
+    det = hocp.simulate(pr, ctrl_det)
     rng = np.random.default_rng([o["seed"], i])      # common random numbers per target
     noisy = hocp.simulate(pr, ctrl, sigma=o["noise_sigma"], rollouts=o["rollouts"], rng=rng)
     return det, noisy
@@ -466,7 +466,7 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
     runs = {}
     for key, (ctrl, ctrl_det) in ctrls.items():
         prk = pr if key == "optimal" else ctrl.lowlevel.problem
-        runs[key] = _record(*_rollouts(prk, ctrl, o, i, None if ctrl_det is ctrl else ctrl_det), target)
+        runs[key] = _record(*_rollouts(prk, ctrl, ctrl_det, o, i), target)
     # the designs' compiled trajectories against the Clarabel rollouts: qp_check
     hier = {k: _HierarchyOutcome(ctrl=tuned[k][0], res=d.res, seconds=d.seconds, tuning=tuned[k][2],
                                  tuning_s=tuned[k][3], rollouts=d.rollouts,

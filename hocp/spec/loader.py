@@ -480,7 +480,9 @@ def _targets(doc: dict, params: dict) -> list[dict]:
     return out
 
 
-def _check_option(value, default, path: str):
+def _check_option(value, default, path: str, element=None):
+    """``value`` checked against the kind of ``default`` (``element``: the kind of a list's
+    entries when the default list is empty)."""
     if default is None:
         return value
     if isinstance(default, bool):
@@ -501,9 +503,9 @@ def _check_option(value, default, path: str):
         _need(value, list, path, "list")
         if len(value) > 1000:
             raise SpecError(path, f"a list of {len(value):,} entries (limit 1000)")
-        if default:
+        if default or element is not None:
             for i, v in enumerate(value):
-                _check_option(v, default[0], f"{path}[{i}]")
+                _check_option(v, default[0] if default else element, f"{path}[{i}]")
     elif isinstance(default, str):
         _need(value, str, path, "string")
     elif isinstance(default, dict):
@@ -520,7 +522,8 @@ def _build_paper_study(doc: dict) -> PaperStudy:
         raise SpecError("study.type", f"expected one of {', '.join(sorted(STUDIES))}, found {brief(typ)}")
     spec_t = STUDIES[typ]
     _keys(st, {"type", *spec_t.defaults}, "study")
-    opts = {k: _check_option(st.get(k, d), d, f"study.{k}") for k, d in spec_t.defaults.items()}
+    opts = {k: _check_option(st.get(k, d), d, f"study.{k}", spec_t.element_types.get(k))
+            for k, d in spec_t.defaults.items()}
     if spec_t.validate is not None:
         spec_t.validate(opts)
     name, description = _name_description(doc, typ)

@@ -46,6 +46,9 @@ class StudyType:
     run: Callable[..., StudyOutput]       # (options, progress=None, executor=None, codegen=False) -> StudyOutput
     validate: Callable[[dict], None] | None = None   # raises SpecError for bad values
     headline: Callable[[dict], list] | None = None   # study dict -> rows of the end-of-run table
+    #: option -> a value of the kind its entries take, for a list option whose default is empty
+    #: (a default's first entry says it otherwise)
+    element_types: dict = field(default_factory=dict)
 
 
 STUDIES: dict[str, StudyType] = {}

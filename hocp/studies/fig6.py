@@ -48,7 +48,10 @@ Controllers (per target):
   low level (bounds [0, 1]); the deterministic rollout stays the design's own nominal. The
   noisy cost sits in the steps where the bounded QP is infeasible, which cluster where the
   nominal holds muscles at 0; [0.05, 0.1] took the mean noisy gaps from +198% / +763% to
-  +140% / +513% at 2.8x the study's time (docs/reproduction.md, section 5).
+  +140% / +513% at 2.8x the study's time (docs/reproduction.md, section 5). With
+  ``noisy_design_recruitment`` (opt-in, e.g. [0.1]) the candidates also include, for each
+  a_min, the design made on a low level whose recruitment potential (eq. 12) holds that
+  a_min instead of 0.01 (its nominals named ``recruitment_A/...``, run the same way).
 - ``optimal``: the full NLP (:class:`hocp.optimal.OptimalControl`, IPOPT, objective scaled
   by 0.1 / r) solved from u = 0 and re-solved from each hierarchy's trajectory; the lowest
   cost is the optimum (the NLP has local minima). Its deterministic rollout is that optimum;
@@ -201,9 +204,15 @@ def _floors(o: dict) -> list:
     return list(o["noisy_design_floors"]) if o["noise_aware_hierarchy"] and o["noise_sigma"] > 0 else []
 
 
-def _hierarchy_solvers(o: dict, setup: dict, codegen: bool) -> dict:
-    """Per hierarchy its low level and the augmented plant of its trajectory optimiser, with
-    the seconds each build took."""
+def _recruitments(o: dict) -> list:
+    """The recruitment floors a_min of the noise-aware hierarchies' extra designs (none without
+    noise or tuning)."""
+    return list(o["noisy_design_recruitment"]) if o["noise_aware_hierarchy"] and o["noise_sigma"] > 0 else []
+
+
+def _hierarchy_solvers(o: dict, setup: dict, codegen: bool, recruitment="auto") -> dict:
+    """Per hierarchy its low level (``recruitment``: the a_min of its recruitment potential) and
+    the augmented plant of its trajectory optimiser, with the seconds each build took."""
     import hocp
     from ..highlevel.trajopt import HighLevelTrajOpt
     out = {"build_s": {}, "lowlevel": {}, "augmented": {}}
@@ -211,7 +220,7 @@ def _hierarchy_solvers(o: dict, setup: dict, codegen: bool) -> dict:
         t1 = time.perf_counter()
         pr = _problem(setup, key, setup["targets"][0])
         ll = hocp.LowLevelController(pr, hocp.HighLevelModel.implicit_model(pr.task, _G(key, o)),
-                                     form=_form(key, o), predictive="always")
+                                     form=_form(key, o), predictive="always", recruitment=recruitment)
         out["lowlevel"][key] = ll
         out["augmented"][key] = HighLevelTrajOpt(ll, codegen=codegen).plant
         out["build_s"][key] = time.perf_counter() - t1
@@ -222,7 +231,8 @@ def build_solvers(o: dict, setup: dict, codegen: bool = False) -> dict:
     """Everything built once per study (the targets are CasADi parameters): the NLP, and per
     hierarchy the low level and the augmented plant of its trajectory optimiser (compiled to C
     with ``codegen``), also on the setup of each design floor (``floors``: floor -> (setup,
-    solvers)); with the seconds each build took."""
+    solvers)) and with each recruitment floor (``recruitment``: a_min -> (setup, solvers)); with
+    the seconds each build took."""
     from ..optimal import OptimalControl
     t0 = time.perf_counter()
     pr0 = _problem(setup, "y_p", setup["targets"][0])
@@ -235,6 +245,7 @@ def build_solvers(o: dict, setup: dict, codegen: bool = False) -> dict:
     for f in _floors(o):
         sf = floored(setup, f)
         out["floors"][f] = (sf, _hierarchy_solvers(o, sf, codegen))
+    out["recruitment"] = {a: (setup, _hierarchy_solvers(o, setup, codegen, recruitment=a)) for a in _recruitments(o)}
     return out
 
 
@@ -443,6 +454,14 @@ def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> _OptimumOutcome:
                            result=ref.optimum.result)
 
 
+def _variants(solvers: dict) -> dict:
+    """The extra designs for the noise, name -> (setup, solvers): ``floor_F`` for each design
+    floor, then ``recruitment_A`` for each recruitment floor."""
+    out = {f"floor_{f:g}": v for f, v in solvers["floors"].items()}
+    out.update({f"recruitment_{a:g}": v for a, v in solvers.get("recruitment", {}).items()})
+    return out
+
+
 def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | None = None) -> _TargetOutcome:
     """Everything for target i: the three controllers, their rollouts and diagnostics."""
     setup = reaching_setup(o) if setup is None else setup
@@ -450,15 +469,16 @@ def reach_target(o: dict, i: int, setup: dict | None = None, solvers: dict | Non
     target = setup["targets"][i]
     designs = _designs(solvers, setup, target, o)
     t0 = time.perf_counter()
-    floor_designs = {f: _designs(sv, sf, target, o) for f, (sf, sv) in solvers["floors"].items()}
-    floor_s = time.perf_counter() - t0
+    variants = _variants(solvers)
+    extra = {name: _designs(sv, sf, target, o) for name, (sf, sv) in variants.items()}
+    extra_s = time.perf_counter() - t0
     tuned = {}
     for key, d in designs.items():
         t0 = time.perf_counter()
-        nominals = {f"floor_{f:g}": (fd[key].opt, fd[key].res) for f, fd in floor_designs.items()}
+        nominals = {name: (ed[key].opt, ed[key].res) for name, ed in extra.items()}
         ctrl, ctrl_det, tuning = _tuned_hierarchy(d.opt, d.res, key, o, i, nominals)
-        # the floored designs are part of the design for the noise: their time counts there
-        tuned[key] = (ctrl, ctrl_det, tuning, time.perf_counter() - t0 + floor_s / len(designs))
+        # the extra designs are part of the design for the noise: their time counts there
+        tuned[key] = (ctrl, ctrl_det, tuning, time.perf_counter() - t0 + extra_s / len(designs))
     pr = _problem(setup, "y_p", target)
     opt = _optimum(solvers, pr, {k: d.res for k, d in designs.items()}, o, i)
     ctrls = {k: (tuned[k][0], tuned[k][1]) for k in designs}
@@ -680,9 +700,10 @@ def _validate(o: dict) -> None:
               ("trajopt_max_iter", o["trajopt_max_iter"] >= 1, "must be >= 1"),
               ("trajopt_ftol", 0 < o["trajopt_ftol"] < 1, "must lie in (0, 1)"),
               ("plot_rollouts", o["plot_rollouts"] >= 0, "must be >= 0")]
-    floors = o["noisy_design_floors"]
-    checks.append(("noisy_design_floors", len(floors) <= 4 and len(set(floors)) == len(floors)
-                   and all(0 < f < 1 for f in floors), "expected at most 4 distinct floors in (0, 1)"))
+    for key in ("noisy_design_floors", "noisy_design_recruitment"):
+        floors = o[key]
+        checks.append((key, len(floors) <= 4 and len(set(floors)) == len(floors)
+                       and all(0 < f < 1 for f in floors), "expected at most 4 distinct floors in (0, 1)"))
     for key, ok, msg in checks:
         if not ok:
             raise SpecError(f"study.{key}", f"{msg}, found {o[key]!r}")
@@ -700,6 +721,7 @@ register_study(StudyType(
               "lowlevel_p": "qp", "lowlevel_p_pd": "qp",
               "G_p_pd": "acceleration", "trajopt_max_iter": 100, "trajopt_ftol": 1e-3,
               "optimum_restarts": True, "warm_start_check": True, "tuning_rollouts": 20, "cross_starts": True,
-              "noisy_design_floors": [],
+              "noisy_design_floors": [], "noisy_design_recruitment": [],
               "plot_rollouts": 5, "figures": True},
-    run=run, validate=_validate))
+    run=run, validate=_validate,
+    element_types={"noisy_design_floors": 0.0, "noisy_design_recruitment": 0.0}))

@@ -53,3 +53,35 @@ def test_noisy_design_floors_extend_the_noise_candidates_only():
     assert any(floor.hier[c].tuning["chosen"].startswith("floor_") for c in fig6.HIERARCHIES)
     with pytest.raises(hocp.SpecError, match="noisy_design_floors"):
         STUDIES["fig6_arm_reaching"].validate({**o, "noisy_design_floors": [0.0]})
+
+
+def test_noisy_design_recruitment_extends_the_noise_candidates_only():
+    """``noisy_design_recruitment``: each hierarchy is designed again on a low level whose
+    recruitment potential holds a_min (eq. 12) instead of 0.01; its nominal differs from the
+    design's, its gains join the noise candidates (named recruitment_A/...) and the choice is
+    the lowest training cost, while the deterministic rollouts stay bit for bit those without."""
+    o = _options(**{**SMALL, "trajopt_max_iter": 5, "tuning_rollouts": 4, "warm_start_check": False,
+                    "cross_starts": False, "optimum_restarts": False, "figures": False})
+    setup = fig6.reaching_setup(o)
+    orc = {**o, "noisy_design_recruitment": [0.1]}
+    sv = fig6.build_solvers(orc, setup)
+    assert sv["floors"] == {} and list(sv["recruitment"]) == [0.1]
+    _, svr = sv["recruitment"][0.1]
+    with_rc = fig6.reach_target(orc, 0, setup, sv)
+    base = fig6.reach_target(o, 0, setup, {**sv, "recruitment": {}})
+    for c in fig6.HIERARCHIES:
+        assert svr["lowlevel"][c].recruitment == 0.1 and sv["lowlevel"][c].recruitment == 0.01
+        assert with_rc.runs[c].cost == base.runs[c].cost
+        np.testing.assert_array_equal(with_rc.runs[c].u, base.runs[c].u)
+        costs = with_rc.hier[c].tuning["mean_cost"]
+        own = base.hier[c].tuning["mean_cost"]
+        extra = {k: v for k, v in costs.items() if k.startswith("recruitment_0.1/")}
+        assert extra and set(costs) == set(own) | set(extra)
+        assert all(costs[k] == own[k] for k in own)          # the design's own candidates unchanged
+        assert with_rc.hier[c].tuning["chosen"] == min(costs, key=costs.get)
+        # its own nominal: a design on the a_min = 0.1 low level is not the design's
+        d = fig6._designs(svr, setup, setup["targets"][0], orc)[c]
+        assert np.abs(d.res.u - base.hier[c].res.u).max() > 1e-3
+        assert not set(extra.values()) & set(own.values())
+    with pytest.raises(hocp.SpecError, match="noisy_design_recruitment"):
+        STUDIES["fig6_arm_reaching"].validate({**o, "noisy_design_recruitment": [1.0]})

@@ -51,7 +51,10 @@ Controllers (per target):
   +140% / +513% at 2.8x the study's time (docs/reproduction.md, section 5). With
   ``noisy_design_recruitment`` (opt-in, e.g. [0.1]) the candidates also include, for each
   a_min, the design made on a low level whose recruitment potential (eq. 12) holds that
-  a_min instead of 0.01 (its nominals named ``recruitment_A/...``, run the same way).
+  a_min instead of 0.01, on the same reach with the control cost r times
+  ``noisy_design_effort`` (default 1; its nominals named ``recruitment_A/...``, run the same
+  way): a nominal that keeps the muscles further from 0 and commands less, whose hand
+  accelerations the bounded QP can still realise when the noise moves the activations.
 - ``optimal``: the full NLP (:class:`hocp.optimal.OptimalControl`, IPOPT, objective scaled
   by 0.1 / r) solved from u = 0 and re-solved from each hierarchy's trajectory; the lowest
   cost is the optimum (the NLP has local minima). Its deterministic rollout is that optimum;
@@ -231,8 +234,8 @@ def build_solvers(o: dict, setup: dict, codegen: bool = False) -> dict:
     """Everything built once per study (the targets are CasADi parameters): the NLP, and per
     hierarchy the low level and the augmented plant of its trajectory optimiser (compiled to C
     with ``codegen``), also on the setup of each design floor (``floors``: floor -> (setup,
-    solvers)) and with each recruitment floor (``recruitment``: a_min -> (setup, solvers)); with
-    the seconds each build took."""
+    solvers)) and with each recruitment floor (``recruitment``: a_min -> (setup, solvers), the
+    setup's control cost r times ``noisy_design_effort``); with the seconds each build took."""
     from ..optimal import OptimalControl
     t0 = time.perf_counter()
     pr0 = _problem(setup, "y_p", setup["targets"][0])
@@ -245,7 +248,10 @@ def build_solvers(o: dict, setup: dict, codegen: bool = False) -> dict:
     for f in _floors(o):
         sf = floored(setup, f)
         out["floors"][f] = (sf, _hierarchy_solvers(o, sf, codegen))
-    out["recruitment"] = {a: (setup, _hierarchy_solvers(o, setup, codegen, recruitment=a)) for a in _recruitments(o)}
+    rec = _recruitments(o)
+    setup_r = setup if not rec or o["noisy_design_effort"] == 1 else reaching_setup(
+        {**o, "r": o["r"] * o["noisy_design_effort"]})
+    out["recruitment"] = {a: (setup_r, _hierarchy_solvers(o, setup_r, codegen, recruitment=a)) for a in rec}
     return out
 
 
@@ -699,7 +705,8 @@ def _validate(o: dict) -> None:
               ("G_p_pd", o["G_p_pd"] in ("acceleration", "identity"), "expected acceleration or identity"),
               ("trajopt_max_iter", o["trajopt_max_iter"] >= 1, "must be >= 1"),
               ("trajopt_ftol", 0 < o["trajopt_ftol"] < 1, "must lie in (0, 1)"),
-              ("plot_rollouts", o["plot_rollouts"] >= 0, "must be >= 0")]
+              ("plot_rollouts", o["plot_rollouts"] >= 0, "must be >= 0"),
+              ("noisy_design_effort", 1 <= o["noisy_design_effort"] <= 100, "must lie in [1, 100]")]
     for key in ("noisy_design_floors", "noisy_design_recruitment"):
         floors = o[key]
         checks.append((key, len(floors) <= 4 and len(set(floors)) == len(floors)
@@ -721,7 +728,7 @@ register_study(StudyType(
               "lowlevel_p": "qp", "lowlevel_p_pd": "qp",
               "G_p_pd": "acceleration", "trajopt_max_iter": 100, "trajopt_ftol": 1e-3,
               "optimum_restarts": True, "warm_start_check": True, "tuning_rollouts": 20, "cross_starts": True,
-              "noisy_design_floors": [], "noisy_design_recruitment": [],
+              "noisy_design_floors": [], "noisy_design_recruitment": [], "noisy_design_effort": 1.0,
               "plot_rollouts": 5, "figures": True},
     run=run, validate=_validate,
     element_types={"noisy_design_floors": 0.0, "noisy_design_recruitment": 0.0}))

@@ -85,3 +85,24 @@ def test_noisy_design_recruitment_extends_the_noise_candidates_only():
         assert not set(extra.values()) & set(own.values())
     with pytest.raises(hocp.SpecError, match="noisy_design_recruitment"):
         STUDIES["fig6_arm_reaching"].validate({**o, "noisy_design_recruitment": [1.0]})
+
+
+def test_noisy_design_effort_scales_only_the_recruitment_designs_control_cost():
+    """``noisy_design_effort``: the recruitment designs' reach is the same reach (start, targets,
+    dynamics, state cost) with the control-cost weight r times the effort; effort 1 uses the
+    study's own setup object; the value is checked at validation."""
+    o = _options(**{**SMALL, "noisy_design_recruitment": [0.1], "figures": False})
+    setup = fig6.reaching_setup(o)
+    same = fig6.build_solvers(o, setup)["recruitment"][0.1][0]
+    assert same is setup
+    sr = fig6.build_solvers({**o, "noisy_design_effort": 3.0}, setup)["recruitment"][0.1][0]
+    np.testing.assert_array_equal(sr["targets"], setup["targets"])
+    np.testing.assert_array_equal(sr["x0"], setup["x0"])
+    x, p = setup["x0"], setup["plant"].sym.param_vector()
+    R = np.diag(np.array(setup["cost"].R(x, p), float))
+    Rr = np.diag(np.array(sr["cost"].R(x, p), float))
+    np.testing.assert_allclose(Rr, 3.0 * R, rtol=1e-15)
+    np.testing.assert_allclose(R, 2 * o["r"] * setup["pcsa"], rtol=1e-15)
+    for bad in (0.5, 101.0):
+        with pytest.raises(hocp.SpecError, match="noisy_design_effort"):
+            STUDIES["fig6_arm_reaching"].validate({**o, "noisy_design_effort": bad})

@@ -25,6 +25,7 @@ study:
   cross_starts: true      # re-optimise each hierarchy from the other's controls, keep the lower cost
   warm_start_check: true  # also optimise each hierarchy from the optimum's controls (cost_warm)
   noisy_design_floors: [] # e.g. [0.05, 0.1]: under noise also try each hierarchy designed with every command >= the floor (y_p_pd noisy gap +198% -> +140%, 2.8x the time)
-  noisy_design_recruitment: [0.1] # under noise also try each hierarchy designed on a low level with the recruitment floor a_min = 0.1 (eq. 12; [] : none; y_p_pd noisy gap +198% -> +118%, docs/reproduction.md section 5)
+  noisy_design_recruitment: [0.1] # under noise also try each hierarchy designed on a low level with the recruitment floor a_min = 0.1 (eq. 12; []: none)
+  noisy_design_effort: 3  # ... with the control cost r times this (y_p_pd noisy gap +198% -> +72%, docs/reproduction.md section 5)
   plot_rollouts: 5        # noisy paths drawn per target
   figures: true

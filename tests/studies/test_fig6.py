@@ -202,8 +202,11 @@ def test_cli_writes_outputs_and_rejects_bad_options(tmp_path, capsys):
 def test_full_size_study():
     """Default size (8 targets, dt = 0.01, 40 rollouts): optimum best on every target; both
     hierarchies within 5% of it deterministically (issue 10's target; measured +2.6% / +2.2%);
-    y = [p; pd] closer to the optimum under noise (Section 5.2)."""
-    s = fig6.run(_options(figures=False)).study
+    y = [p; pd] closer to the optimum under noise (Section 5.2). The bundled spec's options,
+    whose numbers docs/reproduction.md states."""
+    o = {**hocp.load_study(ROOT / "problems" / "fig6_arm_reaching.yaml").options, "figures": False}
+    assert o["noisy_design_recruitment"] == [0.1] and o["noisy_design_effort"] == 3
+    s = fig6.run(o).study
     for c in fig6.HIERARCHIES:
         assert all(h >= o * (1 - 1e-9) for h, o in zip(s["cost_per_target"][c], s["cost_per_target"]["optimal"]))
         assert s["gap"][c] < 0.05

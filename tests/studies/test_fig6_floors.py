@@ -1,5 +1,7 @@
-"""Figure 6's co-contraction floors for the noisy designs (``noisy_design_floors``): a file of
-its own so that the parallel test run can place it beside tests/studies/test_fig6.py."""
+"""Figure 6's designs for the noise (``noisy_design_recruitment``, ``noisy_design_effort``, and the
+co-contraction floors of ``noisy_design_floors``, opt-in and unused by the bundled spec: its
+test is marked slow): a file of its own so that the parallel test run can place it beside
+tests/studies/test_fig6.py."""
 import numpy as np
 import pytest
 
@@ -16,6 +18,7 @@ def _options(**kw):
 
 
 
+@pytest.mark.slow
 def test_noisy_design_floors_extend_the_noise_candidates_only():
     """``noisy_design_floors``: the floored setup raises the commands' lower bound and nothing
     else (its dynamics equal the plant's at random points), and the study with a floor has the

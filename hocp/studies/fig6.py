@@ -90,7 +90,7 @@ summary.json ``study`` keys (costs in hocp's convention, J above; lengths in m):
 - ``optimal_nlp``: statuses of the zero start, ``best_start`` per target, the chosen feedback
   and its training costs
 - ``timing``: {y_p, y_p_pd: {build_s, design_s, feedback_s (the gain tuning and each
-  hierarchy's share of the floored designs)}, optimal: {build_s, solve_s (the
+  hierarchy's share of the extra designs for the noise)}, optimal: {build_s, solve_s (the
   zero-start NLP), restarts_s, feedback_s}} (lists per target), ``design_over_solve`` (ratio
   of the medians)
 - ``targets`` (n x 2), ``start_hand``, ``x0``, ``rest_activation``, ``R_hocp`` (diag of
@@ -112,7 +112,7 @@ from ..errors import SpecError
 from ..optimal.nlp import OK_STATUSES
 from . import StudyOutput, StudyType, register_study
 
-__all__ = ["CONTROLLERS", "rest_activation", "reaching_setup", "floored", "eq60_cost", "reach_target",
+__all__ = ["CONTROLLERS", "rest_activation", "reaching_setup", "floored", "with_effort", "eq60_cost", "reach_target",
            "activation_similarity", "run"]
 
 CONTROLLERS = ("y_p", "y_p_pd", "optimal")
@@ -202,15 +202,22 @@ def floored(setup: dict, floor: float) -> dict:
     return {**setup, "plant": plf, "tasks": tasks}
 
 
-def _floors(o: dict) -> list:
-    """The design floors of the noise-aware hierarchies (none without noise or tuning)."""
-    return list(o["noisy_design_floors"]) if o["noise_aware_hierarchy"] and o["noise_sigma"] > 0 else []
+def with_effort(setup: dict, o: dict, factor: float) -> dict:
+    """The same reach (plant, tasks, start, targets, state cost) with the control-cost weight
+    r times ``factor`` (the recruitment designs for the noise, ``noisy_design_effort``)."""
+    import hocp
+    if factor == 1:
+        return setup
+    c = setup["cost"]
+    cost = hocp.Cost(setup["plant"].sym, q=c.q_expr, R=2.0 * (o["r"] * factor) * setup["pcsa"],
+                     terminal=c.terminal_expr)
+    return {**setup, "cost": cost}
 
 
-def _recruitments(o: dict) -> list:
-    """The recruitment floors a_min of the noise-aware hierarchies' extra designs (none without
-    noise or tuning)."""
-    return list(o["noisy_design_recruitment"]) if o["noise_aware_hierarchy"] and o["noise_sigma"] > 0 else []
+def _noise_designs(o: dict, key: str) -> list:
+    """The values of option ``key`` (``noisy_design_floors``, ``noisy_design_recruitment``): the
+    noise-aware hierarchies' extra designs (none without noise or gain tuning)."""
+    return list(o[key]) if o["noise_aware_hierarchy"] and o["noise_sigma"] > 0 else []
 
 
 def _hierarchy_solvers(o: dict, setup: dict, codegen: bool, recruitment="auto") -> dict:
@@ -244,14 +251,14 @@ def build_solvers(o: dict, setup: dict, codegen: bool = False) -> dict:
     h = _hierarchy_solvers(o, setup, codegen)
     out.update(lowlevel=h["lowlevel"], augmented=h["augmented"])
     out["build_s"].update(h["build_s"])
-    out["floors"] = {}
-    for f in _floors(o):
+    out["floors"], out["recruitment"] = {}, {}
+    for f in _noise_designs(o, "noisy_design_floors"):
         sf = floored(setup, f)
         out["floors"][f] = (sf, _hierarchy_solvers(o, sf, codegen))
-    rec = _recruitments(o)
-    setup_r = setup if not rec or o["noisy_design_effort"] == 1 else reaching_setup(
-        {**o, "r": o["r"] * o["noisy_design_effort"]})
-    out["recruitment"] = {a: (setup_r, _hierarchy_solvers(o, setup_r, codegen, recruitment=a)) for a in rec}
+    rec = _noise_designs(o, "noisy_design_recruitment")
+    setup_r = with_effort(setup, o, o["noisy_design_effort"]) if rec else setup
+    for a in rec:
+        out["recruitment"][a] = (setup_r, _hierarchy_solvers(o, setup_r, codegen, recruitment=a))
     return out
 
 
@@ -308,8 +315,8 @@ def _designs(solvers, setup, target, o) -> dict:
 def _tuned_hierarchy(opt, res, key, o, i, nominals: dict | None = None) -> tuple:
     """The controllers for the noise (module docstring): the high level's gain tuning
     (:func:`hocp.highlevel.gains.tuned_policies`) among the gains designed for each of the
-    design noise levels, on the design's nominal and on each of ``nominals`` (the floored
-    designs, name -> (optimiser, result)), on training rollouts (seeds apart from the
+    design noise levels, on the design's nominal and on each of ``nominals`` (the extra designs
+    for the noise, :func:`_variants`; name -> (optimiser, result)), on training rollouts (seeds apart from the
     evaluation's; the same procedure as the optimum's), all run by the design's own low level.
     (controller under noise, controller of the deterministic rollout (the best gains on the
     design's own nominal), record)."""
@@ -464,7 +471,7 @@ def _variants(solvers: dict) -> dict:
     """The extra designs for the noise, name -> (setup, solvers): ``floor_F`` for each design
     floor, then ``recruitment_A`` for each recruitment floor."""
     out = {f"floor_{f:g}": v for f, v in solvers["floors"].items()}
-    out.update({f"recruitment_{a:g}": v for a, v in solvers.get("recruitment", {}).items()})
+    out.update({f"recruitment_{a:g}": v for a, v in solvers["recruitment"].items()})
     return out
 
 
@@ -708,9 +715,9 @@ def _validate(o: dict) -> None:
               ("plot_rollouts", o["plot_rollouts"] >= 0, "must be >= 0"),
               ("noisy_design_effort", 1 <= o["noisy_design_effort"] <= 100, "must lie in [1, 100]")]
     for key in ("noisy_design_floors", "noisy_design_recruitment"):
-        floors = o[key]
-        checks.append((key, len(floors) <= 4 and len(set(floors)) == len(floors)
-                       and all(0 < f < 1 for f in floors), "expected at most 4 distinct floors in (0, 1)"))
+        vals = o[key]
+        checks.append((key, len(vals) <= 4 and len(set(vals)) == len(vals) and all(0 < v < 1 for v in vals),
+                       "expected at most 4 distinct floors in (0, 1)"))
     for key, ok, msg in checks:
         if not ok:
             raise SpecError(f"study.{key}", f"{msg}, found {o[key]!r}")

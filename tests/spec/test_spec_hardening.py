@@ -773,15 +773,14 @@ def test_list_options_with_empty_defaults_check_their_entries(tmp_path):
     """A study's list option whose default is empty declares the kind of its entries, so a
     wrong entry is a spec error naming it (not a comparison failing inside the study)."""
     from hocp.studies import STUDIES
-    empty = [(n, k) for n, st in STUDIES.items() for k, d in st.defaults.items() if d == [] and isinstance(d, list)]
+    import yaml
+    empty = [(n, k) for n, st in STUDIES.items() for k, d in st.defaults.items() if d == []]
     assert empty
     for name, key in empty:
         assert key in STUDIES[name].element_types, (name, key)
-    doc = {"name": "f6", "study": {"type": "fig6_arm_reaching", "noisy_design_floors": ["x"]}}
     path = tmp_path / "f6.yaml"
-    import yaml
     for bad in (["x"], [True], [[0.1]], [None]):
-        doc["study"]["noisy_design_floors"] = bad
+        doc = {"name": "f6", "study": {"type": "fig6_arm_reaching", "noisy_design_floors": bad}}
         path.write_text(yaml.safe_dump(doc))
         with pytest.raises(SpecError) as e:
             load_study(path)

@@ -27,7 +27,7 @@ from typing import Callable
 
 import casadi as ca
 
-__all__ = ["compiled_function", "compiled_nlpsol", "cache_dir", "compiler"]
+__all__ = ["compiled_function", "compiled_if", "compiled_nlpsol", "cache_dir", "compiler"]
 
 _ERRORS = (OSError, subprocess.SubprocessError, RuntimeError)
 
@@ -86,6 +86,11 @@ def compiled_function(fn: ca.Function, *, flags: tuple[str, ...] = ("-O1",)) -> 
         warnings.warn(f"hocp codegen: compiling {fn.name()!r} failed ({exc!s:.200}); "
                       "using the CasADi VM", stacklevel=2)
         return fn
+
+
+def compiled_if(fn: ca.Function, codegen: bool) -> ca.Function:
+    """:func:`compiled_function` of ``fn`` with ``codegen``, else ``fn`` (the VM)."""
+    return compiled_function(fn) if codegen else fn
 
 
 def _write(path: Path, code: bytes) -> Path:

@@ -16,6 +16,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from .._codegen import compiled_if
 from .._fast import FastFunction
 from ..controllers import StateFeedback
 from ..errors import DimensionError, HocpError, SolverError
@@ -52,10 +53,11 @@ def _stack(out, N: int, rows: int, cols: int, batch: int = 1) -> np.ndarray:
 
 
 @lru_cache(maxsize=32)
-def _lq_functions(plant, task, cost, dt: float, integrator: str, N: int, nb: int = 1) -> tuple[FastFunction, FastFunction]:
+def _lq_functions(plant, task, cost, dt: float, integrator: str, N: int, nb: int = 1,
+                  codegen: bool = False) -> tuple[FastFunction, FastFunction]:
     """The stage derivatives mapped over N stages (of ``nb`` trajectories side by side) and the
     terminal ones over ``nb`` final states, dense, evaluated into numpy buffers (built once per
-    plant, task, cost and horizon; every target reuses them)."""
+    plant, task, cost and horizon; every target reuses them; compiled to C with ``codegen``)."""
     from ..model import discretize
     sym = plant.sym
     n_x = sym.n_x
@@ -68,30 +70,34 @@ def _lq_functions(plant, task, cost, dt: float, integrator: str, N: int, nb: int
     stage = ca.Function("lq_stage", [ts, xs, us, ud, ps], [ca.densify(o) for o in outs]).map(N)
     HN, gN = ca.hessian(cost.terminal_expr, xs)
     term = ca.Function("lq_term", [xs, ps], [ca.densify(HN), ca.densify(gN)])
-    return FastFunction(stage), FastFunction(term if nb == 1 else term.map(nb))
+    return (FastFunction(compiled_if(stage, codegen)),
+            FastFunction(compiled_if(term if nb == 1 else term.map(nb), codegen)))
 
 
-def trajectory_lq(problem: Problem, x: np.ndarray, u: np.ndarray, u_dynamics: np.ndarray | None = None) -> TrajectoryLQ:
+def trajectory_lq(problem: Problem, x: np.ndarray, u: np.ndarray, u_dynamics: np.ndarray | None = None,
+                  codegen: bool = False) -> TrajectoryLQ:
     """Jacobians of ``problem.F`` and cost Hessians (and gradients) along (x (N+1, n_x), u (N, n_u));
     with ``u_dynamics`` the Jacobians of F are taken at those controls instead (the mean
-    delivered control of a noisy plant, :mod:`hocp.optimal.ilqg`), the cost at u."""
+    delivered control of a noisy plant, :mod:`hocp.optimal.ilqg`), the cost at u; ``codegen``:
+    the derivatives compiled to C (:func:`hocp._codegen.compiled_function`)."""
     sym, N = problem.plant.sym, problem.steps
     x, u = np.asarray(x, float), np.asarray(u, float)
     if x.shape != (N + 1, sym.n_x) or u.shape != (N, sym.n_u):
         raise DimensionError(f"trajectory_lq: expected x {(N + 1, sym.n_x)} and u {(N, sym.n_u)}, "
                              f"got {x.shape} and {u.shape}")
     ud = None if u_dynamics is None else np.asarray(u_dynamics, float)[None]
-    lq = trajectory_lq_batch(problem, x[None], u[None], ud)
+    lq = trajectory_lq_batch(problem, x[None], u[None], ud, codegen=codegen)
     return TrajectoryLQ(**{f.name: getattr(lq, f.name)[0] for f in dataclasses.fields(TrajectoryLQ)})
 
 
-def trajectory_lq_batch(problem: Problem, x: np.ndarray, u: np.ndarray, u_dynamics: np.ndarray | None = None) -> TrajectoryLQ:
+def trajectory_lq_batch(problem: Problem, x: np.ndarray, u: np.ndarray, u_dynamics: np.ndarray | None = None,
+                        codegen: bool = False) -> TrajectoryLQ:
     """:func:`trajectory_lq` of B trajectories at once, x (B, N+1, n_x), u (B, N, n_u): every
     field with a leading batch axis (one mapped evaluation of the stage derivatives)."""
     sym, N = problem.plant.sym, problem.steps
     n_x, n_u, nb = sym.n_x, sym.n_u, x.shape[0]
     stage, term = _lq_functions(problem.plant, problem.task, problem.cost, problem.dt,
-                                problem.integrator, N * nb, nb)
+                                problem.integrator, N * nb, nb, codegen)
     P = np.repeat(problem.p.reshape(-1, 1), N * nb, axis=1)
     ud = u if u_dynamics is None else u_dynamics
     t = np.tile(problem.times[:-1], nb).reshape(1, -1)

@@ -50,6 +50,7 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
 from .. import _interrupt
+from .._codegen import compiled_if
 from .._fast import FastFunction
 from ..controllers import StateFeedback
 from ..errors import DimensionError
@@ -98,7 +99,7 @@ def _psd(M: np.ndarray) -> np.ndarray:
 
 
 @lru_cache(maxsize=16)
-def _contracted_hessian(plant, dt: float, integrator: str, n_batch: int = 1) -> FastFunction:
+def _contracted_hessian(plant, dt: float, integrator: str, n_batch: int = 1, codegen: bool = False) -> FastFunction:
     """(x, w, p, lam) -> d^2 (lam . F(x, w, p)) / dx^2 (the second-order dynamics term of DDP),
     over ``n_batch`` columns at once (the Hessians side by side)."""
     from ..model import discretize
@@ -106,7 +107,7 @@ def _contracted_hessian(plant, dt: float, integrator: str, n_batch: int = 1) -> 
     w, lam = ca.SX.sym("w", sym.n_u), ca.SX.sym("lam", sym.n_x)
     F = discretize(plant, dt, integrator)(sym.x, w, sym.p)
     f = ca.Function("Fxx_lam", [sym.x, w, sym.p, lam], [ca.hessian(ca.dot(lam, F), sym.x)[0]])
-    return FastFunction(f if n_batch == 1 else f.map(n_batch))
+    return FastFunction(compiled_if(f if n_batch == 1 else f.map(n_batch), codegen))
 
 
 class PolicyEvaluation:
@@ -116,6 +117,7 @@ class PolicyEvaluation:
 
     def __init__(self, problem: Problem, noise: ControlNoise, model: MeanModel, second_order: bool):
         self.problem, self.noise, self.model, self.second_order = problem, noise, model, second_order
+        self.codegen = model.codegen
         self.N, self.n_x, self.n_u = problem.steps, problem.plant.n_x, problem.plant.n_u
 
     def __call__(self, x: np.ndarray, u: np.ndarray, K: np.ndarray, lq=None, mom=None) -> np.ndarray:
@@ -123,7 +125,7 @@ class PolicyEvaluation:
         their linearisation (batched) when the caller has it."""
         if lq is None:
             mom = self.noise.moments(u)
-            lq = trajectory_lq_batch(self.problem, x, u, mom.mean)
+            lq = trajectory_lq_batch(self.problem, x, u, mom.mean, codegen=self.codegen)
         nb = x.shape[0]
         P, Vx = lq.QN.copy(), lq.qN.copy()
         noise = np.zeros(nb)
@@ -154,17 +156,18 @@ class PolicyEvaluation:
     def second_order_terms(self, x: np.ndarray, w: np.ndarray, Vx: np.ndarray) -> np.ndarray:
         """The PSD part of V_x' . F_xx at B points x (B, n_x), w (B, n_u), V_x' (B, n_x)."""
         nb = x.shape[0]
-        f = _contracted_hessian(self.problem.plant, self.problem.dt, self.problem.integrator, nb)
+        f = _contracted_hessian(self.problem.plant, self.problem.dt, self.problem.integrator, nb, self.codegen)
         H = np.array(f(x.T, w.T, np.repeat(self.problem.p.reshape(-1, 1), nb, axis=1), Vx.T)[0], float)
         return _psd(H.reshape(self.n_x, nb, self.n_x).transpose(1, 0, 2))
 
 
 class NoiseAwareILQG:
     """iLQG of ``problem`` under ``noise`` (module docstring): ``max_iter`` accepted steps,
-    relative tolerance ``tol`` on the decrease of the model cost."""
+    relative tolerance ``tol`` on the decrease of the model cost; ``codegen``: its CasADi
+    Functions (rollouts, derivatives) compiled to C (:mod:`hocp._codegen`, the VM as fallback)."""
 
     def __init__(self, problem: Problem, noise: ControlNoise, *, max_iter: int = 100, tol: float = 1e-4,
-                 mu_max: float = 1e10, second_order: bool = False, merit: str = "model"):
+                 mu_max: float = 1e10, second_order: bool = False, merit: str = "model", codegen: bool = False):
         if not isinstance(noise, ControlNoise) or noise.n_u != problem.plant.n_u:
             raise DimensionError(f"NoiseAwareILQG: expected a ControlNoise for {problem.plant.n_u} controls")
         self.problem, self.noise = problem, noise
@@ -180,13 +183,13 @@ class NoiseAwareILQG:
         self.N, self.n_x, self.n_u = pr.steps, pr.plant.n_x, pr.plant.n_u
         self.lb, self.ub = pr.plant.u_lb, pr.plant.u_ub
         #: the mean model's rollouts and costs (hocp.optimal.meanmodel)
-        self.model = MeanModel(problem, noise)
+        self.model = MeanModel(problem, noise, codegen)
         self.evaluation = PolicyEvaluation(problem, noise, self.model, self.second_order)
 
     # -- backward pass ---------------------------------------------------------------------
     def _linearise(self, x, u):
         m = self.noise.moments(u)
-        return trajectory_lq(self.problem, x, u, u_dynamics=m.mean), m
+        return trajectory_lq(self.problem, x, u, u_dynamics=m.mean, codegen=self.model.codegen), m
 
     def _backward(self, lq, mom, u_bar, mu: float, x=None):
         """Box-constrained Riccati sweep; (k, K, c, (d1, d2), K_full) or None (Q_uu not PD).

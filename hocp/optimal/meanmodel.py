@@ -10,6 +10,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from .._codegen import compiled_if
 from .._fast import FastFunction
 from ..model import Problem
 from ..noise import ControlNoise
@@ -21,9 +22,10 @@ ALPHAS = tuple(0.5 ** i for i in range(11))
 
 
 @lru_cache(maxsize=16)
-def _batch_functions(plant, task, cost, dt: float, integrator: str, N: int, n_batch: int):
+def _batch_functions(plant, task, cost, dt: float, integrator: str, N: int, n_batch: int, codegen: bool = False):
     """F over a batch of states (n_x, n_batch) with one parameter vector, the running cost over
-    N x n_batch samples and the terminal cost over n_batch (built once per structure)."""
+    N x n_batch samples and the terminal cost over n_batch (built once per structure; compiled
+    to C with ``codegen``)."""
     from ..model import discretize
     sym = plant.sym
     F = discretize(plant, dt, integrator)
@@ -33,15 +35,16 @@ def _batch_functions(plant, task, cost, dt: float, integrator: str, N: int, n_ba
     running = dt * (cost.q_expr + 0.5 * ca.bilin(cost.R_expr, sym.u, sym.u))
     L = ca.Function("l_dt", [sym.t, sym.x, sym.u, sym.p], [running]).map(N * n_batch)
     phi = ca.Function("phi", [sym.x, sym.p], [cost.terminal_expr]).map(n_batch)
-    return FastFunction(Fb), FastFunction(L), FastFunction(phi)
+    return tuple(FastFunction(compiled_if(f, codegen)) for f in (Fb, L, phi))
 
 
 @lru_cache(maxsize=16)
-def _forward_function(plant, task, cost, dt: float, integrator: str, N: int, n_batch: int, noise_key: tuple):
+def _forward_function(plant, task, cost, dt: float, integrator: str, N: int, n_batch: int, noise_key: tuple,
+                      codegen: bool = False):
     """The line search's rollouts of the mean model as one CasADi Function (a mapaccum over
     the steps, mapped over the step lengths): (x0 (n_x, B), columns (n_col, N B), alpha (1, N B),
     p (n_p, N B)) -> (x_{k+1}, u_k, l_k + the noise term) per step; the columns of a step are
-    [u_bar; k; vec K; x_bar; c; t]."""
+    [u_bar; k; vec K; x_bar; c; t]; compiled to C with ``codegen``."""
     from ..model import discretize
     sigma, lb, ub, clip = noise_key
     noise = ControlNoise(sigma, np.array(lb), np.array(ub), clip)
@@ -61,23 +64,25 @@ def _forward_function(plant, task, cost, dt: float, integrator: str, N: int, n_b
     q = ca.substitute(cost.q_expr, sym.t, t)
     l = dt * (q + 0.5 * ca.bilin(cost.R_expr, u, u)) + 0.5 * ca.dot(c, var)
     step = ca.Function("ilqg_step", [x, col, alpha, p], [xn, u, l])
-    return FastFunction(step.mapaccum("ilqg_forward", N).map(n_batch))
+    return FastFunction(compiled_if(step.mapaccum("ilqg_forward", N).map(n_batch), codegen))
 
 
 class MeanModel:
-    """Rollouts and costs of ``problem``'s mean model under ``noise`` (module docstring)."""
+    """Rollouts and costs of ``problem``'s mean model under ``noise`` (module docstring); with
+    ``codegen`` its Functions compiled to C (cached on disk, the VM as fallback)."""
 
-    def __init__(self, problem: Problem, noise: ControlNoise):
-        self.problem, self.noise = problem, noise
+    def __init__(self, problem: Problem, noise: ControlNoise, codegen: bool = False):
+        self.problem, self.noise, self.codegen = problem, noise, bool(codegen)
         pr = problem
         self.N, self.n_x, self.n_u = pr.steps, pr.plant.n_x, pr.plant.n_u
         self.lb, self.ub = pr.plant.u_lb, pr.plant.u_ub
         key = (pr.plant, pr.task, pr.cost, pr.dt, pr.integrator, pr.steps)
-        self._F1 = _batch_functions(*key, 1)[0]
-        self._Fb, self._L, self._phi = _batch_functions(*key, len(ALPHAS))
-        self._L1, self._phi1 = _batch_functions(*key, 1)[1:]
+        cg = self.codegen
+        self._F1 = _batch_functions(*key, 1, cg)[0]
+        self._Fb, self._L, self._phi = _batch_functions(*key, len(ALPHAS), cg)
+        self._L1, self._phi1 = _batch_functions(*key, 1, cg)[1:]
         nkey = (noise.sigma, tuple(noise.lb), tuple(noise.ub), noise.clip)
-        self._fwd = _forward_function(*key, len(ALPHAS), nkey)
+        self._fwd = _forward_function(*key, len(ALPHAS), nkey, cg)
 
     def rollout(self, u: np.ndarray) -> np.ndarray:
         """The mean trajectory x_{k+1} = F(x_k, m(u_k)) of open-loop commands u (N, n_u)."""
@@ -109,7 +114,7 @@ class MeanModel:
         xb, ub = x.transpose(1, 2, 0), u.transpose(1, 2, 0)
         key = (self.problem.plant, self.problem.task, self.problem.cost, self.problem.dt, self.problem.integrator,
                self.N)
-        return self._costs(xb, ub, *_batch_functions(*key, x.shape[0])[1:])
+        return self._costs(xb, ub, *_batch_functions(*key, x.shape[0], self.codegen)[1:])
 
     def forward(self, x_bar, u_bar, k_ff, K, c):
         """The batched line search's rollouts, compiled: (model costs (n_alpha,), x (N+1, n_x,

@@ -125,24 +125,25 @@ def _controls(problem: Problem, start) -> np.ndarray | None:
     return u
 
 
-def _ilqg_runs(problem: Problem, noise: ControlNoise, seeds: dict, max_iter: int, second_order_starts) -> list:
+def _ilqg_runs(problem: Problem, noise: ControlNoise, seeds: dict, max_iter: int, second_order_starts,
+               codegen: bool = False) -> list:
     """The model merit's iLQG runs: (solver, tag, starts) from every seed, and with the
     second-order term from ``second_order_starts``."""
-    runs = [(NoiseAwareILQG(problem, noise, max_iter=max_iter), "", seeds)]
+    runs = [(NoiseAwareILQG(problem, noise, max_iter=max_iter, codegen=codegen), "", seeds)]
     so = {k: v for k, v in seeds.items() if k in second_order_starts}
     if so:
-        runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, second_order=True), "_so", so))
+        runs.append((NoiseAwareILQG(problem, noise, max_iter=max_iter, second_order=True, codegen=codegen), "_so", so))
     return runs
 
 
-def _predicted_runs(problem: Problem, noise: ControlNoise, seeds: dict, max_iter: int) -> list:
+def _predicted_runs(problem: Problem, noise: ControlNoise, seeds: dict, max_iter: int, codegen: bool = False) -> list:
     """The predicted merit's iLQG runs (without and with the second-order term) from
     :data:`PREDICTED_STARTS`."""
     pe = {k: v for k, v in seeds.items() if k in PREDICTED_STARTS}
     if not pe:
         return []
     return [(NoiseAwareILQG(problem, noise, max_iter=max_iter, merit="predicted", tol=PREDICTED_TOL,
-                            second_order=so_), tag, pe) for so_, tag in ((False, "_pe"), (True, "_sope"))]
+                            second_order=so_, codegen=codegen), tag, pe) for so_, tag in ((False, "_pe"), (True, "_sope"))]
 
 
 class _Candidates:
@@ -215,11 +216,12 @@ class _Candidates:
 def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: OptimalResult,
                           starts: dict | None = None, *, training_eps: np.ndarray,
                           label: str = "optimal", max_iter: int = 100,
-                          second_order_starts=SECOND_ORDER_STARTS, x_bounds=None):
+                          second_order_starts=SECOND_ORDER_STARTS, x_bounds=None, codegen: bool = False):
     """(controller, :class:`NoisyReference`): the candidate with the lowest mean cost on
     ``training_eps`` (R, N, n_u) (module docstring). ``x_bounds``: the optimum's state bounds
     (lb, ub), each a scalar, (n_x,) or (N+1, n_x): an iLQG candidate whose mean trajectory
-    leaves them solves another problem and is left out (named in ``failed``)."""
+    leaves them solves another problem and is left out (named in ``failed``). ``codegen``: the
+    iLQG's Functions compiled to C (:class:`~hocp.optimal.ilqg.NoiseAwareILQG`)."""
     if noise.sigma <= 0:
         raise DimensionError("noise_aware_reference: needs noise (sigma > 0)")
     t0 = time.perf_counter()
@@ -230,14 +232,14 @@ def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: Optima
         c.failed["tvlqr"] = f"{type(exc).__name__}: {exc}"
     seeds = {"optimum": optimum.u, "rest": np.tile(rest_controls(problem), (problem.steps, 1))}
     seeds.update({name: _controls(problem, s) for name, s in (starts or {}).items()})
-    c.solve(_ilqg_runs(problem, noise, seeds, max_iter, second_order_starts))
+    c.solve(_ilqg_runs(problem, noise, seeds, max_iter, second_order_starts, codegen))
     c.evaluate()
     error = c.misprediction()
     # none measured (every model-merit candidate failed or left the state bounds): the predicted
     # merit's runs, the same model from the same starts, are not tried either
     gated = noise.clipped and error is not None and error > PREDICTED_GATE
     if gated:
-        c.solve(_predicted_runs(problem, noise, seeds, max_iter))
+        c.solve(_predicted_runs(problem, noise, seeds, max_iter, codegen))
         c.evaluate()
     if not c.ctrls:
         raise SolverError(f"noise_aware_reference: no candidate could be built ({c.failed})")

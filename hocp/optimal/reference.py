@@ -40,12 +40,14 @@ class Reference:
 def design_reference(ocp: OptimalControl, starts: dict | None = None, *, builtin=DEFAULT_STARTS,
                      noise: ControlNoise | None = None, training_eps: np.ndarray | None = None,
                      label: str = "optimal", gains_sigma: float = 0.0, random: int = 0, hops: int = 0,
-                     windings: int = 0, seed=0, optimum: GlobalOptimum | None = None) -> Reference:
+                     windings: int = 0, seed=0, optimum: GlobalOptimum | None = None,
+                     codegen: bool = False) -> Reference:
     """The reference of ``ocp``'s problem: the optimum over ``builtin`` starts and the named
     trajectories ``starts``; with ``noise`` (sigma > 0) and ``training_eps`` also the
     reference under noise, its iLQG started from the optimum, rest and the same ``starts``.
     ``gains_sigma`` > 0 gives the deterministic controller the classical iLQG gains for that
-    sigma instead of the TVLQR's (the old ``noise_aware`` gains)."""
+    sigma instead of the TVLQR's (the old ``noise_aware`` gains). ``codegen``: the iLQG's
+    Functions compiled to C."""
     best = optimum if optimum is not None else search_optimum(ocp, starts, builtin=builtin, random=random,
                                                               hops=hops, windings=windings, seed=seed)
     res = best.result
@@ -58,5 +60,5 @@ def design_reference(ocp: OptimalControl, starts: dict | None = None, *, builtin
         return Reference(best, ctrl)
     t0 = time.perf_counter()
     noisy, rec = noise_aware_reference(problem, noise, res, starts, training_eps=training_eps, label=label,
-                                       x_bounds=(ocp.x_lb, ocp.x_ub))
+                                       x_bounds=(ocp.x_lb, ocp.x_ub), codegen=codegen)
     return Reference(best, ctrl, noisy, rec, time.perf_counter() - t0)

@@ -118,8 +118,8 @@ class PaperStudy:
     type: str                 # the key of hocp.studies.STUDIES
     options: dict             # every option of the type, validated (defaults filled in)
     outputs: OutputSettings
-    #: ``hocp run --codegen``: compile the study's trajectory optimisers to C (Figure 6's; the
-    #: other studies have no compiled path)
+    #: ``hocp run --codegen``: compile the study's trajectory optimisers to C (Figure 6's, with
+    #: its reference's iLQG; the other studies have no compiled path)
     codegen: bool = False
 
     @property

@@ -19,7 +19,8 @@ u = a0. Every controller starts from this x0.
 
 Built once per study (``build_solvers``; the targets are CasADi parameters, every object is
 bound to each target with ``bind``): the NLP, and per hierarchy its low level and the
-augmented plant of its trajectory optimiser (compiled Functions; C code with ``--codegen``).
+augmented plant of its trajectory optimiser (compiled Functions; C code with ``--codegen``,
+which also compiles the noise-aware reference's iLQG).
 
 Controllers (per target):
 
@@ -242,12 +243,13 @@ def build_solvers(o: dict, setup: dict, codegen: bool = False) -> dict:
     hierarchy the low level and the augmented plant of its trajectory optimiser (compiled to C
     with ``codegen``), also on the setup of each design floor (``floors``: floor -> (setup,
     solvers)) and with each recruitment floor (``recruitment``: a_min -> (setup, solvers), the
-    setup's control cost r times ``noisy_design_effort``); with the seconds each build took."""
+    setup's control cost r times ``noisy_design_effort``); with the seconds each build took.
+    ``codegen`` (kept as ``solvers["codegen"]``) compiles the noise-aware reference's iLQG too."""
     from ..optimal import OptimalControl
     t0 = time.perf_counter()
     pr0 = _problem(setup, "y_p", setup["targets"][0])
     out = {"ocp": OptimalControl(pr0, ipopt={"obj_scaling_factor": 0.1 / o["r"]}),
-           "build_s": {"optimal": time.perf_counter() - t0}}
+           "build_s": {"optimal": time.perf_counter() - t0}, "codegen": bool(codegen)}
     h = _hierarchy_solvers(o, setup, codegen)
     out.update(lowlevel=h["lowlevel"], augmented=h["augmented"])
     out["build_s"].update(h["build_s"])
@@ -454,7 +456,7 @@ def _optimum(solvers, pr, starts: dict, o: dict, i: int) -> _OptimumOutcome:
                            noise=noise, training_eps=eps, label=LABELS["optimal"],
                            random=RANDOM_STARTS if o["optimum_restarts"] else 0, hops=HOPS if o["optimum_restarts"] else 0,
                            windings=WINDINGS if o["optimum_restarts"] else 0,
-                           seed=[o["seed"], SEARCH_STREAM, i])
+                           seed=[o["seed"], SEARCH_STREAM, i], codegen=solvers["codegen"])
     rec = {r.name: r for r in ref.optimum.starts}
     zero = rec["zero"]
     tuning = ({"chosen": ref.noisy.chosen, "mean_cost": ref.noisy.training_mean,

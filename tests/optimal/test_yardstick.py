@@ -437,6 +437,36 @@ def test_predicted_merit_lowers_its_prediction_and_matches_monte_carlo():
         assert abs(res.expected_cost - mc) < max(3 * se, 0.05 * mc), (so, res.expected_cost, mc, se)
 
 
+def test_compiled_ilqg_equals_the_vm_and_falls_back(tmp_path, monkeypatch):
+    """codegen=True (rollouts, derivatives, costs and the second-order term in C) gives the
+    VM's iterations, trajectory and gains to the bit, for both merits; libraries are cached
+    (a second build compiles nothing); without a compiler it warns and uses the VM."""
+    from hocp import _codegen
+    monkeypatch.setenv("HOCP_CACHE_DIR", str(tmp_path))
+    pr = _clipped_double_integrator()
+    nz = ControlNoise.for_plant(pr.plant, 1.0)
+    u0 = OptimalControl(pr).solve().u
+    runs = [dict(merit="model", second_order=False), dict(merit="predicted", tol=1e-6, second_order=True)]
+    vm = [NoiseAwareILQG(pr, nz, **kw).solve(u0) for kw in runs]
+    if _codegen.compiler() is not None:
+        for kw, a in zip(runs, vm):
+            b = NoiseAwareILQG(pr, nz, codegen=True, **kw).solve(u0)
+            assert a.iterations == b.iterations > 2 and a.expected_cost == b.expected_cost
+            assert np.array_equal(a.x, b.x) and np.array_equal(a.K, b.K) and np.array_equal(a.K_full, b.K_full)
+        libs = sorted(tmp_path.glob("*.so"))
+        assert len(libs) >= 5
+        NoiseAwareILQG(pr, ControlNoise.for_plant(pr.plant, 0.5), codegen=True, **runs[1]).solve(u0)
+        # sigma is data of every compiled Function but the line search's rollout (the noise's moments)
+        assert len(sorted(tmp_path.glob("*.so"))) <= len(libs) + 1
+    monkeypatch.setattr(_codegen, "compiler", lambda: None)
+    from hocp.optimal import meanmodel
+    meanmodel._forward_function.cache_clear()
+    with pytest.warns(UserWarning, match="no C compiler"):
+        c = NoiseAwareILQG(pr, ControlNoise.for_plant(pr.plant, 0.7), codegen=True, **runs[0]).solve(u0)
+    ref = NoiseAwareILQG(pr, ControlNoise.for_plant(pr.plant, 0.7), **runs[0]).solve(u0)
+    assert c.expected_cost == ref.expected_cost
+
+
 def test_predicted_merit_runs_only_where_clipping_acts():
     """Unclipped noise (no finite bound): the reference's candidates have no predicted-merit runs."""
     S = hocp.symbols(states=["p", "v"], controls=["f"], params={})

@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from .. import _interrupt
-from .._codegen import compiled_function
+from .._codegen import compiled_if
 from .._fast import FastFunction
 from ..lowlevel import LowLevelController
 from . import closedloop
@@ -114,7 +114,7 @@ class AugmentedPlant:
         return u if self.noise is None else self.noise.expected_control(u)
 
     def _wrap(self, fn: ca.Function):
-        return FastFunction(compiled_function(fn) if self.codegen else fn)
+        return FastFunction(compiled_if(fn, self.codegen))
 
     def bind(self, lowlevel: LowLevelController) -> "AugmentedPlant":
         """The same Functions for another low level of the same plant, task and cost (another

@@ -117,7 +117,6 @@ class PolicyEvaluation:
 
     def __init__(self, problem: Problem, noise: ControlNoise, model: MeanModel, second_order: bool):
         self.problem, self.noise, self.model, self.second_order = problem, noise, model, second_order
-        self.codegen = model.codegen
         self.N, self.n_x, self.n_u = problem.steps, problem.plant.n_x, problem.plant.n_u
 
     def __call__(self, x: np.ndarray, u: np.ndarray, K: np.ndarray, lq=None, mom=None) -> np.ndarray:
@@ -125,7 +124,7 @@ class PolicyEvaluation:
         their linearisation (batched) when the caller has it."""
         if lq is None:
             mom = self.noise.moments(u)
-            lq = trajectory_lq_batch(self.problem, x, u, mom.mean, codegen=self.codegen)
+            lq = trajectory_lq_batch(self.problem, x, u, mom.mean, codegen=self.model.codegen)
         nb = x.shape[0]
         P, Vx = lq.QN.copy(), lq.qN.copy()
         noise = np.zeros(nb)
@@ -156,7 +155,7 @@ class PolicyEvaluation:
     def second_order_terms(self, x: np.ndarray, w: np.ndarray, Vx: np.ndarray) -> np.ndarray:
         """The PSD part of V_x' . F_xx at B points x (B, n_x), w (B, n_u), V_x' (B, n_x)."""
         nb = x.shape[0]
-        f = _contracted_hessian(self.problem.plant, self.problem.dt, self.problem.integrator, nb, self.codegen)
+        f = _contracted_hessian(self.problem.plant, self.problem.dt, self.problem.integrator, nb, self.model.codegen)
         H = np.array(f(x.T, w.T, np.repeat(self.problem.p.reshape(-1, 1), nb, axis=1), Vx.T)[0], float)
         return _psd(H.reshape(self.n_x, nb, self.n_x).transpose(1, 0, 2))
 

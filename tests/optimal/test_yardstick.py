@@ -458,9 +458,8 @@ def test_compiled_ilqg_equals_the_vm_and_falls_back(tmp_path, monkeypatch):
         NoiseAwareILQG(pr, ControlNoise.for_plant(pr.plant, 0.5), codegen=True, **runs[1]).solve(u0)
         # sigma is data of every compiled Function but the line search's rollout (the noise's moments)
         assert len(sorted(tmp_path.glob("*.so"))) <= len(libs) + 1
+    # another sigma: a line-search rollout not built yet, so its build meets the missing compiler
     monkeypatch.setattr(_codegen, "compiler", lambda: None)
-    from hocp.optimal import meanmodel
-    meanmodel._forward_function.cache_clear()
     with pytest.warns(UserWarning, match="no C compiler"):
         c = NoiseAwareILQG(pr, ControlNoise.for_plant(pr.plant, 0.7), codegen=True, **runs[0]).solve(u0)
     ref = NoiseAwareILQG(pr, ControlNoise.for_plant(pr.plant, 0.7), **runs[0]).solve(u0)

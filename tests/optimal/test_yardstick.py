@@ -440,7 +440,8 @@ def test_predicted_merit_lowers_its_prediction_and_matches_monte_carlo():
 def test_compiled_ilqg_equals_the_vm_and_falls_back(tmp_path, monkeypatch):
     """codegen=True (rollouts, derivatives, costs and the second-order term in C) gives the
     VM's iterations, trajectory and gains to the bit, for both merits; libraries are cached
-    (a second build compiles nothing); without a compiler it warns and uses the VM."""
+    (another noise level compiles at most its line-search rollout); without a compiler it warns
+    and uses the VM."""
     from hocp import _codegen
     monkeypatch.setenv("HOCP_CACHE_DIR", str(tmp_path))
     pr = _clipped_double_integrator()

@@ -17,7 +17,6 @@ def _options(**kw):
     return o
 
 
-
 @pytest.mark.slow
 def test_noisy_design_floors_extend_the_noise_candidates_only():
     """``noisy_design_floors``: the floored setup raises the commands' lower bound and nothing

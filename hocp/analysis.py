@@ -7,7 +7,7 @@ import numpy as np
 from . import _interrupt
 from .simulate import Rollouts
 
-__all__ = ["ucm_variance", "gap", "paired_gap_se", "gain_synergies", "cosine"]
+__all__ = ["ucm_variance", "gap", "paired_gap_se", "prediction_error", "gain_synergies", "cosine"]
 
 
 def _row_and_null_bases(H: np.ndarray, rtol: float = 1e-10):
@@ -59,6 +59,20 @@ def paired_gap_se(costs, ref_costs) -> float | None:
     a, b = a[ok], b[ok]
     ratio = a.mean() / b.mean()
     return float(np.std(a - ratio * b, ddof=1) / (np.sqrt(a.size) * b.mean()))
+
+
+def prediction_error(predicted, costs) -> tuple[float | None, float | None]:
+    """(predicted / mean(c) - 1, its standard error) of a model's expected cost ``predicted``
+    against the Monte Carlo costs ``c`` of the rollouts (non-finite ones left out): the error
+    of the prediction and how much of it the sampling alone explains (the delta method:
+    s.e. = predicted / mean(c) * s.d.(c) / (sqrt(n) mean(c))). (None, None) without a finite
+    prediction, with fewer than two finite costs or a mean that is not positive."""
+    c = np.asarray(costs, float).ravel()
+    c = c[np.isfinite(c)]
+    if predicted is None or not np.isfinite(predicted) or c.size < 2 or not c.mean() > 0:
+        return None, None
+    ratio = float(predicted) / c.mean()
+    return float(ratio - 1.0), float(ratio * np.std(c, ddof=1) / (np.sqrt(c.size) * c.mean()))
 
 
 def gain_synergies(L: np.ndarray) -> dict[str, np.ndarray]:

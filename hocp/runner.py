@@ -23,7 +23,7 @@ from .progress import as_progress
 from .results import json_safe
 from .simulate import Rollouts, simulate
 from .spec.loader import ControllerSpec, PaperStudy, Study, design_of, noise_aware_sigma, optimises_v
-from .verdicts import apply_verdict, below_optimum, lowlevel_counts, noisy_state_limits, verdict
+from .verdicts import apply_verdict, below_optimum, lowlevel_counts, noisy_prediction, noisy_state_limits, verdict
 
 __all__ = ["run_study", "StudyResult", "FAILED_STATUSES", "OK_STATUSES"]
 
@@ -300,7 +300,7 @@ def _one_controller(spec, main_problem, study, ti, done, progress, fitted=None, 
             noisy_state_limits(entry, noisy, problem, spec.label, warnings, own)
         ref = designed.record.get("noisy_reference")
         if ref is not None and "noisy" in entry:
-            entry["noisy"]["predicted_cost"] = ref["predicted_cost"].get(ref["chosen"])
+            noisy_prediction(entry, noisy, ref, spec.label, warnings)
     else:
         all_bad = None
     verdict(entry, det, problem, main_problem, study.y_target[ti], spec.label, warnings, study.y_tolerance,

@@ -18,8 +18,13 @@ if TYPE_CHECKING:
     from .spec.loader import ControllerSpec
 
 __all__ = ["verdict", "apply_verdict", "unreached", "limits_exceeded", "plant_limits", "state_limits",
-           "excess", "noisy_state_limits", "lowlevel_counts", "below_optimum", "indefinite_R",
-           "UNREACHED_ATOL", "LIMIT_RTOL", "BELOW_OPTIMUM_RTOL"]
+           "excess", "noisy_state_limits", "noisy_prediction", "lowlevel_counts", "below_optimum", "indefinite_R",
+           "UNREACHED_ATOL", "LIMIT_RTOL", "BELOW_OPTIMUM_RTOL", "PREDICTION_RTOL", "PREDICTION_SE"]
+
+#: the reference's predicted E[J] is called off its Monte Carlo mean beyond this (relative) ...
+PREDICTION_RTOL = 0.10
+#: ... and beyond this many standard errors of that mean (what the sampling alone explains)
+PREDICTION_SE = 3.0
 
 
 def noisy_state_limits(entry: dict, noisy: Rollouts, problem: Problem, label: str, warnings: list,
@@ -48,6 +53,28 @@ def noisy_state_limits(entry: dict, noisy: Rollouts, problem: Problem, label: st
                         f"(worst: {name} = {x[r, k, i]:.4g} at step {k} of rollout {r}, limit {limit[r, k, i]:.4g}; "
                         f"up to {ratio.max():.3g}x a limit)")
     entry["noisy"]["state_limits"] = rec
+
+
+def noisy_prediction(entry: dict, noisy: Rollouts, reference: dict, label: str, warnings: list) -> None:
+    """The reference under noise beside its own model: its predicted E[J] (the chosen
+    candidate's, :class:`hocp.optimal.noise.NoisyReference`), the mean on its training draws
+    (apart from the evaluation's) and the error of the prediction against the evaluation's
+    Monte Carlo mean with its standard error (:func:`hocp.analysis.prediction_error`) in
+    ``entry["noisy"]``; a warning when the prediction is off by more than PREDICTION_RTOL and
+    PREDICTION_SE standard errors (the model of the noise does not match the simulator there,
+    so the reference may not be the best policy under it)."""
+    from .analysis import prediction_error
+    chosen = reference.get("chosen")
+    predicted = reference.get("predicted_cost", {}).get(chosen)
+    rec = entry["noisy"]
+    rec["predicted_cost"] = predicted
+    rec["training_cost"] = reference.get("training_mean_cost", {}).get(chosen)
+    err, se = prediction_error(predicted, noisy.cost_total)
+    rec["prediction_error"], rec["prediction_error_se"] = err, se
+    if err is not None and abs(err) > PREDICTION_RTOL and abs(err) > PREDICTION_SE * se:
+        warnings.append(f"the reference under noise ({chosen}) predicts E[J] = {predicted:.4g}, {err:+.1%} off its "
+                        f"Monte Carlo mean {np.mean(noisy.cost_total[np.isfinite(noisy.cost_total)]):.4g} "
+                        f"(s.e. {se:.1%}): its model of the noise does not match the simulator here")
 
 
 def lowlevel_counts(entry: dict, det: Rollouts, warnings: list) -> None:

@@ -89,7 +89,10 @@ summary.json ``study`` keys (costs in hocp's convention, J above; lengths in m):
 - ``trajopt`` {y_p, y_p_pd}: statuses (counts), iterations and iterations per stage,
   feedback_mu, the chosen gains and their training costs, per target
 - ``optimal_nlp``: statuses of the zero start, ``best_start`` per target, the chosen feedback
-  and its training costs
+  and its training costs; per target the chosen one's ``predicted_noisy_cost`` (its model's
+  E[J]), ``training_noisy_cost`` (its mean on the 200 training rollouts), ``prediction_error``
+  and ``prediction_error_se`` (predicted / evaluation mean - 1 and its standard error from the
+  40 draws) and ``prediction_error_training`` (predicted / training mean - 1)
 - ``timing``: {y_p, y_p_pd: {build_s, design_s, feedback_s (the gain tuning and each
   hierarchy's share of the extra designs for the noise)}, optimal: {build_s, solve_s (the
   zero-start NLP), restarts_s, feedback_s}} (lists per target), ``design_over_solve`` (ratio
@@ -576,6 +579,19 @@ def _timing(per: list, build_s: dict) -> dict:
     return t
 
 
+def _prediction_errors(per: list) -> dict:
+    """Per target, the reference's predicted E[J] against the Monte Carlo mean of its 40
+    evaluation rollouts (error and standard error, :func:`hocp.analysis.prediction_error`) and
+    against the mean of its 200 training rollouts (the candidate chosen on those, so slightly
+    favoured by them)."""
+    from ..analysis import prediction_error
+    pred = [p.tuning["predicted_cost"].get(p.tuning["chosen"]) for p in per]
+    ev = [prediction_error(e, p.runs["optimal"].cost_noisy) for e, p in zip(pred, per)]
+    tr = [p.tuning["mean_cost"].get(p.tuning["chosen"]) for p in per]
+    return {"prediction_error": [e for e, _ in ev], "prediction_error_se": [s for _, s in ev],
+            "prediction_error_training": [None if e is None or not t else e / t - 1.0 for e, t in zip(pred, tr)]}
+
+
 def _study_dict(o: dict, setup: dict, per: list, build_s: dict) -> dict:
     C = CONTROLLERS
     cost = {c: [p.runs[c].cost for p in per] for c in C}
@@ -622,7 +638,9 @@ def _study_dict(o: dict, setup: dict, per: list, build_s: dict) -> dict:
                          "feedback": [p.tuning["chosen"] for p in per],
                          "feedback_training_costs": [p.tuning["mean_cost"] for p in per],
                          "predicted_noisy_cost": [p.tuning["predicted_cost"].get(p.tuning["chosen"])
-                                                  for p in per]},
+                                                  for p in per],
+                         "training_noisy_cost": [p.tuning["mean_cost"].get(p.tuning["chosen"]) for p in per],
+                         **_prediction_errors(per)},
          "timing": _timing(per, build_s)}
     if o["warm_start_check"]:
         warm = {c: [p.warm[c] for p in per] for c in HIERARCHIES}

@@ -533,3 +533,72 @@ def test_an_optimum_of_other_state_bounds_gets_no_gap():
     assert c["bounded"]["cost_total"] > c["optimal"]["cost_total"]
     assert "gap" not in c["bounded"] and "state bounds differ" in c["bounded"]["gap_note"]
     assert c["h"]["gap"] == pytest.approx(c["h"]["cost_total"] / c["optimal"]["cost_total"] - 1)
+
+
+def test_prediction_error_and_its_standard_error_against_a_bootstrap():
+    """hocp.analysis.prediction_error: predicted / mean - 1, and a standard error equal to the
+    spread of that error over bootstrap resamples of the costs (an independent estimate), on
+    skewed (lognormal) costs like a clipped arm's; the edge cases give (None, None)."""
+    from hocp.analysis import prediction_error
+    rng = np.random.default_rng(3)
+    c = rng.lognormal(mean=-11.0, sigma=0.4, size=400)
+    pred = 1.1 * c.mean()
+    err, se = prediction_error(pred, np.r_[c, np.nan])          # the non-finite cost left out
+    assert err == pytest.approx(0.1, rel=1e-12)
+    boot = np.array([pred / rng.choice(c, c.size).mean() - 1 for _ in range(4000)])
+    assert se == pytest.approx(boot.std(), rel=0.1)
+    for bad in ((np.nan, c), (None, c), (pred, c[:1]), (pred, -c)):
+        assert prediction_error(*bad) == (None, None)
+
+
+def _prediction_entry(predicted, costs):
+    from hocp.verdicts import noisy_prediction
+    ro = type("R", (), {"cost_total": np.asarray(costs, float)})()
+    entry, warnings = {"noisy": {}}, []
+    noisy_prediction(entry, ro, {"chosen": "c", "predicted_cost": {"c": predicted},
+                                 "training_mean_cost": {"c": 0.95}}, "optimal", warnings)
+    return entry["noisy"], warnings
+
+
+def test_a_prediction_off_beyond_its_sampling_error_is_warned_about():
+    """The runner's check of the reference's own model: 20% off with a 1% standard error is
+    warned about; 5% off (inside 10%) is not; 15% off with a 10% standard error (the sampling
+    explains it) is not."""
+    tight = 1.0 + 0.01 * np.sqrt(50) * np.tile([-1.0, 1.0], 25)          # mean 1, s.e. 1.0%
+    rec, w = _prediction_entry(1.2, tight)
+    assert rec["prediction_error"] == pytest.approx(0.2) and rec["training_cost"] == 0.95
+    assert rec["prediction_error_se"] == pytest.approx(1.2 * 0.01 * np.sqrt(50 / 49), rel=1e-9)
+    assert len(w) == 1 and "+20.0% off its Monte Carlo mean" in w[0]
+    assert _prediction_entry(1.05, tight)[1] == []
+    wide = 1.0 + 0.1 * np.sqrt(50) * np.tile([-0.5, 0.5], 25) * 2        # s.e. 10%
+    assert _prediction_entry(1.15, wide)[1] == []
+
+
+def test_runner_reports_the_references_prediction_beside_monte_carlo(tmp_path):
+    """The clipped double integrator (two one-sided actuators in [0, 1]) under 100% noise, as a
+    YAML spec run as a user would: the optimal entry's noisy record holds the chosen iLQG
+    candidate's predicted E[J] and training mean from its reference record, and the prediction
+    error is that prediction against the entry's own Monte Carlo mean, with the standard error
+    of that mean; the warning is given exactly when the error passes both thresholds."""
+    import yaml
+    from hocp.runner import run_study
+    doc = {"name": "clipped_di", "plant": {"states": ["p", "v"], "controls": ["f1", "f2"], "a": ["v", "-0.5 * v"],
+                                           "B": [[0, 0], [1, -0.6]], "u_lb": [0, 0], "u_ub": [1, 1]},
+           "task": {"h": {"pos": "p"}, "target": [0.3], "model": "integrator"},
+           "cost": {"q": "10 * (p - 0.3)**2", "R": [0.05, 0.05], "terminal": "(p - 0.3)**2 + v**2"},
+           "horizon": {"steps": 40, "dt": 0.05}, "x0": [0.0, 0.0],
+           "controllers": [{"type": "optimal", "label": "optimal"}],
+           "noise": {"sigma": 1.0, "rollouts": 40, "seed": 0}}
+    path = tmp_path / "clipped_di.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    e = run_study(hocp.load_study(path)).summary["controllers"]["optimal"]      # one target
+    n, ref = e["noisy"], e["noisy_reference"]
+    assert ref["chosen"].startswith("ilqg")
+    assert n["predicted_cost"] == ref["predicted_cost"][ref["chosen"]]
+    assert n["training_cost"] == ref["training_mean_cost"][ref["chosen"]]
+    R = n["rollouts"]
+    assert n["prediction_error"] == pytest.approx(n["predicted_cost"] / n["cost_total"] - 1, rel=1e-9)
+    se = n["predicted_cost"] / n["cost_total"] * n["cost_total_std"] * np.sqrt(R / (R - 1)) / (np.sqrt(R) * n["cost_total"])
+    assert n["prediction_error_se"] == pytest.approx(se, rel=1e-9)
+    warned = any("its model of the noise" in w for w in e.get("warnings", []))
+    assert warned == (abs(n["prediction_error"]) > 0.1 and abs(n["prediction_error"]) > 3 * se)

@@ -36,8 +36,10 @@ and elbow inside the physiological ranges :data:`hocp.plants.manipulator.HUMAN_J
 as state bounds (``joint_limits``), solved from several starts: at rest (``zero``), the
 trivial and adapted trajectories (``optimum_hierarchy_starts``) and
 ``optimum_random_starts`` seeded random starts (:func:`random_starts`: a minimum-jerk path
-from x0 to a random posture in the ranges, zero torques; seeded by (``seed``, target)). The
-lowest cost among the successful solves is the optimum, so each controller's gap
+from x0 to a random posture in the ranges, zero torques; seeded by (``seed``, target)), the
+search of every other optimum in hocp (:func:`hocp.optimal.search.search_optimum` with these
+starts). The lowest cost among the successful solves is the optimum (the first start to reach
+it within 1e-8 is named the winner), so each controller's gap
 J / J_opt - 1 can be read off. Without the ranges the NLP has local optima (swings that flex
 the elbow past pi), and the starts disagree (docs/reproduction.md, section 4).
 
@@ -252,24 +254,26 @@ START_RTOL = 1e-3
 
 def _optimum_unit(o: dict, item: tuple, progress=None) -> dict:
     """The multi-start optimum of target i (a unit of an executor; setup cached per worker):
-    {"sols": {start: OptimalResult}, "best": start}."""
+    :func:`hocp.optimal.search.search_optimum` from the zero start, the hierarchies' trajectories
+    and the seeded random starts of :func:`random_starts` (no globalisation of its own: these
+    starts agree within the joint ranges, docs/reproduction.md section 4). {"optimum":
+    OptimalResult, "best": the winning start, "starts": {start: StartRecord}}."""
     from ..optimal import OptimalControl
+    from ..optimal.search import search_optimum
     from ..parallel import cached, spec_key
     i, hier_starts = item
     pr = cached("fig5:" + spec_key(o), lambda: reaching_setup(o))["problems"][i]
     lb, ub = joint_bounds(o)
-    ocp = OptimalControl(pr, x_lb=lb, x_ub=ub)
-    starts = {"zero": "zero", **hier_starts, **random_starts(o, pr, i)}
-    sols = {name: ocp.solve(init=init) for name, init in starts.items()}
-    ok = {k: r for k, r in sols.items() if r.success}
-    return {"sols": sols, "best": min(ok, key=lambda k: ok[k].cost.total) if ok else "zero"}
+    best = search_optimum(OptimalControl(pr, x_lb=lb, x_ub=ub), {**hier_starts, **random_starts(o, pr, i)},
+                          builtin=("zero",))
+    return {"optimum": best.result, "best": best.start, "starts": {r.name: r for r in best.starts}}
 
 
 def _optimum(o: dict, setup: dict, runs: dict, executor=None) -> tuple[list, dict]:
-    """Multi-start reference optimum per target: the zero start, the hierarchies' trajectories
-    (``optimum_hierarchy_starts``) and the seeded random starts; the lowest cost among the
-    successful solves is the optimum. Returns (best results, the starts' record). The
-    targets are independent units of ``executor`` (default serial)."""
+    """Multi-start reference optimum per target (:func:`_optimum_unit`): the zero start, the
+    hierarchies' trajectories (``optimum_hierarchy_starts``) and the seeded random starts; the
+    lowest cost among the successful solves is the optimum. Returns (best results, the starts'
+    record). The targets are independent units of ``executor`` (default serial)."""
     from ..parallel import remember, spec_key
     from . import executor_or_serial
     remember("fig5:" + spec_key(o), setup)
@@ -277,23 +281,25 @@ def _optimum(o: dict, setup: dict, runs: dict, executor=None) -> tuple[list, dic
     items = [(i, {k: v[i] for k, v in runs.items()} if o["optimum_hierarchy_starts"] else {}) for i in range(n)]
     record = executor_or_serial(executor).map(_optimum_unit, items, context=o,
                                               names=[f"optimum, target {i}" for i in range(n)])
-    return [r["sols"][r["best"]] for r in record], _starts_summary(record)
+    return [r["optimum"] for r in record], _starts_summary(record)
 
 
 def _starts_summary(record: list) -> dict:
-    names = list(record[0]["sols"])
-    cost = {k: [float(r["sols"][k].cost.total) if r["sols"][k].success else None for r in record] for k in names}
+    from ..optimal import OK_STATUSES
+    names = list(record[0]["starts"])
+    ok = lambda s: s.status in OK_STATUSES  # noqa: E731
+    cost = {k: [float(r["starts"][k].cost) if ok(r["starts"][k]) else None for r in record] for k in names}
     above, disagree = 0, 0
     for r in record:
-        J = r["sols"][r["best"]].cost.total
-        n_above = sum(1 for s in r["sols"].values() if s.success and s.cost.total > J * (1 + START_RTOL))
+        J = r["optimum"].cost.total
+        n_above = sum(1 for s in r["starts"].values() if ok(s) and s.cost > J * (1 + START_RTOL))
         above, disagree = above + n_above, disagree + (n_above > 0)
-    zero = [c / r["sols"][r["best"]].cost.total - 1 for c, r in zip(cost["zero"], record) if c is not None]
-    return {"names": names, "cost": cost, "status": {k: [r["sols"][k].status for r in record] for k in names},
+    zero = [c / r["optimum"].cost.total - 1 for c, r in zip(cost["zero"], record) if c is not None]
+    return {"names": names, "cost": cost, "status": {k: [r["starts"][k].status for r in record] for k in names},
             "best": [r["best"] for r in record], "rtol": START_RTOL,
             "targets_disagreeing": disagree, "solves_above_best": above,
             "solves": len(names) * len(record),
-            "failed_solves": sum(1 for r in record for s in r["sols"].values() if not s.success),
+            "failed_solves": sum(1 for r in record for s in r["starts"].values() if not ok(s)),
             "zero_start_excess_max": max(zero) if zero else None}
 
 

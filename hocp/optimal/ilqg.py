@@ -80,7 +80,7 @@ class ILQGResult:
     expected_cost: float        # the model's E[J] of this policy (module docstring)
     mean_cost: float            # J of the mean trajectory and the nominal controls
     iterations: int
-    status: str                 # optimal | max-iterations | inaccurate
+    status: str                 # optimal | max-iterations | inaccurate | pruned
     message: str
     sigma: float
     solve_time_s: float
@@ -258,8 +258,11 @@ class NoiseAwareILQG:
                     float(np.abs(np.diagonal(lq.Q, axis1=1, axis2=2)).max()), 1e-300)
         return 1e-9 * scale
 
-    def solve(self, u_init, start: str = "given") -> ILQGResult:
-        """iLQG from the open-loop commands ``u_init`` (N, n_u), clipped to the bounds."""
+    def solve(self, u_init, start: str = "given", prune: tuple[int, float] | None = None) -> ILQGResult:
+        """iLQG from the open-loop commands ``u_init`` (N, n_u), clipped to the bounds.
+        ``prune`` (steps, level): the predicted merit's run stops (status ``pruned``) when its
+        E[J] after that many accepted steps is still above ``level`` (a run far above the
+        candidates found already, in a basin of its own)."""
         t0 = time.perf_counter()
         u = np.clip(np.asarray(u_init, float), self.lb, self.ub)
         if u.shape != (self.N, self.n_u) or not np.isfinite(u).all():
@@ -310,6 +313,10 @@ class NoiseAwareILQG:
             lq, mom = self._linearise(x, u)
             if small >= stop:
                 status, message = "optimal", f"{what} decrease below tol {_TIMES[stop]}"
+                break
+            if predicted and prune is not None and it == prune[0] and E_cur > prune[1]:
+                status, message = "pruned", (f"predicted E[J] {E_cur:.4g} after {it} accepted steps, above "
+                                             f"{prune[1]:.4g}: stopped")
                 break
         K, K_full = self._final_gains(lq, mom, u, x)
         E = self.expected_cost(x, u, K, lq, mom)

@@ -20,7 +20,9 @@ applies, chosen on training draws kept apart from the evaluation's.
   the mean of a clipped control; on Figure 6 these runs won on 5 of 8 targets; with unclipped
   noise the model merit is the classical iLQG's and they are not run), only where the model's
   E[J] of some model-merit candidate is off its training mean by more than
-  :data:`PREDICTED_GATE` (the model merit's candidates are simulated first);
+  :data:`PREDICTED_GATE` (the model merit's candidates are simulated first); a run still above
+  :data:`PRUNE_RATIO` times the model merit's lowest E[J] after :data:`PRUNE_STEPS` accepted
+  steps stops there (status ``pruned``, kept as a candidate);
 
 leaves out every iLQG candidate whose mean trajectory leaves the optimum's state bounds (beyond
 :data:`STATE_BOUND_TOL`; the iLQG knows the control bounds, not the state bounds, so such a
@@ -51,7 +53,7 @@ from .nlp import OptimalResult
 from .search import rest_controls
 
 __all__ = ["NoisyReference", "noise_aware_reference", "TRAINING_ROLLOUTS", "TRAINING_STREAM", "PREDICTED_STARTS",
-           "PREDICTED_TOL", "PREDICTED_GATE"]
+           "PREDICTED_TOL", "PREDICTED_GATE", "PRUNE_STEPS", "PRUNE_RATIO"]
 
 #: training rollouts per candidate of the reference under noise (compiled: hocp.optimal.montecarlo)
 TRAINING_ROLLOUTS = 200
@@ -70,6 +72,11 @@ PREDICTED_TOL = 1e-5
 #: ten times the price (on Figure 6 every target's worst error is 3.0-14.8%; on the bioMod, UR5,
 #: Panda and arm7 reaches at most 0.4%, where these runs bought at most 0.3%)
 PREDICTED_GATE = 0.01
+#: a predicted-merit run whose E[J] after PRUNE_STEPS accepted steps is above PRUNE_RATIO times
+#: the lowest E[J] of the model merit's runs stops there (status ``pruned``; it stays a
+#: candidate): on Figure 6 three of 32 such runs were that far above at step 10 (5.8x-12.7x) and
+#: all three ended 2.7x-11.8x above (4-7 s each); every other run was within 1.25x at step 10
+PRUNE_STEPS, PRUNE_RATIO = 10, 1.5
 #: an iLQG candidate's mean trajectory may exceed a state bound by this much of max(1, |bound|)
 STATE_BOUND_TOL = 1e-6
 #: the seed stream of the reference's training draws ([noise seed, TRAINING_STREAM, target])
@@ -161,15 +168,15 @@ class _Candidates:
         self.ctrls, self.predicted, self.iters, self.statuses, self.failed, self.means = {}, {}, {}, {}, {}, {}
         self.model_expected = {}
 
-    def solve(self, runs: list) -> None:
+    def solve(self, runs: list, prune=None) -> None:
         for ilqg, tag, group in runs:
             for name, u0 in group.items():
                 if u0 is not None:
-                    self._one(ilqg, f"ilqg{tag}_{name}", u0, name)
+                    self._one(ilqg, f"ilqg{tag}_{name}", u0, name, prune)
 
-    def _one(self, ilqg: NoiseAwareILQG, key: str, u0: np.ndarray, name: str) -> None:
+    def _one(self, ilqg: NoiseAwareILQG, key: str, u0: np.ndarray, name: str, prune=None) -> None:
         try:
-            res = ilqg.solve(u0, start=name)
+            res = ilqg.solve(u0, start=name, prune=prune)
         except (HocpError, ValueError, ArithmeticError) as exc:     # LinAlgError is a ValueError
             self.failed[key] = f"{type(exc).__name__}: {exc}"
             return
@@ -239,7 +246,8 @@ def noise_aware_reference(problem: Problem, noise: ControlNoise, optimum: Optima
     # merit's runs, the same model from the same starts, are not tried either
     gated = noise.clipped and error is not None and error > PREDICTED_GATE
     if gated:
-        c.solve(_predicted_runs(problem, noise, seeds, max_iter, codegen))
+        low = min(c.model_expected.values())
+        c.solve(_predicted_runs(problem, noise, seeds, max_iter, codegen), prune=(PRUNE_STEPS, PRUNE_RATIO * low))
         c.evaluate()
     if not c.ctrls:
         raise SolverError(f"noise_aware_reference: no candidate could be built ({c.failed})")

@@ -602,3 +602,33 @@ def test_runner_reports_the_references_prediction_beside_monte_carlo(tmp_path):
     assert n["prediction_error_se"] == pytest.approx(se, rel=1e-9)
     warned = any("its model of the noise" in w for w in e.get("warnings", []))
     assert warned == (abs(n["prediction_error"]) > 0.1 and abs(n["prediction_error"]) > 3 * se)
+
+
+def test_a_pruned_predicted_merit_run_is_the_unpruned_one_cut_short(monkeypatch):
+    """``prune=(steps, level)``: a predicted-merit run above ``level`` after ``steps`` accepted
+    steps stops there with status ``pruned`` and its first steps are the unpruned run's to the
+    bit; below the level it runs on unchanged. In the reference the level is PRUNE_RATIO times
+    the model merit's lowest E[J]: with the ratio at 0 every predicted-merit run that reaches
+    PRUNE_STEPS steps is pruned, and the candidates stay."""
+    from hocp.optimal import noise as nzmod
+    pr = _clipped_double_integrator()
+    nz = ControlNoise.for_plant(pr.plant, 1.0)
+    u0 = np.full((pr.steps, 2), 0.2)
+    il = NoiseAwareILQG(pr, nz, merit="predicted", tol=1e-6)
+    full = il.solve(u0)
+    assert full.iterations > 4 and full.status == "optimal"
+    cut = il.solve(u0, prune=(3, 0.0))
+    assert cut.status == "pruned" and cut.iterations == 3
+    assert cut.history == full.history[:3]
+    kept = il.solve(u0, prune=(3, np.inf))
+    assert kept.status == full.status and kept.history == full.history and np.array_equal(kept.u, full.u)
+    monkeypatch.setattr(nzmod, "PRUNE_RATIO", 0.0)
+    monkeypatch.setattr(nzmod, "PRUNE_STEPS", 3)       # these runs take 8-9 steps unpruned
+    opt = OptimalControl(pr).solve()
+    eps = nz.draws(np.random.default_rng(5), 40, pr.steps)
+    _, rec = noise_aware_reference(pr, nz, opt, training_eps=eps)
+    pe = [k for k in rec.statuses if "_pe_" in k or "_sope_" in k]
+    assert rec.predicted_merit and len(pe) == 4
+    for k in pe:
+        assert rec.statuses[k] == "pruned" and rec.iterations[k] == 3 and f"{k}/clamped" in rec.training_mean
+    assert all(rec.statuses[k] == "optimal" for k in rec.statuses if k not in pe)   # the model merit's are not

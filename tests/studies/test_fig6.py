@@ -212,6 +212,13 @@ def test_full_size_study():
         assert s["gap"][c] < 0.05
     assert s["gap_noisy"]["y_p_pd"] < s["gap_noisy"]["y_p"]
     assert s["final_error"]["optimal"] < 0.01
+    # the reference's prediction against the evaluation's Monte Carlo mean and the training mean
+    on = s["optimal_nlp"]
+    np.testing.assert_allclose(on["prediction_error"], np.array(on["predicted_noisy_cost"])
+                               / np.array(s["cost_noisy_per_target"]["optimal"]) - 1, rtol=1e-9)
+    np.testing.assert_allclose(on["prediction_error_training"], np.array(on["predicted_noisy_cost"])
+                               / np.array(on["training_noisy_cost"]) - 1, rtol=1e-12)
+    assert all(0 < se < 0.5 for se in on["prediction_error_se"])
     # the numbers docs/reproduction.md states (its machine-readable block)
     import re
     import yaml

@@ -153,11 +153,12 @@ def limit_rows(ll: LowLevelController, x, p):
     return E, lo, hi, ca.DM(ll.limits.fin_lo.astype(float)), ca.DM(ll.limits.fin_hi.astype(float))
 
 
-def qp_sx(X, c, W, d, ll: LowLevelController, lo0, up0, rows):
+def qp_sx(X, c, W, d, ll: LowLevelController, lo0, up0, rows, fallback_start: bool = False):
     """The low level's compiled QP solve (u, lo, up, mode, ok): with its state-limit rows
-    (:func:`hocp.lowlevel.active_rows.qp_solve_rows_sx`) or without them."""
+    (:func:`hocp.lowlevel.active_rows.qp_solve_rows_sx`) or without them (``fallback_start``:
+    :func:`hocp.lowlevel.active_set.qp_solve_sx`'s last attempt)."""
     if rows is None:
-        return qp_solve_sx(X, c, W, d, ll.lb, ll.ub, lo0, up0)
+        return qp_solve_sx(X, c, W, d, ll.lb, ll.ub, lo0, up0, fallback_start=fallback_start)
     return qp_solve_rows_sx(X, c, W, d, ll.lb, ll.ub, lo0, up0, rows)
 
 

@@ -35,7 +35,8 @@ def noisy_step_function(plant: AugmentedPlant) -> ca.Function:
     X, c, W, d = ll.terms(x, v, p)[:4]
     zero = ca.SX.zeros(n_u, 1)
     if ll.form == "qp":
-        u, lo, up, _, ok = _qp_sx(X, c, W, d, ll, lo0, up0, _limit_rows(ll, x, p))
+        # noise drives the QP to its limit often: its last attempt from the fallback's active set
+        u, lo, up, _, ok = _qp_sx(X, c, W, d, ll, lo0, up0, _limit_rows(ll, x, p), fallback_start=True)
     else:
         u, _ = sensitivity_expressions(ll, x, v, p, zero, zero, ca.SX(1))
         lo, up, ok = zero, zero, ca.SX(1)

@@ -281,11 +281,16 @@ def _pdas_sx(X, c, W, d, lbv, ubv, fin_lb, fin_ub, lo, up, mode: int, iterations
     return u, lo, up, ok
 
 
-def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERATIONS):
+def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERATIONS,
+                fallback_start: bool = False):
     """The compiled solve: active-set steps on eq. 7 from the warm start (lo0, up0), then, if
     they do not converge to a checked solution, from no active bound (a warm start from a
     quite different step can cycle where a cold one settles in 2-3 steps), then the eq. 15
-    fallback. Returns (u, lo, up, mode, ok) as SX; ``ok`` 0 means nothing checked out (the
+    fallback. With ``fallback_start``, where all of these fail, eq. 7 once more from the
+    fallback's active set: a feasible QP near its limit (X u = c just reachable within the
+    bounds) on which the iteration cycles from both starts settles from there (under Figure 6's
+    noise 39 of 1000 steps, each of which otherwise sends its rollout to the stepwise
+    reference). Returns (u, lo, up, mode, ok) as SX; ``ok`` 0 means nothing checked out (the
     caller falls back to the stepwise reference). With limit rows l <= E u <= h the solve is
     :func:`.active_rows.qp_solve_rows_sx`."""
     n = W.shape[0]
@@ -307,4 +312,9 @@ def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERA
     ok0 = ca.logic_and(ok0, miss > INFEASIBLE_MISS * (1 + ca.mmax(ca.fabs(cs_))))
     ok1 = ca.logic_or(okw, okc)
     pick = lambda a, b, z: ca.if_else(okw, a, ca.if_else(okc, b, z))  # noqa: E731
-    return pick(uw, uc, u0), pick(low, loc, lo0_), pick(upw, upc, up0_), ok1, ca.logic_or(ok1, ok0)
+    u, lo, up, mode, ok = pick(uw, uc, u0), pick(low, loc, lo0_), pick(upw, upc, up0_), ok1, ca.logic_or(ok1, ok0)
+    if fallback_start:       # taken only where nothing above checked out: every other step as before
+        uf, lof, upf, okf = _pdas_sx(*args, lo0_, up0_, 1, iterations)
+        last = lambda a, b: ca.if_else(ok, a, b)  # noqa: E731
+        u, lo, up, mode, ok = last(u, uf), last(lo, lof), last(up, upf), ca.logic_or(mode, okf), ca.logic_or(ok, okf)
+    return u, lo, up, mode, ok

@@ -223,3 +223,57 @@ def test_compiled_monte_carlo_equals_simulate(arm):
     np.testing.assert_allclose(J[good], ro.cost_total[good], rtol=1e-9)
     for r in np.nonzero(~good)[0][:2]:
         assert noisy_cost_stepwise(opt.plant, res.policy, 1.0, eps[r]) == pytest.approx(ro.cost_total[r], rel=1e-12)
+
+
+#: a step of Figure 6's y = [p; pd] hierarchy under 100% noise (target 0) whose bounded QP is
+#: feasible near its limit: the compiled active-set iteration cycles from the warm and the cold
+#: start; Clarabel and the polish (the stepwise reference) solve it
+_EDGE_QP = dict(
+    X=[[-0.14065120531654335, 1.2934069553203578e-05, -0.004711424873809012, 0.02697416552971006, -1.7802321479506171, 0.34892018609903364], [0.2800147748724775, -2.5749730092780625e-05, -0.005804384068284665, 0.033231648779181895, -1.4292181664534929, 0.10245588128062144]],
+    c=[-0.9614449419495097, -0.7689476727755654],
+    W_diag=[0.00044, 0.00024000000000000003, 0.00036, 0.00028000000000000003, 0.0001, 0.0002],
+    d=[-7.613025752231456e-06, -2.7554037037059146e-06, -4.505485565601084e-06, -2.930868747632731e-06, -1.807729696284909e-08, -1.4862171515462027e-07],
+    lo=[0.0, 0.0, 0.0, 1.0, 0.0, 0.0], up=[0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+
+def _compiled_qp(fallback_start: bool) -> ca.Function:
+    from hocp.lowlevel.active_set import qp_solve_sx
+    X, c, W, d = ca.SX.sym("X", 2, 6), ca.SX.sym("c", 2), ca.SX.sym("W", 6, 6), ca.SX.sym("d", 6)
+    lo, up = ca.SX.sym("lo", 6), ca.SX.sym("up", 6)
+    out = qp_solve_sx(X, c, W, d, np.zeros(6), np.ones(6), lo, up, fallback_start=fallback_start)
+    return ca.Function("qp", [X, c, W, d, lo, up], list(out))
+
+
+def test_the_fallback_start_settles_a_qp_on_which_the_iteration_cycles(arm):
+    """qp_solve_sx(fallback_start=True), used by the noisy Monte Carlo of the gain tuning: on
+    the recorded edge QP the solve without it checks out nowhere (ok 0: the rollout would go to
+    the stepwise reference); with it the solve is eq. 7's minimiser, equal to an enumeration of
+    every active set and to the stepwise low level (Clarabel and the polish). On random QPs of
+    the arm's shape, feasible and infeasible, every output equals the solve without it to the
+    bit wherever that one checked out."""
+    q = _EDGE_QP
+    args = (np.array(q["X"]), np.array(q["c"]), np.diag(q["W_diag"]), np.array(q["d"]), np.array(q["lo"]),
+            np.array(q["up"]))
+    old, new = _compiled_qp(False), _compiled_qp(True)
+    assert float(old(*args)[4]) == 0.0
+    u, lo, up, mode, ok = (np.array(v, float).ravel() for v in new(*args))
+    assert ok[0] == 1.0 and mode[0] == 1.0
+    ref = enumerate_qp(*args[:4], np.zeros(6), np.ones(6))
+    np.testing.assert_allclose(u, ref, atol=1e-9)
+    s = arm[2]["y_p_pd"].solve(*args[:4])           # the stepwise low level of the arm (bounds [0, 1])
+    assert s.form == "qp" and s.fallback is None
+    np.testing.assert_allclose(u, s.u, atol=1e-9)
+    rng = np.random.default_rng(11)
+    checked = 0
+    for _ in range(300):
+        X = rng.standard_normal((2, 6)) * 10 ** rng.uniform(-2, 0.5)
+        W = np.diag(10 ** rng.uniform(-4.5, -3.5, 6))
+        dd = -W @ rng.uniform(0, 0.05, 6)
+        c = X @ rng.uniform(-0.2, 1.1, 6)
+        lo0 = (rng.uniform(size=6) < 0.2).astype(float)
+        a, b = old(X, c, W, dd, lo0, 0 * lo0), new(X, c, W, dd, lo0, 0 * lo0)
+        if float(a[4]):
+            checked += 1
+            for x, y in zip(a, b):
+                assert np.array_equal(np.array(x), np.array(y))
+    assert checked > 200

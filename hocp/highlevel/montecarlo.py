@@ -53,7 +53,12 @@ def noisy_costs(plant: AugmentedPlant, policy, sigma: float, eps: np.ndarray) ->
     draws ``eps`` (R, N, n_u) (the draws :func:`hocp.simulate` makes for R rollouts, in its
     order), all rollouts in one compiled call; and whether every step of each rollout
     checked out (False: that rollout's cost is not valid; :func:`hocp.simulate` is the
-    reference). Used for cheap Monte Carlo (choosing gains), not for reported results."""
+    reference). Used for cheap Monte Carlo (choosing gains), not for reported results. A QP at
+    its feasibility limit can end on either side: the compiled solve's last attempt (from the
+    fallback's active set) finds eq. 7's minimiser where Clarabel may call it infeasible and the
+    stepwise low level takes eq. 15 (Figure 6, target 0, both hierarchies' 8 gain candidates:
+    3 of 109 checked rollouts 5e-5 and 4e-4 relative off the stepwise cost, the others within
+    3e-9; every reported number unchanged)."""
     N, R = plant.N, eps.shape[0]
     if plant._noisy is None:
         plant._noisy = plant._wrap(noisy_step_function(plant).mapaccum("noisy", N).map(R))

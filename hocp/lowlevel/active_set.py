@@ -290,7 +290,8 @@ def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERA
     fallback's active set: a feasible QP near its limit (X u = c just reachable within the
     bounds) on which the iteration cycles from both starts settles from there (under Figure 6's
     noise 39 of 1000 steps, each of which otherwise sends its rollout to the stepwise
-    reference). Returns (u, lo, up, mode, ok) as SX; ``ok`` 0 means nothing checked out (the
+    reference); then the fallback from the warm start, taken where it settles on a clearly
+    infeasible QP (its iteration from no active bound did not). Returns (u, lo, up, mode, ok) as SX; ``ok`` 0 means nothing checked out (the
     caller falls back to the stepwise reference). With limit rows l <= E u <= h the solve is
     :func:`.active_rows.qp_solve_rows_sx`."""
     n = W.shape[0]
@@ -309,7 +310,8 @@ def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERA
     rs = QPScaling.scales(X, W, ca)[1]
     Xs_, cs_ = X * ca.repmat(rs, 1, X.shape[1]), c * rs
     miss = ca.mmax(ca.fabs(ca.mtimes(Xs_, u0) - cs_)) if X.shape[0] else ca.SX(0)
-    ok0 = ca.logic_and(ok0, miss > INFEASIBLE_MISS * (1 + ca.mmax(ca.fabs(cs_))))
+    clear = INFEASIBLE_MISS * (1 + ca.mmax(ca.fabs(cs_)))
+    ok0 = ca.logic_and(ok0, miss > clear)
     ok1 = ca.logic_or(okw, okc)
     pick = lambda a, b, z: ca.if_else(okw, a, ca.if_else(okc, b, z))  # noqa: E731
     u, lo, up, mode, ok = pick(uw, uc, u0), pick(low, loc, lo0_), pick(upw, upc, up0_), ok1, ca.logic_or(ok1, ok0)
@@ -317,4 +319,10 @@ def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERA
         uf, lof, upf, okf = _pdas_sx(*args, lo0_, up0_, 1, iterations)
         last = lambda a, b: ca.if_else(ok, a, b)  # noqa: E731
         u, lo, up, mode, ok = last(u, uf), last(lo, lof), last(up, upf), ca.logic_or(mode, okf), ca.logic_or(ok, okf)
+        # and the fallback from the warm start, where that one settles on a clearly infeasible QP
+        u5, lo5, up5, ok5 = _pdas_sx(*args, lo0 * fin_lb, up0 * fin_ub, 0, iterations)
+        miss5 = ca.mmax(ca.fabs(ca.mtimes(Xs_, u5) - cs_)) if X.shape[0] else ca.SX(0)
+        ok5 = ca.logic_and(ok5, miss5 > clear)
+        last = lambda a, b: ca.if_else(ok, a, b)  # noqa: E731
+        u, lo, up, ok = last(u, u5), last(lo, lo5), last(up, up5), ca.logic_or(ok, ok5)
     return u, lo, up, mode, ok

@@ -277,3 +277,28 @@ def test_the_fallback_start_settles_a_qp_on_which_the_iteration_cycles(arm):
             for x, y in zip(a, b):
                 assert np.array_equal(np.array(x), np.array(y))
     assert checked > 200
+
+
+#: a step of the same hierarchy on target 7 whose QP is clearly infeasible: the eq. 15 fallback's
+#: iteration does not settle from no active bound, but does from the warm start
+_INFEASIBLE_QP = dict(
+    X=[[-0.6398957893870759, 0.11665736305252446, -0.508696510555149, 0.1200017912947047, -0.1202766515264253, 0.5606888110794583], [0.655061223979947, -0.11942212512549334, -0.7598585719900137, 0.17925106203289454, -0.12016056241351386, 0.22027709428987707]],
+    c=[0.9275192119169275, -0.8997504498425613],
+    W_diag=[0.00044, 0.00024000000000000003, 0.00036, 0.00028000000000000003, 0.0001, 0.0002],
+    d=[-2.8841706213119655e-06, -4.65114078007583e-08, -8.297439658809817e-08, -2.3789154700423396e-06, -9.046091995505118e-08, -1.1115864412988812e-07],
+    lo=[1.0, 0.0, 0.0, 1.0, 1.0, 0.0], up=[0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
+
+
+def test_the_fallback_from_the_warm_start_settles_a_clearly_infeasible_qp(arm):
+    """qp_solve_sx(fallback_start=True)'s last attempt: on the recorded infeasible QP the solve
+    without it checks out nowhere; with it the answer is the eq. 15 fallback (mode 0), equal to
+    the stepwise low level's (Clarabel on eq. 15 and the polish), which calls the QP infeasible."""
+    q = _INFEASIBLE_QP
+    args = (np.array(q["X"]), np.array(q["c"]), np.diag(q["W_diag"]), np.array(q["d"]), np.array(q["lo"]),
+            np.array(q["up"]))
+    assert float(_compiled_qp(False)(*args)[4]) == 0.0
+    u, lo, up, mode, ok = (np.array(v, float).ravel() for v in _compiled_qp(True)(*args))
+    assert ok[0] == 1.0 and mode[0] == 0.0
+    s = arm[2]["y_p_pd"].solve(*args[:4])
+    assert s.form == "penalty" and s.status == "infeasible" and s.mode == 0
+    np.testing.assert_allclose(u, s.u, atol=1e-8)

@@ -73,8 +73,8 @@ def noisy_prediction(entry: dict, noisy: Rollouts, reference: dict, label: str, 
     rec["prediction_error"], rec["prediction_error_se"] = err, se
     if err is not None and abs(err) > PREDICTION_RTOL and abs(err) > PREDICTION_SE * se:
         warnings.append(f"the reference under noise ({chosen}) predicts E[J] = {predicted:.4g}, {err:+.1%} off its "
-                        f"Monte Carlo mean {np.mean(noisy.cost_total[np.isfinite(noisy.cost_total)]):.4g} "
-                        f"(s.e. {se:.1%}): its model of the noise does not match the simulator here")
+                        f"Monte Carlo mean {predicted / (1 + err):.4g} (s.e. {se:.1%}): its model of the noise "
+                        "does not match the simulator here")
 
 
 def lowlevel_counts(entry: dict, det: Rollouts, warnings: list) -> None:

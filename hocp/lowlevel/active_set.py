@@ -309,20 +309,17 @@ def qp_solve_sx(X, c, W, d, lb, ub, lo0, up0, iterations: int = ACTIVE_SET_ITERA
     # not settle but which is feasible is left to the stepwise solve (ok = 0)
     rs = QPScaling.scales(X, W, ca)[1]
     Xs_, cs_ = X * ca.repmat(rs, 1, X.shape[1]), c * rs
-    miss = ca.mmax(ca.fabs(ca.mtimes(Xs_, u0) - cs_)) if X.shape[0] else ca.SX(0)
     clear = INFEASIBLE_MISS * (1 + ca.mmax(ca.fabs(cs_)))
-    ok0 = ca.logic_and(ok0, miss > clear)
+    infeasible = lambda u_: ca.mmax(ca.fabs(ca.mtimes(Xs_, u_) - cs_)) > clear if X.shape[0] else ca.SX(0)  # noqa: E731
+    ok0 = ca.logic_and(ok0, infeasible(u0))
     ok1 = ca.logic_or(okw, okc)
     pick = lambda a, b, z: ca.if_else(okw, a, ca.if_else(okc, b, z))  # noqa: E731
     u, lo, up, mode, ok = pick(uw, uc, u0), pick(low, loc, lo0_), pick(upw, upc, up0_), ok1, ca.logic_or(ok1, ok0)
     if fallback_start:       # taken only where nothing above checked out: every other step as before
-        uf, lof, upf, okf = _pdas_sx(*args, lo0_, up0_, 1, iterations)
-        last = lambda a, b: ca.if_else(ok, a, b)  # noqa: E731
-        u, lo, up, mode, ok = last(u, uf), last(lo, lof), last(up, upf), ca.logic_or(mode, okf), ca.logic_or(ok, okf)
-        # and the fallback from the warm start, where that one settles on a clearly infeasible QP
-        u5, lo5, up5, ok5 = _pdas_sx(*args, lo0 * fin_lb, up0 * fin_ub, 0, iterations)
-        miss5 = ca.mmax(ca.fabs(ca.mtimes(Xs_, u5) - cs_)) if X.shape[0] else ca.SX(0)
-        ok5 = ca.logic_and(ok5, miss5 > clear)
-        last = lambda a, b: ca.if_else(ok, a, b)  # noqa: E731
-        u, lo, up, ok = last(u, u5), last(lo, lo5), last(up, up5), ca.logic_or(ok, ok5)
+        # eq. 7 from the fallback's set, then eq. 15 from the warm start on a clearly infeasible QP
+        for start, m in (((lo0_, up0_), 1), ((lo0 * fin_lb, up0 * fin_ub), 0)):
+            ua, loa, upa, oka = _pdas_sx(*args, *start, m, iterations)
+            oka = oka if m else ca.logic_and(oka, infeasible(ua))
+            u, lo, up = ca.if_else(ok, u, ua), ca.if_else(ok, lo, loa), ca.if_else(ok, up, upa)
+            mode, ok = (ca.logic_or(mode, oka) if m else mode), ca.logic_or(ok, oka)
     return u, lo, up, mode, ok

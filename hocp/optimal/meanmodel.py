@@ -76,7 +76,7 @@ class MeanModel:
         pr = problem
         self.N, self.n_x, self.n_u = pr.steps, pr.plant.n_x, pr.plant.n_u
         self.lb, self.ub = pr.plant.u_lb, pr.plant.u_ub
-        key = (pr.plant, pr.task, pr.cost, pr.dt, pr.integrator, pr.steps)
+        self._key = key = (pr.plant, pr.task, pr.cost, pr.dt, pr.integrator, pr.steps)
         cg = self.codegen
         self._F1 = _batch_functions(*key, 1, cg)[0]
         self._Fb, self._L, self._phi = _batch_functions(*key, len(ALPHAS), cg)
@@ -112,9 +112,7 @@ class MeanModel:
     def costs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """J of each of B trajectories, x (B, N+1, n_x), u (B, N, n_u) (one mapped evaluation)."""
         xb, ub = x.transpose(1, 2, 0), u.transpose(1, 2, 0)
-        key = (self.problem.plant, self.problem.task, self.problem.cost, self.problem.dt, self.problem.integrator,
-               self.N)
-        return self._costs(xb, ub, *_batch_functions(*key, x.shape[0], self.codegen)[1:])
+        return self._costs(xb, ub, *_batch_functions(*self._key, x.shape[0], self.codegen)[1:])
 
     def forward(self, x_bar, u_bar, k_ff, K, c):
         """The batched line search's rollouts, compiled: (model costs (n_alpha,), x (N+1, n_x,

@@ -82,6 +82,11 @@ class StartRecord:
     solve_time_s: float
     message: str = ""
 
+    @property
+    def success(self) -> bool:
+        """Whether the solve ended usable (as :attr:`OptimalResult.success`)."""
+        return self.status in OK_STATUSES
+
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
 

@@ -285,21 +285,19 @@ def _optimum(o: dict, setup: dict, runs: dict, executor=None) -> tuple[list, dic
 
 
 def _starts_summary(record: list) -> dict:
-    from ..optimal import OK_STATUSES
     names = list(record[0]["starts"])
-    ok = lambda s: s.status in OK_STATUSES  # noqa: E731
-    cost = {k: [float(r["starts"][k].cost) if ok(r["starts"][k]) else None for r in record] for k in names}
+    cost = {k: [float(r["starts"][k].cost) if r["starts"][k].success else None for r in record] for k in names}
     above, disagree = 0, 0
     for r in record:
         J = r["optimum"].cost.total
-        n_above = sum(1 for s in r["starts"].values() if ok(s) and s.cost > J * (1 + START_RTOL))
+        n_above = sum(1 for s in r["starts"].values() if s.success and s.cost > J * (1 + START_RTOL))
         above, disagree = above + n_above, disagree + (n_above > 0)
     zero = [c / r["optimum"].cost.total - 1 for c, r in zip(cost["zero"], record) if c is not None]
     return {"names": names, "cost": cost, "status": {k: [r["starts"][k].status for r in record] for k in names},
             "best": [r["best"] for r in record], "rtol": START_RTOL,
             "targets_disagreeing": disagree, "solves_above_best": above,
             "solves": len(names) * len(record),
-            "failed_solves": sum(1 for r in record for s in r["starts"].values() if not ok(s)),
+            "failed_solves": sum(1 for r in record for s in r["starts"].values() if not s.success),
             "zero_start_excess_max": max(zero) if zero else None}
 
 

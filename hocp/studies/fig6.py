@@ -579,16 +579,17 @@ def _timing(per: list, build_s: dict) -> dict:
     return t
 
 
-def _prediction_errors(per: list) -> dict:
-    """Per target, the reference's predicted E[J] against the Monte Carlo mean of its 40
-    evaluation rollouts (error and standard error, :func:`hocp.analysis.prediction_error`) and
-    against the mean of its 200 training rollouts (the candidate chosen on those, so slightly
-    favoured by them)."""
+def _predictions(per: list) -> dict:
+    """Per target, the chosen reference's predicted E[J] and its mean on the 200 training
+    rollouts, and the prediction against the Monte Carlo mean of the 40 evaluation rollouts
+    (error and standard error, :func:`hocp.analysis.prediction_error`) and against the training
+    mean (the candidate was chosen on those draws, so they favour it slightly)."""
     from ..analysis import prediction_error
     pred = [p.tuning["predicted_cost"].get(p.tuning["chosen"]) for p in per]
     ev = [prediction_error(e, p.runs["optimal"].cost_noisy) for e, p in zip(pred, per)]
     tr = [p.tuning["mean_cost"].get(p.tuning["chosen"]) for p in per]
-    return {"prediction_error": [e for e, _ in ev], "prediction_error_se": [s for _, s in ev],
+    return {"predicted_noisy_cost": pred, "training_noisy_cost": tr,
+            "prediction_error": [e for e, _ in ev], "prediction_error_se": [s for _, s in ev],
             "prediction_error_training": [None if e is None or not t else e / t - 1.0 for e, t in zip(pred, tr)]}
 
 
@@ -637,10 +638,7 @@ def _study_dict(o: dict, setup: dict, per: list, build_s: dict) -> dict:
                          "start_costs": [p.optimum_starts for p in per],
                          "feedback": [p.tuning["chosen"] for p in per],
                          "feedback_training_costs": [p.tuning["mean_cost"] for p in per],
-                         "predicted_noisy_cost": [p.tuning["predicted_cost"].get(p.tuning["chosen"])
-                                                  for p in per],
-                         "training_noisy_cost": [p.tuning["mean_cost"].get(p.tuning["chosen"]) for p in per],
-                         **_prediction_errors(per)},
+                         **_predictions(per)},
          "timing": _timing(per, build_s)}
     if o["warm_start_check"]:
         warm = {c: [p.warm[c] for p in per] for c in HIERARCHIES}
